@@ -1,0 +1,29 @@
+# The paper's scenario (Sec. 5); every open choice is explained in glider_torchrl/config.py:EnvConfig.
+defaults:
+  - env_schema
+agents: ${agents}
+clusters: 32            # clusters flown in parallel per collection (32 episodes per iteration)
+v_xy: 680.0             # m/s, Mach 2
+v_z: 150.0              # m/s -> t_f = 100 s
+z0: 15000.0             # m
+dt: 2.0                 # s -> 50 decisions
+substeps: 1
+u_max: 0.02             # rad/s^2
+load_factor_max: 3.0    # g -> 0.043 rad/s yaw-rate bound
+space_x: 105000.0
+space_y: 75000.0
+space_z: 30000.0
+start_x: [5000.0, 35000.0]
+start_y: [10000.0, 65000.0]
+heading_deg: [-60.0, 60.0]
+target_x: [30000.0, 100000.0]
+target_y: [5000.0, 70000.0]
+min_path_frac: 0.6
+reach_margin: 2000.0
+min_start_separation: 3000.0
+min_target_separation: 3000.0
+collision_radius: 500.0
+neighbors: 3
+neighbor_scale: 20000.0
+wind_cue: true
+record: false

@@ -1,0 +1,7 @@
+# A tiny scenario for end-to-end tests: 3 aircraft, 4 clusters, 10 decisions of 10 s.
+defaults:
+  - paper
+  - _self_
+clusters: 4
+dt: 10.0
+neighbors: 2

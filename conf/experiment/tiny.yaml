@@ -1,0 +1,18 @@
+# @package _global_
+# End-to-end smoke configuration: trains and evaluates in seconds on a CPU.
+#   python train.py experiment=tiny
+defaults:
+  - override /env: tiny
+agents: 3
+episodes: 16
+algo:
+  buffer_size: 5000
+  batch_size: 32
+  updates_per_iter: 4
+  actor_hidden: 16
+  critic_hidden: 32
+eval:
+  interval: 2
+  rounds: 4
+checkpoint:
+  interval: 1

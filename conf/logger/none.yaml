@@ -1,0 +1,3 @@
+defaults:
+  - logger_schema
+backend: none

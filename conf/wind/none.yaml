@@ -1,0 +1,5 @@
+defaults:
+  - gusty
+  - _self_
+mode: none
+max: 0.0

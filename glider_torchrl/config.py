@@ -1,0 +1,173 @@
+"""Typed configuration of the scenario, wind and reward.
+
+These dataclasses are the single place where every choice the paper leaves open
+is made; each default carries a one-line reason. Hydra uses them as the schemas
+of the `env`, `wind` and `reward` config groups (see `glider_torchrl.schema`), so
+a misspelt key fails at start, and `validate()` turns out-of-range values into an
+error that names the field and its allowed range.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+G0 = 9.80665  # m/s^2, standard gravity
+
+
+class ConfigError(ValueError):
+    """A configuration value is outside its allowed range."""
+
+
+def _check(cond: bool, name: str, value: Any, allowed: str) -> None:
+    if not cond:
+        raise ConfigError(f"{name}={value!r} is invalid: allowed range is {allowed}")
+
+
+def _check_interval(name: str, pair, lo: float = -math.inf, hi: float = math.inf) -> None:
+    _check(len(pair) == 2, name, list(pair), "a pair [low, high]")
+    a, b = float(pair[0]), float(pair[1])
+    _check(lo <= a <= b <= hi, name, list(pair), f"[low, high] with {lo} <= low <= high <= {hi}")
+
+
+@dataclass
+class EnvConfig:
+    agents: int = 12  # aircraft per cluster (paper Sec. 5: 12)
+    clusters: int = 64  # clusters stepped together (batch size B); a throughput choice
+    v_xy: float = 680.0  # m/s, Mach 2 at 340 m/s (paper Sec. 5)
+    v_z: float = 150.0  # m/s, sink rate; t_f = z0/v_z = 100 s gives 68 km of path, fits 105 km space
+    z0: float = 15000.0  # m, initial altitude (paper Sec. 5)
+    dt: float = 2.0  # s, decision interval: 50 decisions per episode, short horizon for gamma=0.99
+    substeps: int = 1  # RK4 substeps per decision: heading turns <= 0.09 rad per step, one RK4 step is mm-accurate
+    u_max: float = 0.02  # rad/s^2, yaw acceleration bound: full yaw rate reached in about 2 s
+    load_factor_max: float = 3.0  # g, lateral load factor limit: yaw rate <= n g / v_xy = 0.043 rad/s
+    space_x: float = 105000.0  # m, task space length (paper Sec. 5)
+    space_y: float = 75000.0  # m, task space width (paper Sec. 5)
+    space_z: float = 30000.0  # m, task space height (paper Sec. 5)
+    start_x: list = field(default_factory=lambda: [5000.0, 35000.0])  # m, launch box: western third
+    start_y: list = field(default_factory=lambda: [10000.0, 65000.0])  # m, launch box, 10 km from edges
+    heading_deg: list = field(default_factory=lambda: [-60.0, 60.0])  # initial heading about +x: keeps targets reachable
+    target_x: list = field(default_factory=lambda: [30000.0, 100000.0])  # m, target box, 5 km inside the east edge
+    target_y: list = field(default_factory=lambda: [5000.0, 70000.0])  # m, target box, 5 km inside the edges
+    # Targets are drawn so that the shortest turn-then-straight path, plus the worst wind drift
+    # wind.max * t_f and `reach_margin`, fits in v_xy t_f; and at least `min_path_frac` of it,
+    # so the excess path to burn stays within a few S-turns inside the task space.
+    min_path_frac: float = 0.6  # of v_xy t_f
+    reach_margin: float = 2000.0  # m, slack beyond the worst wind drift
+    min_start_separation: float = 3000.0  # m, launch spacing between aircraft
+    min_target_separation: float = 3000.0  # m, distinct targets, so no two aircraft must meet at t_f
+    collision_radius: float = 500.0  # m, safety bubble, 0.7 s of flight at Mach 2
+    neighbors: int = 3  # k nearest neighbours in each observation
+    neighbor_scale: float = 20000.0  # m, relative neighbour positions are divided by this
+    wind_cue: bool = True  # observe ground velocity minus air velocity (onboard air data + GNSS)
+    record: bool = False  # keep whole trajectories (position, heading, yaw rate, action, wind)
+
+    @property
+    def t_f(self) -> float:
+        """s, fixed flight time, Eq. 3 with z_f = 0."""
+        return self.z0 / self.v_z
+
+    @property
+    def steps(self) -> int:
+        return int(round(self.t_f / self.dt))
+
+    @property
+    def yaw_rate_max(self) -> float:
+        """rad/s, lateral load-factor limit: r = n g / v."""
+        return self.load_factor_max * G0 / self.v_xy
+
+    @property
+    def turn_radius(self) -> float:
+        """m, minimum turn radius v / r_max."""
+        return self.v_xy / self.yaw_rate_max
+
+    def validate(self) -> "EnvConfig":
+        p = "env."
+        _check(int(self.agents) >= 1, p + "agents", self.agents, "integer >= 1")
+        _check(int(self.clusters) >= 1, p + "clusters", self.clusters, "integer >= 1")
+        _check(self.v_xy > 0, p + "v_xy", self.v_xy, "> 0 m/s")
+        _check(self.v_z > 0, p + "v_z", self.v_z, "> 0 m/s")
+        _check(0 < self.z0 <= self.space_z, p + "z0", self.z0, f"(0, space_z={self.space_z}] m")
+        _check(self.dt > 0, p + "dt", self.dt, "> 0 s")
+        _check(abs(self.t_f / self.dt - self.steps) < 1e-6 and self.steps >= 1, p + "dt", self.dt,
+               f"a divisor of t_f = z0/v_z = {self.t_f:g} s")
+        _check(int(self.substeps) >= 1, p + "substeps", self.substeps, "integer >= 1")
+        _check(self.u_max > 0, p + "u_max", self.u_max, "> 0 rad/s^2")
+        _check(self.load_factor_max > 0, p + "load_factor_max", self.load_factor_max, "> 0 g")
+        for n in ("space_x", "space_y", "space_z"):
+            _check(getattr(self, n) > 0, p + n, getattr(self, n), "> 0 m")
+        _check_interval(p + "start_x", self.start_x, 0.0, self.space_x)
+        _check_interval(p + "start_y", self.start_y, 0.0, self.space_y)
+        _check_interval(p + "target_x", self.target_x, 0.0, self.space_x)
+        _check_interval(p + "target_y", self.target_y, 0.0, self.space_y)
+        _check_interval(p + "heading_deg", self.heading_deg, -180.0, 180.0)
+        _check(0.0 <= self.min_path_frac < 1.0, p + "min_path_frac", self.min_path_frac, "[0, 1)")
+        _check(self.reach_margin >= 0, p + "reach_margin", self.reach_margin, ">= 0 m")
+        _check(self.min_start_separation >= 0, p + "min_start_separation", self.min_start_separation, ">= 0 m")
+        _check(self.min_target_separation >= 0, p + "min_target_separation", self.min_target_separation, ">= 0 m")
+        _check(self.collision_radius >= 0, p + "collision_radius", self.collision_radius, ">= 0 m")
+        _check(0 <= int(self.neighbors) <= int(self.agents) - 1, p + "neighbors", self.neighbors,
+               f"[0, agents-1={int(self.agents) - 1}]")
+        _check(self.neighbor_scale > 0, p + "neighbor_scale", self.neighbor_scale, "> 0 m")
+        return self
+
+
+@dataclass
+class WindConfig:
+    mode: str = "gusty"  # paper Figs. 6-8(c) show wind speed varying in time: gusts on a mean wind
+    max: float = 30.0  # m/s, maximum wind speed (paper Sec. 5)
+    gust_fraction: float = 0.4  # share of `max` that may be gusts; the mean wind takes the rest
+    modes: int = 6  # random Fourier modes of the gust field
+    wavelength_km: list = field(default_factory=lambda: [5.0, 50.0])  # spatial scales of the gusts
+    period_s: list = field(default_factory=lambda: [20.0, 200.0])  # temporal scales of the gusts
+
+    MODES = ("none", "constant", "gusty")
+
+    def validate(self) -> "WindConfig":
+        p = "wind."
+        _check(self.mode in self.MODES, p + "mode", self.mode, f"one of {list(self.MODES)}")
+        _check(self.max >= 0, p + "max", self.max, ">= 0 m/s")
+        _check(0.0 <= self.gust_fraction <= 1.0, p + "gust_fraction", self.gust_fraction, "[0, 1]")
+        _check(int(self.modes) >= 1, p + "modes", self.modes, "integer >= 1")
+        _check_interval(p + "wavelength_km", self.wavelength_km, 1e-3)
+        _check_interval(p + "period_s", self.period_s, 1e-3)
+        return self
+
+
+@dataclass
+class RewardConfig:
+    K1: float = 1.0  # weight of the path term r_d, Eq. 8
+    K2: float = 0.1  # weight of the control term r_u, Eq. 8: small, accuracy comes first
+    K: float = 10.0  # terminal bonus, Eq. 10: r_f = K - D_f for a hit
+    M: float = -10.0  # terminal value for a miss (D_f > hit_km), Eq. 10
+    r_a: float = -2.0  # per step and aircraft, for a pair closer than the collision radius or leaving the space
+    d_window_km: float = 1.0  # the "d < 1" window of Eq. 6, km
+    d_gain: float = 0.1  # the 0.1 of Eq. 6
+    d_bonus: float = 2.0  # the 2 of Eq. 6
+    hit_km: float = 5.0  # miss threshold, km (paper Sec. 5)
+    terminal_gain: float = 1.0  # multiplies D_f in Eq. 10 (1 = paper); >1 sharpens precision below 1 km
+
+    def validate(self) -> "RewardConfig":
+        p = "reward."
+        _check(self.r_a <= 0, p + "r_a", self.r_a, "<= 0 (a penalty)")
+        _check(self.d_window_km > 0, p + "d_window_km", self.d_window_km, "> 0 km")
+        _check(self.hit_km > 0, p + "hit_km", self.hit_km, "> 0 km")
+        _check(self.terminal_gain >= 0, p + "terminal_gain", self.terminal_gain, ">= 0")
+        for f in ("K1", "K2", "K", "M", "d_gain", "d_bonus"):
+            v = getattr(self, f)
+            _check(math.isfinite(v), p + f, v, "a finite number")
+        return self
+
+
+def from_mapping(cls, mapping) -> Any:
+    """Build a config dataclass from a dict-like (e.g. an OmegaConf node), ignoring unknown keys
+    only where the dataclass has no such field; unknown keys are an error."""
+    if isinstance(mapping, cls):
+        return mapping
+    names = {f.name for f in fields(cls)}
+    mapping = dict(mapping or {})
+    unknown = sorted(set(mapping) - names)
+    if unknown:
+        raise ConfigError(f"unknown {cls.__name__} field(s) {unknown}; allowed: {sorted(names)}")
+    return cls(**{k: (list(v) if isinstance(v, (list, tuple)) or type(v).__name__ == "ListConfig" else v)
+                  for k, v in mapping.items()})

@@ -1,0 +1,70 @@
+"""Episode metrics of the paper's test (Sec. 5) from a rollout of full episodes.
+
+A rollout TensorDict has shape [B, T] (B clusters, T = t_f/dt decisions). The terminal miss
+D_f (Eq. 9, km) of each aircraft is its distance to target at the last step.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+from tensordict import TensorDictBase
+
+
+def terminal_info(rollout: TensorDictBase) -> dict:
+    """Per-aircraft terminal values [B, N] from the last step of each cluster's episode."""
+    info = rollout["next", "agents", "info"][:, -1]
+    done = rollout["next", "agents", "done"][:, -1].squeeze(-1)
+    if not bool(done.all()):
+        raise ValueError("rollout does not end at t_f for every aircraft: roll out exactly env.max_steps steps")
+    return {
+        "miss_km": info["distance_km"].squeeze(-1),
+        "collisions": info["collisions"].squeeze(-1),
+        "out_of_area": info["out_of_area"].squeeze(-1),
+        "min_separation_km": info["min_separation_km"].squeeze(-1),
+    }
+
+
+def wilson_interval(successes: float, n: int, z: float = 1.96) -> tuple[float, float]:
+    if n == 0:
+        return (float("nan"), float("nan"))
+    p = successes / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def summarize(miss_km: torch.Tensor, collisions: torch.Tensor, out_of_area: torch.Tensor,
+              min_separation_km: torch.Tensor, hit_km: float = 5.0) -> dict:
+    """The paper's table and more, from per-aircraft terminal values [B, N].
+
+    collisions: per aircraft, the number of other aircraft it came within the collision radius of;
+    the report counts pairs (sum / 2). out_of_area: 1 where an aircraft ever left the task space.
+    """
+    m = miss_km.reshape(-1).double()
+    n = m.numel()
+    hits = float((m <= hit_km).sum())
+    mean = float(m.mean())
+    std = float(m.std()) if n > 1 else 0.0
+    half = 1.96 * std / math.sqrt(n) if n > 1 else float("nan")
+    return {
+        "rounds": int(miss_km.shape[0]),
+        "agents": int(miss_km.shape[1]),
+        "mean_miss_km": mean,
+        "median_miss_km": float(m.median()),
+        "p95_miss_km": float(torch.quantile(m, 0.95)),
+        "min_miss_km": float(m.min()),
+        "max_miss_km": float(m.max()),
+        "hit_rate": hits / n,
+        "hit_rate_1km": float((m <= 1.0).sum()) / n,
+        "collisions": int(round(float(collisions.sum()) / 2)),
+        "min_separation_km": float(min_separation_km.min()),
+        "out_of_area": int(out_of_area.sum()),
+        "mean_miss_km_ci95": [mean - half, mean + half],
+        "hit_rate_ci95": list(wilson_interval(hits, n)),
+    }
+
+
+def rollout_metrics(rollout: TensorDictBase, hit_km: float = 5.0) -> dict:
+    return summarize(**terminal_info(rollout), hit_km=hit_km)

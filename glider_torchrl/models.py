@@ -1,0 +1,54 @@
+"""Actors and critics of MADDPG (paper Sec. 4.3), built from TorchRL's `MultiAgentMLP`.
+
+- Actor i: mu_i(o_i), decentralised (`centralized=False`): each aircraft's action depends on its
+  own observation only; tanh bounds it to [a_min, a_max] = [-1, 1] (normalised yaw acceleration).
+- Critic i: Q_i(x, a_1..a_N) with x = (o_1..o_N), Eqs. 18-20 (`centralized=True`); with
+  `centralized_critic=False` each critic sees only its own aircraft (the IDDPG ablation).
+"""
+from __future__ import annotations
+
+import torch
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from torch import nn
+from torchrl.modules import MultiAgentMLP, ValueOperator
+
+OBS = ("agents", "observation")
+ACTION = ("agents", "action")
+OBS_ACTION = ("agents", "obs_action")
+Q_VALUE = ("agents", "state_action_value")
+
+ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU, "silu": nn.SiLU}
+
+
+def actor_spec_dict(obs_dim: int, n_agents: int, hidden: int, depth: int, share_params: bool,
+                    activation: str) -> dict:
+    """Everything needed to rebuild an actor (stored beside its weights in actors.pt)."""
+    return {"obs_dim": int(obs_dim), "n_agents": int(n_agents), "hidden": int(hidden), "depth": int(depth),
+            "share_params": bool(share_params), "activation": str(activation)}
+
+
+def make_actor(spec: dict, device="cpu") -> TensorDictModule:
+    """Deterministic actor: ("agents","observation") [.., N, obs_dim] -> ("agents","action") [.., N, 1]."""
+    net = nn.Sequential(
+        MultiAgentMLP(
+            n_agent_inputs=spec["obs_dim"], n_agent_outputs=1, n_agents=spec["n_agents"],
+            centralized=False, share_params=spec["share_params"], device=device,
+            depth=spec["depth"], num_cells=spec["hidden"], activation_class=ACTIVATIONS[spec["activation"]]),
+        nn.Tanh(),  # bounds the action to [-1, 1] = [a_min, a_max] (Eq. 13)
+    )
+    return TensorDictModule(net, in_keys=[OBS], out_keys=[ACTION])
+
+
+def _cat_obs_action(obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+    return torch.cat([obs, action], dim=-1)
+
+
+def make_critic(obs_dim: int, n_agents: int, hidden: int, depth: int, centralized: bool, share_params: bool,
+                activation: str, device="cpu") -> TensorDictSequential:
+    """Q_i for every aircraft: ("agents", obs, action) -> ("agents","state_action_value") [.., N, 1]."""
+    mlp = MultiAgentMLP(
+        n_agent_inputs=obs_dim + 1, n_agent_outputs=1, n_agents=n_agents,
+        centralized=centralized, share_params=share_params, device=device,
+        depth=depth, num_cells=hidden, activation_class=ACTIVATIONS[activation])
+    cat = TensorDictModule(_cat_obs_action, in_keys=[OBS, ACTION], out_keys=[OBS_ACTION])
+    return TensorDictSequential(cat, ValueOperator(mlp, in_keys=[OBS_ACTION], out_keys=[Q_VALUE]))

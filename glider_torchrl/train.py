@@ -1,0 +1,293 @@
+"""MADDPG trainer (paper Algorithm 1), composed from TorchRL's building blocks.
+
+One iteration = one episode of every cluster, collected by `Collector` with the exploring actors
+(Eq. 13), stored in a `TensorDictReplayBuffer`, followed by `updates_per_iter` gradient steps of
+`DDPGLoss` (TD(0) targets from target actors and target critics, Eqs. 15-20) and `SoftUpdate`
+(Eq. 14). Read top to bottom: build -> (resume) -> loop { collect, update, log, evaluate, save }.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import torch
+from tensordict.nn import TensorDictSequential
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.modules import AdditiveGaussianModule
+from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
+from tqdm import tqdm
+
+from .checkpoint import atomic_save, safe_load
+from .env import GliderClusterEnv, layout_signature
+from .metrics import rollout_metrics
+from .models import ACTION, OBS, Q_VALUE, actor_spec_dict, make_actor, make_critic
+from .schema import TrainConfig, resolve_device
+
+ACTORS_FORMAT = "glider-torchrl/actors/v1"
+STATE_FORMAT = "glider-torchrl/train_state/v1"
+BUFFER_KEYS = [OBS, ACTION, ("next",) + OBS, ("next", "agents", "reward"), ("next", "agents", "done"),
+               ("next", "agents", "terminated")]
+TERMS = ("r_d", "r_u", "r_f", "r_a")
+
+
+class NonFiniteLossError(RuntimeError):
+    pass
+
+
+def make_env(cfg: TrainConfig, device, clusters: int | None = None, seed: int | None = None, record=False):
+    env_cfg = asdict(cfg.env)
+    env_cfg.update(agents=cfg.agents, record=record)
+    if clusters is not None:
+        env_cfg["clusters"] = clusters
+    return GliderClusterEnv(env_cfg, asdict(cfg.wind), asdict(cfg.reward), device=device,
+                            seed=cfg.seed if seed is None else seed)
+
+
+class Trainer:
+    def __init__(self, cfg: TrainConfig, run_dir: Path):
+        self.cfg, self.run_dir = cfg, Path(run_dir)
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        if cfg.threads:
+            torch.set_num_threads(cfg.threads)
+        self.device = resolve_device(cfg.device)
+        torch.manual_seed(cfg.seed)
+        a = cfg.algo
+        self.env = make_env(cfg, self.device)
+        self.eval_env = make_env(cfg, self.device, clusters=cfg.eval.rounds, seed=cfg.eval.seed)
+        n, obs_dim = self.env.n_agents, self.env.obs_dim
+        self.steps = self.env.max_steps
+        self.clusters = self.env.batch_size[0]
+        self.iterations = math.ceil(cfg.episodes / self.clusters)
+        frames_per_batch = self.clusters * self.steps
+
+        # actors mu_i(o_i) and critics Q_i(x, a_1..a_N)
+        self.actor_spec = actor_spec_dict(obs_dim, n, a.actor_hidden, a.actor_depth, a.share_actor_params,
+                                          a.activation)
+        self.actor = make_actor(self.actor_spec, self.device)
+        self.critic = make_critic(obs_dim, n, a.critic_hidden, a.critic_depth, a.centralized_critic,
+                                  a.share_critic_params, a.activation, self.device)
+        # Eq. 13: Gaussian noise on the action, clipped to the action bounds, sigma annealed
+        self.noise = AdditiveGaussianModule(
+            spec=self.env.full_action_spec_unbatched[ACTION], sigma_init=a.sigma_init, sigma_end=a.sigma_end,
+            annealing_num_steps=max(1, int(a.anneal_frac * self.iterations * frames_per_batch)),
+            action_key=ACTION, device=self.device)
+        self.explore = TensorDictSequential(self.actor, self.noise)
+
+        # DDPG loss per aircraft with target actors and target critics; TD(0) on per-aircraft terminated
+        self.loss = DDPGLoss(actor_network=self.actor, value_network=self.critic, delay_actor=True,
+                             delay_value=True, loss_function="l2")
+        self.loss.set_keys(state_action_value=Q_VALUE, reward=("agents", "reward"), done=("agents", "done"),
+                           terminated=("agents", "terminated"))
+        self.loss.make_value_estimator(ValueEstimators.TD0, gamma=a.gamma)
+        self.target_updater = SoftUpdate(self.loss, tau=a.tau)
+        self.actor_params = list(self.loss.actor_network_params.flatten_keys().values())
+        self.critic_params = list(self.loss.value_network_params.flatten_keys().values())
+        self.opt_actor = torch.optim.Adam(self.actor_params, lr=a.lr_actor)
+        self.opt_critic = torch.optim.Adam(self.critic_params, lr=a.lr_critic)
+
+        self.buffer = TensorDictReplayBuffer(
+            storage=LazyTensorStorage(a.buffer_size, device=self.device), sampler=RandomSampler(),
+            batch_size=a.batch_size)
+        self.counters = {"iteration": 0, "frames": 0, "episodes": 0, "updates": 0, "wall_time": 0.0}
+        self.last_eval: dict | None = None
+        if cfg.resume:
+            self._load_state(self.run_dir / "train_state.pt")
+        # reset_at_each_iter: each batch is exactly one episode per cluster, drawn from the env's
+        # generator at the start of the iteration, so a resumed run draws the same scenarios.
+        self.collector = Collector(self.env, self.explore, frames_per_batch=frames_per_batch, total_frames=-1,
+                                   device=self.device, reset_at_each_iter=True,
+                                   auto_register_policy_transforms=False)
+        if cfg.resume:
+            self.env.rng.set_state(self._env_rng_state)
+        self.logger = self._make_logger()
+
+    # ------------------------------------------------------------------ one update (Algorithm 1, lines 10-14)
+    def update(self) -> dict:
+        batch = self.buffer.sample()
+        losses = self.loss(batch)
+        actor_loss, critic_loss = losses["loss_actor"], losses["loss_value"]
+        if not (torch.isfinite(actor_loss) and torch.isfinite(critic_loss)):
+            raise NonFiniteLossError(
+                f"non-finite loss at update {self.counters['updates']} (actor {float(actor_loss)}, critic "
+                f"{float(critic_loss)}); stopping. The last good checkpoint in {self.run_dir} is kept.")
+        # DDPGLoss detaches the critic in the actor loss and the actors in the critic target,
+        # so one backward pass fills the two disjoint parameter sets
+        (actor_loss + critic_loss).backward()
+        if self.cfg.algo.grad_clip > 0:
+            torch.nn.utils.clip_grad_norm_(self.actor_params, self.cfg.algo.grad_clip)
+            torch.nn.utils.clip_grad_norm_(self.critic_params, self.cfg.algo.grad_clip)
+        self.opt_actor.step()
+        self.opt_critic.step()
+        self.opt_actor.zero_grad(set_to_none=True)
+        self.opt_critic.zero_grad(set_to_none=True)
+        self.target_updater.step()
+        self.counters["updates"] += 1
+        return {"loss_actor": float(actor_loss.detach()), "loss_critic": float(critic_loss.detach())}
+
+    # ------------------------------------------------------------------ deterministic evaluation
+    @torch.no_grad()
+    def evaluate(self) -> dict:
+        self.eval_env.set_seed(self.cfg.eval.seed)  # the same fixed scenarios every time
+        with set_exploration_type(ExplorationType.DETERMINISTIC):
+            td = self.eval_env.rollout(self.steps, self.actor, break_when_any_done=False)
+        return rollout_metrics(td, self.cfg.reward.hit_km)
+
+    # ------------------------------------------------------------------ the loop
+    def train(self) -> dict:
+        cfg, c = self.cfg, self.counters
+        warmup_iters = math.ceil(cfg.algo.warmup_episodes / self.clusters)
+        bar = tqdm(total=self.iterations, initial=c["iteration"], disable=not cfg.progress, unit="it",
+                   desc="train", dynamic_ncols=True)
+        data_iter = iter(self.collector)
+        try:
+            while c["iteration"] < self.iterations:
+                t0 = time.perf_counter()
+                data = next(data_iter)  # [clusters, steps]: one full episode per cluster
+                t_collect = time.perf_counter() - t0
+                self.noise.step(data.numel())
+                self.buffer.extend(data.select(*BUFFER_KEYS).reshape(-1))
+                c["frames"] += data.numel()
+                c["episodes"] += self.clusters
+                c["iteration"] += 1
+                t1 = time.perf_counter()
+                losses = []
+                if c["iteration"] > warmup_iters and len(self.buffer) >= cfg.algo.batch_size:
+                    losses = [self.update() for _ in range(cfg.algo.updates_per_iter)]
+                self.collector.update_policy_weights_()
+                t_update = time.perf_counter() - t1
+                c["wall_time"] += time.perf_counter() - t0
+                scalars = self._train_scalars(data, losses, t_collect, t_update)
+                if cfg.eval.interval and c["iteration"] % cfg.eval.interval == 0:
+                    self.last_eval = self.evaluate()
+                    scalars.update({f"eval/{k}": v for k, v in self.last_eval.items() if isinstance(v, (int, float))})
+                self._log(scalars)
+                bar.set_postfix(miss_km=f"{scalars['train/mean_miss_km']:.2f}",
+                                hit=f"{scalars['train/hit_rate']:.3f}",
+                                eval_miss=f"{self.last_eval['mean_miss_km']:.2f}" if self.last_eval else "-")
+                bar.update(1)
+                if c["iteration"] % cfg.checkpoint.interval == 0 or c["iteration"] == self.iterations:
+                    self.save()
+        finally:
+            bar.close()
+            self.collector.shutdown()
+        final = self.evaluate()
+        final.update(episodes=c["episodes"], frames=c["frames"], updates=c["updates"], wall_time_s=c["wall_time"])
+        (self.run_dir / "final.json").write_text(json.dumps(final, indent=2))
+        if self.logger is not None:
+            for k, v in final.items():
+                if isinstance(v, (int, float)):
+                    self.logger.log_scalar(f"final/{k}", v, step=c["episodes"])
+        return final
+
+    def _train_scalars(self, data, losses, t_collect, t_update) -> dict:
+        nxt = data["next", "agents"]
+        m = rollout_metrics(data, self.cfg.reward.hit_km)
+        s = {"train/episode_return": float(nxt["reward"].sum(1).mean()),
+             "train/mean_miss_km": m["mean_miss_km"], "train/min_miss_km": m["min_miss_km"],
+             "train/max_miss_km": m["max_miss_km"], "train/hit_rate": m["hit_rate"],
+             "train/collisions": m["collisions"], "train/out_of_area": m["out_of_area"],
+             "train/exploration_sigma": float(self.noise.sigma),
+             "perf/env_frames_per_s": data.numel() / max(t_collect, 1e-9),
+             "perf/agent_steps_per_s": data.numel() * self.env.n_agents / max(t_collect, 1e-9),
+             "time/wall_s": self.counters["wall_time"], "time/updates": self.counters["updates"]}
+        for term in TERMS:
+            s[f"train/return_{term}"] = float(nxt["info", term].sum(1).mean())
+        if losses:
+            s["loss/actor"] = sum(x["loss_actor"] for x in losses) / len(losses)
+            s["loss/critic"] = sum(x["loss_critic"] for x in losses) / len(losses)
+            s["perf/grad_steps_per_s"] = len(losses) / max(t_update, 1e-9)
+        return s
+
+    # ------------------------------------------------------------------ logging
+    def _make_logger(self):
+        backend = self.cfg.logger.backend
+        if backend == "none":
+            return None
+        from torchrl.record.loggers import CSVLogger, TensorboardLogger
+
+        if backend == "tensorboard":
+            return TensorboardLogger(exp_name="tensorboard", log_dir=str(self.run_dir))
+        if backend == "csv":
+            return CSVLogger(exp_name="csv", log_dir=str(self.run_dir))
+        os.environ["WANDB_MODE"] = "offline"  # never touch the network
+        try:
+            from torchrl.record.loggers import WandbLogger
+
+            return WandbLogger(exp_name=self.run_dir.name, offline=True, save_dir=str(self.run_dir),
+                               project=self.cfg.logger.project)
+        except ImportError as e:
+            raise RuntimeError("logger=wandb needs the wandb package: pip install 'glider-torchrl[wandb]'") from e
+
+    def _log(self, scalars: dict) -> None:
+        step = self.counters["episodes"]
+        if self.logger is not None:
+            for k, v in scalars.items():
+                self.logger.log_scalar(k, v, step=step)
+        row = {"iteration": self.counters["iteration"], "episodes": step, "wall_time_s": self.counters["wall_time"],
+               **{k: v for k, v in scalars.items() if k.startswith(("train/", "eval/"))}}
+        path = self.run_dir / "progress.csv"
+        fields = ["iteration", "episodes", "wall_time_s", "train/mean_miss_km", "train/hit_rate",
+                  "train/episode_return", "eval/mean_miss_km", "eval/hit_rate", "eval/max_miss_km"]
+        new = not path.exists()
+        with open(path, "a", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
+            if new:
+                w.writeheader()
+            w.writerow(row)
+
+    # ------------------------------------------------------------------ checkpoints
+    def actors_payload(self) -> dict:
+        return {"format": ACTORS_FORMAT, "actor": dict(self.actor_spec),
+                "state_dict": {k: v.detach().cpu() for k, v in self.actor.state_dict().items()},
+                "layout": [[name, size] for name, size in self.env.layout],
+                "layout_signature": layout_signature(self.env.layout),
+                "env": asdict(self.cfg.env) | {"agents": self.cfg.agents}, "wind": asdict(self.cfg.wind),
+                "reward": asdict(self.cfg.reward), "algo": self.cfg.algo.name,
+                "episodes": self.counters["episodes"], "seed": self.cfg.seed}
+
+    def save(self) -> None:
+        state = {"format": STATE_FORMAT, "loss": self.loss.state_dict(), "opt_actor": self.opt_actor.state_dict(),
+                 "opt_critic": self.opt_critic.state_dict(), "noise": self.noise.state_dict(),
+                 "counters": dict(self.counters), "rng_torch": torch.get_rng_state(),
+                 "rng_env": self.env.rng.get_state()}
+        if torch.cuda.is_available():
+            state["rng_cuda"] = torch.cuda.get_rng_state_all()
+        if self.cfg.checkpoint.save_buffer and len(self.buffer):
+            state["buffer"] = self.buffer[:].to("cpu").to_dict()
+        atomic_save(state, self.run_dir / "train_state.pt")
+        atomic_save(self.actors_payload(), self.run_dir / "actors.pt")
+
+    def _load_state(self, path: Path) -> None:
+        state = safe_load(path, map_location=self.device)
+        if state.get("format") != STATE_FORMAT:
+            raise RuntimeError(f"{path} is not a train_state.pt of this project (format {state.get('format')!r})")
+        self.loss.load_state_dict(state["loss"])
+        self.opt_actor.load_state_dict(state["opt_actor"])
+        self.opt_critic.load_state_dict(state["opt_critic"])
+        self.noise.load_state_dict(state["noise"])
+        self.counters.update(state["counters"])
+        torch.set_rng_state(state["rng_torch"].cpu())
+        if "rng_cuda" in state and torch.cuda.is_available():
+            torch.cuda.set_rng_state_all(state["rng_cuda"])
+        self._env_rng_state = state["rng_env"].cpu()
+        if "buffer" in state:
+            from tensordict import TensorDict
+
+            self.buffer.extend(TensorDict(state["buffer"], batch_size=[state["buffer"][OBS[0]][OBS[1]].shape[0]]))
+        progress = self.run_dir / "progress.csv"  # drop rows logged after the checkpoint
+        if progress.exists():
+            with open(progress) as f:
+                rows = list(csv.DictReader(f))
+            keep = [r for r in rows if int(r["iteration"]) <= self.counters["iteration"]]
+            if rows:
+                with open(progress, "w", newline="") as f:
+                    w = csv.DictWriter(f, fieldnames=list(rows[0].keys()))
+                    w.writeheader()
+                    w.writerows(keep)

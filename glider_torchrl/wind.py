@@ -1,0 +1,96 @@
+"""Random wind fields, one per cluster and episode, bounded by `wind.max` (m/s).
+
+- none: no wind.
+- constant: uniform speed in [0, max] and uniform direction, the same everywhere and always.
+- gusty: a mean wind plus a sum of random travelling Fourier modes in space and time,
+  w(p, t) = w_mean + sum_m A_m cos(k_m . p - omega_m t + psi_m), with the total speed clipped to max.
+
+All parameters live in tensors of shape [B, ...], so a field is evaluated for every aircraft of
+every cluster in one call and can be re-evaluated on a grid for plots.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+
+from .config import WindConfig
+
+
+class WindField:
+    def __init__(self, cfg: WindConfig, batch: int, device, dtype=torch.float32):
+        self.cfg = cfg
+        self.batch = batch
+        m = int(cfg.modes)
+        z = lambda *s: torch.zeros(*s, device=device, dtype=dtype)  # noqa: E731
+        self.mean = z(batch, 2)  # m/s
+        self.amp = z(batch, m, 2)  # m/s, amplitude vector of each mode
+        self.k = z(batch, m, 2)  # rad/m, wave vector
+        self.omega = z(batch, m)  # rad/s
+        self.psi = z(batch, m)  # rad, phase
+
+    def params(self) -> dict:
+        return {"mean": self.mean, "amp": self.amp, "k": self.k, "omega": self.omega, "psi": self.psi}
+
+    def load(self, params: dict, mask: torch.Tensor | None = None) -> None:
+        for name, value in params.items():
+            dst = getattr(self, name)
+            if mask is None:
+                dst.copy_(value)
+            else:
+                dst[mask] = value[mask] if value.shape[0] == dst.shape[0] else value
+
+    def sample(self, mask: torch.Tensor, gen: torch.Generator) -> None:
+        """Draw new fields for the clusters where mask [B] is True."""
+        cfg, b = self.cfg, int(mask.sum())
+        if b == 0:
+            return
+        dev, dt = self.mean.device, self.mean.dtype
+        rand = lambda *s: torch.rand(*s, generator=gen, device=dev, dtype=dt)  # noqa: E731
+        if cfg.mode == "none" or cfg.max == 0:
+            self.mean[mask] = 0.0
+            self.amp[mask] = 0.0
+            return
+        gust = cfg.gust_fraction if cfg.mode == "gusty" else 0.0
+        speed = rand(b) * cfg.max * (1.0 - gust)
+        ang = rand(b) * 2 * math.pi
+        self.mean[mask] = torch.stack([speed * torch.cos(ang), speed * torch.sin(ang)], -1)
+        m = int(cfg.modes)
+        if gust == 0.0:
+            self.amp[mask] = 0.0
+            return
+        # mode amplitudes: random directions, magnitudes summing to at most gust * max
+        w = rand(b, m)
+        mag = w / w.sum(-1, keepdim=True) * (gust * cfg.max) * rand(b, 1)
+        a_ang = rand(b, m) * 2 * math.pi
+        self.amp[mask] = torch.stack([mag * torch.cos(a_ang), mag * torch.sin(a_ang)], -1)
+        lo, hi = (float(v) * 1000.0 for v in cfg.wavelength_km)
+        lam = lo * (hi / lo) ** rand(b, m)  # m, log-uniform wavelength
+        k_ang = rand(b, m) * 2 * math.pi
+        kk = 2 * math.pi / lam
+        self.k[mask] = torch.stack([kk * torch.cos(k_ang), kk * torch.sin(k_ang)], -1)
+        plo, phi_ = (float(v) for v in cfg.period_s)
+        period = plo * (phi_ / plo) ** rand(b, m)
+        self.omega[mask] = 2 * math.pi / period
+        self.psi[mask] = rand(b, m) * 2 * math.pi
+
+    def __call__(self, x: torch.Tensor, y: torch.Tensor, t) -> tuple[torch.Tensor, torch.Tensor]:
+        """Wind (m/s) at positions x, y [B, ...] (m) and time t (s, scalar or broadcastable)."""
+        extra = x.dim() - 1
+        view = (self.batch,) + (1,) * extra
+        wx = self.mean[:, 0].view(view).expand_as(x)
+        wy = self.mean[:, 1].view(view).expand_as(x)
+        if self.cfg.mode != "gusty":
+            return wx, wy
+        mview = (self.batch,) + (1,) * extra + (-1,)
+        kx, ky = self.k[..., 0].view(mview), self.k[..., 1].view(mview)
+        t = torch.as_tensor(t, dtype=x.dtype, device=x.device)
+        if t.dim() > 0:
+            t = t.unsqueeze(-1)
+        phase = kx * x.unsqueeze(-1) + ky * y.unsqueeze(-1) - self.omega.view(mview) * t + self.psi.view(mview)
+        c = torch.cos(phase)
+        wx = wx + (self.amp[..., 0].view(mview) * c).sum(-1)
+        wy = wy + (self.amp[..., 1].view(mview) * c).sum(-1)
+        speed = torch.sqrt(wx * wx + wy * wy)
+        scale = (self.cfg.max / speed.clamp_min(1e-9)).clamp(max=1.0)  # |w| <= wind.max
+        return wx * scale, wy * scale

@@ -1,0 +1,64 @@
+"""Train MADDPG on the gliding-cluster task.
+
+    python train.py agents=12 wind.max=30
+    python train.py experiment=tiny                      # seconds on a CPU
+    python train.py -m reward.K1=0.5,1.0 reward.K2=0.1,0.3
+    python train.py resume=outputs/train/<run dir>       # continue a run
+"""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import hydra
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig, OmegaConf
+
+from glider_torchrl.config import ConfigError
+from glider_torchrl.schema import register, to_train_config
+
+register()
+
+
+def _resume_config(cfg: DictConfig) -> DictConfig:
+    """The run's own saved config; only `episodes`, `device`, `threads` and `progress` may be
+    changed on the command line when resuming."""
+    run_dir = Path(cfg.resume)
+    saved = run_dir / "config.yaml"
+    if not saved.is_file():
+        raise ConfigError(f"resume={cfg.resume!r} is invalid: {saved} does not exist (expected a run directory)")
+    old = OmegaConf.load(saved)
+    overrides = {o.split("=", 1)[0].lstrip("+~") for o in HydraConfig.get().overrides.task}
+    for key in ("episodes", "device", "threads", "progress"):
+        if key in overrides:
+            old[key] = cfg[key]
+    old.resume = str(run_dir)
+    return OmegaConf.merge(OmegaConf.structured(type(OmegaConf.to_object(cfg))), old)
+
+
+@hydra.main(version_base=None, config_path="conf", config_name="train")
+def main(cfg: DictConfig) -> float:
+    from glider_torchrl.train import Trainer
+
+    try:
+        if cfg.resume:
+            cfg = _resume_config(cfg)
+            run_dir = Path(cfg.resume)
+        else:
+            run_dir = Path(HydraConfig.get().runtime.output_dir)
+        tc = to_train_config(cfg)
+    except ConfigError as e:
+        print(f"error: {e}", file=sys.stderr)
+        sys.exit(2)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    OmegaConf.save(OmegaConf.structured(tc), run_dir / "config.yaml")  # the resolved config
+    print(f"run directory: {run_dir}")
+    final = Trainer(tc, run_dir).train()
+    print(f"final evaluation ({final['rounds']} rounds x {final['agents']} aircraft): "
+          f"mean miss {final['mean_miss_km']:.3f} km, hit rate {final['hit_rate']:.3f}, "
+          f"collisions {final['collisions']}, out of area {final['out_of_area']}")
+    return final["mean_miss_km"]
+
+
+if __name__ == "__main__":
+    main()
