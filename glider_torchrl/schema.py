@@ -150,3 +150,15 @@ def resolve_device(name: str):
     if name.startswith("cuda") and not torch.cuda.is_available():
         raise ConfigError(f"device={name!r} is invalid: CUDA is not available here; allowed: auto or cpu")
     return torch.device(name)
+
+
+CONF_DIR = __import__("pathlib").Path(__file__).resolve().parent.parent / "conf"
+
+
+def compose(config_name: str = "train", overrides: list[str] | None = None) -> DictConfig:
+    """The config tree composed outside a Hydra app (tests, benchmarks, notebooks)."""
+    from hydra import compose as _compose, initialize_config_dir
+
+    register()
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None):
+        return _compose(config_name=config_name, overrides=list(overrides or []))

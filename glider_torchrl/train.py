@@ -104,8 +104,9 @@ class Trainer:
         self.collector = Collector(self.env, self.explore, frames_per_batch=frames_per_batch, total_frames=-1,
                                    device=self.device, reset_at_each_iter=True,
                                    auto_register_policy_transforms=False)
-        if cfg.resume:
-            self.env.rng.set_state(self._env_rng_state)
+        if cfg.resume:  # after the collector's first reset, so the next iteration draws what it would have
+            self.env.rng.set_state(self._rng_states["env"])
+            torch.set_rng_state(self._rng_states["torch"])
         self.logger = self._make_logger()
 
     # ------------------------------------------------------------------ one update (Algorithm 1, lines 10-14)
@@ -273,10 +274,9 @@ class Trainer:
         self.opt_critic.load_state_dict(state["opt_critic"])
         self.noise.load_state_dict(state["noise"])
         self.counters.update(state["counters"])
-        torch.set_rng_state(state["rng_torch"].cpu())
         if "rng_cuda" in state and torch.cuda.is_available():
             torch.cuda.set_rng_state_all(state["rng_cuda"])
-        self._env_rng_state = state["rng_env"].cpu()
+        self._rng_states = {"torch": state["rng_torch"].cpu(), "env": state["rng_env"].cpu()}
         if "buffer" in state:
             from tensordict import TensorDict
 

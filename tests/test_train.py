@@ -1,0 +1,201 @@
+"""Trainer: end-to-end tiny run, soft update, critic fit, centralisation, resume, sweeps, bad input."""
+from __future__ import annotations
+
+import copy
+import csv
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from glider_torchrl.checkpoint import safe_load
+from glider_torchrl.models import ACTION, OBS, Q_VALUE, make_critic
+from glider_torchrl.schema import compose, to_train_config
+from glider_torchrl.train import Trainer
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ["experiment=tiny", "logger=none", "progress=false", "device=cpu"]
+
+
+def run_cli(*args, cwd=ROOT, timeout=300):
+    env = dict(os.environ, PYTHONWARNINGS="ignore")
+    return subprocess.run([sys.executable, "train.py", *args], cwd=cwd, capture_output=True, text=True,
+                          timeout=timeout, env=env)
+
+
+def tiny_config(*extra):
+    return to_train_config(compose("train", TINY + list(extra)))
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    run_dir = tmp_path_factory.mktemp("tiny_run")
+    r = run_cli("experiment=tiny", "progress=false", f"hydra.run.dir={run_dir}")
+    assert r.returncode == 0, r.stderr[-3000:]
+    return run_dir
+
+
+def test_tiny_training_writes_every_artefact(tiny_run):
+    for name in ("config.yaml", "actors.pt", "train_state.pt", "final.json", "progress.csv"):
+        assert (tiny_run / name).is_file(), name
+    final = json.loads((tiny_run / "final.json").read_text())
+    assert final["episodes"] == 16 and final["rounds"] == 4 and final["agents"] == 3
+    actors = safe_load(tiny_run / "actors.pt")  # weights_only=True
+    assert actors["actor"]["n_agents"] == 3
+    assert not any("value" in k or "critic" in k for k in actors["state_dict"])
+    state = safe_load(tiny_run / "train_state.pt")
+    assert state["counters"]["episodes"] == 16 and state["counters"]["updates"] > 0
+    assert any(k.startswith("target_value_network_params") for k in state["loss"])
+
+
+def test_tensorboard_scalars_read_back(tiny_run):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    files = list((tiny_run / "tensorboard").rglob("events.out.tfevents.*"))
+    assert files
+    acc = EventAccumulator(str(files[0].parent))
+    acc.Reload()
+    tags = set(acc.Tags()["scalars"])
+    for tag in ("train/episode_return", "train/return_r_d", "train/return_r_u", "train/return_r_f",
+                "train/return_r_a", "train/mean_miss_km", "train/min_miss_km", "train/max_miss_km",
+                "train/hit_rate", "train/collisions", "train/out_of_area", "loss/actor", "loss/critic",
+                "train/exploration_sigma", "perf/env_frames_per_s", "perf/grad_steps_per_s",
+                "eval/mean_miss_km", "eval/hit_rate"):
+        assert tag in tags, tag
+    steps = [e.step for e in acc.Scalars("train/mean_miss_km")]
+    assert steps == [4, 8, 12, 16]  # episodes, 4 clusters per iteration
+    sig = [e.value for e in acc.Scalars("train/exploration_sigma")]
+    assert sig[0] > sig[-1]  # annealed
+
+
+def test_soft_update_arithmetic():
+    cfg = tiny_config()
+    tr = Trainer(cfg, Path(os.environ.get("TMPDIR", "/tmp")) / "soft_update_test")
+    tau = cfg.algo.tau
+    loss = tr.loss
+    with torch.no_grad():
+        for p in loss.value_network_params.values(True, True):
+            p.fill_(1.0)
+        for p in loss.target_value_network_params.values(True, True):
+            p.fill_(3.0)
+    tr.target_updater.step()
+    for p in loss.target_value_network_params.values(True, True):
+        assert torch.allclose(p, torch.full_like(p, tau * 1.0 + (1 - tau) * 3.0))
+
+
+def _batch(n_agents, obs_dim, b=64, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    obs = torch.randn(b, n_agents, obs_dim, generator=g)
+    act = torch.rand(b, n_agents, 1, generator=g) * 2 - 1
+    return TensorDict({"agents": TensorDict({"observation": obs, "action": act}, [b, n_agents])}, [b])
+
+
+def test_critic_loss_falls_on_a_fixed_batch():
+    torch.manual_seed(0)
+    critic = make_critic(7, 3, 32, 2, True, False, "relu")
+    td = _batch(3, 7, b=128)
+    target = torch.sin(td[OBS].sum(-1, keepdim=True)) + td[ACTION]
+    opt = torch.optim.Adam(critic.parameters(), lr=3e-3)
+    losses = []
+    for _ in range(200):
+        q = critic(td.clone())[Q_VALUE]
+        loss = ((q - target) ** 2).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(float(loss))
+    assert losses[-1] < 0.3 * losses[0]
+
+
+@pytest.mark.parametrize("centralized", [True, False])
+def test_critic_centralisation_and_actor_decentralisation(centralized):
+    cfg = tiny_config() if centralized else tiny_config("algo=iddpg")
+    tr = Trainer(cfg, Path(os.environ.get("TMPDIR", "/tmp")) / "perturb_test")
+    n, d = tr.env.n_agents, tr.env.obs_dim
+    td = _batch(n, d, b=8)
+    q0 = tr.critic(td.clone())[Q_VALUE]
+    a0 = tr.actor(td.clone())[ACTION]
+    other = td.clone()
+    other[OBS][:, 1] += 1.0  # perturb aircraft 1's observation only
+    q1 = tr.critic(other.clone())[Q_VALUE]
+    a1 = tr.actor(other.clone())[ACTION]
+    other2 = td.clone()
+    other2[ACTION][:, 1] = -other2[ACTION][:, 1]  # and, separately, its action
+    q2 = tr.critic(other2.clone())[Q_VALUE]
+    # aircraft 0's critic sees aircraft 1 only when centralised
+    assert (not torch.allclose(q0[:, 0], q1[:, 0])) == centralized
+    assert (not torch.allclose(q0[:, 0], q2[:, 0])) == centralized
+    # actors are always decentralised: aircraft 0's action ignores aircraft 1's observation
+    assert torch.equal(a0[:, 0], a1[:, 0]) and torch.equal(a0[:, 2], a1[:, 2])
+    assert not torch.allclose(a0[:, 1], a1[:, 1])
+
+
+def _actor_params(tr):
+    return {k: v.clone() for k, v in tr.actor.state_dict().items()}
+
+
+def test_resume_continues_counters_and_reproduces_the_next_update(tmp_path, monkeypatch):
+    extra = ["checkpoint.save_buffer=true", "eval.interval=0", "episodes=12"]
+    a_dir, b_dir = tmp_path / "a", tmp_path / "b"
+    b_dir.mkdir()
+    save = Trainer.save
+
+    def save_and_keep(self):  # keep the checkpoint written after iteration 2
+        save(self)
+        if self.counters["iteration"] == 2:
+            (b_dir / "train_state.pt").write_bytes((self.run_dir / "train_state.pt").read_bytes())
+
+    monkeypatch.setattr(Trainer, "save", save_and_keep)
+    uninterrupted = Trainer(tiny_config(*extra), a_dir)
+    uninterrupted.train()  # 3 iterations of 4 clusters
+    monkeypatch.setattr(Trainer, "save", save)
+    expected = _actor_params(uninterrupted)
+    resumed = Trainer(tiny_config(*extra, f"resume={b_dir}"), b_dir)
+    assert resumed.counters["iteration"] == 2 and resumed.counters["episodes"] == 8
+    updates_before = resumed.counters["updates"]
+    resumed.train()
+    assert resumed.counters["iteration"] == 3 and resumed.counters["episodes"] == 12
+    assert resumed.counters["updates"] == uninterrupted.counters["updates"] > updates_before
+    got = _actor_params(resumed)
+    for k in expected:
+        assert torch.allclose(expected[k], got[k], atol=1e-6), k
+
+
+def test_cli_resume_continues_a_run(tiny_run, tmp_path):
+    run_dir = tmp_path / "resumed"
+    r = run_cli("experiment=tiny", "progress=false", "episodes=8", "logger=csv", f"hydra.run.dir={run_dir}")
+    assert r.returncode == 0, r.stderr[-2000:]
+    r = run_cli(f"resume={run_dir}", "episodes=16", "progress=false")
+    assert r.returncode == 0, r.stderr[-2000:]
+    state = safe_load(run_dir / "train_state.pt")
+    assert state["counters"]["episodes"] == 16
+    with open(run_dir / "progress.csv") as f:
+        its = [int(row["iteration"]) for row in csv.DictReader(f)]
+    assert its == [1, 2, 3, 4]
+
+
+def test_multirun_writes_summary(tmp_path):
+    sweep = tmp_path / "sweep"
+    r = run_cli("-m", "experiment=tiny", "episodes=4", "logger=none", "progress=false", "reward.K1=0.5,1.0",
+                f"hydra.sweep.dir={sweep}")
+    assert r.returncode == 0, r.stderr[-3000:]
+    with open(sweep / "summary.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 2
+    assert {row["overrides"].split()[-1] for row in rows} == {"reward.K1=0.5", "reward.K1=1.0"}
+    assert all(float(row["mean_miss_km"]) >= 0 for row in rows)
+    assert "| run |" in (sweep / "summary.md").read_text()
+
+
+@pytest.mark.parametrize("override,field", [("agents=0", "agents"), ("algo.gamma=1.5", "algo.gamma"),
+                                            ("wind.max=-3", "wind.max"), ("algo.gama=0.9", "gama"),
+                                            ("env.v_z=0", "env.v_z")])
+def test_bad_override_fails_with_a_clear_message(override, field, tmp_path):
+    r = run_cli(override, f"hydra.run.dir={tmp_path}", timeout=120)
+    assert r.returncode != 0
+    assert field in (r.stderr + r.stdout)
