@@ -14,6 +14,8 @@ from pathlib import Path
 
 import torch
 
+ACTORS_FORMAT = "glider-torchrl/actors/v1"  # actors.pt: actor weights and how to rebuild them, no critic
+
 
 class CheckpointError(RuntimeError):
     """A checkpoint is missing, corrupt, unsafe or does not match the requested setup."""

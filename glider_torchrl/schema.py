@@ -162,3 +162,39 @@ def compose(config_name: str = "train", overrides: list[str] | None = None) -> D
     register()
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None):
         return _compose(config_name=config_name, overrides=list(overrides or []))
+
+
+@dataclass
+class EvaluateConfig:
+    env: EnvConfig = MISSING
+    wind: WindConfig = MISSING
+    reward: RewardConfig = MISSING
+    agents: int = 12  # paper Sec. 5: 12 aircraft
+    rounds: int = 100  # paper Sec. 5: 100 test rounds
+    seed: int = 2024  # scenarios of the test, distinct from training and in-training evaluation seeds
+    policy: str = "learned"  # learned | baseline | both
+    checkpoint: Optional[str] = None  # run dir or actors.pt; None: the committed reference model
+    report: Optional[str] = None  # JSON report path; default <output dir>/report.json
+    figures: bool = True
+    trajectories: bool = True
+    device: str = "cpu"
+
+    def validate(self) -> "EvaluateConfig":
+        _check(self.agents >= 1, "agents", self.agents, "integer >= 1")
+        _check(self.rounds >= 1, "rounds", self.rounds, "integer >= 1")
+        _check(self.policy in ("learned", "baseline", "both"), "policy", self.policy, "learned, baseline or both")
+        self.env.validate(), self.wind.validate(), self.reward.validate()
+        return self
+
+
+def register_evaluate() -> None:
+    register()
+    ConfigStore.instance().store(name="evaluate_schema", node=EvaluateConfig)
+
+
+def to_evaluate_config(cfg: DictConfig) -> EvaluateConfig:
+    try:
+        obj = OmegaConf.to_object(cfg)
+    except Exception as e:
+        raise ConfigError(str(e)) from e
+    return obj.validate()

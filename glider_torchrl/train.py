@@ -24,13 +24,12 @@ from torchrl.modules import AdditiveGaussianModule
 from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 from tqdm import tqdm
 
-from .checkpoint import atomic_save, safe_load
+from .checkpoint import ACTORS_FORMAT, atomic_save, safe_load
 from .env import GliderClusterEnv, layout_signature
 from .metrics import rollout_metrics
 from .models import ACTION, OBS, Q_VALUE, actor_spec_dict, make_actor, make_critic
 from .schema import TrainConfig, resolve_device
 
-ACTORS_FORMAT = "glider-torchrl/actors/v1"
 STATE_FORMAT = "glider-torchrl/train_state/v1"
 BUFFER_KEYS = [OBS, ACTION, ("next",) + OBS, ("next", "agents", "reward"), ("next", "agents", "done"),
                ("next", "agents", "terminated")]

@@ -1,0 +1,109 @@
+"""Figures of an evaluation (matplotlib PNG): the paper's Figs. 6-8 and miss distributions."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def _km(a):
+    return np.asarray(a) / 1000.0
+
+
+def trajectories_3d(path: Path, traj: dict, round_idx: int, title: str) -> None:
+    pos = _km(traj["position"][:, round_idx])  # [T+1, N, 3]
+    tgt = _km(traj["target"][round_idx])
+    fig = plt.figure(figsize=(8, 6))
+    ax = fig.add_subplot(projection="3d")
+    for i in range(pos.shape[1]):
+        ax.plot(pos[:, i, 0], pos[:, i, 1], pos[:, i, 2], lw=1.2)
+    ax.scatter(tgt[:, 0], tgt[:, 1], np.zeros(len(tgt)), marker="x", c="k", s=40, label="targets")
+    ax.scatter(pos[0, :, 0], pos[0, :, 1], pos[0, :, 2], marker="o", c="tab:green", s=15, label="launch")
+    ax.set_xlabel("x (km)"), ax.set_ylabel("y (km)"), ax.set_zlabel("z (km)")
+    ax.set_title(title)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def ground_tracks(path: Path, tracks: dict[str, dict], round_idx: int, space, title: str) -> None:
+    fig, ax = plt.subplots(figsize=(9, 6.5))
+    styles = {"learned": "-", "baseline": "--"}
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for name, traj in tracks.items():
+        pos = _km(traj["position"][:, round_idx])
+        for i in range(pos.shape[1]):
+            ax.plot(pos[:, i, 0], pos[:, i, 1], styles.get(name, "-"), color=colors[i % len(colors)], lw=1.2,
+                    label=name if i == 0 else None)
+    first = next(iter(tracks.values()))
+    tgt = _km(first["target"][round_idx])
+    start = _km(first["position"][0, round_idx])
+    ax.scatter(tgt[:, 0], tgt[:, 1], marker="x", c="k", s=50, label="targets", zorder=3)
+    ax.scatter(start[:, 0], start[:, 1], marker="o", c="tab:green", s=20, label="launch", zorder=3)
+    ax.add_patch(plt.Rectangle((0, 0), space[0] / 1000, space[1] / 1000, fill=False, ls=":", color="gray"))
+    ax.set_xlim(-3, space[0] / 1000 + 3), ax.set_ylim(-3, space[1] / 1000 + 3)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (km)"), ax.set_ylabel("y (km)"), ax.set_title(title)
+    ax.legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def wind_speed(path: Path, traj: dict, round_idx: int, dt: float, title: str) -> None:
+    w = np.asarray(traj["wind"][:, round_idx])  # [T+1, N, 2]
+    speed = np.linalg.norm(w, axis=-1)
+    t = np.arange(speed.shape[0]) * dt
+    fig, ax = plt.subplots(figsize=(8, 4))
+    for i in range(speed.shape[1]):
+        ax.plot(t, speed[:, i], lw=1, label=f"aircraft {i}")
+    ax.set_xlabel("time (s)"), ax.set_ylabel("wind speed (m/s)"), ax.set_title(title)
+    ax.legend(ncol=4, fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def miss_distribution(path: Path, misses: dict[str, np.ndarray], hit_km: float) -> None:
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
+    for name, m in misses.items():
+        m = np.sort(np.asarray(m).reshape(-1))
+        ax1.hist(m, bins=40, alpha=0.6, label=f"{name} (mean {m.mean():.2f} km)")
+        ax2.plot(m, np.arange(1, len(m) + 1) / len(m), label=name)
+    for ax in (ax1, ax2):
+        ax.axvline(hit_km, color="r", ls=":", label=f"hit threshold {hit_km:g} km")
+        ax.set_xlabel("terminal miss D_f (km)")
+        ax.legend(fontsize=8)
+    ax1.set_ylabel("aircraft"), ax1.set_title("miss distance histogram")
+    ax2.set_ylabel("fraction of aircraft"), ax2.set_title("miss distance CDF")
+    ax2.set_xscale("log")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def make_all(out_dir: Path, trajs: dict[str, dict], env, round_idx: int = 0) -> list[Path]:
+    out_dir = Path(out_dir)
+    written = []
+    space = (env.cfg.space_x, env.cfg.space_y)
+    for name, traj in trajs.items():
+        p3, p2, pw = (out_dir / f"{name}_{k}.png" for k in ("trajectories_3d", "ground_tracks", "wind_speed"))
+        miss = np.asarray(traj["miss_km"][round_idx])
+        trajectories_3d(p3, traj, round_idx, f"{name}: 3D trajectories, round {round_idx} "
+                                              f"(mean miss {miss.mean():.2f} km)")
+        ground_tracks(p2, {name: traj}, round_idx, space, f"{name}: ground tracks, round {round_idx}")
+        wind_speed(pw, traj, round_idx, env.cfg.dt, f"wind speed at each aircraft, round {round_idx}")
+        written += [p3, p2, pw]
+    pm = out_dir / "miss_distribution.png"
+    miss_distribution(pm, {n: t["miss_km"] for n, t in trajs.items()}, env.reward_cfg.hit_km)
+    written.append(pm)
+    if len(trajs) > 1:
+        po = out_dir / "overlay_ground_tracks.png"
+        ground_tracks(po, trajs, round_idx, space, f"learned (solid) vs baseline (dashed), round {round_idx}")
+        written.append(po)
+    return written
