@@ -121,8 +121,12 @@ class GliderClusterEnv(EnvBase):
         full = {k: torch.zeros(B, self.n_agents, device=self.device) for k in scn}
         for k, v in scn.items():
             full[k][mask] = v
+        # draw into the live field (it holds the parameter tensors), copy the draw out, then put the
+        # current field back: sampling must not change the wind of the episode in progress
+        current = {k: v.clone() for k, v in self.wind.params().items()}
         self.wind.sample(mask, self.rng)
         full.update({"wind_" + k: v.clone() for k, v in self.wind.params().items()})
+        self.wind.load(current)
         return full
 
     def load_scenario(self, scn: dict, mask: torch.Tensor | None = None) -> TensorDictBase:
