@@ -43,12 +43,39 @@ def _cat_obs_action(obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
     return torch.cat([obs, action], dim=-1)
 
 
+class EgoJointInput(nn.Module):
+    """For each aircraft i, the joint (o, a) of the whole cluster ordered from i's point of view:
+    [z_i, z_{i+1}, ..., z_{i-1}] with z_j = (o_j, a_j). A critic fed with it is centralised (it sees
+    every observation and action, Eqs. 18-20) yet one network can serve every aircraft: with
+    MultiAgentMLP(centralized=True, share_params=True) all aircraft would get the same value, which
+    is wrong for per-aircraft rewards, hence this module."""
+
+    def __init__(self, n_agents: int):
+        super().__init__()
+        idx = (torch.arange(n_agents).unsqueeze(1) + torch.arange(n_agents).unsqueeze(0)) % n_agents
+        self.register_buffer("idx", idx, persistent=False)
+
+    def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        z = torch.cat([obs, action], dim=-1)  # [..., N, D]
+        return z[..., self.idx, :].flatten(-2)  # [..., N, N * D]
+
+
 def make_critic(obs_dim: int, n_agents: int, hidden: int, depth: int, centralized: bool, share_params: bool,
                 activation: str, device="cpu") -> TensorDictSequential:
-    """Q_i for every aircraft: ("agents", obs, action) -> ("agents","state_action_value") [.., N, 1]."""
-    mlp = MultiAgentMLP(
-        n_agent_inputs=obs_dim + 1, n_agent_outputs=1, n_agents=n_agents,
-        centralized=centralized, share_params=share_params, device=device,
-        depth=depth, num_cells=hidden, activation_class=ACTIVATIONS[activation])
-    cat = TensorDictModule(_cat_obs_action, in_keys=[OBS, ACTION], out_keys=[OBS_ACTION])
+    """Q_i for every aircraft: ("agents", obs, action) -> ("agents","state_action_value") [.., N, 1].
+
+    centralized and not share_params: N critics, each on the whole cluster (the paper).
+    centralized and share_params: one critic on each aircraft's ego-ordered joint input.
+    not centralized: each critic on its own aircraft only (IDDPG), shared or not."""
+    act = ACTIVATIONS[activation]
+    if centralized and share_params:
+        mlp = MultiAgentMLP(n_agent_inputs=n_agents * (obs_dim + 1), n_agent_outputs=1, n_agents=n_agents,
+                            centralized=False, share_params=True, device=device, depth=depth, num_cells=hidden,
+                            activation_class=act)
+        cat = TensorDictModule(EgoJointInput(n_agents).to(device), in_keys=[OBS, ACTION], out_keys=[OBS_ACTION])
+    else:
+        mlp = MultiAgentMLP(n_agent_inputs=obs_dim + 1, n_agent_outputs=1, n_agents=n_agents,
+                            centralized=centralized, share_params=share_params, device=device,
+                            depth=depth, num_cells=hidden, activation_class=act)
+        cat = TensorDictModule(_cat_obs_action, in_keys=[OBS, ACTION], out_keys=[OBS_ACTION])
     return TensorDictSequential(cat, ValueOperator(mlp, in_keys=[OBS_ACTION], out_keys=[Q_VALUE]))
