@@ -146,6 +146,10 @@ class RewardConfig:
     d_bonus: float = 2.0  # the 2 of Eq. 6
     hit_km: float = 5.0  # miss threshold, km (paper Sec. 5)
     terminal_gain: float = 1.0  # multiplies D_f in Eq. 10 (1 = paper); >1 sharpens precision below 1 km
+    # Eq. 6 replaces the progress term by the bonus inside the window, so d < 1 km earns the same
+    # whatever d is. With True the progress term d_gain (d' - d) is paid inside the window too: as
+    # d = D_f at t_f, the progress terms sum to d_gain (d_0 - D_f), a dense signal for the miss itself.
+    shaping_inside_window: bool = False
 
     def validate(self) -> "RewardConfig":
         p = "reward."

@@ -21,9 +21,12 @@ def path_error_km(z, distance_km, v_xy: float, v_z: float) -> torch.Tensor:
 
 
 def path_reward(d, d_prev, cfg: RewardConfig) -> torch.Tensor:
-    """r_d, Eq. 6: a bonus while inside the window, else the progress 0.1 (d' - d)."""
+    """r_d, Eq. 6: a bonus while inside the window, else the progress 0.1 (d' - d); with
+    cfg.shaping_inside_window the progress term is added to the bonus inside the window too."""
     inside = (d < cfg.d_window_km) & (d_prev < cfg.d_window_km)
-    return torch.where(inside, torch.full_like(d, cfg.d_bonus), cfg.d_gain * (d_prev - d))
+    progress = cfg.d_gain * (d_prev - d)
+    bonus = cfg.d_bonus + progress if cfg.shaping_inside_window else torch.full_like(d, cfg.d_bonus)
+    return torch.where(inside, bonus, progress)
 
 
 def control_reward(a, a_prev) -> torch.Tensor:

@@ -455,6 +455,10 @@ def test_reward_functions_by_hand():
     # Eq. 6: bonus 2 only when both d and d' are below 1 km; else 0.1 (d' - d)
     r_d = reward.path_reward(f(0.5, 0.5, 1.5, 0.99, 1.0, 3.0), f(0.9, 1.2, 0.5, 0.98, 0.5, 3.5), cfg)
     torch.testing.assert_close(r_d, f(2.0, 0.07, -0.1, 2.0, -0.05, 0.05))
+    # with the progress term paid inside the window too (gain 1 per km): 2 + (d' - d) there
+    cfg_in = RewardConfig(shaping_inside_window=True, d_gain=1.0)
+    r_in = reward.path_reward(f(0.5, 0.5, 1.5, 0.2), f(0.9, 1.2, 0.5, 0.1), cfg_in)
+    torch.testing.assert_close(r_in, f(2.4, 0.7, -1.0, 1.9))
     # Eq. 7
     r_u = reward.control_reward(f(0.5, -0.2, 1.0, -1.0, 0.0), f(-0.25, -0.2, 1.0, 1.0, 0.0))
     torch.testing.assert_close(r_u, f(-0.25, 0.8, 0.0, -2.0, 1.0))

@@ -11,3 +11,4 @@ d_gain: 0.1
 d_bonus: 2.0
 hit_km: 5.0
 terminal_gain: 1.0
+shaping_inside_window: false
