@@ -61,6 +61,7 @@ class EnvConfig:
     neighbor_scale: float = 20000.0  # m, relative neighbour positions are divided by this
     wind_cue: bool = True  # observe ground velocity minus air velocity (onboard air data + GNSS)
     record: bool = False  # keep whole trajectories (position, heading, yaw rate, action, wind)
+    compile: bool = False  # torch.compile the step: faster at large B, costs a compile at start
 
     @property
     def t_f(self) -> float:

@@ -73,6 +73,8 @@ class GliderClusterEnv(EnvBase):
         self._make_specs(B, N)
         self._alloc_state(B, N)
         self.recording: list[dict] | None = [] if c.record else None
+        # env.compile: fuse the whole step into one graph with torch.compile (one-off compile cost)
+        self._advance = torch.compile(self._advance_impl, dynamic=False) if c.compile else self._advance_impl
         # a trial draw: fails at construction when the geometry leaves no reachable target
         trial = torch.Generator(device=self.device)
         trial.manual_seed(12345)
@@ -153,7 +155,7 @@ class GliderClusterEnv(EnvBase):
             self._record(torch.zeros_like(self.x))
         zero = torch.zeros(B, self.n_agents, device=self.device)
         terms = {"r_d": zero, "r_u": zero, "r_f": zero, "r_a": zero}
-        return self._output(terms, dist_km, d, zero.bool(), with_reward=False)
+        return self._pack(self._outputs(terms, dist_km, d, zero.bool()), with_reward=False)
 
     # ------------------------------------------------------------------ TorchRL hooks
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
@@ -179,6 +181,16 @@ class GliderClusterEnv(EnvBase):
             raise ValueError(f"('agents', 'action') has shape {tuple(a.shape)}; expected {(B, N, 1)} "
                              f"(clusters, agents, 1) with values in [-1, 1]")
         a = a.squeeze(-1).to(self.x.dtype).clamp(-1.0, 1.0)
+        out = self._advance(a)
+        if self.recording is not None:
+            self._record(a)
+        return self._pack(out, with_reward=True)
+
+    def _advance_impl(self, a: torch.Tensor) -> dict:
+        """One decision for every aircraft of every cluster: Eq. 1, the reward terms, the next
+        observation. Pure tensor code (compiled as one graph with env.compile=true)."""
+        c, rc = self.cfg, self.reward_cfg
+        B, N = self.batch_size[0], self.n_agents
         u = a * c.u_max  # rad/s^2
         t0 = (self.t.to(self.x.dtype) * c.dt).unsqueeze(-1)  # s, [B, 1]
         self.x, self.y, self.phi, self.r = dynamics.step(
@@ -195,16 +207,13 @@ class GliderClusterEnv(EnvBase):
         r_f = torch.where(done, reward.terminal_reward(dist_km, rc), torch.zeros_like(d))  # Eqs. 9-10
         sep, close = self._separation()
         outside = (self.x < 0) | (self.x > c.space_x) | (self.y < 0) | (self.y > c.space_y)
-        collided_now = close.any(-1)
-        r_a = reward.safety_penalty(collided_now, outside, rc)
+        r_a = reward.safety_penalty(close.any(-1), outside, rc)
         self.min_sep = torch.minimum(self.min_sep, sep)
-        self.pair_hit |= close
-        self.out |= outside
+        self.pair_hit = self.pair_hit | close
+        self.out = self.out | outside
         self.d_prev, self.a_prev = d, a
-        if self.recording is not None:
-            self._record(a)
-        terms = {"r_d": r_d, "r_u": r_u, "r_f": r_f, "r_a": r_a}
-        return self._output(terms, dist_km, d, done, with_reward=True)
+        total = rc.K1 * r_d + rc.K2 * r_u + r_f + r_a  # Eq. 8 plus r_f and r_a
+        return self._outputs({"r_d": r_d, "r_u": r_u, "r_f": r_f, "r_a": r_a}, dist_km, d, done, total)
 
     # ------------------------------------------------------------------ helpers
     def _separation(self):
@@ -269,21 +278,26 @@ class GliderClusterEnv(EnvBase):
             feats += [rel, relv, nd / c.neighbor_scale]
         return torch.cat(feats, -1)
 
-    def _output(self, terms, dist_km, d, done, with_reward: bool) -> TensorDictBase:
+    def _outputs(self, terms, dist_km, d, done, total=None) -> dict:
+        info = dict(terms)
+        info.update(distance_km=dist_km, path_error_km=d, min_separation_km=self.min_sep / 1000.0,
+                    collisions=self.pair_hit.sum(-1).to(d.dtype), collided=self.pair_hit.any(-1).to(d.dtype),
+                    out_of_area=self.out.to(d.dtype))
+        out = {"info": {k: v.unsqueeze(-1) for k, v in info.items()}, "observation": self._observation(dist_km),
+               "done": done.unsqueeze(-1)}
+        if total is not None:
+            out["reward"] = total.unsqueeze(-1)
+        return out
+
+    def _pack(self, out: dict, with_reward: bool) -> TensorDictBase:
         B, N = self.batch_size[0], self.n_agents
-        col = lambda t: t.unsqueeze(-1).to(torch.float32)  # noqa: E731
-        info = {k: col(v) for k, v in terms.items()}
-        info.update(distance_km=col(dist_km), path_error_km=col(d),
-                    min_separation_km=col(self.min_sep / 1000.0),
-                    collisions=col(self.pair_hit.sum(-1)), collided=col(self.pair_hit.any(-1)),
-                    out_of_area=col(self.out))
-        agents = {"observation": self._observation(dist_km), "info": TensorDict(info, batch_size=(B, N)),
-                  "done": done.unsqueeze(-1).clone(), "terminated": done.unsqueeze(-1).clone()}
+        done = out["done"]
+        agents = {"observation": out["observation"], "info": TensorDict(out["info"], batch_size=(B, N)),
+                  "done": done.clone(), "terminated": done.clone()}
         if with_reward:
-            rc = self.reward_cfg
-            agents["reward"] = col(rc.K1 * terms["r_d"] + rc.K2 * terms["r_u"] + terms["r_f"] + terms["r_a"])  # Eq. 8
-        root_done = done.all(-1, keepdim=True)
-        return TensorDict({"agents": TensorDict(agents, batch_size=(B, N)), "done": root_done.clone(),
+            agents["reward"] = out["reward"]
+        root_done = done.all(-2)
+        return TensorDict({"agents": TensorDict(agents, batch_size=(B, N)), "done": root_done,
                            "terminated": root_done.clone()}, batch_size=(B,), device=self.device)
 
     def _record(self, a) -> None:

@@ -27,3 +27,4 @@ neighbors: 3
 neighbor_scale: 20000.0
 wind_cue: true
 record: false
+compile: false
