@@ -242,41 +242,41 @@ class GliderClusterEnv(EnvBase):
         dx, dy = self.xf - self.x, self.yf - self.y
         dist = dist_km * 1000.0
 
-        def body(px, py):  # rotate a world vector into the heading frame
-            return torch.stack([cphi * px + sphi * py, -sphi * px + cphi * py], -1)
-
         los = torch.atan2(dy, dx) - self.phi
-        feats = [
-            torch.stack([self.x / c.space_x * 2 - 1, self.y / c.space_y * 2 - 1, self.z / c.z0], -1),
-            torch.stack([cphi, sphi], -1),
-            torch.full((B, N, 1), c.v_z / v, device=self.device),
-            torch.stack([self.xf / c.space_x * 2 - 1, self.yf / c.space_y * 2 - 1], -1),
-            (self.r / self.r_max).unsqueeze(-1),
-            torch.stack([gvx / v, gvy / v], -1),
-            body(dx, dy) / total,
-            (dist / total).unsqueeze(-1),
-            torch.stack([torch.cos(los), torch.sin(los)], -1),
-            ((path_left - dist) / EXCESS_SCALE).unsqueeze(-1),
-            (t_go / c.t_f).unsqueeze(-1),
-            self.a_prev.unsqueeze(-1),
-        ]
+        # scalar features [B, N], stacked once, in the order of observation_layout
+        f = [self.x / c.space_x * 2 - 1, self.y / c.space_y * 2 - 1, self.z / c.z0,
+             cphi, sphi, torch.full_like(self.x, c.v_z / v),
+             self.xf / c.space_x * 2 - 1, self.yf / c.space_y * 2 - 1, self.r / self.r_max,
+             gvx / v, gvy / v,
+             (cphi * dx + sphi * dy) / total, (-sphi * dx + cphi * dy) / total,  # target in the body frame
+             dist / total, torch.cos(los), torch.sin(los),
+             (path_left - dist) / EXCESS_SCALE, t_go / c.t_f, self.a_prev]
         if c.wind_cue:
             # wind estimate from onboard sensing: ground velocity minus air velocity
             ex, ey = gvx - v * cphi, gvy - v * sphi
             ax, ay = dx - ex * t_go, dy - ey * t_go  # aim point that cancels the estimated drift
-            feats += [torch.stack([ex, ey], -1) / WIND_SCALE, body(ax, ay) / total,
-                      ((path_left - torch.sqrt(ax * ax + ay * ay)) / EXCESS_SCALE).unsqueeze(-1)]
+            f += [ex / WIND_SCALE, ey / WIND_SCALE, (cphi * ax + sphi * ay) / total, (-sphi * ax + cphi * ay) / total,
+                  (path_left - torch.sqrt(ax * ax + ay * ay)) / EXCESS_SCALE]
+        obs = torch.stack(f, -1)
         k = int(c.neighbors)
-        if k > 0:
-            nd, idx = torch.topk(self._pd, k, dim=-1, largest=False)  # [B, N, k], pair distances of this state
-            gather = lambda t: torch.gather(t.unsqueeze(1).expand(B, N, N), 2, idx)  # noqa: E731
-            rx, ry = gather(self.x) - self.x.unsqueeze(-1), gather(self.y) - self.y.unsqueeze(-1)
-            rvx, rvy = gather(gvx) - gvx.unsqueeze(-1), gather(gvy) - gvy.unsqueeze(-1)
-            cb, sb = cphi.unsqueeze(-1), sphi.unsqueeze(-1)
-            rel = torch.stack([cb * rx + sb * ry, -sb * rx + cb * ry], -1).flatten(-2) / c.neighbor_scale
-            relv = torch.stack([cb * rvx + sb * rvy, -sb * rvx + cb * rvy], -1).flatten(-2) / v
-            feats += [rel, relv, nd / c.neighbor_scale]
-        return torch.cat(feats, -1)
+        if k == 0:
+            return obs
+        # k nearest neighbours by k rounds of min (cheaper than topk for k << N on CPU)
+        pd = self._pd.clone()
+        nd, idx = [], []
+        for _ in range(k):  # over neighbour slots (k is small), not over aircraft
+            val, arg = pd.min(-1, keepdim=True)
+            nd.append(val)
+            idx.append(arg)
+            pd.scatter_(-1, arg, float("inf"))
+        nd, idx = torch.cat(nd, -1), torch.cat(idx, -1)  # [B, N, k]
+        gather = lambda t: torch.gather(t.unsqueeze(1).expand(B, N, N), 2, idx)  # noqa: E731
+        rx, ry = gather(self.x) - self.x.unsqueeze(-1), gather(self.y) - self.y.unsqueeze(-1)
+        rvx, rvy = gather(gvx) - gvx.unsqueeze(-1), gather(gvy) - gvy.unsqueeze(-1)
+        cb, sb = cphi.unsqueeze(-1), sphi.unsqueeze(-1)
+        rel = torch.stack([cb * rx + sb * ry, -sb * rx + cb * ry], -1).flatten(-2) / c.neighbor_scale
+        relv = torch.stack([cb * rvx + sb * rvy, -sb * rvx + cb * rvy], -1).flatten(-2) / v
+        return torch.cat([obs, rel, relv, nd / c.neighbor_scale], -1)
 
     def _outputs(self, terms, dist_km, d, done, total=None) -> dict:
         info = dict(terms)

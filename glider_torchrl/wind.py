@@ -75,22 +75,21 @@ class WindField:
         self.psi[mask] = rand(b, m) * 2 * math.pi
 
     def __call__(self, x: torch.Tensor, y: torch.Tensor, t) -> tuple[torch.Tensor, torch.Tensor]:
-        """Wind (m/s) at positions x, y [B, ...] (m) and time t (s, scalar or broadcastable)."""
+        """Wind (m/s) at positions x, y [B, ...] (m) and time t (s: a scalar, or one time per cluster)."""
         extra = x.dim() - 1
         view = (self.batch,) + (1,) * extra
         wx = self.mean[:, 0].view(view).expand_as(x)
         wy = self.mean[:, 1].view(view).expand_as(x)
         if self.cfg.mode != "gusty":
             return wx, wy
-        mview = (self.batch,) + (1,) * extra + (-1,)
-        kx, ky = self.k[..., 0].view(mview), self.k[..., 1].view(mview)
-        t = torch.as_tensor(t, dtype=x.dtype, device=x.device)
-        if t.dim() > 0:
-            t = t.unsqueeze(-1)
-        phase = kx * x.unsqueeze(-1) + ky * y.unsqueeze(-1) - self.omega.view(mview) * t + self.psi.view(mview)
-        c = torch.cos(phase)
-        wx = wx + (self.amp[..., 0].view(mview) * c).sum(-1)
-        wy = wy + (self.amp[..., 1].view(mview) * c).sum(-1)
+        # phase [B, P, M] = p . k_m + psi_m - omega_m t, and the mode sum, as two batched matmuls
+        pos = torch.stack([x.reshape(self.batch, -1), y.reshape(self.batch, -1)], -1)  # [B, P, 2]
+        t = torch.as_tensor(t, dtype=x.dtype, device=x.device).reshape(-1, 1)  # [1, 1] or [B, 1]
+        offset = (self.psi - self.omega * t).unsqueeze(1)  # [B, 1, M]
+        phase = torch.bmm(pos, self.k.transpose(1, 2)) + offset
+        gust = torch.bmm(torch.cos(phase), self.amp)  # [B, P, 2]
+        wx = wx + gust[..., 0].reshape(x.shape)
+        wy = wy + gust[..., 1].reshape(x.shape)
         speed = torch.sqrt(wx * wx + wy * wy)
         scale = (self.cfg.max / speed.clamp_min(1e-9)).clamp(max=1.0)  # |w| <= wind.max
         return wx * scale, wy * scale
