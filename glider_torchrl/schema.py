@@ -116,6 +116,8 @@ class TrainConfig:
         _check(self.threads >= 0, "threads", self.threads, ">= 0")
         _check(self.device == "auto" or self.device == "cpu" or self.device.startswith("cuda"), "device",
                self.device, "auto, cpu, cuda or cuda:N")
+        self.env.agents = self.agents
+        self.env.neighbors = min(self.env.neighbors, self.agents - 1)  # a small cluster has fewer neighbours
         for part in (self.env, self.wind, self.reward, self.algo, self.logger, self.eval, self.checkpoint):
             part.validate()
         return self

@@ -42,9 +42,9 @@ class NonFiniteLossError(RuntimeError):
 
 def make_env(cfg: TrainConfig, device, clusters: int | None = None, seed: int | None = None, record=False):
     env_cfg = asdict(cfg.env)
-    env_cfg.update(agents=cfg.agents, record=record)
-    if clusters is not None:
-        env_cfg["clusters"] = clusters
+    # no more clusters than episodes asked for
+    env_cfg.update(agents=cfg.agents, record=record,
+                   clusters=min(cfg.env.clusters, cfg.episodes) if clusters is None else clusters)
     return GliderClusterEnv(env_cfg, asdict(cfg.wind), asdict(cfg.reward), device=device,
                             seed=cfg.seed if seed is None else seed)
 
@@ -248,7 +248,7 @@ class Trainer:
                 "state_dict": {k: v.detach().cpu() for k, v in self.actor.state_dict().items()},
                 "layout": [[name, size] for name, size in self.env.layout],
                 "layout_signature": layout_signature(self.env.layout),
-                "env": asdict(self.cfg.env) | {"agents": self.cfg.agents}, "wind": asdict(self.cfg.wind),
+                "env": asdict(self.env.cfg), "wind": asdict(self.cfg.wind),
                 "reward": asdict(self.cfg.reward), "algo": self.cfg.algo.name,
                 "episodes": self.counters["episodes"], "seed": self.cfg.seed}
 
