@@ -3,7 +3,7 @@ defaults:
   - train_schema
   - env: paper
   - wind: gusty
-  - reward: paper
+  - reward: dense   # reward=paper: Eq. 6 exactly as printed
   - algo: maddpg
   - logger: tensorboard
   - _self_

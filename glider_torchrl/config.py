@@ -33,7 +33,7 @@ def _check_interval(name: str, pair, lo: float = -math.inf, hi: float = math.inf
 @dataclass
 class EnvConfig:
     agents: int = 12  # aircraft per cluster (paper Sec. 5: 12)
-    clusters: int = 64  # clusters stepped together (batch size B); a throughput choice
+    clusters: int = 16  # clusters stepped together (batch size B); a throughput choice
     v_xy: float = 680.0  # m/s, Mach 2 at 340 m/s (paper Sec. 5)
     v_z: float = 150.0  # m/s, sink rate; t_f = z0/v_z = 100 s gives 68 km of path, fits 105 km space
     z0: float = 15000.0  # m, initial altitude (paper Sec. 5)

@@ -52,12 +52,12 @@ class EgoJointInput(nn.Module):
 
     def __init__(self, n_agents: int):
         super().__init__()
-        idx = (torch.arange(n_agents).unsqueeze(1) + torch.arange(n_agents).unsqueeze(0)) % n_agents
-        self.register_buffer("idx", idx, persistent=False)
+        # a plain attribute, not a buffer: the loss would otherwise treat it as a (soft-updated) parameter
+        self.idx = (torch.arange(n_agents).unsqueeze(1) + torch.arange(n_agents).unsqueeze(0)) % n_agents
 
     def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         z = torch.cat([obs, action], dim=-1)  # [..., N, D]
-        return z[..., self.idx, :].flatten(-2)  # [..., N, N * D]
+        return z[..., self.idx.to(z.device), :].flatten(-2)  # [..., N, N * D]
 
 
 def make_critic(obs_dim: int, n_agents: int, hidden: int, depth: int, centralized: bool, share_params: bool,

@@ -19,21 +19,21 @@ from .config import ConfigError, EnvConfig, RewardConfig, WindConfig, _check
 class AlgoConfig:
     name: str = "maddpg"
     centralized_critic: bool = True  # Q_i(x, a_1..a_N), Eqs. 18-20; False = IDDPG ablation
-    share_actor_params: bool = False  # paper: one actor per aircraft
-    share_critic_params: bool = False  # paper: one critic per aircraft
+    share_actor_params: bool = True  # identical aircraft share one actor (algo=maddpg_paper: one per aircraft)
+    share_critic_params: bool = True  # one centralised critic on ego-ordered joint input (paper: one per aircraft)
     gamma: float = 0.99  # Table 1
     tau: float = 0.01  # Table 1, Eq. 14
     lr_actor: float = 1e-3  # Table 1
     lr_critic: float = 5e-4  # Table 1
     buffer_size: int = 500000  # Table 1, transitions (one cluster step each)
     batch_size: int = 256  # Table 1
-    updates_per_iter: int = 16  # gradient steps after each collection of one episode per cluster
+    updates_per_iter: int = 32  # gradient steps after each collection of one episode per cluster
     actor_hidden: int = 64
     actor_depth: int = 2
     critic_hidden: int = 128
     critic_depth: int = 2
     activation: str = "relu"
-    sigma_init: float = 0.4  # exploration std (normalised action), Eq. 13
+    sigma_init: float = 0.3  # exploration std (normalised action), Eq. 13
     sigma_end: float = 0.05
     anneal_frac: float = 0.5  # share of the training frames over which sigma is annealed
     grad_clip: float = 1.0  # max gradient norm, 0 disables

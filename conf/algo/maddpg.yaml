@@ -1,23 +1,24 @@
-# MADDPG (paper Sec. 4.3, Table 1), centralised critics and decentralised actors.
+# MADDPG (paper Sec. 4.3): Table 1's constants, centralised critics and decentralised actors,
+# with parameter sharing across the identical aircraft (algo=maddpg_paper: one network per aircraft).
 defaults:
   - algo_schema
 name: maddpg
 centralized_critic: true
-share_actor_params: false
-share_critic_params: false
+share_actor_params: true    # identical aircraft: one actor network, still run per aircraft on its own observation
+share_critic_params: true   # one centralised critic on each aircraft's ego-ordered joint (o, a): 12x the data per weight
 gamma: 0.99
 tau: 0.01
 lr_actor: 0.001
 lr_critic: 0.0005
 buffer_size: 500000
 batch_size: 256
-updates_per_iter: 16
+updates_per_iter: 32        # gradient steps after each iteration (16 episodes, 800 transitions)
 actor_hidden: 64
 actor_depth: 2
 critic_hidden: 128
 critic_depth: 2
 activation: relu
-sigma_init: 0.4
+sigma_init: 0.3
 sigma_end: 0.05
 anneal_frac: 0.5
 grad_clip: 1.0

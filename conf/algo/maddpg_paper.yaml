@@ -3,5 +3,8 @@ defaults:
   - maddpg
   - _self_
 name: maddpg_paper
+share_actor_params: false
+share_critic_params: false
+updates_per_iter: 16
 grad_clip: 0.0
 warmup_episodes: 0

@@ -2,7 +2,7 @@
 defaults:
   - env_schema
 agents: ${agents}
-clusters: 32            # clusters flown in parallel per collection (32 episodes per iteration)
+clusters: 16            # clusters flown in parallel per collection (16 episodes per iteration)
 v_xy: 680.0             # m/s, Mach 2
 v_z: 150.0              # m/s -> t_f = 100 s
 z0: 15000.0             # m
