@@ -1,31 +1,37 @@
 """A classical, non-learning guidance law for `GliderClusterEnv`: range-excess matching.
 
-Each aircraft reads only its own row of ("agents", "observation") and computes, fully vectorised
-over every leading dimension (clusters, aircraft, and the candidate headings below):
+Each aircraft reads only its own row of ("agents", "observation"); everything is tensor arithmetic
+over the leading dimensions (clusters, aircraft, candidate plans). Python loops run only over the
+time steps of the internal prediction and over Newton iterations, never over aircraft.
 
+The law
+-------
 1. Remaining air path L = v_xy t_go (t_go = z / v_z) and the wind-corrected aim point
    A = target - w t_go, w = ground velocity - air velocity (the "wind_cue"; without the cue,
    ground_velocity - v_xy (cos phi, sin phi)). In a steady wind A is fixed in the air frame, so the
-   task is: fly an air path of length exactly L that ends at A.
-2. Range excess E = L - S(p, phi), S the turn-then-straight length to A at the planning radius
-   R_p = `radius_factor` * (minimum turn radius) (`dynamics.turn_then_straight_length` geometry).
-3. While E > E_b (`buffer_m`), burn the excess by flying straight: for candidate headings
-   psi = phi + delta, the plan "turn to psi at R_p, fly straight for l, then turn-then-straight to A"
-   must have length L; l* is the first root of L - R_p|delta| - l - S(p(l), psi) - E_b = 0 along
-   the straight (it must come before A falls inside the turning circle, else the candidate is
-   infeasible). Among feasible plans whose predicted ground track (wind drift added) stays
-   `boundary_m` inside the task space, the one with the least turn |delta| is taken; so an aircraft
-   on a feasible heading flies straight (delta = 0) and turns in exactly when its excess is used up.
-   The deviation off the line of sight thus grows with the excess, on the side of least turn that
-   keeps the whole remaining path inside the area.
-4. When E <= E_b: the excess-matching spiral psi = LOS + s acos(D / L) (s: the side the nose is on)
-   burns the buffer, and within `final_s` of t_f the aircraft flies straight at the aim point.
-5. Separation: each observed neighbour whose closest point of approach (relative position and
-   velocity features) falls below `avoid_m` within `avoid_horizon_s` pushes the heading command
-   away from it (right if it is on the left, and vice versa).
-6. Yaw-acceleration loop: a PD law on the heading error, written as a rate demand
-   r_d = clamp(kp r_max wrap(psi - phi), +-r_max) (so the demand never exceeds the yaw-rate limit) and
-   a = clamp(kd (r_d - r) / r_max, -1, 1), i.e. a = kp kd e - kd r / r_max below saturation.
+   task is: fly an air path of length exactly L that ends at A. Its range excess is E = L - D.
+2. Excess matching: the circular arc of length L from the aircraft to A leaves the line of sight
+   (LOS) at the angle theta with theta / sin(theta) = L / D = 1 + E / D (theta ~ sqrt(6 E / D) for a
+   small excess: the offset grows with the excess). Commanded heading psi = LOS + s theta, s the
+   side the nose is on, with the arc's own turn rate 2 v sin(theta) / D fed forward. Flown exactly
+   it burns the excess and arrives at t_f; re-solved every step it corrects wind and tracking errors.
+   When L <= D (no excess left), or within `final_s` of t_f, the aircraft flies straight at A.
+3. Turn-on and side choice (a predictor-corrector on one parameter): the plans "turn to the heading
+   phi + delta, then follow the law of 2." for delta on a grid over [-max_turn_deg, max_turn_deg]
+   (then a finer grid around the best) are simulated to t_f with the env's kinematics and the same
+   control loop in a steady wind w, and the plan of least cost is taken:
+     predicted miss (km)
+     + w_boundary * intrusion of the predicted ground track into a `boundary_m` margin of the task space
+     + w_avoid * approach of an observed neighbour (its rel_pos/rel_vel features extrapolated on a
+       straight line) within `avoid_m` (+ a growth allowance) over `avoid_horizon_s`
+     + w_turn * |delta| + w_curv * (arc turn rate the plan relies on beyond `curv_soft` r_max).
+   This chooses the side of the arc (away from the edges and from neighbours), a turn-on where the
+   heading is far from both arcs, and in hopeless cases the least-bad miss inside the area.
+4. Yaw-acceleration loop: a PD law on the heading error e = wrap(psi - phi), written as a yaw-rate
+   demand limited to the yaw-rate bound, r_d = clamp(kp e + r_ff / r_max, -1, 1), tracked by
+   a = clamp(kd (r_d - r / r_max), -1, 1) (below saturation a = kp kd e + kd r_ff / r_max - kd r / r_max).
+5. Optional reflex (off by default, `escape_m` > 0): a straight-line closest approach nearer than
+   `escape_m` within `escape_s` overrides the plan with a full-rate turn away from that point.
 
 The law needs only the observation; it never reads the env's state or the true wind.
 """
@@ -42,26 +48,22 @@ from .env import WIND_SCALE
 DEFAULT_GAINS = dict(
     kp=4.6,  # heading error (rad) -> yaw-rate demand in units of r_max: 1 / (5 s * r_max)
     kd=1.0,  # yaw-rate error (units of r_max) -> normalised yaw acceleration; r_max / (u_max dt) = 1.08
-    turn_factor=1.05,  # turn-on radius / minimum turn radius (the yaw-acceleration lag widens turns)
-    radius_factor=1.02,  # tightest planned arc radius / minimum turn radius
-    ff_deg=15.0,  # the arc's own yaw rate is fed forward once the turn-on is within this
     final_s=2.0,  # s: fly straight at the aim point when t_go is below this
-    boundary_m=2500.0,  # predicted ground track kept this far inside the task space
-    max_turn_deg=180.0,  # largest candidate turn-on
-    delta_step_deg=2.5,  # spacing of the candidate turn-ons
-    w_boundary=1.0,  # plan cost per km of intrusion into the boundary margin
-    w_turn=0.2,  # plan cost (km) per rad of turn-on
-    w_reverse=3.0,  # plan cost (km) of reversing a turn in progress ...
-    reverse_deg=10.0,  # ... by a turn-on larger than this
-    kappa_soft=0.8,  # arcs tighter than this fraction of the minimum-radius curvature ...
-    w_tight=5.0,  # ... cost this much (km) per unit of curvature fraction beyond it
-    w_noroot=0.5,  # plan cost (km) of a candidate that is not an exact plan
-    guard_m=1000.0,  # task-space guard: margin left when turned parallel to an edge
-    guard_lag_s=2.5,
-    guard_tie_deg=30.0,  # within this of straight at the edge, the guard keeps the current turn direction  # s, reaction allowance of the guard (decision interval + yaw-rate build-up)
-    avoid_m=1200.0,  # closest-approach distance below which a neighbour is avoided
-    avoid_horizon_s=12.0,  # s, look-ahead for the closest point of approach
-    avoid_tie_m=50.0,  # below this predicted miss the side is a tie: turn right
+    turn_step_deg=10.0,  # spacing of the candidate turn-ons (plans) over [-max_turn_deg, max_turn_deg]
+    max_turn_deg=170.0,  # largest candidate turn-on (below 180: the turn direction stays unambiguous)
+    fine_step_deg=2.5,  # then candidates this far apart around the best one (0: none)
+    reach_deg=5.0,  # a turn-on is complete within this of its heading
+    boundary_m=1500.0,  # predicted ground track kept this far inside the task space ...
+    w_boundary=5.0,  # ... at this cost (km per km of intrusion)
+    avoid_m=500.0,  # predicted distance to an observed neighbour below which ...
+    avoid_grow=0.5,  # (+ this fraction of a full-rate turn's lateral offset, as the neighbour may turn)
+    w_avoid=50.0,  # ... a plan costs this much (km per unit of (radius - distance) / radius)
+    avoid_horizon_s=6.0,  # s, look-ahead of the neighbour check
+    escape_m=0.0,  # optional reflex: a straight-line closest approach below this (m) ...
+    escape_s=6.0,  # ... within this many seconds overrides the plan with a full-rate turn away
+    w_turn=0.3,  # plan cost (km) per rad of turn-on
+    curv_soft=0.6,  # plans whose arcs need more than this fraction of the yaw-rate bound ...
+    w_curv=1.0,  # ... cost this much (km per unit beyond it): a margin for later corrections
     use_wind=1.0,  # 1: wind-corrected aim point; 0: ignore the wind estimate
 )
 
@@ -78,25 +80,27 @@ def _wrap(a: torch.Tensor) -> torch.Tensor:
     return torch.atan2(torch.sin(a), torch.cos(a))
 
 
-def near_turn_then_straight(px, py, h, tx, ty, radius: float):
-    """Turn towards the side the target is on at `radius`, then straight to it (m): returns
-    (length, valid, side (+1 left / -1 right), arc angle (rad), circle centre x, y). Invalid where the
-    target lies inside that turning circle (it cannot be reached without turning away first)."""
-    dx, dy = tx - px, ty - py
-    bearing = _wrap(torch.atan2(dy, dx) - h)
-    side = torch.where(bearing >= 0, torch.ones_like(bearing), -torch.ones_like(bearing))
-    cx = px - side * radius * torch.sin(h)
-    cy = py + side * radius * torch.cos(h)
-    ex, ey = tx - cx, ty - cy
-    rho = torch.sqrt(ex * ex + ey * ey)
-    valid = rho >= radius
-    ratio = (radius / rho.clamp_min(1e-6)).clamp(max=1.0)
-    tangent = torch.sqrt((rho * rho - radius * radius).clamp_min(0.0))
-    theta_q = torch.atan2(ey, ex) - side * torch.acos(ratio)
-    theta_0 = torch.atan2(py - cy, px - cx)
-    arc = torch.remainder(side * (theta_q - theta_0), 2 * math.pi)
-    arc = torch.where(arc > 2 * math.pi - 1e-3, torch.zeros_like(arc), arc)  # round-off of a target dead ahead
-    return radius * arc + tangent, valid, side, arc, cx, cy
+def arc_half_angle(q: torch.Tensor, iters: int = 6) -> torch.Tensor:
+    """theta in [0, pi) with theta / sin(theta) = q (0 where q <= 1): Newton on theta - q sin(theta),
+    started above the root (the function is convex there, so the iterates decrease monotonically)."""
+    q = q.clamp_min(1.0)
+    th = torch.sqrt(6.0 * (q - 1.0)).clamp(max=math.pi - 1e-3)
+    for _ in range(iters):  # loop over Newton steps, not over aircraft
+        h = th - q * torch.sin(th)
+        dh = (1.0 - q * torch.cos(th)).clamp_min(1e-6)
+        th = torch.where(h > 0, th - h / dh, th).clamp(0.0, math.pi - 1e-3)
+    return th
+
+
+def _yaw_at(phi0, r0, u, tau: float, r_max: float):
+    """Heading and yaw rate after tau s of yaw acceleration u from (phi0, r0), |r| clamped to r_max
+    (the env's model, `dynamics.yaw_at`)."""
+    bound = torch.where(u >= 0, torch.full_like(u, r_max), torch.full_like(u, -r_max))
+    u_safe = torch.where(u == 0, torch.ones_like(u), u)
+    t_sat = torch.where(u == 0, torch.full_like(u, float("inf")), (bound - r0) / u_safe)
+    t1 = t_sat.clamp(0.0, tau)
+    r1 = r0 + u * t1
+    return phi0 + r0 * t1 + 0.5 * u * t1 * t1 + r1 * (tau - t1), r1
 
 
 class RangeExcessGuidance:
@@ -115,186 +119,180 @@ class RangeExcessGuidance:
                 raise ValueError(f"observation layout lacks {need!r}")
         nd = self.sl.get("neighbor_distance")
         self.k = 0 if nd is None else nd.stop - nd.start
-        # candidate turns: fine near zero, 5 deg steps beyond
-        mx = float(self.gains["max_turn_deg"])
-        st = float(self.gains["delta_step_deg"])
-        n = int(round(mx / st))
-        self.deltas = torch.arange(-n, n + 1, dtype=torch.float32).mul(st * math.pi / 180.0)
+        st = float(self.gains["turn_step_deg"])
+        n = int(round(self.gains["max_turn_deg"] / st))
+        self.deltas = torch.arange(-n, n + 1, dtype=torch.float32) * math.radians(st)
+        fs = float(self.gains["fine_step_deg"])
+        nf = int(round(0.5 * st / fs - 1e-9)) if fs > 0 else 0
+        self.fine = [i * math.radians(fs) for i in range(-nf, nf + 1) if i != 0]
+        self.debug = None  # set to a dict to receive intermediate tensors
 
     def _f(self, obs, name):
         return obs[..., self.sl[name]]
 
-    def _margin(self, px, py):
-        c = self.cfg
-        return torch.minimum(torch.minimum(px, c.space_x - px), torch.minimum(py, c.space_y - py))
-
-    # ------------------------------------------------------------------ step 3: turn-on + arc plans
-    def _geom(self, d, x, y, phi, L, ax, ay, wx, wy):
-        """Plans "turn by d (rad) at the turn-on radius, then the circular arc to A": for d [..., K]
-        and the state [...]: dict of [..., K] tensors (m, rad, 1/m)."""
-        g, c, v = self.gains, self.cfg, self.cfg.v_xy
-        Rt = g["turn_factor"] * c.turn_radius
-        e = lambda t: t.unsqueeze(-1)  # noqa: E731
-        x, y, phi, L, ax, ay, wx, wy = map(e, (x, y, phi, L, ax, ay, wx, wy))
-        psi = phi + d
-        ad = d.abs()
-        chord = 2 * Rt * torch.sin(0.5 * ad)
-        p1x, p1y = x + chord * torch.cos(phi + 0.5 * d), y + chord * torch.sin(phi + 0.5 * d)
-        sig1 = Rt * ad
-        L1 = L - sig1
-        dx, dy = ax - p1x, ay - p1y
-        D1 = torch.sqrt(dx * dx + dy * dy).clamp_min(1.0)
-        beta = _wrap(torch.atan2(dy, dx) - psi)  # A off the new heading, > 0 on the left
-        b = beta.abs().clamp(max=math.pi - 1e-3)
-        sinb = torch.sin(b)
-        ratio = torch.where(b > 1e-3, b / sinb.clamp_min(1e-9), 1.0 + b * b / 6.0)  # b / sin b
-        lam = D1 * ratio  # length of the arc tangent to psi at p1 that ends at A
-        kap = 2 * sinb / D1  # its curvature
-        side = torch.where(beta >= 0, torch.ones_like(beta), -torch.ones_like(beta))
-        # predicted ground track: mid turn-on, end of the turn-on, points along the arc (+ drift)
-        pts = [(x + 2 * Rt * torch.sin(0.25 * ad) * torch.cos(phi + 0.25 * d),
-                y + 2 * Rt * torch.sin(0.25 * ad) * torch.sin(phi + 0.25 * d), 0.5 * sig1), (p1x, p1y, sig1)]
-        span = torch.minimum(L1.clamp_min(0.0), lam)
-        for fr in (0.25, 0.5, 0.75, 1.0):
-            sg = span * fr
-            h = 0.5 * kap * sg
-            ch = sg * torch.where(h > 1e-4, torch.sin(h) / h.clamp_min(1e-9), 1.0 - h * h / 6.0)
-            pts.append((p1x + ch * torch.cos(psi + side * h), p1y + ch * torch.sin(psi + side * h), sig1 + sg))
-        margin = torch.stack([self._margin(px + wx * sg / v, py + wy * sg / v) for px, py, sg in pts], -1).amin(-1)
-        # depth of A inside the tightest allowed turning circle (the arc cannot be flown)
-        Ra = g["radius_factor"] * c.turn_radius
-        cx = p1x - side * Ra * torch.sin(psi)
-        cy = p1y + side * Ra * torch.cos(psi)
-        depth = (Ra - torch.sqrt((ax - cx) ** 2 + (ay - cy) ** 2)).clamp_min(0.0)
-        return dict(L1=L1, gap=L1 - lam, kap=kap, side=side, beta=beta, margin=margin, depth=depth)
-
-    def _plan(self, x, y, phi, r_n, L, ax, ay, wx, wy):
-        """Heading change to the chosen plan's arc, and the arc's signed curvature (1/m)."""
-        g = self.gains
-        d = self.deltas.to(x.device, x.dtype)  # [J], ascending
-        grid = self._geom(d, x, y, phi, L, ax, ay, wx, wy)
-        gap, beta = grid["gap"], grid["beta"]
-        # roots of gap(d) = 0 between neighbouring candidates: the arc after the turn-on has
-        # exactly the remaining length (skip jumps where A passes behind the new heading)
-        pos = gap >= 0
-        change = (pos[..., 1:] != pos[..., :-1]) & ((beta[..., 1:] - beta[..., :-1]).abs() < 0.5 * math.pi) \
-            & (grid["L1"][..., 1:] > 0) & (grid["L1"][..., :-1] > 0)
-        t = (gap[..., :-1] / (gap[..., :-1] - gap[..., 1:]).where(change, torch.ones_like(gap[..., 1:]))).clamp(0, 1)
-        d_root = d[:-1] + t * (d[1:] - d[:-1])
-        root = self._geom(d_root, x, y, phi, L, ax, ay, wx, wy)
-        rn = r_n.unsqueeze(-1)
-
-        def cost(dd, geo, extra):
-            deficit = (g["boundary_m"] - geo["margin"]).clamp_min(0.0) / 1000.0
-            reverse = ((torch.sign(dd) * rn < 0) & (rn.abs() > 0.3)
-                       & (dd.abs() > math.radians(g["reverse_deg"]))).to(dd.dtype)
-            tight = (geo["kap"] * self.cfg.turn_radius - g["kappa_soft"]).clamp_min(0.0)
-            return (extra + geo["depth"] / 1000.0 + g["w_boundary"] * deficit + g["w_turn"] * dd.abs()
-                    + g["w_reverse"] * reverse + g["w_tight"] * tight)
-
-        c_root = torch.where(change, cost(d_root, root, 0.0), torch.full_like(t, float("inf")))
-        c_grid = cost(d.expand_as(gap), grid, g["w_noroot"] + gap.abs() / 1000.0)
-        allc = torch.cat([c_root, c_grid], -1)
-        best = torch.argmin(allc, -1, keepdim=True)
-        dd = torch.cat([d_root, d.expand_as(gap)], -1)
-        kk = torch.cat([root["kap"] * root["side"], grid["kap"] * grid["side"]], -1)
-        return torch.gather(dd, -1, best).squeeze(-1), torch.gather(kk, -1, best).squeeze(-1)
-
-    # ------------------------------------------------------------------ the law
-    def __call__(self, observation: torch.Tensor) -> torch.Tensor:
-        c, g = self.cfg, self.gains
-        obs = observation
-        if obs.shape[-1] != self.obs_dim:
-            raise ValueError(f"observation has {obs.shape[-1]} features; the layout has {self.obs_dim}")
-        v, r_max = c.v_xy, c.yaw_rate_max
+    # ------------------------------------------------------------------ observation -> state
+    def _state(self, obs):
+        c, g, v = self.cfg, self.gains, self.cfg.v_xy
         pos = self._f(obs, "position_xyz")
-        x = (pos[..., 0] + 1) * 0.5 * c.space_x
-        y = (pos[..., 1] + 1) * 0.5 * c.space_y
         hd = self._f(obs, "heading_cos_sin")
-        phi = torch.atan2(hd[..., 1], hd[..., 0])
         tgt = self._f(obs, "target_xy")
-        xf = (tgt[..., 0] + 1) * 0.5 * c.space_x
-        yf = (tgt[..., 1] + 1) * 0.5 * c.space_y
-        r_n = self._f(obs, "yaw_rate")[..., 0]  # r / r_max
-        t_go = (self._f(obs, "time_to_go")[..., 0] * c.t_f).clamp_min(0.0)
+        st = dict(
+            x=(pos[..., 0] + 1) * 0.5 * c.space_x, y=(pos[..., 1] + 1) * 0.5 * c.space_y,
+            phi=torch.atan2(hd[..., 1], hd[..., 0]),
+            xf=(tgt[..., 0] + 1) * 0.5 * c.space_x, yf=(tgt[..., 1] + 1) * 0.5 * c.space_y,
+            r=self._f(obs, "yaw_rate")[..., 0] * c.yaw_rate_max,  # rad/s
+            t_go=(self._f(obs, "time_to_go")[..., 0] * c.t_f).clamp_min(0.0))
         if "wind_cue" in self.sl:
             w = self._f(obs, "wind_cue") * WIND_SCALE
             wx, wy = w[..., 0], w[..., 1]
         else:
             gv = self._f(obs, "ground_velocity") * v
             wx, wy = gv[..., 0] - v * hd[..., 0], gv[..., 1] - v * hd[..., 1]
-        wx, wy = wx * g["use_wind"], wy * g["use_wind"]
+        st["wx"], st["wy"] = wx * g["use_wind"], wy * g["use_wind"]
+        return st
 
-        # 1-2: remaining path, aim point, excess over the turn-then-straight path
+    # ------------------------------------------------------------------ 2 + 4: the excess-matching law
+    def _command(self, x, y, phi, r, t_go, xf, yf, wx, wy, head, turning):
+        """Normalised action of the law at one state; `head` is a turn-on heading (rad) flown while
+        `turning`, else the arc law. Also returns the heading error (rad)."""
+        c, g, v, r_max = self.cfg, self.gains, self.cfg.v_xy, self.cfg.yaw_rate_max
         L = v * t_go
-        ax, ay = xf - wx * t_go, yf - wy * t_go
-        dx, dy = ax - x, ay - y
-        D = torch.sqrt(dx * dx + dy * dy)
-        eps = _wrap(torch.atan2(dy, dx) - phi)  # line-of-sight angle off the nose
-        # 3: turn on to the arc of length L that ends at A
-        delta, kap = self._plan(x, y, phi, r_n, L, ax, ay, wx, wy)
-        ff = (1.0 - delta.abs() / math.radians(g["ff_deg"])).clamp(0.0, 1.0) * kap * v / r_max  # arc's own rate
-        kap_max = 1.0 / (g["radius_factor"] * c.turn_radius)
-        # 4: end game: straight at the aim point
-        final = t_go <= g["final_s"]
-        psi_err = torch.where(final | (L <= D), eps, delta)  # and pure pursuit when the path falls short
-        ff = torch.where(final, torch.zeros_like(ff), ff.clamp(-kap_max * v / r_max, kap_max * v / r_max))
+        dx, dy = xf - wx * t_go - x, yf - wy * t_go - y  # to the aim point
+        D = torch.sqrt(dx * dx + dy * dy).clamp_min(1.0)
+        eps = _wrap(torch.atan2(dy, dx) - phi)  # LOS off the nose
+        theta = arc_half_angle(L / D)
+        s = torch.where(eps >= 0, -torch.ones_like(eps), torch.ones_like(eps))  # side of the LOS the nose is on
+        err = _wrap(eps + s * theta)
+        ff = -s * 2 * v * torch.sin(theta) / D / r_max  # the arc's turn rate, units of r_max
+        straight = (t_go <= g["final_s"]) | (L <= D)
+        err = torch.where(straight, eps, err)
+        ff = torch.where(straight, torch.zeros_like(ff), ff)
+        err = torch.where(turning, _wrap(head - phi), err)
+        ff = torch.where(turning, torch.zeros_like(ff), ff)
+        r_d = (g["kp"] * err + ff).clamp(-1.0, 1.0)
+        return (g["kd"] * (r_d - r / r_max)).clamp(-1.0, 1.0), err, ff
 
-        # 5: yaw-rate demand of the guidance (units of r_max): PD on the heading error + the arc's rate
-        r_d = (g["kp"] * psi_err + ff).clamp(-1.0, 1.0)
+    # ------------------------------------------------------------------ 3: predictor over turn-ons
+    def _select(self, st, obs):
+        """First action of the best plan per aircraft: a coarse grid of turn-ons, then a finer one
+        around the best."""
+        d = self.deltas.to(st["x"].device, st["x"].dtype).expand(*st["x"].shape, -1)
+        a, best, _ = self._evaluate(st, obs, d)
+        fine = torch.tensor(self.fine, dtype=d.dtype, device=d.device)
+        if fine.numel() == 0:
+            return a
+        lim = math.radians(self.gains["max_turn_deg"])
+        d2 = (best.unsqueeze(-1) + fine).clamp(-lim, lim)
+        d2 = torch.cat([best.unsqueeze(-1), d2], -1)
+        a2, _, _ = self._evaluate(st, obs, d2)
+        return a2
 
-        # 6: task-space guard: turn away at full rate when the ground track would otherwise cross an
-        # edge before it can be turned parallel to it (and before t_f)
-        gv = self._f(obs, "ground_velocity") * v
-        gx, gy = gv[..., 0], gv[..., 1]
-        gs = torch.sqrt(gx * gx + gy * gy).clamp_min(1.0)
-        psi_g = torch.atan2(gy, gx)
-        Rg = c.turn_radius * (gs / v) ** 2  # ground turn radius ~ v_g^2 / (v r)
-        best_slack = torch.full_like(x, float("inf"))
-        guard_dir = torch.zeros_like(x)
-        for dist, nx, ny in ((x, -1.0, 0.0), (c.space_x - x, 1.0, 0.0), (y, 0.0, -1.0), (c.space_y - y, 0.0, 1.0)):
-            vn = gx * nx + gy * ny  # m/s towards this edge
-            rel = _wrap(psi_g - math.atan2(ny, nx))  # ground track off the outward normal
-            theta = (0.5 * math.pi - rel.abs()).clamp_min(0.0)  # angle to the edge line
-            slack = dist - Rg * (1 - torch.cos(theta)) - vn.clamp_min(0.0) * g["guard_lag_s"]
-            need = (vn > 0) & (dist < vn * t_go + g["guard_m"]) & (slack < g["guard_m"])
-            slack = torch.where(need, slack, torch.full_like(slack, float("inf")))
-            take = slack < best_slack
-            # turn the shorter way to parallel; near a tie keep the turn in progress (or the demand)
-            prefer = torch.where(r_n.abs() > 0.2, torch.sign(r_n), torch.sign(r_d + 1e-6))
-            way = torch.where(rel.abs() > math.radians(g["guard_tie_deg"]), torch.sign(rel + 1e-9), prefer)
-            guard_dir = torch.where(take, way, guard_dir)
-            best_slack = torch.minimum(best_slack, slack)
-        guarded = torch.isfinite(best_slack)
-        if getattr(self, "debug", None) is not None:
-            self.debug.update(guarded=guarded, delta=delta, kap=kap)
-        r_d = torch.where(guarded, guard_dir, r_d)
-
-        # 7: separation: a neighbour whose closest point of approach (straight-line extrapolation of
-        # the relative position and velocity features) is nearer than `avoid_m` within
-        # `avoid_horizon_s` makes the aircraft turn at full rate away from the side that point is on
-        # (to the right when it is dead ahead); each aircraft's turn widens the miss, so both add up
+    def _evaluate(self, st, obs, d):
+        """Simulate the plans "turn on by d [..., J] (rad), then the law of 2." to t_f; returns the
+        first action of the cheapest plan, its turn-on and its cost."""
+        c, g, v, r_max = self.cfg, self.gains, self.cfg.v_xy, self.cfg.yaw_rate_max
+        J = d.shape[-1]
+        e = lambda t: t.unsqueeze(-1).expand(*t.shape, J)  # noqa: E731
+        x, y, phi, r, t_go = e(st["x"]), e(st["y"]), e(st["phi"]), e(st["r"]), e(st["t_go"])
+        xf, yf, wx, wy = e(st["xf"]), e(st["yf"]), e(st["wx"]), e(st["wy"])
+        head = phi + d
+        turning = d.abs() > math.radians(g["reach_deg"])
+        margin = torch.full_like(x, float("inf"))
+        close = torch.zeros_like(x)
+        demand = torch.zeros_like(x)  # largest arc turn rate (units of r_max) the plan relies on
+        # neighbours: straight-line extrapolation, in the world frame
         if self.k > 0 and g["avoid_m"] > 0:
-            rel = self._f(obs, "neighbor_rel_pos").unflatten(-1, (self.k, 2)) * c.neighbor_scale  # body frame, m
-            relv = self._f(obs, "neighbor_rel_vel").unflatten(-1, (self.k, 2)) * v  # body frame, m/s
-            vv = (relv * relv).sum(-1).clamp_min(1e-6)
-            t_cpa = (-(rel * relv).sum(-1) / vv).clamp_min(0.0)
-            cpa = rel + relv * t_cpa.unsqueeze(-1)
-            d_cpa = torch.sqrt((cpa * cpa).sum(-1))
-            horizon = torch.minimum(t_go, torch.full_like(t_go, g["avoid_horizon_s"])).unsqueeze(-1)
-            threat = (d_cpa < g["avoid_m"]) & (t_cpa > 0) & (t_cpa < horizon) & torch.isfinite(d_cpa)
-            urgency = torch.where(threat, t_cpa, torch.full_like(t_cpa, float("inf")))
-            j = torch.argmin(urgency, -1, keepdim=True)  # the most imminent threat
-            my = torch.gather(cpa[..., 1], -1, j).squeeze(-1)
-            dc = torch.gather(d_cpa, -1, j).squeeze(-1)
-            away = torch.where((my > 0) | (dc <= g["avoid_tie_m"]), -1.0, 1.0).to(x.dtype)
-            r_d = torch.where(threat.any(-1), away, r_d)
-            if getattr(self, "debug", None) is not None:
-                self.debug.update(avoid=threat.any(-1))
+            c0, s0 = torch.cos(st["phi"]).unsqueeze(-1), torch.sin(st["phi"]).unsqueeze(-1)
+            rel = self._f(obs, "neighbor_rel_pos").unflatten(-1, (self.k, 2)) * c.neighbor_scale
+            relv = self._f(obs, "neighbor_rel_vel").unflatten(-1, (self.k, 2)) * v
+            gv = self._f(obs, "ground_velocity") * v
+            nx = st["x"].unsqueeze(-1) + c0 * rel[..., 0] - s0 * rel[..., 1]  # [..., k]
+            ny = st["y"].unsqueeze(-1) + s0 * rel[..., 0] + c0 * rel[..., 1]
+            nvx = gv[..., 0:1] + c0 * relv[..., 0] - s0 * relv[..., 1]
+            nvy = gv[..., 1:2] + s0 * relv[..., 0] + c0 * relv[..., 1]
+            ok = torch.isfinite(nx) & torch.isfinite(nvx)
+            nx, ny = nx.nan_to_num(1e9, 1e9, 1e9), ny.nan_to_num(1e9, 1e9, 1e9)
+            nvx, nvy = torch.where(ok, nvx, torch.zeros_like(nvx)), torch.where(ok, nvy, torch.zeros_like(nvy))
+        steps = int(math.ceil(float(st["t_go"].max()) / c.dt - 1e-6)) if st["t_go"].numel() else 0
+        a0 = None
+        for k in range(steps):  # loop over predicted time steps, never over aircraft
+            live = t_go > 1e-6
+            a, err, ff = self._command(x, y, phi, r, t_go, xf, yf, wx, wy, head, turning)
+            if k >= 2:
+                demand = torch.maximum(demand, torch.where(live, ff.abs(), torch.zeros_like(ff)))
+            if a0 is None:
+                a0 = a
+            turning = turning & (err.abs() > math.radians(g["reach_deg"]))
+            u = a * c.u_max
+            ph_m, _ = _yaw_at(phi, r, u, 0.5 * c.dt, r_max)
+            ph_e, r_e = _yaw_at(phi, r, u, c.dt, r_max)
+            cx = (torch.cos(phi) + 4 * torch.cos(ph_m) + torch.cos(ph_e)) / 6.0
+            sy = (torch.sin(phi) + 4 * torch.sin(ph_m) + torch.sin(ph_e)) / 6.0
+            x = torch.where(live, x + c.dt * (v * cx + wx), x)
+            y = torch.where(live, y + c.dt * (v * sy + wy), y)
+            phi, r = torch.where(live, ph_e, phi), torch.where(live, r_e, r)
+            t_go = (t_go - c.dt).clamp_min(0.0)
+            m = torch.minimum(torch.minimum(x, c.space_x - x), torch.minimum(y, c.space_y - y))
+            margin = torch.minimum(margin, m)
+            if self.k > 0 and g["avoid_m"] > 0 and (k + 1) * c.dt <= g["avoid_horizon_s"]:
+                tk = (k + 1) * c.dt
+                qx = (nx + nvx * tk).unsqueeze(-2)  # [..., 1, k]
+                qy = (ny + nvy * tk).unsqueeze(-2)
+                dist = torch.sqrt((x.unsqueeze(-1) - qx) ** 2 + (y.unsqueeze(-1) - qy) ** 2).amin(-1)
+                dist = torch.where(live, dist, torch.full_like(dist, float("inf")))
+                radius = g["avoid_m"] + g["avoid_grow"] * 0.5 * v * r_max * tk * tk  # neighbour may turn
+                close = torch.maximum(close, ((radius - dist) / radius).clamp_min(0.0))
+        miss = torch.sqrt((x - xf) ** 2 + (y - yf) ** 2)
+        cost = (miss / 1000.0 + g["w_boundary"] * (g["boundary_m"] - margin).clamp_min(0.0) / 1000.0
+                + g["w_avoid"] * close + g["w_turn"] * d.abs()
+                + g["w_curv"] * (demand - g["curv_soft"]).clamp_min(0.0))
+        best = torch.argmin(cost, -1, keepdim=True)
+        if a0 is None:  # t_go = 0 everywhere
+            a0 = torch.zeros_like(x)
+        if self.debug is not None:
+            self.debug.update(delta=d.gather(-1, best).squeeze(-1), cost=cost.gather(-1, best).squeeze(-1),
+                              miss_pred=miss.gather(-1, best).squeeze(-1),
+                              margin_pred=margin.gather(-1, best).squeeze(-1),
+                              close_pred=close.gather(-1, best).squeeze(-1))
+        pick = lambda t: torch.gather(t, -1, best).squeeze(-1)  # noqa: E731
+        return pick(a0), pick(d), pick(cost)
 
-        # 8: yaw-acceleration loop on the rate demand (the demand never exceeds the yaw-rate bound)
-        a = g["kd"] * (r_d - r_n)
-        return a.clamp(-1.0, 1.0).unsqueeze(-1)
+    # ------------------------------------------------------------------ the law
+    def __call__(self, observation: torch.Tensor) -> torch.Tensor:
+        if observation.shape[-1] != self.obs_dim:
+            raise ValueError(f"observation has {observation.shape[-1]} features; the layout has {self.obs_dim}")
+        with torch.no_grad():
+            st = self._state(observation)
+            a = self._select(st, observation)
+            a = self._escape(st, observation, a)
+        return a.unsqueeze(-1)
+
+    # ------------------------------------------------------------------ 5: last-moment separation
+    def _escape(self, st, obs, a):
+        """A neighbour whose straight-line closest approach is nearer than `escape_m` within
+        `escape_s` (and before t_f) makes the aircraft turn at full rate away from the side of that
+        point (right when it is dead ahead); each aircraft's turn widens the miss, so both add up."""
+        c, g, v = self.cfg, self.gains, self.cfg.v_xy
+        if self.k == 0 or g["escape_m"] <= 0:
+            return a
+        rel = self._f(obs, "neighbor_rel_pos").unflatten(-1, (self.k, 2)) * c.neighbor_scale  # body frame
+        relv = self._f(obs, "neighbor_rel_vel").unflatten(-1, (self.k, 2)) * v
+        vv = (relv * relv).sum(-1).clamp_min(1e-6)
+        t_cpa = (-(rel * relv).sum(-1) / vv).clamp_min(0.0)
+        cpa = rel + relv * t_cpa.unsqueeze(-1)
+        d_cpa = torch.sqrt((cpa * cpa).sum(-1))
+        horizon = torch.minimum(st["t_go"], torch.full_like(st["t_go"], g["escape_s"])).unsqueeze(-1)
+        threat = (d_cpa < g["escape_m"]) & (t_cpa > 0) & (t_cpa < horizon) & torch.isfinite(d_cpa)
+        urgency = torch.where(threat, t_cpa, torch.full_like(t_cpa, float("inf")))
+        j = torch.argmin(urgency, -1, keepdim=True)  # the most imminent threat
+        my = torch.gather(cpa[..., 1], -1, j).squeeze(-1)
+        dc = torch.gather(d_cpa, -1, j).squeeze(-1)
+        away = torch.where((my > 0) | (dc <= 50.0), -torch.ones_like(my), torch.ones_like(my))
+        a_esc = (g["kd"] * (away - st["r"] / c.yaw_rate_max)).clamp(-1.0, 1.0)
+        hit = threat.any(-1)
+        if self.debug is not None:
+            self.debug.update(escape=hit)
+        return torch.where(hit, a_esc, a)
 
 
 class _LawModule(torch.nn.Module):

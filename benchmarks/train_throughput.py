@@ -1,0 +1,82 @@
+"""Training throughput of the default config: environment frames/s (collection with the exploring
+actors) and gradient steps/s (DDPGLoss + optimisers + SoftUpdate), and where one update's time goes.
+
+    python benchmarks/train_throughput.py [--updates 50] [--overrides agents=12 algo.critic_hidden=256]
+
+Prints a profile table of one update (torch.profiler, top ops by self CPU time) and, as the
+last line, JSON: {"env_frames_per_s": ..., "grad_steps_per_s": ..., ...}.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from glider_torchrl.schema import compose, to_train_config  # noqa: E402
+from glider_torchrl.train import BUFFER_KEYS, Trainer  # noqa: E402
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--iterations", type=int, default=3, help="collections timed (one episode per cluster each)")
+    ap.add_argument("--updates", type=int, default=50, help="gradient steps timed")
+    ap.add_argument("--overrides", nargs="*", default=[])
+    args = ap.parse_args()
+    cfg = to_train_config(compose("train", ["logger=none", "progress=false", "device=cpu", *args.overrides]))
+    tr = Trainer(cfg, Path(tempfile.mkdtemp(prefix="train_bench_")))
+    it = iter(tr.collector)
+    data = next(it)  # warm-up and first data
+    tr.buffer.extend(data.select(*BUFFER_KEYS).reshape(-1))
+    t0 = time.perf_counter()
+    frames = 0
+    for _ in range(args.iterations):
+        data = next(it)
+        frames += data.numel()
+        tr.buffer.extend(data.select(*BUFFER_KEYS).reshape(-1))
+    collect_s = time.perf_counter() - t0
+    for _ in range(5):
+        tr.update()  # warm-up
+    t0 = time.perf_counter()
+    for _ in range(args.updates):
+        tr.update()
+    update_s = time.perf_counter() - t0
+
+    from torch.profiler import ProfilerActivity, profile, record_function
+
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        for _ in range(5):
+            with record_function("update"):
+                tr.update()
+    print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=15))
+    # phases of one update, timed separately
+    phases = {}
+    batch = tr.buffer.sample()
+    t = time.perf_counter(); [tr.buffer.sample() for _ in range(20)]; phases["sample_ms"] = (time.perf_counter() - t) / 20 * 1e3
+    t = time.perf_counter()
+    for _ in range(20):
+        losses = tr.loss(batch)
+    phases["loss_forward_ms"] = (time.perf_counter() - t) / 20 * 1e3
+    t = time.perf_counter()
+    for _ in range(20):
+        losses = tr.loss(batch)
+        (losses["loss_actor"] + losses["loss_value"]).backward()
+    phases["forward_backward_ms"] = (time.perf_counter() - t) / 20 * 1e3
+    tr.opt_actor.zero_grad(), tr.opt_critic.zero_grad()
+    t = time.perf_counter(); [tr.target_updater.step() for _ in range(20)]; phases["soft_update_ms"] = (time.perf_counter() - t) / 20 * 1e3
+    print("phases of one update:", json.dumps({k: round(v, 2) for k, v in phases.items()}))
+    tr.collector.shutdown()
+    out = {"env_frames_per_s": frames / collect_s, "agent_steps_per_s": frames * tr.env.n_agents / collect_s,
+           "grad_steps_per_s": args.updates / update_s, "agents": tr.env.n_agents, "clusters": tr.clusters,
+           "batch_size": cfg.algo.batch_size, "threads": torch.get_num_threads(),
+           **{k: round(v, 3) for k, v in phases.items()}}
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()

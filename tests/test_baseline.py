@@ -1,0 +1,98 @@
+"""Tests of the classical range-excess-matching guidance law (glider_torchrl.baseline)."""
+import pytest
+import torch
+from tensordict.nn import TensorDictModule
+
+from glider_torchrl.baseline import RangeExcessGuidance, arc_half_angle, make_baseline_policy
+from glider_torchrl.env import GliderClusterEnv
+
+
+def _final_info(env, policy):
+    with torch.no_grad():
+        td = env.rollout(env.max_steps, policy)
+    assert td.batch_size[-1] == env.max_steps
+    return td["next", "agents", "info"][:, -1]
+
+
+def _module(fn):
+    return TensorDictModule(fn, in_keys=[("agents", "observation")], out_keys=[("agents", "action")])
+
+
+def test_arc_half_angle_inverts_theta_over_sin():
+    theta = torch.linspace(1e-3, 3.0, 200)
+    q = theta / torch.sin(theta)
+    assert torch.allclose(arc_half_angle(q), theta, atol=2e-4)
+    assert torch.all(arc_half_angle(torch.tensor([0.5, 1.0])) == 0)
+
+
+def test_shape_bounds_and_leading_dims():
+    env = GliderClusterEnv({"agents": 5, "clusters": 3}, {"max": 30}, seed=0)
+    law = RangeExcessGuidance(env.cfg, env.layout)
+    obs = env.reset()["agents", "observation"]
+    a = law(obs)
+    assert a.shape == (3, 5, 1)
+    assert torch.isfinite(a).all() and a.abs().max() <= 1.0
+    stacked = torch.stack([obs, obs])  # any leading dims: [2, B, N, obs_dim]
+    assert torch.equal(law(stacked)[1], a)
+    with pytest.raises(ValueError):
+        law(obs[..., :-1])
+    with pytest.raises(ValueError):
+        RangeExcessGuidance(env.cfg, env.layout, no_such_gain=1.0)
+
+
+def test_action_of_an_aircraft_depends_only_on_its_own_row():
+    env = GliderClusterEnv({"agents": 6, "clusters": 4}, {"max": 30}, seed=1)
+    law = RangeExcessGuidance(env.cfg, env.layout)
+    td = env.reset()
+    for _ in range(5):  # a state with non-zero yaw rates and neighbours nearby
+        td["agents", "action"] = law(td["agents", "observation"])
+        td = env.step(td)["next"]
+    obs = td["agents", "observation"]
+    a = law(obs)
+    gen = torch.Generator().manual_seed(0)
+    for j in range(env.n_agents):
+        other = obs.clone()
+        other[:, j] = other[:, j] + 0.3 * torch.randn(other[:, j].shape, generator=gen)
+        b = law(other)
+        keep = torch.ones(env.n_agents, dtype=torch.bool)
+        keep[j] = False
+        assert torch.equal(b[:, keep], a[:, keep])
+        assert not torch.equal(b[:, j], a[:, j])
+
+
+def test_rollout_hits_targets_where_doing_nothing_fails():
+    cfg = ({"agents": 4, "clusters": 8}, {"mode": "none"})
+    env = GliderClusterEnv(*cfg, seed=0)
+    info = _final_info(env, make_baseline_policy(env))
+    miss = info["distance_km"]
+    assert miss.median() < 0.1 and miss.mean() < 2.0
+    assert (info["out_of_area"] == 0).all()
+    idle = GliderClusterEnv(*cfg, seed=0)  # same scenarios, action 0
+    idle_miss = _final_info(idle, _module(lambda o: torch.zeros(*o.shape[:-1], 1)))["distance_km"]
+    assert idle_miss.mean() > 20.0 and idle_miss.median() > 10 * miss.median() + 5.0
+
+
+def test_wind_cue_improves_accuracy_in_constant_wind():
+    cfg = ({"agents": 4, "clusters": 8}, {"mode": "constant", "max": 30})
+    env = GliderClusterEnv(*cfg, seed=1)
+    with_cue = _final_info(env, make_baseline_policy(env))["distance_km"]
+    blind_env = GliderClusterEnv(*cfg, seed=1)  # same scenarios and winds
+    law = RangeExcessGuidance(blind_env.cfg, blind_env.layout)
+    cue = law.sl["wind_cue"]
+
+    def blind(o):
+        o = o.clone()
+        o[..., cue] = 0.0
+        return law(o)
+
+    without = _final_info(blind_env, _module(blind))["distance_km"]
+    assert with_cue.median() < 0.1
+    assert without.median() > with_cue.median() + 0.1
+    assert without.mean() > with_cue.mean()
+
+
+def test_layouts_without_wind_cue_or_neighbours():
+    env = GliderClusterEnv({"agents": 1, "clusters": 2, "neighbors": 0, "wind_cue": False}, {"max": 30}, seed=2)
+    law = RangeExcessGuidance(env.cfg, env.layout)
+    a = law(env.reset()["agents", "observation"])
+    assert a.shape == (2, 1, 1) and torch.isfinite(a).all()
