@@ -45,14 +45,14 @@ class EnvConfig:
     space_y: float = 75000.0  # m, task space width (paper Sec. 5)
     space_z: float = 30000.0  # m, task space height (paper Sec. 5)
     start_x: list = field(default_factory=lambda: [5000.0, 35000.0])  # m, launch box: western third
-    start_y: list = field(default_factory=lambda: [10000.0, 65000.0])  # m, launch box, 10 km from edges
+    start_y: list = field(default_factory=lambda: [15000.0, 60000.0])  # m, launch box, 15 km (a turn radius) from the edges
     heading_deg: list = field(default_factory=lambda: [-60.0, 60.0])  # initial heading about +x: keeps targets reachable
     target_x: list = field(default_factory=lambda: [30000.0, 100000.0])  # m, target box, 5 km inside the east edge
     target_y: list = field(default_factory=lambda: [5000.0, 70000.0])  # m, target box, 5 km inside the edges
     # Targets are drawn so that the shortest turn-then-straight path, plus the worst wind drift
     # wind.max * t_f and `reach_margin`, fits in v_xy t_f; and at least `min_path_frac` of it,
     # so the excess path to burn stays within a few S-turns inside the task space.
-    min_path_frac: float = 0.6  # of v_xy t_f
+    min_path_frac: float = 0.75  # of v_xy t_f: at most 25% excess path, so it can be burned inside the space
     reach_margin: float = 2000.0  # m, slack beyond the worst wind drift
     min_start_separation: float = 3000.0  # m, launch spacing between aircraft
     min_target_separation: float = 3000.0  # m, distinct targets, so no two aircraft must meet at t_f

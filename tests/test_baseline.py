@@ -33,7 +33,7 @@ def test_shape_bounds_and_leading_dims():
     assert a.shape == (3, 5, 1)
     assert torch.isfinite(a).all() and a.abs().max() <= 1.0
     stacked = torch.stack([obs, obs])  # any leading dims: [2, B, N, obs_dim]
-    assert torch.equal(law(stacked)[1], a)
+    torch.testing.assert_close(law(stacked)[1], a, atol=1e-5, rtol=1e-5)  # reduction order may differ
     with pytest.raises(ValueError):
         law(obs[..., :-1])
     with pytest.raises(ValueError):

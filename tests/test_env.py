@@ -135,11 +135,11 @@ def test_sampled_scenarios_respect_the_boxes_and_are_reachable():
     c = env.cfg
     scn = env.sample_scenario()
     x0, y0, phi0, xf, yf = (scn[k].double() for k in ("x0", "y0", "phi0", "xf", "yf"))
-    assert torch.all((x0 >= 5000) & (x0 <= 35000) & (y0 >= 10000) & (y0 <= 65000))
+    assert torch.all((x0 >= 5000) & (x0 <= 35000) & (y0 >= 15000) & (y0 <= 60000))
     assert torch.all(phi0.abs() <= math.radians(60) + 1e-6)
     assert torch.all((xf >= 30000) & (xf <= 100000) & (yf >= 5000) & (yf <= 70000))
     lo, hi = path_window(c, env.wind_cfg)
-    assert (lo, hi) == pytest.approx((0.6 * 68000.0, 68000.0 - 3000.0 - 2000.0))
+    assert (lo, hi) == pytest.approx((0.75 * 68000.0, 68000.0 - 3000.0 - 2000.0))
     L = dynamics.turn_then_straight_length(x0, y0, phi0, xf, yf, V_XY / R_MAX)
     assert torch.all(L >= lo - 1.0) and torch.all(L <= hi + 1.0)
     eye = torch.eye(12, dtype=torch.bool)

@@ -14,11 +14,11 @@ space_x: 105000.0
 space_y: 75000.0
 space_z: 30000.0
 start_x: [5000.0, 35000.0]
-start_y: [10000.0, 65000.0]
+start_y: [15000.0, 60000.0]
 heading_deg: [-60.0, 60.0]
 target_x: [30000.0, 100000.0]
 target_y: [5000.0, 70000.0]
-min_path_frac: 0.6
+min_path_frac: 0.75
 reach_margin: 2000.0
 min_start_separation: 3000.0
 min_target_separation: 3000.0
