@@ -257,26 +257,31 @@ class GliderClusterEnv(EnvBase):
             ax, ay = dx - ex * t_go, dy - ey * t_go  # aim point that cancels the estimated drift
             f += [ex / WIND_SCALE, ey / WIND_SCALE, (cphi * ax + sphi * ay) / total, (-sphi * ax + cphi * ay) / total,
                   (path_left - torch.sqrt(ax * ax + ay * ay)) / EXCESS_SCALE]
-        obs = torch.stack(f, -1)
         k = int(c.neighbors)
-        if k == 0:
-            return obs
-        # k nearest neighbours by k rounds of min (cheaper than topk for k << N on CPU)
-        pd = self._pd.clone()
-        nd, idx = [], []
-        for _ in range(k):  # over neighbour slots (k is small), not over aircraft
-            val, arg = pd.min(-1, keepdim=True)
-            nd.append(val)
-            idx.append(arg)
-            pd.scatter_(-1, arg, float("inf"))
-        nd, idx = torch.cat(nd, -1), torch.cat(idx, -1)  # [B, N, k]
-        gather = lambda t: torch.gather(t.unsqueeze(1).expand(B, N, N), 2, idx)  # noqa: E731
-        rx, ry = gather(self.x) - self.x.unsqueeze(-1), gather(self.y) - self.y.unsqueeze(-1)
-        rvx, rvy = gather(gvx) - gvx.unsqueeze(-1), gather(gvy) - gvy.unsqueeze(-1)
-        cb, sb = cphi.unsqueeze(-1), sphi.unsqueeze(-1)
-        rel = torch.stack([cb * rx + sb * ry, -sb * rx + cb * ry], -1).flatten(-2) / c.neighbor_scale
-        relv = torch.stack([cb * rvx + sb * rvy, -sb * rvx + cb * rvy], -1).flatten(-2) / v
-        return torch.cat([obs, rel, relv, nd / c.neighbor_scale], -1)
+        if k > 0:
+            # k nearest neighbours by k rounds of min (cheaper than topk for k << N on CPU)
+            pd = self._pd.clone()
+            nd, idx = [], []
+            for _ in range(k):  # over neighbour slots (k is small), not over aircraft
+                val, arg = pd.min(-1, keepdim=True)
+                nd.append(val.squeeze(-1))
+                idx.append(arg)
+                pd.scatter_(-1, arg, float("inf"))
+            idx = torch.cat(idx, -1)  # [B, N, k]
+            gather = lambda t: torch.gather(t.unsqueeze(1).expand(B, N, N), 2, idx)  # noqa: E731
+            rx, ry = gather(self.x) - self.x.unsqueeze(-1), gather(self.y) - self.y.unsqueeze(-1)
+            rvx, rvy = gather(gvx) - gvx.unsqueeze(-1), gather(gvy) - gvy.unsqueeze(-1)
+            cb, sb = cphi.unsqueeze(-1), sphi.unsqueeze(-1)
+            bx, by = (cb * rx + sb * ry) / c.neighbor_scale, (-sb * rx + cb * ry) / c.neighbor_scale
+            bvx, bvy = (cb * rvx + sb * rvy) / v, (-sb * rvx + cb * rvy) / v
+            for j in range(k):
+                f += [bx[..., j], by[..., j]]
+            for j in range(k):
+                f += [bvx[..., j], bvy[..., j]]
+            f += [x / c.neighbor_scale for x in nd]
+        # one stack on a new leading axis, viewed as [B, N, F]: far cheaper on CPU than
+        # interleaving the features into the last axis
+        return torch.stack(f, 0).movedim(0, -1)
 
     def _outputs(self, terms, dist_km, d, done, total=None) -> dict:
         info = dict(terms)
