@@ -361,9 +361,9 @@ def bench_loop(B: int, seconds: float, wind_mode: str, warmup: int = 3) -> dict:
         for _ in range(steps):
             actions = nprng.uniform(-1.0, 1.0, size=(B, N_AGENTS)).tolist()  # random policy
             for cluster, act in zip(clusters, actions):
-                obs, rew, done = cluster.step(act)
+                _, _, done = cluster.step(act)
                 if done:
-                    obs = cluster.reset()
+                    cluster.reset()
         return time.perf_counter() - t0
 
     run(warmup)

@@ -155,7 +155,7 @@ class RangeExcessGuidance:
     def _command(self, x, y, phi, r, t_go, xf, yf, wx, wy, head, turning):
         """Normalised action of the law at one state; `head` is a turn-on heading (rad) flown while
         `turning`, else the arc law. Also returns the heading error (rad)."""
-        c, g, v, r_max = self.cfg, self.gains, self.cfg.v_xy, self.cfg.yaw_rate_max
+        g, v, r_max = self.gains, self.cfg.v_xy, self.cfg.yaw_rate_max
         L = v * t_go
         dx, dy = xf - wx * t_go - x, yf - wy * t_go - y  # to the aim point
         D = torch.sqrt(dx * dx + dy * dy).clamp_min(1.0)

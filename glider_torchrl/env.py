@@ -13,7 +13,6 @@ Everything is tensor arithmetic over [B, N]: no Python loop over clusters or air
 from __future__ import annotations
 
 import hashlib
-import math
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -174,7 +173,6 @@ class GliderClusterEnv(EnvBase):
         return self.load_scenario(scn, mask)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        c, rc = self.cfg, self.reward_cfg
         B, N = self.batch_size[0], self.n_agents
         a = tensordict.get(("agents", "action"))
         if a.shape != (B, N, 1):

@@ -1,7 +1,6 @@
 """Trainer: end-to-end tiny run, soft update, critic fit, centralisation, resume, sweeps, bad input."""
 from __future__ import annotations
 
-import copy
 import csv
 import json
 import os
