@@ -1,6 +1,6 @@
 """Evaluate trained actors (decentralised) and/or the classical baseline on the paper's test.
 
-    python evaluate.py                                  # models/reference/actors.pt, when committed
+    python evaluate.py                                  # the reference actors, models/reference/actors.pt
     python evaluate.py checkpoint=outputs/train/<run>   # a run directory or an actors.pt
     python evaluate.py policy=baseline                  # the range-excess guidance law
     python evaluate.py policy=both wind.max=40 rounds=200 seed=7
