@@ -198,3 +198,17 @@ def test_bad_override_fails_with_a_clear_message(override, field, tmp_path):
     r = run_cli(override, f"hydra.run.dir={tmp_path}", timeout=120)
     assert r.returncode != 0
     assert field in (r.stderr + r.stdout)
+
+
+def test_non_finite_loss_stops_and_keeps_the_last_checkpoint(tmp_path):
+    from glider_torchrl.train import NonFiniteLossError
+
+    tr = Trainer(tiny_config("eval.interval=0", "episodes=4"), tmp_path)
+    tr.train()
+    before = (tmp_path / "train_state.pt").read_bytes()
+    with torch.no_grad():
+        for p in tr.loss.value_network_params.values(True, True):
+            p.fill_(float("nan"))
+    with pytest.raises(NonFiniteLossError, match="non-finite loss"):
+        tr.update()
+    assert (tmp_path / "train_state.pt").read_bytes() == before
