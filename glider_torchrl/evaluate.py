@@ -19,7 +19,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from .checkpoint import ACTORS_FORMAT, CheckpointError, safe_load
 from .config import EnvConfig, RewardConfig, WindConfig
 from .env import GliderClusterEnv, layout_signature
-from .metrics import rollout_metrics
+from .metrics import summarize, terminal_info
 from .models import OBS, make_actor
 
 PAPER = {"mean_miss_km": 2.1, "min_miss_km": 0.06, "max_miss_km": 6.3, "hit_rate": 0.966}
@@ -87,10 +87,10 @@ def fly(env: GliderClusterEnv, policy, seed: int) -> tuple[dict, dict]:
     env.set_seed(seed)
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         td = env.rollout(env.max_steps, policy, break_when_any_done=False)
-    metrics = rollout_metrics(td, env.reward_cfg.hit_km)
+    terminal = terminal_info(td)
     traj = env.trajectory()
-    traj["miss_km"] = td["next", "agents", "info", "distance_km"][:, -1].squeeze(-1).cpu()
-    return metrics, traj
+    traj["miss_km"] = terminal["miss_km"].cpu()
+    return summarize(**terminal, hit_km=env.reward_cfg.hit_km), traj
 
 
 def markdown_table(reports: dict[str, dict]) -> str:

@@ -133,12 +133,17 @@ def register() -> None:
     cs.store(group="logger", name="logger_schema", node=LoggerConfig)
 
 
-def to_train_config(cfg: DictConfig) -> TrainConfig:
-    """Resolve a Hydra config into validated dataclasses; errors name the field."""
+def _to_object(cfg: DictConfig):
+    """Resolve a Hydra config into its schema's dataclasses."""
     try:
-        obj = OmegaConf.to_object(cfg)
+        return OmegaConf.to_object(cfg)
     except Exception as e:  # omegaconf's validation errors already name the key
         raise ConfigError(str(e)) from e
+
+
+def to_train_config(cfg: DictConfig) -> TrainConfig:
+    """Resolve a Hydra config into validated dataclasses; errors name the field."""
+    obj = _to_object(cfg)
     if not isinstance(obj, TrainConfig):
         obj = TrainConfig(**obj)
     return obj.validate()
@@ -195,8 +200,4 @@ def register_evaluate() -> None:
 
 
 def to_evaluate_config(cfg: DictConfig) -> EvaluateConfig:
-    try:
-        obj = OmegaConf.to_object(cfg)
-    except Exception as e:
-        raise ConfigError(str(e)) from e
-    return obj.validate()
+    return _to_object(cfg).validate()
