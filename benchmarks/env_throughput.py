@@ -1,11 +1,14 @@
 """Throughput of `GliderClusterEnv` against a per-aircraft Python loop of the same step.
 
     python benchmarks/env_throughput.py [--device cpu|cuda] [--seconds 3] [--wind gusty|constant|none]
+                                        [--compile both|on|off]
 
 1. The batched env, N = 12 aircraft, B in {1, 64, 1024} clusters, random policy (uniform actions in
    [-1, 1]) driven through `env.step_and_maybe_reset`, so the resets at episode ends are timed too.
    After a warm-up the time of one step is estimated, a fixed number of steps is chosen to fill about
-   `--seconds`, and those steps are timed with time.perf_counter.
+   `--seconds`, and those steps are timed with time.perf_counter. Each B runs twice: in eager mode
+   (env.compile=false, the library default) and with env.compile=true (the step fused by
+   torch.compile; the one-off compile falls in the untimed warm-up).
 2. A reference: what most MADDPG code does, a Python class per aircraft holding floats and a
    `for cluster in clusters: for aircraft in cluster:` loop doing the same work per decision:
    exact yaw integration with the rate clamp (as dynamics.yaw_at), one RK4 step of the position in the
@@ -15,8 +18,12 @@
    and reachable targets, a new wind field). Before timing, the loop and the env are checked to give
    the same positions from the same state and actions with zero wind (the script aborts otherwise).
 3. A table, then as the last line one JSON object:
-   {"agent_steps_per_s": {"1": .., "64": .., "1024": ..}, "loop_agent_steps_per_s": .., "speedup_vs_loop": ..}
-   with agent-steps/s = B * N * steps / seconds and speedup = env at B=1024 / loop at B=64.
+   {"agent_steps_per_s": {"1": .., "64": .., "1024": ..}, "loop_agent_steps_per_s": .., "speedup_vs_loop": ..,
+    "compile": true, "eager_agent_steps_per_s": {..}, "eager_speedup_vs_loop": ..}
+   with agent-steps/s = B * N * steps / seconds and speedup = env at B=1024 / loop at B=64. The
+   headline keys are those of env.compile=true (the configuration conf/env/paper.yaml runs), the
+   eager_* keys those of env.compile=false; with --compile on|off only one mode runs and the
+   headline keys are that mode's.
 """
 from __future__ import annotations
 
@@ -47,8 +54,8 @@ def _sync(device: torch.device) -> None:
         torch.cuda.synchronize(device)
 
 
-def bench_env(B: int, device: str, seconds: float, wind_mode: str, warmup: int = 20) -> dict:
-    env = GliderClusterEnv(env={"agents": N_AGENTS, "clusters": B}, wind={"mode": wind_mode},
+def bench_env(B: int, device: str, seconds: float, wind_mode: str, compile_step: bool, warmup: int = 20) -> dict:
+    env = GliderClusterEnv(env={"agents": N_AGENTS, "clusters": B, "compile": compile_step}, wind={"mode": wind_mode},
                            device=device, seed=0)
     dev = env.device
     gen = torch.Generator(device=dev)
@@ -382,6 +389,8 @@ def main(argv=None) -> int:
     p.add_argument("--device", default="cpu", help="torch device of the env: cpu (default) or cuda")
     p.add_argument("--seconds", type=float, default=3.0, help="timed seconds per configuration (default 3)")
     p.add_argument("--wind", default="gusty", choices=list(WindConfig.MODES), help="wind mode (default gusty, max 30)")
+    p.add_argument("--compile", default="both", choices=["both", "on", "off"],
+                   help="env.compile modes to time (default both: eager and torch.compile)")
     args = p.parse_args(argv)
     if args.device.startswith("cuda") and not torch.cuda.is_available():
         p.error("--device cuda given but torch.cuda.is_available() is False")
@@ -406,24 +415,35 @@ def main(argv=None) -> int:
     print(f"(info) same check in the gusty field: max |pos diff| = {chk_g['pos']:.3g} m, "
           f"max |reward diff| = {chk_g['reward']:.3g}, max |obs diff| = {chk_g['obs']:.3g}")
 
+    modes = {"both": [False, True], "on": [True], "off": [False]}[args.compile]
     rows = []
-    for B in ENV_BATCHES:
-        rows.append(("env (" + args.device + ")", bench_env(B, args.device, args.seconds, args.wind)))
+    for compile_step in modes:
+        tag = "compiled" if compile_step else "eager"
+        for B in ENV_BATCHES:
+            rows.append((f"env {tag} ({args.device})", bench_env(B, args.device, args.seconds, args.wind, compile_step)))
     rows.append(("python loop (cpu)", bench_loop(LOOP_BATCH, args.seconds, args.wind)))
 
     print(f"\nGliderClusterEnv throughput, N={N_AGENTS} aircraft per cluster, wind={args.wind}, "
           f"torch threads={torch.get_num_threads()}, random policy, step_and_maybe_reset")
-    print(f"{'implementation':<20}{'B':>6}{'steps':>8}{'seconds':>9}{'ms/step':>10}{'resets':>8}{'agent-steps/s':>16}")
+    print(f"{'implementation':<22}{'B':>6}{'steps':>8}{'seconds':>9}{'ms/step':>10}{'resets':>8}{'agent-steps/s':>16}")
     for name, r in rows:
-        print(f"{name:<20}{r['B']:>6}{r['steps']:>8}{r['seconds']:>9.2f}"
+        print(f"{name:<22}{r['B']:>6}{r['steps']:>8}{r['seconds']:>9.2f}"
               f"{1e3 * r['seconds'] / r['steps']:>10.3f}{r['resets']:>8}"
               f"{r['agent_steps_per_s']:>16,.0f}")
-    env_rates = {str(r["B"]): round(r["agent_steps_per_s"], 1) for name, r in rows if name.startswith("env")}
     loop_rate = rows[-1][1]["agent_steps_per_s"]
-    speedup = env_rates["1024"] / loop_rate
-    print(f"speedup, env at B=1024 vs python loop at B={LOOP_BATCH}: {speedup:.1f}x")
-    print(json.dumps({"agent_steps_per_s": env_rates, "loop_agent_steps_per_s": round(loop_rate, 1),
-                      "speedup_vs_loop": round(speedup, 2)}))
+    rates = {}
+    for tag in ("eager", "compiled"):
+        r = {str(row["B"]): round(row["agent_steps_per_s"], 1) for name, row in rows if name.startswith(f"env {tag}")}
+        if r:
+            rates[tag] = r
+            print(f"speedup, env ({tag}) at B=1024 vs python loop at B={LOOP_BATCH}: {r['1024'] / loop_rate:.1f}x")
+    head = "compiled" if "compiled" in rates else "eager"
+    result = {"agent_steps_per_s": rates[head], "loop_agent_steps_per_s": round(loop_rate, 1),
+              "speedup_vs_loop": round(rates[head]["1024"] / loop_rate, 2), "compile": head == "compiled"}
+    if head == "compiled" and "eager" in rates:
+        result["eager_agent_steps_per_s"] = rates["eager"]
+        result["eager_speedup_vs_loop"] = round(rates["eager"]["1024"] / loop_rate, 2)
+    print(json.dumps(result))
     return 0
 
 

@@ -18,44 +18,46 @@ WindFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], tuple[torch.Tensor
 
 
 def yaw_at(phi0: torch.Tensor, r0: torch.Tensor, u: torch.Tensor, tau, r_max: float):
-    """Heading (rad) and yaw rate (rad/s) after `tau` seconds of constant yaw acceleration u (rad/s^2),
-    starting from phi0, r0 with |r0| <= r_max, the rate clamped to [-r_max, r_max]."""
-    bound = torch.where(u >= 0, torch.full_like(u, r_max), torch.full_like(u, -r_max))
-    u_safe = torch.where(u == 0, torch.ones_like(u), u)
-    t_sat = torch.where(u == 0, torch.full_like(u, float("inf")), (bound - r0) / u_safe).clamp_min(0.0)
-    tau = torch.as_tensor(tau, dtype=phi0.dtype, device=phi0.device)
-    t1 = torch.minimum(tau.expand_as(t_sat), t_sat)  # time spent accelerating
-    r1 = r0 + u * t1
-    phi = phi0 + r0 * t1 + 0.5 * u * t1 * t1 + r1 * (tau - t1)
+    """Heading (rad) and yaw rate (rad/s) after `tau` seconds (a number, or a tensor that broadcasts
+    against phi0) of constant yaw acceleration u (rad/s^2), from phi0, r0 with |r0| <= r_max, the rate
+    clamped to [-r_max, r_max].
+
+    Unclamped: r = r0 + u tau, phi = phi0 + r0 tau + u tau^2 / 2. If the rate saturates after t1, the
+    heading lacks u (tau - t1)^2 / 2 = (r_free - r_max)^2 / (2 u) of that parabola, exactly."""
+    r_free = r0 + u * tau
+    r1 = r_free.clamp(-r_max, r_max)
+    excess = r_free - r1  # rad/s, zero unless saturated (and always zero where u == 0)
+    u_safe = torch.where(u == 0, 1.0, u)
+    phi = phi0 + tau * (r0 + 0.5 * u * tau) - 0.5 * excess * excess / u_safe
     return phi, r1
 
 
 def step(x, y, phi, r, u, t0: float | torch.Tensor, dt: float, substeps: int, v_xy: float, r_max: float,
-         wind: WindFn):
+         wind: WindFn, wind_start: tuple[torch.Tensor, torch.Tensor] | None = None):
     """Advance the horizontal state by one decision step of length dt (s).
 
     x, y: m; phi: rad; r: rad/s; u: rad/s^2, all [..., N]. t0: s at the start of the step
-    (a scalar or a tensor broadcastable to x). wind(x, y, t) -> (w_x, w_y) in m/s.
-    Returns x, y, phi, r at t0 + dt.
+    (a scalar or a tensor broadcastable to x). wind(x, y, t) -> (w_x, w_y) in m/s; wind_start, if
+    given, is wind(x, y, t0) already evaluated (the first RK4 stage). Returns x, y, phi, r at t0 + dt.
     """
     h = dt / substeps
+    # the heading at the three RK4 nodes (start, middle, end of a substep) in one broadcast call
+    taus = torch.tensor([0.0, 0.5 * h, h], dtype=x.dtype, device=x.device).view(3, *([1] * x.dim()))
     for k in range(substeps):  # loop over time substeps, never over aircraft
         ts = t0 + k * h
-        phi_m, _ = yaw_at(phi, r, u, 0.5 * h, r_max)
-        phi_e, r_e = yaw_at(phi, r, u, h, r_max)
-        cm, sm = torch.cos(phi_m), torch.sin(phi_m)
-
-        def f(px, py, c, s, t):
-            wx, wy = wind(px, py, t)
-            return v_xy * c + wx, v_xy * s + wy
-
-        k1x, k1y = f(x, y, torch.cos(phi), torch.sin(phi), ts)
-        k2x, k2y = f(x + 0.5 * h * k1x, y + 0.5 * h * k1y, cm, sm, ts + 0.5 * h)
-        k3x, k3y = f(x + 0.5 * h * k2x, y + 0.5 * h * k2y, cm, sm, ts + 0.5 * h)
-        k4x, k4y = f(x + h * k3x, y + h * k3y, torch.cos(phi_e), torch.sin(phi_e), ts + h)
-        x = x + (h / 6.0) * (k1x + 2 * k2x + 2 * k3x + k4x)
-        y = y + (h / 6.0) * (k1y + 2 * k2y + 2 * k3y + k4y)
-        phi, r = phi_e, r_e
+        phis, rates = yaw_at(phi, r, u, taus, r_max)
+        vc, vs = v_xy * torch.cos(phis), v_xy * torch.sin(phis)  # [3, ..., N] m/s, air velocity
+        wx, wy = wind_start if (k == 0 and wind_start is not None) else wind(x, y, ts)
+        k1x, k1y = vc[0] + wx, vs[0] + wy
+        wx, wy = wind(x + 0.5 * h * k1x, y + 0.5 * h * k1y, ts + 0.5 * h)
+        k2x, k2y = vc[1] + wx, vs[1] + wy
+        wx, wy = wind(x + 0.5 * h * k2x, y + 0.5 * h * k2y, ts + 0.5 * h)
+        k3x, k3y = vc[1] + wx, vs[1] + wy
+        wx, wy = wind(x + h * k3x, y + h * k3y, ts + h)
+        k4x, k4y = vc[2] + wx, vs[2] + wy
+        x = x + (h / 6.0) * (k1x + 2 * (k2x + k3x) + k4x)
+        y = y + (h / 6.0) * (k1y + 2 * (k2y + k3y) + k4y)
+        phi, r = phis[2], rates[2]
     return x, y, phi, r
 
 

@@ -13,6 +13,7 @@ Everything is tensor arithmetic over [B, N]: no Python loop over clusters or air
 from __future__ import annotations
 
 import hashlib
+import warnings
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -73,7 +74,7 @@ class GliderClusterEnv(EnvBase):
         self._alloc_state(B, N)
         self.recording: list[dict] | None = [] if c.record else None
         # env.compile: fuse the whole step into one graph with torch.compile (one-off compile cost)
-        self._advance = torch.compile(self._advance_impl, dynamic=False) if c.compile else self._advance_impl
+        self._advance = self._advance_first_compiled if c.compile else self._advance_impl
         # a trial draw: fails at construction when the geometry leaves no reachable target
         trial = torch.Generator(device=self.device)
         trial.manual_seed(12345)
@@ -105,7 +106,13 @@ class GliderClusterEnv(EnvBase):
         self.xf, self.yf = z(B, N), z(B, N)
         self.a_prev, self.d_prev = z(B, N), z(B, N)
         self.min_sep = z(B, N)  # m, running minimum distance to the nearest other aircraft
-        self.pair_hit = torch.zeros(B, N, N, dtype=torch.bool, device=self.device)
+        # pair matrices are laid out [other j, cluster b, aircraft i]: a reduction over the other
+        # aircraft is then over the leading axis, many times cheaper on CPU than over a short last axis
+        self.pair_hit = torch.zeros(N, B, N, dtype=torch.bool, device=self.device)
+        self._diag_inf = torch.zeros(N, 1, N, device=self.device)
+        self._diag_inf[torch.arange(N), 0, torch.arange(N)] = float("inf")
+        self._slot = torch.arange(N, device=self.device, dtype=torch.float32).view(N, 1, 1)  # float: amin is slow on int
+        self._wind_cache = None  # wind at the current state, reused as the first RK4 stage
         self.out = torch.zeros(B, N, dtype=torch.bool, device=self.device)
         self.t = torch.zeros(B, dtype=torch.long, device=self.device)  # decisions taken
 
@@ -147,14 +154,16 @@ class GliderClusterEnv(EnvBase):
         self.d_prev[mask] = d[mask]
         sep = self._separation()[0]  # N == 1: inf
         self.min_sep[mask] = sep[mask]
-        self.pair_hit[mask] = False
+        self.pair_hit[:, mask] = False
         self.out[mask] = False
         if self.recording is not None and bool(mask.all()):
             self.recording = []
             self._record(torch.zeros_like(self.x))
         zero = torch.zeros(B, self.n_agents, device=self.device)
         terms = {"r_d": zero, "r_u": zero, "r_f": zero, "r_a": zero}
-        return self._pack(self._outputs(terms, dist_km, d, zero.bool()), with_reward=False)
+        wind = self._wind_now()
+        self._wind_cache = (self._wind_key(), wind)
+        return self._pack(self._outputs(terms, dist_km, d, zero.bool(), wind=wind), with_reward=False)
 
     # ------------------------------------------------------------------ TorchRL hooks
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
@@ -179,20 +188,37 @@ class GliderClusterEnv(EnvBase):
             raise ValueError(f"('agents', 'action') has shape {tuple(a.shape)}; expected {(B, N, 1)} "
                              f"(clusters, agents, 1) with values in [-1, 1]")
         a = a.squeeze(-1).to(self.x.dtype).clamp(-1.0, 1.0)
-        out = self._advance(a)
+        out, wind = self._advance(a, self._cached_wind())
+        self._wind_cache = (self._wind_key(), wind)  # outside the (optionally compiled) pure step
         if self.recording is not None:
             self._record(a)
         return self._pack(out, with_reward=True)
 
-    def _advance_impl(self, a: torch.Tensor) -> dict:
+    def _advance_first_compiled(self, a, wind_start):
+        """First step with env.compile=true: compile _advance_impl (inductor needs a C++ compiler on
+        CPU); where compiling fails, warn once and go on in eager mode, which gives the same numbers."""
+        compiled = torch.compile(self._advance_impl, dynamic=False)
+        try:
+            out = compiled(a, wind_start)
+        except Exception as e:  # noqa: BLE001  (any backend failure: missing compiler, unsupported op)
+            warnings.warn(f"env.compile=true but torch.compile failed ({type(e).__name__}: {e}); "
+                          f"stepping in eager mode", RuntimeWarning, stacklevel=3)
+            self._advance = self._advance_impl
+            return self._advance_impl(a, wind_start)
+        self._advance = compiled
+        return out
+
+    def _advance_impl(self, a: torch.Tensor, wind_start) -> tuple[dict, tuple]:
         """One decision for every aircraft of every cluster: Eq. 1, the reward terms, the next
-        observation. Pure tensor code (compiled as one graph with env.compile=true)."""
+        observation; also returns the wind at the new state. Pure tensor code (compiled as one graph
+        with env.compile=true). wind_start: the wind at the current state, or None to evaluate it."""
         c, rc = self.cfg, self.reward_cfg
         B, N = self.batch_size[0], self.n_agents
         u = a * c.u_max  # rad/s^2
         t0 = (self.t.to(self.x.dtype) * c.dt).unsqueeze(-1)  # s, [B, 1]
         self.x, self.y, self.phi, self.r = dynamics.step(
-            self.x, self.y, self.phi, self.r, u, t0, c.dt, int(c.substeps), c.v_xy, self.r_max, self.wind)
+            self.x, self.y, self.phi, self.r, u, t0, c.dt, int(c.substeps), c.v_xy, self.r_max, self.wind,
+            wind_start=wind_start)
         self.phi = dynamics.wrap_angle(self.phi)
         self.t = self.t + 1
         self.z = (c.z0 - c.v_z * c.dt * self.t.to(self.x.dtype)).clamp_min(0.0).unsqueeze(-1).expand(B, N).clone()
@@ -204,36 +230,51 @@ class GliderClusterEnv(EnvBase):
         r_u = reward.control_reward(a, self.a_prev)  # Eq. 7
         r_f = torch.where(done, reward.terminal_reward(dist_km, rc), torch.zeros_like(d))  # Eqs. 9-10
         sep, close = self._separation()
-        outside = (self.x < 0) | (self.x > c.space_x) | (self.y < 0) | (self.y > c.space_y)
-        r_a = reward.safety_penalty(close.any(-1), outside, rc)
+        outside = ((self.x - 0.5 * c.space_x).abs() > 0.5 * c.space_x) | ((self.y - 0.5 * c.space_y).abs() > 0.5 * c.space_y)
+        r_a = reward.safety_penalty(sep < c.collision_radius, outside, rc)  # nearest closer than the radius
         self.min_sep = torch.minimum(self.min_sep, sep)
         self.pair_hit = self.pair_hit | close
         self.out = self.out | outside
         self.d_prev, self.a_prev = d, a
         total = rc.K1 * r_d + rc.K2 * r_u + r_f + r_a  # Eq. 8 plus r_f and r_a
-        return self._outputs({"r_d": r_d, "r_u": r_u, "r_f": r_f, "r_a": r_a}, dist_km, d, done, total)
+        wind = self._wind_now()
+        return self._outputs({"r_d": r_d, "r_u": r_u, "r_f": r_f, "r_a": r_a}, dist_km, d, done, total, wind), wind
 
     # ------------------------------------------------------------------ helpers
     def _separation(self):
         """m: distance of each aircraft to its nearest neighbour [B, N]; pairs closer than the
-        collision radius [B, N, N]. Caches the pair distances (m, inf on the diagonal) for the
-        observation of the same state."""
-        dx = self.x.unsqueeze(-1) - self.x.unsqueeze(-2)
-        dy = self.y.unsqueeze(-1) - self.y.unsqueeze(-2)
-        eye = torch.eye(self.n_agents, dtype=torch.bool, device=self.device)
-        self._pd = torch.sqrt(dx * dx + dy * dy).masked_fill(eye, float("inf"))
-        return self._pd.amin(-1), self._pd < self.cfg.collision_radius
+        collision radius [N, B, N] (other, cluster, aircraft). Caches the neighbour offsets and
+        distances (m, inf for an aircraft and itself) for the observation of the same state."""
+        self._rx = self.x.t().unsqueeze(-1) - self.x.unsqueeze(0)  # [j, b, i]: x_j - x_i
+        self._ry = self.y.t().unsqueeze(-1) - self.y.unsqueeze(0)
+        self._pd = torch.hypot(self._rx, self._ry) + self._diag_inf
+        return self._pd.amin(0), self._pd < self.cfg.collision_radius
 
-    def _ground_velocity(self):
-        wx, wy = self.wind(self.x, self.y, (self.t.to(self.x.dtype) * self.cfg.dt).unsqueeze(-1))
+    def _cached_wind(self):
+        """Wind (m/s) at the current positions and time, as last evaluated for the observation, or
+        None when the state or the field changed since (tracked by the tensors' version counters)."""
+        key = self._wind_key()
+        return self._wind_cache[1] if self._wind_cache is not None and self._wind_cache[0] == key else None
+
+    def _wind_key(self):
+        w = self.wind
+        return (id(self.x), id(self.y), self.x._version, self.y._version, self.t._version, id(self.t),
+                w.mean._version, w._amp._version, w._k._version, w._omega._version, w._psi._version)
+
+    def _wind_now(self):
+        """Wind (m/s) at every aircraft's current position and time."""
+        return self.wind(self.x, self.y, (self.t.to(self.x.dtype) * self.cfg.dt).unsqueeze(-1))
+
+    def _ground_velocity(self, wind=None):
+        wx, wy = self._wind_now() if wind is None else wind
         return self.cfg.v_xy * torch.cos(self.phi) + wx, self.cfg.v_xy * torch.sin(self.phi) + wy, wx, wy
 
-    def _observation(self, dist_km) -> torch.Tensor:
+    def _observation(self, dist_km, wind=None) -> torch.Tensor:
         c = self.cfg
         B, N = self.batch_size[0], self.n_agents
         v = c.v_xy
         cphi, sphi = torch.cos(self.phi), torch.sin(self.phi)
-        gvx, gvy, wx, wy = self._ground_velocity()
+        gvx, gvy, wx, wy = self._ground_velocity(wind)
         t_go = self.z / c.v_z  # s, Eq. 3
         path_left = t_go * v  # m
         total = v * c.t_f
@@ -255,38 +296,40 @@ class GliderClusterEnv(EnvBase):
             ax, ay = dx - ex * t_go, dy - ey * t_go  # aim point that cancels the estimated drift
             f += [ex / WIND_SCALE, ey / WIND_SCALE, (cphi * ax + sphi * ay) / total, (-sphi * ax + cphi * ay) / total,
                   (path_left - torch.sqrt(ax * ax + ay * ay)) / EXCESS_SCALE]
+        blocks = [torch.stack(f, 0)]  # [F0, B, N]
         k = int(c.neighbors)
         if k > 0:
-            # k nearest neighbours by k rounds of min (cheaper than topk for k << N on CPU)
-            pd = self._pd.clone()
+            # k nearest neighbours by k rounds of min over the leading (other-aircraft) axis of the
+            # [j, b, i] distance matrix; ties go to the lowest index j
+            pd, slot = self._pd, self._slot
             nd, idx = [], []
-            for _ in range(k):  # over neighbour slots (k is small), not over aircraft
-                val, arg = pd.min(-1, keepdim=True)
-                nd.append(val.squeeze(-1))
-                idx.append(arg)
-                pd.scatter_(-1, arg, float("inf"))
-            idx = torch.cat(idx, -1)  # [B, N, k]
-            gather = lambda t: torch.gather(t.unsqueeze(1).expand(B, N, N), 2, idx)  # noqa: E731
-            rx, ry = gather(self.x) - self.x.unsqueeze(-1), gather(self.y) - self.y.unsqueeze(-1)
-            rvx, rvy = gather(gvx) - gvx.unsqueeze(-1), gather(gvy) - gvy.unsqueeze(-1)
-            cb, sb = cphi.unsqueeze(-1), sphi.unsqueeze(-1)
-            bx, by = (cb * rx + sb * ry) / c.neighbor_scale, (-sb * rx + cb * ry) / c.neighbor_scale
-            bvx, bvy = (cb * rvx + sb * rvy) / v, (-sb * rvx + cb * rvy) / v
-            for j in range(k):
-                f += [bx[..., j], by[..., j]]
-            for j in range(k):
-                f += [bvx[..., j], bvy[..., j]]
-            f += [x / c.neighbor_scale for x in nd]
-        # one stack on a new leading axis, viewed as [B, N, F]: far cheaper on CPU than
-        # interleaving the features into the last axis
-        return torch.stack(f, 0).movedim(0, -1)
+            for s_ in range(k):  # over neighbour slots (k is small), not over aircraft
+                val = pd.amin(0)
+                j = torch.where(pd == val, slot, float(N)).amin(0)
+                nd.append(val)
+                idx.append(j)
+                if s_ + 1 < k:
+                    pd = torch.where(slot == j, float("inf"), pd)
+            idx = torch.stack(idx, 0).long()  # [k, B, N]
+            gather = lambda t: torch.gather(t, 0, idx)  # noqa: E731  [N, B, N] -> [k, B, N]
+            other = lambda t: torch.gather(t.t().unsqueeze(-1).expand(N, B, N), 0, idx) - t  # noqa: E731
+            rx, ry, rvx, rvy = gather(self._rx), gather(self._ry), other(gvx), other(gvy)
+            inv = 1.0 / c.neighbor_scale
+            bx, by = (cphi * rx + sphi * ry) * inv, (cphi * ry - sphi * rx) * inv  # body frame
+            bvx, bvy = (cphi * rvx + sphi * rvy) / v, (cphi * rvy - sphi * rvx) / v
+            blocks += [torch.stack([bx, by], 1).reshape(2 * k, B, N), torch.stack([bvx, bvy], 1).reshape(2 * k, B, N),
+                       torch.stack(nd, 0) * inv]
+        # features on a leading axis, viewed as [B, N, F]: far cheaper on CPU than interleaving
+        # them into the last axis
+        return torch.cat(blocks, 0).movedim(0, -1) if len(blocks) > 1 else blocks[0].movedim(0, -1)
 
-    def _outputs(self, terms, dist_km, d, done, total=None) -> dict:
+    def _outputs(self, terms, dist_km, d, done, total=None, wind=None) -> dict:
         info = dict(terms)
+        collisions = self.pair_hit.sum(0).to(d.dtype)  # other aircraft met so far
         info.update(distance_km=dist_km, path_error_km=d, min_separation_km=self.min_sep / 1000.0,
-                    collisions=self.pair_hit.sum(-1).to(d.dtype), collided=self.pair_hit.any(-1).to(d.dtype),
+                    collisions=collisions, collided=(collisions > 0).to(d.dtype),
                     out_of_area=self.out.to(d.dtype))
-        out = {"info": {k: v.unsqueeze(-1) for k, v in info.items()}, "observation": self._observation(dist_km),
+        out = {"info": {k: v.unsqueeze(-1) for k, v in info.items()}, "observation": self._observation(dist_km, wind),
                "done": done.unsqueeze(-1)}
         if total is not None:
             out["reward"] = total.unsqueeze(-1)
@@ -304,7 +347,7 @@ class GliderClusterEnv(EnvBase):
                            "terminated": root_done.clone()}, batch_size=(B,), device=self.device)
 
     def _record(self, a) -> None:
-        gvx, gvy, wx, wy = self._ground_velocity()
+        gvx, gvy, wx, wy = self._ground_velocity(self._cached_wind())
         self.recording.append({
             "position": torch.stack([self.x, self.y, self.z], -1).cpu(), "heading": self.phi.cpu(),
             "yaw_rate": self.r.cpu(), "action": a.cpu(), "wind": torch.stack([wx, wy], -1).cpu()})

@@ -4,7 +4,7 @@ A draw makes, for each cluster, N launch positions in the launch box with a mini
 headings in the heading range, and one target per aircraft in the target box, at least
 `min_target_separation` apart, whose shortest turn-then-straight path length lies in
 [min_path_frac * v_xy t_f, v_xy t_f - wind.max t_f - reach_margin]: reachable in t_f whatever the wind.
-Rejection sampling is done for all clusters at once; the retry loop runs over attempts only.
+Rejection sampling is done for all aircraft of all clusters at once; the retry loop runs over rounds only.
 """
 from __future__ import annotations
 
@@ -31,15 +31,18 @@ def _uniform(gen, shape, lo, hi, device, dtype):
     return lo + (hi - lo) * torch.rand(shape, generator=gen, device=device, dtype=dtype)
 
 
-def _min_pair_distance(x, y):
-    d = torch.sqrt((x.unsqueeze(-1) - x.unsqueeze(-2)) ** 2 + (y.unsqueeze(-1) - y.unsqueeze(-2)) ** 2)
-    n = x.shape[-1]
-    eye = torch.eye(n, dtype=torch.bool, device=x.device)
-    return d.masked_fill(eye, float("inf")).amin((-1, -2)) if n > 1 else torch.full(x.shape[:-1], float("inf"), device=x.device)
+def _pair_distance(x, y):
+    """m, [b, n, n] distances between the points of each cluster."""
+    return torch.hypot(x.unsqueeze(-1) - x.unsqueeze(-2), y.unsqueeze(-1) - y.unsqueeze(-2))
 
 
 def sample(env: EnvConfig, wind: WindConfig, batch: int, gen: torch.Generator, device, dtype=torch.float32):
-    """Returns a dict of [batch, N] tensors: x0, y0 (m), phi0 (rad), xf, yf (m)."""
+    """Returns a dict of [batch, N] tensors: x0, y0 (m), phi0 (rad), xf, yf (m).
+
+    Sequential rejection, vectorised: each round redraws (launch, heading, target) only for the
+    aircraft not yet accepted, and accepts a redrawn aircraft when it found a reachable target and
+    keeps both spacings from every accepted aircraft and from every redrawn one of lower index. The
+    accepted set is always pairwise separated, so the loop runs over rounds only, never over aircraft."""
     n = int(env.agents)
     lo, hi = path_window(env, wind)
     if hi <= lo:
@@ -48,19 +51,21 @@ def sample(env: EnvConfig, wind: WindConfig, batch: int, gen: torch.Generator, d
             f"(v_xy*t_f={env.v_xy * env.t_f:.0f} m minus wind.max*t_f={wind.max * env.t_f:.0f} m and "
             f"env.reach_margin={env.reach_margin:.0f} m must exceed env.min_path_frac*v_xy*t_f)")
     out = {k: torch.zeros(batch, n, device=device, dtype=dtype) for k in ("x0", "y0", "phi0", "xf", "yf")}
-    todo = torch.ones(batch, dtype=torch.bool, device=device)
+    acc = torch.zeros(batch, n, dtype=torch.bool, device=device)
     h_lo, h_hi = (math.radians(float(v)) for v in env.heading_deg)
     radius = env.turn_radius
+    lower = torch.ones(n, n, dtype=torch.bool, device=device).tril(-1)  # [i, j]: j < i
     for _ in range(MAX_ATTEMPTS):
-        b = int(todo.sum())
-        if b == 0:
+        redo = ~acc
+        m = int(redo.sum())
+        if m == 0:
             return out
-        x0 = _uniform(gen, (b, n), *env.start_x, device, dtype)
-        y0 = _uniform(gen, (b, n), *env.start_y, device, dtype)
-        phi0 = _uniform(gen, (b, n), h_lo, h_hi, device, dtype)
+        x0 = _uniform(gen, (m,), *env.start_x, device, dtype)
+        y0 = _uniform(gen, (m,), *env.start_y, device, dtype)
+        phi0 = _uniform(gen, (m,), h_lo, h_hi, device, dtype)
         # candidate targets in polar coordinates about the launch point, within 90 deg of the heading
-        dist = _uniform(gen, (b, n, CANDIDATES), lo, hi, device, dtype)
-        bearing = phi0.unsqueeze(-1) + _uniform(gen, (b, n, CANDIDATES), -math.pi / 2, math.pi / 2, device, dtype)
+        dist = _uniform(gen, (m, CANDIDATES), lo, hi, device, dtype)
+        bearing = phi0.unsqueeze(-1) + _uniform(gen, (m, CANDIDATES), -math.pi / 2, math.pi / 2, device, dtype)
         tx = x0.unsqueeze(-1) + dist * torch.cos(bearing)
         ty = y0.unsqueeze(-1) + dist * torch.sin(bearing)
         length = turn_then_straight_length(x0.unsqueeze(-1), y0.unsqueeze(-1), phi0.unsqueeze(-1), tx, ty, radius)
@@ -68,17 +73,17 @@ def sample(env: EnvConfig, wind: WindConfig, batch: int, gen: torch.Generator, d
               & (tx >= env.target_x[0]) & (tx <= env.target_x[1])
               & (ty >= env.target_y[0]) & (ty <= env.target_y[1]))
         first = torch.argmax(ok.to(torch.int8), dim=-1, keepdim=True)  # first valid candidate
-        has = ok.any(-1)
-        xf = tx.gather(-1, first).squeeze(-1)
-        yf = ty.gather(-1, first).squeeze(-1)
-        good = has.all(-1)
-        good &= _min_pair_distance(x0, y0) >= env.min_start_separation
-        good &= _min_pair_distance(xf, yf) >= env.min_target_separation
-        idx = todo.nonzero().squeeze(-1)[good]
-        for k, v in (("x0", x0), ("y0", y0), ("phi0", phi0), ("xf", xf), ("yf", yf)):
-            out[k][idx] = v[good]
-        todo[idx] = False
+        for k, v in (("x0", x0), ("y0", y0), ("phi0", phi0), ("xf", tx.gather(-1, first).squeeze(-1)),
+                     ("yf", ty.gather(-1, first).squeeze(-1))):
+            out[k][redo] = v
+        found = torch.zeros_like(acc)
+        found[redo] = ok.any(-1)
+        conflict = ((_pair_distance(out["x0"], out["y0"]) < env.min_start_separation)
+                    | (_pair_distance(out["xf"], out["yf"]) < env.min_target_separation))  # [b, i, j]
+        conflict &= ~torch.eye(n, dtype=torch.bool, device=device)
+        blocking = acc.unsqueeze(1) | (redo.unsqueeze(1) & lower)  # j accepted, or redrawn with j < i
+        acc = acc | (redo & found & ~(conflict & blocking).any(-1))
     raise ConfigError(
-        f"env: could not draw a reachable scenario in {MAX_ATTEMPTS} attempts: no target in env.target_x/"
+        f"env: could not draw a reachable scenario in {MAX_ATTEMPTS} rounds: no target in env.target_x/"
         f"env.target_y within path lengths [{lo:.0f}, {hi:.0f}] m of a launch point in env.start_x/env.start_y "
         f"with env.heading_deg, at env.min_start_separation/env.min_target_separation; widen the boxes")

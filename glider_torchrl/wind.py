@@ -23,11 +23,20 @@ class WindField:
         self.batch = batch
         m = int(cfg.modes)
         z = lambda *s: torch.zeros(*s, device=device, dtype=dtype)  # noqa: E731
+        # Storage is mode-first ([component, mode, cluster]) so that a field evaluation is a few
+        # broadcast elementwise ops and a sum over the leading axis, which on CPU is far cheaper than
+        # a batched matmul or a reduction over a short last axis. The attributes below are
+        # batch-first views of it: writing through them (env.wind.amp[:, 0] = ...) writes the field.
         self.mean = z(batch, 2)  # m/s
-        self.amp = z(batch, m, 2)  # m/s, amplitude vector of each mode
-        self.k = z(batch, m, 2)  # rad/m, wave vector
-        self.omega = z(batch, m)  # rad/s
-        self.psi = z(batch, m)  # rad, phase
+        self._amp = z(2, m, batch)  # m/s, amplitude vector of each mode
+        self._k = z(2, m, batch)  # rad/m, wave vector
+        self._omega = z(m, batch)  # rad/s
+        self._psi = z(m, batch)  # rad, phase
+
+    amp = property(lambda self: self._amp.permute(2, 1, 0))  # [B, M, 2]
+    k = property(lambda self: self._k.permute(2, 1, 0))  # [B, M, 2]
+    omega = property(lambda self: self._omega.t())  # [B, M]
+    psi = property(lambda self: self._psi.t())  # [B, M]
 
     def params(self) -> dict:
         return {"mean": self.mean, "amp": self.amp, "k": self.k, "omega": self.omega, "psi": self.psi}
@@ -82,14 +91,14 @@ class WindField:
         wy = self.mean[:, 1].view(view).expand_as(x)
         if self.cfg.mode != "gusty":
             return wx, wy
-        # phase [B, P, M] = p . k_m + psi_m - omega_m t, and the mode sum, as two batched matmuls
-        pos = torch.stack([x.reshape(self.batch, -1), y.reshape(self.batch, -1)], -1)  # [B, P, 2]
-        t = torch.as_tensor(t, dtype=x.dtype, device=x.device).reshape(-1, 1)  # [1, 1] or [B, 1]
-        offset = (self.psi - self.omega * t).unsqueeze(1)  # [B, 1, M]
-        phase = torch.bmm(pos, self.k.transpose(1, 2)) + offset
-        gust = torch.bmm(torch.cos(phase), self.amp)  # [B, P, 2]
-        wx = wx + gust[..., 0].reshape(x.shape)
-        wy = wy + gust[..., 1].reshape(x.shape)
-        speed = torch.sqrt(wx * wx + wy * wy)
-        scale = (self.cfg.max / speed.clamp_min(1e-9)).clamp(max=1.0)  # |w| <= wind.max
+        # phase [M, B, P] = k_m . p + psi_m - omega_m t, by broadcasting over the mode axis
+        shape = x.shape
+        px, py = x.reshape(1, self.batch, -1), y.reshape(1, self.batch, -1)  # [1, B, P]
+        t = torch.as_tensor(t, dtype=x.dtype, device=x.device).reshape(1, -1)  # [1, 1] or [1, B]
+        offset = (self._psi - self._omega * t).unsqueeze(-1)  # [M, B, 1]
+        phase = self._k[0].unsqueeze(-1) * px + self._k[1].unsqueeze(-1) * py + offset  # (addcmul broadcasts slower)
+        c = torch.cos(phase)
+        wx = wx + (self._amp[0].unsqueeze(-1) * c).sum(0).reshape(shape)
+        wy = wy + (self._amp[1].unsqueeze(-1) * c).sum(0).reshape(shape)
+        scale = (self.cfg.max / torch.hypot(wx, wy).clamp_min(1e-9)).clamp(max=1.0)  # |w| <= wind.max
         return wx * scale, wy * scale

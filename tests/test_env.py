@@ -700,6 +700,24 @@ def test_batched_clusters_equal_clusters_one_by_one(mode):
         torch.testing.assert_close(r1[:, 0], rew[:, b], rtol=1e-5, atol=1e-5)
 
 
+def test_compiled_step_equals_eager_step():
+    """env.compile=true fuses the step with torch.compile: the same scenario and actions give the same
+    trajectory, rewards and observations as eager mode (to float32 rounding)."""
+    wind = {"mode": "gusty", "max": 30}
+    B, N = 3, 4
+    eager = make_env(agents=N, clusters=B, wind=wind, seed=6)
+    fused = make_env(agents=N, clusters=B, wind=wind, seed=6, compile=True)
+    acts = action_stream(T_STEPS, B, N, seed=8)
+    scn = eager.sample_scenario()
+    o_e, r_e, x_e, y_e = run_episode(eager, eager.load_scenario(scn), acts)
+    o_c, r_c, x_c, y_c = run_episode(fused, fused.load_scenario(scn), acts)
+    torch.testing.assert_close(x_c, x_e, rtol=1e-6, atol=0.05)
+    torch.testing.assert_close(y_c, y_e, rtol=1e-6, atol=0.05)
+    torch.testing.assert_close(o_c, o_e, rtol=1e-4, atol=1e-4)
+    torch.testing.assert_close(r_c, r_e, rtol=1e-4, atol=1e-4)
+    assert fused._advance is not fused._advance_impl  # it really ran compiled, with no fallback
+
+
 # ----------------------------------------------------------------------------------- 11. bad configuration
 @pytest.mark.parametrize("kwargs,field", [
     (dict(env={"agents": 0, "neighbors": 0}), "env.agents"),
