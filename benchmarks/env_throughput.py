@@ -112,11 +112,12 @@ def turn_then_straight_length(px, py, phi, tx, ty, radius):
 
 
 class Aircraft:
-    __slots__ = ("x", "y", "z", "phi", "r", "xf", "yf", "a_prev", "d_prev", "min_sep", "out", "hits",
+    __slots__ = ("x", "y", "x0", "y0", "z", "phi", "r", "xf", "yf", "a_prev", "d_prev", "min_sep", "out", "hits",
                  "gvx", "gvy", "wx", "wy", "dist_km", "d")
 
     def __init__(self, x, y, phi, xf, yf, z):
         self.x, self.y, self.phi, self.xf, self.yf, self.z = x, y, phi, xf, yf, z
+        self.x0, self.y0 = x, y  # position at the start of the current step
         self.r = self.a_prev = self.d_prev = 0.0
         self.min_sep = math.inf
         self.out = False
@@ -219,6 +220,7 @@ class LoopCluster:
             a = min(max(float(a), -1.0), 1.0)
             u = a * c.u_max
             x, y, phi, r = ac.x, ac.y, ac.phi, ac.r
+            ac.x0, ac.y0 = x, y
             for k in range(int(c.substeps)):
                 ts = t0 + k * h
                 phi_m, _ = yaw_at(phi, r, u, 0.5 * h, r_max)
@@ -254,14 +256,23 @@ class LoopCluster:
             ac.d = abs(z / c.v_z * c.v_xy / 1000.0 - ac.dist_km)
         obs, rewards = [], []
         for i, ac in enumerate(acs):
-            # pair distances by looping over the other aircraft: separation, collisions, k-NN
-            others = []
+            # pair distances by looping over the other aircraft: k-NN at the instant; separation and
+            # collisions over the step (closest approach of the straight-line relative motion)
+            others, swept = [], []
             for j in range(n):
                 if j != i:
                     o = acs[j]
-                    others.append((math.sqrt((ac.x - o.x) ** 2 + (ac.y - o.y) ** 2), j))
-            sep = min(others)[0] if others else math.inf
-            close = [j for dd, j in others if dd < c.collision_radius]
+                    rx1, ry1 = o.x - ac.x, o.y - ac.y
+                    others.append((math.sqrt(rx1 * rx1 + ry1 * ry1), j))
+                    if with_reward:
+                        rx0, ry0 = o.x0 - ac.x0, o.y0 - ac.y0
+                        drx, dry = rx1 - rx0, ry1 - ry0
+                        s = min(max(-(rx0 * drx + ry0 * dry) / max(drx * drx + dry * dry, 1e-6), 0.0), 1.0)
+                        swept.append((math.hypot(rx0 + s * drx, ry0 + s * dry), j))
+            if not with_reward:
+                swept = others
+            sep = min(swept)[0] if swept else math.inf
+            close = [j for dd, j in swept if dd < c.collision_radius]
             if with_reward:
                 a = min(max(float(actions[i]), -1.0), 1.0)
                 inside = ac.d < rc.d_window_km and ac.d_prev < rc.d_window_km

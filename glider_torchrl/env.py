@@ -105,7 +105,7 @@ class GliderClusterEnv(EnvBase):
         self.x, self.y, self.z, self.phi, self.r = z(B, N), z(B, N), z(B, N), z(B, N), z(B, N)
         self.xf, self.yf = z(B, N), z(B, N)
         self.a_prev, self.d_prev = z(B, N), z(B, N)
-        self.min_sep = z(B, N)  # m, running minimum distance to the nearest other aircraft
+        self.min_sep = z(B, N)  # m, running minimum distance to the nearest other aircraft (over time)
         # pair matrices are laid out [other j, cluster b, aircraft i]: a reduction over the other
         # aircraft is then over the leading axis, many times cheaper on CPU than over a short last axis
         self.pair_hit = torch.zeros(N, B, N, dtype=torch.bool, device=self.device)
@@ -216,6 +216,7 @@ class GliderClusterEnv(EnvBase):
         B, N = self.batch_size[0], self.n_agents
         u = a * c.u_max  # rad/s^2
         t0 = (self.t.to(self.x.dtype) * c.dt).unsqueeze(-1)  # s, [B, 1]
+        x0, y0 = self.x, self.y
         self.x, self.y, self.phi, self.r = dynamics.step(
             self.x, self.y, self.phi, self.r, u, t0, c.dt, int(c.substeps), c.v_xy, self.r_max, self.wind,
             wind_start=wind_start)
@@ -229,7 +230,7 @@ class GliderClusterEnv(EnvBase):
         r_d = reward.path_reward(d, self.d_prev, rc)  # Eq. 6
         r_u = reward.control_reward(a, self.a_prev)  # Eq. 7
         r_f = torch.where(done, reward.terminal_reward(dist_km, rc), torch.zeros_like(d))  # Eqs. 9-10
-        sep, close = self._separation()
+        sep, close = self._separation(x0, y0)
         outside = ((self.x - 0.5 * c.space_x).abs() > 0.5 * c.space_x) | ((self.y - 0.5 * c.space_y).abs() > 0.5 * c.space_y)
         r_a = reward.safety_penalty(sep < c.collision_radius, outside, rc)  # nearest closer than the radius
         self.min_sep = torch.minimum(self.min_sep, sep)
@@ -241,14 +242,25 @@ class GliderClusterEnv(EnvBase):
         return self._outputs({"r_d": r_d, "r_u": r_u, "r_f": r_f, "r_a": r_a}, dist_km, d, done, total, wind), wind
 
     # ------------------------------------------------------------------ helpers
-    def _separation(self):
+    def _separation(self, x0=None, y0=None):
         """m: distance of each aircraft to its nearest neighbour [B, N]; pairs closer than the
-        collision radius [N, B, N] (other, cluster, aircraft). Caches the neighbour offsets and
-        distances (m, inf for an aircraft and itself) for the observation of the same state."""
+        collision radius [N, B, N] (other, cluster, aircraft). With the positions x0, y0 at the start
+        of the step, both are taken over the whole step: the closest approach of the relative motion
+        interpolated on a straight line between the two decision instants (at Mach 2 two aircraft
+        close up to 2.7 km in a 2 s step, so a check at the instants alone could miss a pass through
+        the radius; the true paths bend off that line by under 20 m). Caches the neighbour offsets
+        and distances at the current instant (m, inf for an aircraft and itself) for the observation."""
         self._rx = self.x.t().unsqueeze(-1) - self.x.unsqueeze(0)  # [j, b, i]: x_j - x_i
         self._ry = self.y.t().unsqueeze(-1) - self.y.unsqueeze(0)
         self._pd = torch.hypot(self._rx, self._ry) + self._diag_inf
-        return self._pd.amin(0), self._pd < self.cfg.collision_radius
+        if x0 is None:
+            return self._pd.amin(0), self._pd < self.cfg.collision_radius
+        rx0 = x0.t().unsqueeze(-1) - x0.unsqueeze(0)
+        ry0 = y0.t().unsqueeze(-1) - y0.unsqueeze(0)
+        drx, dry = self._rx - rx0, self._ry - ry0
+        s = (-(rx0 * drx + ry0 * dry) / (drx * drx + dry * dry).clamp_min(1e-6)).clamp(0.0, 1.0)
+        closest = torch.hypot(rx0 + s * drx, ry0 + s * dry) + self._diag_inf
+        return closest.amin(0), closest < self.cfg.collision_radius
 
     def _cached_wind(self):
         """Wind (m/s) at the current positions and time, as last evaluated for the observation, or
