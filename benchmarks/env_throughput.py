@@ -312,7 +312,7 @@ class LoopCluster:
         k = int(c.neighbors)
         if k > 0:
             nearest = sorted(others)[:k]
-            rel, relv, nd = [], [], []
+            rel, relv, nd, nr = [], [], [], []
             for dd, j in nearest:
                 o = self.aircraft[j]
                 rx, ry = o.x - ac.x, o.y - ac.y
@@ -320,7 +320,8 @@ class LoopCluster:
                 rel += [(cphi * rx + sphi * ry) / c.neighbor_scale, (-sphi * rx + cphi * ry) / c.neighbor_scale]
                 relv += [(cphi * rvx + sphi * rvy) / v, (-sphi * rvx + cphi * rvy) / v]
                 nd.append(dd / c.neighbor_scale)
-            f += rel + relv + nd
+                nr.append(o.r / self.r_max)
+            f += rel + relv + nd + nr
         return np.asarray(f, dtype=np.float32)
 
 

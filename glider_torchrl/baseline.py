@@ -59,6 +59,7 @@ DEFAULT_GAINS = dict(
     avoid_grow=0.5,  # (+ this fraction of a full-rate turn's lateral offset, as the neighbour may turn)
     w_avoid=50.0,  # ... a plan costs this much (km per unit of (radius - distance) / radius)
     avoid_horizon_s=6.0,  # s, look-ahead of the neighbour check
+    give_way=0.0,  # 1: only the aircraft that sees the neighbour on its right (or head-on) avoids it
     escape_m=0.0,  # optional reflex: a straight-line closest approach below this (m) ...
     escape_s=6.0,  # ... within this many seconds overrides the plan with a full-rate turn away
     w_turn=0.3,  # plan cost (km) per rad of turn-on
@@ -211,6 +212,12 @@ class RangeExcessGuidance:
             nvx = gv[..., 0:1] + c0 * relv[..., 0] - s0 * relv[..., 1]
             nvy = gv[..., 1:2] + s0 * relv[..., 0] + c0 * relv[..., 1]
             ok = torch.isfinite(nx) & torch.isfinite(nvx)
+            if g["give_way"] > 0:
+                # rules of the air: of two converging aircraft the one that has the other on its right
+                # gives way; head-on (within 15 deg) both do; the one on the left keeps its plan
+                bearing = torch.atan2(rel[..., 1], rel[..., 0])  # body frame, + = left
+                head_on = (torch.cos(bearing) > math.cos(math.radians(15)))
+                ok = ok & ((bearing < 0) | head_on)
             nx, ny = nx.nan_to_num(1e9, 1e9, 1e9), ny.nan_to_num(1e9, 1e9, 1e9)
             nvx, nvy = torch.where(ok, nvx, torch.zeros_like(nvx)), torch.where(ok, nvy, torch.zeros_like(nvy))
         steps = int(math.ceil(float(st["t_go"].max()) / c.dt - 1e-6)) if st["t_go"].numel() else 0
@@ -228,6 +235,7 @@ class RangeExcessGuidance:
             ph_e, r_e = _yaw_at(phi, r, u, c.dt, r_max)
             cx = (torch.cos(phi) + 4 * torch.cos(ph_m) + torch.cos(ph_e)) / 6.0
             sy = (torch.sin(phi) + 4 * torch.sin(ph_m) + torch.sin(ph_e)) / 6.0
+            px, py = x, y
             x = torch.where(live, x + c.dt * (v * cx + wx), x)
             y = torch.where(live, y + c.dt * (v * sy + wy), y)
             phi, r = torch.where(live, ph_e, phi), torch.where(live, r_e, r)
@@ -236,9 +244,14 @@ class RangeExcessGuidance:
             margin = torch.minimum(margin, m)
             if self.k > 0 and g["avoid_m"] > 0 and (k + 1) * c.dt <= g["avoid_horizon_s"]:
                 tk = (k + 1) * c.dt
-                qx = (nx + nvx * tk).unsqueeze(-2)  # [..., 1, k]
-                qy = (ny + nvy * tk).unsqueeze(-2)
-                dist = torch.sqrt((x.unsqueeze(-1) - qx) ** 2 + (y.unsqueeze(-1) - qy) ** 2).amin(-1)
+                # closest approach over the step: relative motion on a straight line between instants
+                r0x = px.unsqueeze(-1) - (nx + nvx * (tk - c.dt)).unsqueeze(-2)  # [..., J, k]
+                r0y = py.unsqueeze(-1) - (ny + nvy * (tk - c.dt)).unsqueeze(-2)
+                drx = x.unsqueeze(-1) - (nx + nvx * tk).unsqueeze(-2) - r0x
+                dry = y.unsqueeze(-1) - (ny + nvy * tk).unsqueeze(-2) - r0y
+                sc = (-(r0x * drx + r0y * dry) / (drx * drx + dry * dry).clamp_min(1e-6)).clamp(0.0, 1.0)
+                dist = torch.hypot(r0x + sc * drx, r0y + sc * dry)
+                dist = torch.where(ok.unsqueeze(-2), dist, torch.full_like(dist, float("inf"))).amin(-1)
                 dist = torch.where(live, dist, torch.full_like(dist, float("inf")))
                 radius = g["avoid_m"] + g["avoid_grow"] * 0.5 * v * r_max * tk * tk  # neighbour may turn
                 close = torch.maximum(close, ((radius - dist) / radius).clamp_min(0.0))

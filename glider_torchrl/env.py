@@ -42,7 +42,7 @@ def observation_layout(cfg: EnvConfig) -> list[tuple[str, int]]:
         layout += [("wind_cue", 2), ("aim_body", 2), ("aim_excess", 1)]
     if cfg.neighbors > 0:
         layout += [("neighbor_rel_pos", 2 * cfg.neighbors), ("neighbor_rel_vel", 2 * cfg.neighbors),
-                   ("neighbor_distance", cfg.neighbors)]
+                   ("neighbor_distance", cfg.neighbors), ("neighbor_yaw_rate", cfg.neighbors)]
     return layout
 
 
@@ -326,11 +326,12 @@ class GliderClusterEnv(EnvBase):
             gather = lambda t: torch.gather(t, 0, idx)  # noqa: E731  [N, B, N] -> [k, B, N]
             other = lambda t: torch.gather(t.t().unsqueeze(-1).expand(N, B, N), 0, idx) - t  # noqa: E731
             rx, ry, rvx, rvy = gather(self._rx), gather(self._ry), other(gvx), other(gvy)
+            r_j = torch.gather(self.r.t().unsqueeze(-1).expand(N, B, N), 0, idx)  # rad/s, the neighbours' own
             inv = 1.0 / c.neighbor_scale
             bx, by = (cphi * rx + sphi * ry) * inv, (cphi * ry - sphi * rx) * inv  # body frame
             bvx, bvy = (cphi * rvx + sphi * rvy) / v, (cphi * rvy - sphi * rvx) / v
             blocks += [torch.stack([bx, by], 1).reshape(2 * k, B, N), torch.stack([bvx, bvy], 1).reshape(2 * k, B, N),
-                       torch.stack(nd, 0) * inv]
+                       torch.stack(nd, 0) * inv, r_j / self.r_max]
         # features on a leading axis, viewed as [B, N, F]: far cheaper on CPU than interleaving
         # them into the last axis
         return torch.cat(blocks, 0).movedim(0, -1) if len(blocks) > 1 else blocks[0].movedim(0, -1)

@@ -790,8 +790,8 @@ def test_wrong_action_shape_is_rejected(shape):
 
 # --------------------------------------------------------------------------------------- 12. observation
 def test_observation_dims_by_hand():
-    assert make_env(agents=12, clusters=1).obs_dim == 39  # 19 own + 5 wind cue + 5 per neighbour * 3
-    assert make_env(agents=3, clusters=1).obs_dim == 34  # 2 neighbours
+    assert make_env(agents=12, clusters=1).obs_dim == 42  # 19 own + 5 wind cue + 6 per neighbour * 3
+    assert make_env(agents=3, clusters=1).obs_dim == 36  # 2 neighbours
     assert make_env(agents=1, clusters=1, neighbors=0, wind_cue=False).obs_dim == 19
     env = make_env(agents=4, clusters=1)
     assert env.obs_dim == sum(s for _, s in env.layout)
@@ -856,6 +856,21 @@ def test_observation_features_against_the_state():
     vx, vy = V_XY * (torch.cos(pj) - torch.cos(ph)), V_XY * (torch.sin(pj) - torch.sin(ph))
     bv = torch.stack([torch.cos(ph) * vx + torch.sin(ph) * vy, -torch.sin(ph) * vx + torch.cos(ph) * vy], -1)
     torch.testing.assert_close(o[1, 0, sl["neighbor_rel_vel"]].double(), bv.flatten() / V_XY, rtol=1e-4, atol=1e-5)
+    # the neighbours' own yaw rates (shared over the cluster's datalink), over the yaw-rate bound
+    torch.testing.assert_close(o[1, 0, sl["neighbor_yaw_rate"]], env.r[1, order] / env.r_max)
+
+
+def test_neighbor_yaw_rate_is_each_neighbours_own():
+    env = make_env(agents=4, clusters=1)
+    env.reset()
+    env.x[0] = torch.tensor([20000.0, 21000.0, 26000.0, 23000.0])  # from aircraft 0: 1, 3, 2 by distance
+    env.y[0] = 30000.0
+    env.r[0] = torch.tensor([0.01, -0.02, 0.03, -0.04])
+    env._separation()
+    o = env._observation(reward.horizontal_distance_km(env.x, env.y, env.xf, env.yf))
+    off = sum(size for name, size in env.layout[:[n for n, _ in env.layout].index("neighbor_yaw_rate")])
+    torch.testing.assert_close(o[0, 0, off:off + 3], torch.tensor([-0.02, -0.04, 0.03]) / env.r_max)
+    torch.testing.assert_close(o[0, 2, off:off + 3], torch.tensor([-0.04, -0.02, 0.01]) / env.r_max)
 
 
 def test_wind_enters_the_observation_only_through_the_sensed_features():
