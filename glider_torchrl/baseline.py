@@ -62,6 +62,11 @@ DEFAULT_GAINS = dict(
     give_way=0.0,  # 1: only the aircraft that sees the neighbour on its right (or head-on) avoids it
     escape_m=0.0,  # optional reflex: a straight-line closest approach below this (m) ...
     escape_s=6.0,  # ... within this many seconds overrides the plan with a full-rate turn away
+    sep_m=0.0,  # separation layer: a predicted approach below this (m) ...
+    sep_horizon_s=10.0,  # ... within this horizon (both aircraft on their current turn rates) ...
+    sep_step_s=0.5,  # (prediction step, s) ... replaces the plan by the gentlest turn that keeps sep_m,
+    sep_give_way=0.0,  # 1: only the aircraft that has the other on its right (or head-on) turns
+    sep_rates=(0.25, 0.5, 1.0),  # ... among turns to these yaw rates (units of r_max), both sides
     w_turn=0.3,  # plan cost (km) per rad of turn-on
     curv_soft=0.6,  # plans whose arcs need more than this fraction of the yaw-rate bound ...
     w_curv=1.0,  # ... cost this much (km per unit beyond it): a margin for later corrections
@@ -278,6 +283,7 @@ class RangeExcessGuidance:
             st = self._state(observation)
             a = self._select(st, observation)
             a = self._escape(st, observation, a)
+            a = self._separate(st, observation, a)
         return a.unsqueeze(-1)
 
     # ------------------------------------------------------------------ 5: last-moment separation
@@ -306,6 +312,79 @@ class RangeExcessGuidance:
         if self.debug is not None:
             self.debug.update(escape=hit)
         return torch.where(hit, a_esc, a)
+
+
+    # ------------------------------------------------------------------ 6: predictive separation
+    def _separate(self, st, obs, a):
+        """Predict, in the aircraft's body frame, each observed neighbour on its own current yaw rate
+        (a shared state, "neighbor_yaw_rate") and the aircraft itself under its plan (this step's
+        action for dt, then a steady rate) and under turns to the yaw rates `sep_rates` (units of
+        r_max, both sides). The relative motion is wind-free (both drift alike). If under the plan
+        the closest approach over the horizon (swept between prediction instants) falls below `sep_m`
+        and nearer than now, fly the gentlest turn that keeps `sep_m` (ties to the right: rules of the
+        air), or, if none does, the one that opens the gap most."""
+        c, g, v, r_max = self.cfg, self.gains, self.cfg.v_xy, self.cfg.yaw_rate_max
+        if self.k == 0 or g["sep_m"] <= 0 or "neighbor_yaw_rate" not in self.sl:
+            return a
+        rel = self._f(obs, "neighbor_rel_pos").unflatten(-1, (self.k, 2)) * c.neighbor_scale  # [..., k, 2]
+        relv = self._f(obs, "neighbor_rel_vel").unflatten(-1, (self.k, 2)) * v
+        r_j = self._f(obs, "neighbor_yaw_rate") * r_max  # [..., k]
+        ok = torch.isfinite(rel).all(-1) & torch.isfinite(relv).all(-1) & torch.isfinite(r_j)
+        rel, relv, r_j = rel.nan_to_num(0.0), relv.nan_to_num(0.0), r_j.nan_to_num(0.0)
+        if g["sep_give_way"] > 0:
+            # rules of the air: give way to a neighbour on the right (ahead to 110 deg right) or
+            # head-on (within 15 deg of the nose); one on the left or behind keeps its own plan
+            bearing = torch.atan2(rel[..., 1], rel[..., 0])  # rad, body frame, + = left
+            ok = ok & (((bearing < 0) & (bearing > -math.radians(110))) | (bearing.abs() < math.radians(15)))
+        psi_j = torch.atan2(relv[..., 1], v + relv[..., 0])  # neighbour's heading, own body frame
+        qx, qy = rel[..., 0], rel[..., 1]  # neighbour position, own body frame at t = 0
+        # options [..., 1 + 2R]: the plan, then target rates -rho, +rho for each rho (right first)
+        rates = []
+        for rho in g["sep_rates"]:
+            rates += [-float(rho), float(rho)]
+        target = torch.tensor(rates, dtype=a.dtype, device=a.device) * r_max  # [2R]
+        n_opt = 1 + target.numel()
+        shape = a.shape + (n_opt,)
+        r0 = st["r"].unsqueeze(-1).expand(shape)
+        r, psi = r0, torch.zeros(shape, dtype=a.dtype, device=a.device)
+        px, py = torch.zeros_like(psi), torch.zeros_like(psi)
+        qx, qy, psi_j, r_j = (t.unsqueeze(-2) for t in (qx, qy, psi_j, r_j))  # [..., 1, k]
+        d_now = torch.hypot(qx, qy).squeeze(-2)
+        h = float(g["sep_step_s"])
+        horizon = torch.minimum(st["t_go"], torch.full_like(st["t_go"], g["sep_horizon_s"])).unsqueeze(-1)
+        dmin = torch.full(shape + (self.k,), float("inf"), dtype=a.dtype, device=a.device)
+        u_plan = (a * c.u_max).unsqueeze(-1)
+        for i in range(int(math.ceil(g["sep_horizon_s"] / h - 1e-9))):  # prediction instants, not aircraft
+            t1 = (i + 1) * h
+            plan_u = u_plan if t1 <= c.dt + 1e-9 else torch.zeros_like(u_plan)  # the plan holds a for dt
+            turn_u = (target - r[..., 1:]).clamp(-c.u_max * h, c.u_max * h) / h
+            r_new = (r + torch.cat([plan_u, turn_u], -1) * h).clamp(-r_max, r_max)
+            psi_new = psi + 0.5 * h * (r + r_new)
+            npx, npy = px + h * v * torch.cos(0.5 * (psi + psi_new)), py + h * v * torch.sin(0.5 * (psi + psi_new))
+            nqx = qx + h * v * torch.cos(psi_j + 0.5 * r_j * h)
+            nqy = qy + h * v * torch.sin(psi_j + 0.5 * r_j * h)
+            r0x, r0y = qx - px.unsqueeze(-1), qy - py.unsqueeze(-1)  # [..., n_opt, k]
+            drx, dry = nqx - npx.unsqueeze(-1) - r0x, nqy - npy.unsqueeze(-1) - r0y
+            sc = (-(r0x * drx + r0y * dry) / (drx * drx + dry * dry).clamp_min(1e-6)).clamp(0.0, 1.0)
+            d = torch.hypot(r0x + sc * drx, r0y + sc * dry)
+            live = (torch.full_like(horizon, t1 - h) < horizon).unsqueeze(-1)  # [..., 1, 1]
+            dmin = torch.where(live, torch.minimum(dmin, d), dmin)
+            px, py, psi, r = npx, npy, psi_new, r_new
+            qx, qy, psi_j = nqx, nqy, psi_j + r_j * h
+        dmin = torch.where(ok.unsqueeze(-2), dmin, torch.full_like(dmin, float("inf"))).amin(-1)  # [..., n_opt]
+        now = torch.where(ok, d_now, torch.full_like(d_now, float("inf"))).amin(-1)
+        threat = (dmin[..., 0] < g["sep_m"]) & (dmin[..., 0] < now - 1.0)
+        turns = dmin[..., 1:]
+        safe = turns >= g["sep_m"]
+        first_safe = torch.argmax(safe.to(torch.int8), -1)  # the gentlest safe turn (options are ordered)
+        widest = torch.argmax(turns, -1)
+        pick = torch.where(safe.any(-1), first_safe, widest)
+        rate = target[pick] / r_max
+        turn = threat & (turns.gather(-1, pick.unsqueeze(-1)).squeeze(-1) > dmin[..., 0] + 1.0)
+        a_turn = (g["kd"] * (rate - st["r"] / r_max) * r_max / (c.u_max * c.dt)).clamp(-1.0, 1.0)
+        if self.debug is not None:
+            self.debug.update(separate=turn)
+        return torch.where(turn, a_turn, a)
 
 
 class _LawModule(torch.nn.Module):

@@ -96,3 +96,35 @@ def test_layouts_without_wind_cue_or_neighbours():
     law = RangeExcessGuidance(env.cfg, env.layout)
     a = law(env.reset()["agents", "observation"])
     assert a.shape == (2, 1, 1) and torch.isfinite(a).all()
+
+
+def test_separation_layer_resolves_a_head_on_conflict():
+    """Two aircraft 12 km apart nose to nose with a 300 m lateral offset, both flying straight: a pass
+    through the 500 m radius after about 9 s. The separation layer on top of that straight "plan"
+    turns both to the right (rules of the air) and they pass clear; straight on, they do not."""
+    env = GliderClusterEnv({"agents": 2, "clusters": 1, "neighbors": 1}, {"mode": "none"}, seed=0)
+    scn = env.sample_scenario()
+    scn.update(x0=torch.tensor([[30000.0, 42000.0]]), y0=torch.tensor([[40000.0, 40300.0]]),
+               phi0=torch.tensor([[0.0, torch.pi]]), xf=torch.tensor([[90000.0, 5000.0]]),
+               yf=torch.tensor([[40000.0, 40300.0]]))
+    law = RangeExcessGuidance(env.cfg, env.layout, sep_m=800.0)
+    law.debug = {}
+
+    def straight(obs):
+        return torch.zeros(obs.shape[:-1] + (1,))
+
+    def straight_but_separated(obs):
+        return law._separate(law._state(obs), obs, torch.zeros(obs.shape[:-1])).unsqueeze(-1)
+
+    td = env.load_scenario(scn)
+    first = straight_but_separated(td["agents", "observation"])
+    assert law.debug["separate"].all() and torch.all(first < 0)  # both see it and both turn right
+    seps = {}
+    for name, fn in (("straight", straight), ("separated", straight_but_separated)):
+        td = env.load_scenario(scn)
+        with torch.no_grad():
+            for _ in range(10):  # 20 s: past the crossing
+                td["agents", "action"] = fn(td["agents", "observation"])
+                nxt, td = env.step_and_maybe_reset(td)
+        seps[name] = float(nxt["next", "agents", "info", "min_separation_km"].min())
+    assert seps["straight"] < 0.5 < seps["separated"]
