@@ -95,6 +95,18 @@ def yaw_at(phi0: float, r0: float, u: float, tau: float, r_max: float) -> tuple[
     return phi0 + r0 * t1 + 0.5 * u * t1 * t1 + r1 * (tau - t1), r1
 
 
+def arc_half_angle(q: float, iters: int = 6) -> float:
+    """Scalar twin of dynamics.arc_half_angle: theta / sin(theta) = q by Newton from above."""
+    q = max(q, 1.0)
+    th = min(math.sqrt(6.0 * (q - 1.0)), math.pi - 1e-3)
+    for _ in range(iters):
+        h = th - q * math.sin(th)
+        if h > 0:
+            th = th - h / max(1.0 - q * math.cos(th), 1e-6)
+        th = min(max(th, 0.0), math.pi - 1e-3)
+    return th
+
+
 def turn_then_straight_length(px, py, phi, tx, ty, radius):
     """Scalar twin of dynamics.turn_then_straight_length (Dubins CS path, free final heading)."""
     best = math.inf
@@ -304,11 +316,19 @@ class LoopCluster:
              ac.xf / c.space_x * 2 - 1, ac.yf / c.space_y * 2 - 1, ac.r / self.r_max, ac.gvx / v, ac.gvy / v,
              (cphi * dx + sphi * dy) / total, (-sphi * dx + cphi * dy) / total, dist / total,
              math.cos(los), math.sin(los), (path_left - dist) / EXCESS_SCALE, t_go / c.t_f, ac.a_prev]
+        ex, ey = ac.gvx - v * cphi, ac.gvy - v * sphi
+        ax, ay = dx - ex * t_go, dy - ey * t_go
+        aim = math.sqrt(ax * ax + ay * ay)
         if c.wind_cue:
-            ex, ey = ac.gvx - v * cphi, ac.gvy - v * sphi
-            ax, ay = dx - ex * t_go, dy - ey * t_go
             f += [ex / WIND_SCALE, ey / WIND_SCALE, (cphi * ax + sphi * ay) / total,
-                  (-sphi * ax + cphi * ay) / total, (path_left - math.sqrt(ax * ax + ay * ay)) / EXCESS_SCALE]
+                  (-sphi * ax + cphi * ay) / total, (path_left - aim) / EXCESS_SCALE]
+        if c.arc_features:
+            aim = max(aim, 1.0)
+            theta = arc_half_angle(path_left / aim)
+            eps = math.atan2(ay, ax) - ac.phi
+            wrap = lambda a: math.atan2(math.sin(a), math.cos(a))  # noqa: E731
+            f += [wrap(eps + theta) / math.pi, wrap(eps - theta) / math.pi,
+                  2 * v * math.sin(theta) / aim / self.r_max]
         k = int(c.neighbors)
         if k > 0:
             nearest = sorted(others)[:k]

@@ -43,6 +43,7 @@ import torch
 from tensordict.nn import TensorDictModule
 
 from .config import EnvConfig
+from .dynamics import arc_half_angle  # noqa: F401  (re-exported: part of the law)
 from .env import WIND_SCALE
 
 DEFAULT_GAINS = dict(
@@ -84,18 +85,6 @@ def _slices(layout):
 
 def _wrap(a: torch.Tensor) -> torch.Tensor:
     return torch.atan2(torch.sin(a), torch.cos(a))
-
-
-def arc_half_angle(q: torch.Tensor, iters: int = 6) -> torch.Tensor:
-    """theta in [0, pi) with theta / sin(theta) = q (0 where q <= 1): Newton on theta - q sin(theta),
-    started above the root (the function is convex there, so the iterates decrease monotonically)."""
-    q = q.clamp_min(1.0)
-    th = torch.sqrt(6.0 * (q - 1.0)).clamp(max=math.pi - 1e-3)
-    for _ in range(iters):  # loop over Newton steps, not over aircraft
-        h = th - q * torch.sin(th)
-        dh = (1.0 - q * torch.cos(th)).clamp_min(1e-6)
-        th = torch.where(h > 0, th - h / dh, th).clamp(0.0, math.pi - 1e-3)
-    return th
 
 
 def _yaw_at(phi0, r0, u, tau: float, r_max: float):

@@ -60,6 +60,7 @@ class EnvConfig:
     neighbors: int = 3  # k nearest neighbours in each observation
     neighbor_scale: float = 20000.0  # m, relative neighbour positions are divided by this
     wind_cue: bool = True  # observe ground velocity minus air velocity (onboard air data + GNSS)
+    arc_features: bool = True  # observe the heading errors to the two excess-burning arcs to the aim point
     record: bool = False  # keep whole trajectories (position, heading, yaw rate, action, wind)
     compile: bool = False  # torch.compile the step: faster at large B, costs a compile at start
 

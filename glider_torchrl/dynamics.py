@@ -10,6 +10,7 @@ position by classical RK4 on substeps, which is exact for constant heading and c
 """
 from __future__ import annotations
 
+import math
 from typing import Callable
 
 import torch
@@ -86,3 +87,17 @@ def turn_then_straight_length(px, py, phi, tx, ty, radius: float) -> torch.Tenso
         length = torch.where(ok, radius * arc + tangent, torch.full_like(rho, float("inf")))
         best = length if best is None else torch.minimum(best, length)
     return best
+
+
+def arc_half_angle(q: torch.Tensor, iters: int = 6) -> torch.Tensor:
+    """rad: theta in [0, pi) with theta / sin(theta) = q (0 where q <= 1). A circular arc of length L
+    between two points D apart leaves their chord at theta with theta / sin(theta) = L / D: the
+    heading offset that burns a range excess L - D exactly. Newton on theta - q sin(theta), started
+    above the root (the function is convex there, so the iterates decrease monotonically)."""
+    q = q.clamp_min(1.0)
+    th = torch.sqrt(6.0 * (q - 1.0)).clamp(max=math.pi - 1e-3)
+    for _ in range(iters):  # loop over Newton steps, not over aircraft
+        h = th - q * torch.sin(th)
+        dh = (1.0 - q * torch.cos(th)).clamp_min(1e-6)
+        th = torch.where(h > 0, th - h / dh, th).clamp(0.0, math.pi - 1e-3)
+    return th

@@ -40,6 +40,8 @@ def observation_layout(cfg: EnvConfig) -> list[tuple[str, int]]:
     ]
     if cfg.wind_cue:
         layout += [("wind_cue", 2), ("aim_body", 2), ("aim_excess", 1)]
+    if cfg.arc_features:
+        layout += [("arc_heading_error", 2), ("arc_turn_rate", 1)]
     if cfg.neighbors > 0:
         layout += [("neighbor_rel_pos", 2 * cfg.neighbors), ("neighbor_rel_vel", 2 * cfg.neighbors),
                    ("neighbor_distance", cfg.neighbors), ("neighbor_yaw_rate", cfg.neighbors)]
@@ -302,12 +304,23 @@ class GliderClusterEnv(EnvBase):
              (cphi * dx + sphi * dy) / total, (-sphi * dx + cphi * dy) / total,  # target in the body frame
              dist / total, torch.cos(los), torch.sin(los),
              (path_left - dist) / EXCESS_SCALE, t_go / c.t_f, self.a_prev]
+        # wind estimate from onboard sensing: ground velocity minus air velocity
+        ex, ey = gvx - v * cphi, gvy - v * sphi
+        ax, ay = dx - ex * t_go, dy - ey * t_go  # m, aim point that cancels the estimated drift
+        aim = torch.hypot(ax, ay)
         if c.wind_cue:
-            # wind estimate from onboard sensing: ground velocity minus air velocity
-            ex, ey = gvx - v * cphi, gvy - v * sphi
-            ax, ay = dx - ex * t_go, dy - ey * t_go  # aim point that cancels the estimated drift
             f += [ex / WIND_SCALE, ey / WIND_SCALE, (cphi * ax + sphi * ay) / total, (-sphi * ax + cphi * ay) / total,
-                  (path_left - torch.sqrt(ax * ax + ay * ay)) / EXCESS_SCALE]
+                  (path_left - aim) / EXCESS_SCALE]
+        if c.arc_features:
+            # the two circular arcs of length path_left that end at the aim point (they burn the range
+            # excess exactly; dynamics.arc_half_angle): heading error to the one leaving the line of
+            # sight on the left and on the right (rad / pi), and their turn rate 2 v sin(theta) / D
+            # (units of r_max; the left arc turns clockwise, the right one anticlockwise)
+            aim = aim.clamp_min(1.0)
+            theta = dynamics.arc_half_angle(path_left / aim)
+            eps = torch.atan2(ay, ax) - self.phi
+            f += [dynamics.wrap_angle(eps + theta) / torch.pi, dynamics.wrap_angle(eps - theta) / torch.pi,
+                  2 * v * torch.sin(theta) / aim / self.r_max]
         blocks = [torch.stack(f, 0)]  # [F0, B, N]
         k = int(c.neighbors)
         if k > 0:

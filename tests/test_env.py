@@ -790,9 +790,9 @@ def test_wrong_action_shape_is_rejected(shape):
 
 # --------------------------------------------------------------------------------------- 12. observation
 def test_observation_dims_by_hand():
-    assert make_env(agents=12, clusters=1).obs_dim == 42  # 19 own + 5 wind cue + 6 per neighbour * 3
-    assert make_env(agents=3, clusters=1).obs_dim == 36  # 2 neighbours
-    assert make_env(agents=1, clusters=1, neighbors=0, wind_cue=False).obs_dim == 19
+    assert make_env(agents=12, clusters=1).obs_dim == 45  # 19 own + 5 wind cue + 3 arc + 6 per neighbour * 3
+    assert make_env(agents=3, clusters=1).obs_dim == 39  # 2 neighbours
+    assert make_env(agents=1, clusters=1, neighbors=0, wind_cue=False, arc_features=False).obs_dim == 19
     env = make_env(agents=4, clusters=1)
     assert env.obs_dim == sum(s for _, s in env.layout)
 
@@ -873,6 +873,56 @@ def test_neighbor_yaw_rate_is_each_neighbours_own():
     torch.testing.assert_close(o[0, 2, off:off + 3], torch.tensor([-0.04, -0.02, 0.01]) / env.r_max)
 
 
+def test_arc_features_encode_the_excess_burning_arcs():
+    """No wind: the aim point is the target. The two arcs of length L = v t_go to the target leave the
+    line of sight at +-theta with theta / sin(theta) = L / D, so the two heading errors differ by
+    2 theta, average the line-of-sight angle, and the turn rate 2 v sin(theta) / D gives theta back."""
+    env = make_env(agents=3, clusters=2)
+    td = env.reset()
+    for _ in range(4):
+        nxt, td = act(env, td, torch.tensor([[0.5, -0.3, 0.0], [1.0, -1.0, 0.2]]))
+    o = nxt["agents", "observation"].double()
+    names = [n for n, _ in env.layout]
+    off = sum(size for _, size in env.layout[:names.index("arc_heading_error")])
+    e_left, e_right, rate = o[..., off] * math.pi, o[..., off + 1] * math.pi, o[..., off + 2]
+    x, y, phi = env.x.double(), env.y.double(), env.phi.double()
+    D = torch.hypot(env.xf.double() - x, env.yf.double() - y)
+    L = V_XY * (Z0 - 4 * 2.0 * 150.0) / 150.0
+    theta = (wrapped(e_left - e_right) / 2)
+    assert torch.all(theta > 0)  # these launches have a range excess to burn
+    torch.testing.assert_close(theta / torch.sin(theta), L / D, rtol=1e-4, atol=1e-4)
+    los = torch.atan2(env.yf.double() - y, env.xf.double() - x) - phi
+    torch.testing.assert_close(wrapped(e_left - theta), wrapped(los), rtol=0, atol=1e-4)
+    torch.testing.assert_close(rate * env.r_max, 2 * V_XY * torch.sin(theta) / D, rtol=1e-4, atol=1e-6)
+
+
+def test_arc_features_alone_steer_onto_the_target():
+    """A two-gain loop on the arc features only (fly the arc nearer the nose: yaw-rate demand
+    4.6 e + its turn rate, clockwise for the left-leaving arc, tracked by the yaw acceleration) brings
+    every aircraft within 1 km in calm air; flying straight on misses by kilometres."""
+    env = make_env(agents=4, clusters=8, seed=5)
+    names = [n for n, _ in env.layout]
+    off = sum(size for _, size in env.layout[:names.index("arc_heading_error")])
+    yaw = sum(size for _, size in env.layout[:names.index("yaw_rate")])
+
+    def arc_loop(obs):
+        e_l, e_r, rate = obs[..., off] * math.pi, obs[..., off + 1] * math.pi, obs[..., off + 2]
+        left = e_l.abs() < e_r.abs()
+        demand = (4.6 * torch.where(left, e_l, e_r) + torch.where(left, -rate, rate)).clamp(-1, 1)
+        return (demand - obs[..., yaw]).clamp(-1, 1).unsqueeze(-1)
+
+    misses = {}
+    for name, fn in (("arc", arc_loop), ("straight", lambda o: torch.zeros(o.shape[:-1] + (1,)))):
+        env.set_seed(3)
+        td = env.reset()
+        for _ in range(env.max_steps):
+            td["agents", "action"] = fn(td["agents", "observation"])
+            nxt, td = env.step_and_maybe_reset(td)
+        misses[name] = nxt["next", "agents", "info", "distance_km"]
+    assert misses["arc"].max() < 1.0
+    assert misses["straight"].mean() > 3.0
+
+
 def test_wind_enters_the_observation_only_through_the_sensed_features():
     """Same scenario with and without a constant wind: only the features built from the ground
     velocity may differ (a uniform wind cancels in the neighbours' relative velocity)."""
@@ -886,7 +936,7 @@ def test_wind_enters_the_observation_only_through_the_sensed_features():
     for name, size in windy.layout:
         a, b = o_w[..., off:off + size], o_c[..., off:off + size]
         off += size
-        if name in ("ground_velocity", "wind_cue", "aim_body", "aim_excess"):
+        if name in ("ground_velocity", "wind_cue", "aim_body", "aim_excess", "arc_heading_error", "arc_turn_rate"):
             assert not torch.allclose(a, b), name
         elif name == "neighbor_rel_vel":
             torch.testing.assert_close(a, b, rtol=0, atol=1e-5)

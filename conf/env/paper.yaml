@@ -26,5 +26,6 @@ collision_radius: 500.0
 neighbors: 3
 neighbor_scale: 20000.0
 wind_cue: true
+arc_features: true
 record: false
 compile: false
