@@ -40,7 +40,7 @@ import torch
 from tensordict import TensorDict
 
 from glider_torchrl.config import EnvConfig, RewardConfig, WindConfig
-from glider_torchrl.env import EXCESS_SCALE, WIND_SCALE, GliderClusterEnv
+from glider_torchrl.env import ARC_KP, ARC_RATE_CLIP, EXCESS_SCALE, WIND_SCALE, GliderClusterEnv
 from glider_torchrl.scenario import path_window
 
 N_AGENTS = 12
@@ -327,8 +327,11 @@ class LoopCluster:
             theta = arc_half_angle(path_left / aim)
             eps = math.atan2(ay, ax) - ac.phi
             wrap = lambda a: math.atan2(math.sin(a), math.cos(a))  # noqa: E731
-            f += [wrap(eps + theta) / math.pi, wrap(eps - theta) / math.pi,
-                  2 * v * math.sin(theta) / aim / self.r_max]
+            e_l, e_r = wrap(eps + theta), wrap(eps - theta)
+            rate = min(2 * v * math.sin(theta) / aim / self.r_max, ARC_RATE_CLIP)
+            clip = lambda a: min(max(a, -1.0), 1.0)  # noqa: E731
+            f += [e_l / math.pi, e_r / math.pi, rate, clip(clip(ARC_KP * e_l - rate) - ac.r / self.r_max),
+                  clip(clip(ARC_KP * e_r + rate) - ac.r / self.r_max)]
         k = int(c.neighbors)
         if k > 0:
             nearest = sorted(others)[:k]

@@ -61,6 +61,7 @@ DEFAULT_GAINS = dict(
     w_avoid=50.0,  # ... a plan costs this much (km per unit of (radius - distance) / radius)
     avoid_horizon_s=6.0,  # s, look-ahead of the neighbour check
     give_way=0.0,  # 1: only the aircraft that sees the neighbour on its right (or head-on) avoids it
+    avoid_arc=1.0,  # 1: neighbours predicted on their observed yaw rates (circles); 0: straight lines
     escape_m=0.0,  # optional reflex: a straight-line closest approach below this (m) ...
     escape_s=6.0,  # ... within this many seconds overrides the plan with a full-rate turn away
     sep_m=0.0,  # separation layer: a predicted approach below this (m) ...
@@ -214,6 +215,13 @@ class RangeExcessGuidance:
                 ok = ok & ((bearing < 0) | head_on)
             nx, ny = nx.nan_to_num(1e9, 1e9, 1e9), ny.nan_to_num(1e9, 1e9, 1e9)
             nvx, nvy = torch.where(ok, nvx, torch.zeros_like(nvx)), torch.where(ok, nvy, torch.zeros_like(nvy))
+            # neighbour model: its air heading (ground velocity less the own wind estimate) turning at
+            # its observed yaw rate (avoid_arc=1, the arcs the law flies are circles) or held (0)
+            wxk, wyk = st["wx"].unsqueeze(-1), st["wy"].unsqueeze(-1)
+            n_psi = torch.atan2(nvy - wyk, nvx - wxk)
+            n_r = torch.zeros_like(n_psi)
+            if g["avoid_arc"] > 0 and "neighbor_yaw_rate" in self.sl:
+                n_r = (self._f(obs, "neighbor_yaw_rate") * r_max).nan_to_num(0.0)
         steps = int(math.ceil(float(st["t_go"].max()) / c.dt - 1e-6)) if st["t_go"].numel() else 0
         a0 = None
         for k in range(steps):  # loop over predicted time steps, never over aircraft
@@ -238,11 +246,16 @@ class RangeExcessGuidance:
             margin = torch.minimum(margin, m)
             if self.k > 0 and g["avoid_m"] > 0 and (k + 1) * c.dt <= g["avoid_horizon_s"]:
                 tk = (k + 1) * c.dt
-                # closest approach over the step: relative motion on a straight line between instants
-                r0x = px.unsqueeze(-1) - (nx + nvx * (tk - c.dt)).unsqueeze(-2)  # [..., J, k]
-                r0y = py.unsqueeze(-1) - (ny + nvy * (tk - c.dt)).unsqueeze(-2)
-                drx = x.unsqueeze(-1) - (nx + nvx * tk).unsqueeze(-2) - r0x
-                dry = y.unsqueeze(-1) - (ny + nvy * tk).unsqueeze(-2) - r0y
+                # the neighbour over this step (a chord of its circle), then the closest approach over
+                # the step: relative motion on a straight line between instants
+                psi_m = n_psi + 0.5 * n_r * c.dt
+                qx = nx + c.dt * (v * torch.cos(psi_m) + wxk)
+                qy = ny + c.dt * (v * torch.sin(psi_m) + wyk)
+                r0x = px.unsqueeze(-1) - nx.unsqueeze(-2)  # [..., J, k]
+                r0y = py.unsqueeze(-1) - ny.unsqueeze(-2)
+                drx = x.unsqueeze(-1) - qx.unsqueeze(-2) - r0x
+                dry = y.unsqueeze(-1) - qy.unsqueeze(-2) - r0y
+                nx, ny, n_psi = qx, qy, n_psi + n_r * c.dt
                 sc = (-(r0x * drx + r0y * dry) / (drx * drx + dry * dry).clamp_min(1e-6)).clamp(0.0, 1.0)
                 dist = torch.hypot(r0x + sc * drx, r0y + sc * dry)
                 dist = torch.where(ok.unsqueeze(-2), dist, torch.full_like(dist, float("inf"))).amin(-1)

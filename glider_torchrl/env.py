@@ -26,6 +26,8 @@ from .wind import WindField
 
 WIND_SCALE = 30.0  # m/s, fixed normalisation of the wind cue (independent of wind.max)
 EXCESS_SCALE = 10000.0  # m, normalisation of the range excess
+ARC_RATE_CLIP = 3.0  # units of r_max, largest arc turn rate observed (keeps the feature of order one)
+ARC_KP = 4.6  # 1/rad, flight-director gain: a heading error closes in about 5 s (1 / (5 s * r_max))
 
 INFO_KEYS = ("r_d", "r_u", "r_f", "r_a", "distance_km", "path_error_km",
              "min_separation_km", "collisions", "collided", "out_of_area")
@@ -41,7 +43,7 @@ def observation_layout(cfg: EnvConfig) -> list[tuple[str, int]]:
     if cfg.wind_cue:
         layout += [("wind_cue", 2), ("aim_body", 2), ("aim_excess", 1)]
     if cfg.arc_features:
-        layout += [("arc_heading_error", 2), ("arc_turn_rate", 1)]
+        layout += [("arc_heading_error", 2), ("arc_turn_rate", 1), ("arc_command", 2)]
     if cfg.neighbors > 0:
         layout += [("neighbor_rel_pos", 2 * cfg.neighbors), ("neighbor_rel_vel", 2 * cfg.neighbors),
                    ("neighbor_distance", cfg.neighbors), ("neighbor_yaw_rate", cfg.neighbors)]
@@ -315,12 +317,19 @@ class GliderClusterEnv(EnvBase):
             # the two circular arcs of length path_left that end at the aim point (they burn the range
             # excess exactly; dynamics.arc_half_angle): heading error to the one leaving the line of
             # sight on the left and on the right (rad / pi), and their turn rate 2 v sin(theta) / D
-            # (units of r_max; the left arc turns clockwise, the right one anticlockwise)
+            # (units of r_max, clipped at ARC_RATE_CLIP: beyond the bound an arc is not flyable anyway;
+            # the left arc turns clockwise, the right one anticlockwise)
             aim = aim.clamp_min(1.0)
             theta = dynamics.arc_half_angle(path_left / aim)
             eps = torch.atan2(ay, ax) - self.phi
-            f += [dynamics.wrap_angle(eps + theta) / torch.pi, dynamics.wrap_angle(eps - theta) / torch.pi,
-                  2 * v * torch.sin(theta) / aim / self.r_max]
+            e_left, e_right = dynamics.wrap_angle(eps + theta), dynamics.wrap_angle(eps - theta)
+            rate = (2 * v * torch.sin(theta) / aim / self.r_max).clamp(max=ARC_RATE_CLIP)
+            # and the command of a flight director on each arc: a yaw-rate demand ARC_KP e + the arc's
+            # own rate (within the bound), tracked by the normalised yaw acceleration
+            r_n = self.r / self.r_max
+            cmd_left = ((ARC_KP * e_left - rate).clamp(-1.0, 1.0) - r_n).clamp(-1.0, 1.0)
+            cmd_right = ((ARC_KP * e_right + rate).clamp(-1.0, 1.0) - r_n).clamp(-1.0, 1.0)
+            f += [e_left / torch.pi, e_right / torch.pi, rate, cmd_left, cmd_right]
         blocks = [torch.stack(f, 0)]  # [F0, B, N]
         k = int(c.neighbors)
         if k > 0:

@@ -107,3 +107,63 @@ def make_all(out_dir: Path, trajs: dict[str, dict], env, round_idx: int = 0) -> 
         ground_tracks(po, trajs, round_idx, space, f"learned (solid) vs baseline (dashed), round {round_idx}")
         written.append(po)
     return written
+
+
+def read_progress(run_dir: Path) -> dict[str, np.ndarray]:
+    """A run's progress.csv as columns (float; NaN where a row has no value, e.g. eval/* between evaluations)."""
+    import csv
+
+    with open(Path(run_dir) / "progress.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        raise ValueError(f"{run_dir}/progress.csv has no rows")
+    return {k: np.array([float(r[k]) if r.get(k) not in (None, "") else np.nan for r in rows]) for k in rows[0]}
+
+
+def learning_curves(path: Path, runs: dict[str, Path], hit_km: float = 5.0, paper: dict | None = None) -> None:
+    """Deterministic evaluation miss and hit rate (eval/* of progress.csv) of several runs, against
+    episodes (left) and training wall-clock (right), with the paper's figures as dashed lines."""
+    fig, axes = plt.subplots(2, 2, figsize=(12, 7), sharey="row")
+    for name, run in runs.items():
+        p = read_progress(run)
+        ok = np.isfinite(p["eval/mean_miss_km"])
+        for col, xkey, xlabel in ((0, "episodes", "training episodes"), (1, "wall_time_s", "training wall-clock (min)")):
+            x = p[xkey][ok] / (60.0 if xkey == "wall_time_s" else 1.0)
+            axes[0, col].plot(x, p["eval/mean_miss_km"][ok], label=name)
+            axes[1, col].plot(x, 100 * p["eval/hit_rate"][ok], label=name)
+            axes[1, col].set_xlabel(xlabel)
+    for col in (0, 1):
+        if paper:
+            axes[0, col].axhline(paper["mean_miss_km"], color="k", ls="--", lw=1, label="paper (2.1 km)")
+            axes[1, col].axhline(100 * paper["hit_rate"], color="k", ls="--", lw=1, label="paper (96.6%)")
+        axes[0, col].set_yscale("log")
+        axes[0, col].grid(True, which="both", alpha=0.3)
+        axes[1, col].grid(True, alpha=0.3)
+        axes[1, col].set_ylim(0, 101)
+    axes[0, 0].set_ylabel("eval mean miss (km, log)")
+    axes[1, 0].set_ylabel(f"eval hit rate (% within {hit_km:g} km)")
+    axes[0, 1].legend(fontsize=8)
+    fig.suptitle("learning curves: deterministic evaluation on fixed scenarios during training")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    """python -m glider_torchrl.plots curves OUT.png NAME=RUN_DIR [NAME=RUN_DIR ...]"""
+    import sys
+
+    args = list(sys.argv[1:] if argv is None else argv)
+    if len(args) < 3 or args[0] != "curves" or any("=" not in a for a in args[2:]):
+        print(main.__doc__, file=sys.stderr)
+        return 2
+    from .evaluate import PAPER
+
+    runs = dict(a.split("=", 1) for a in args[2:])
+    learning_curves(Path(args[1]), {k: Path(v) for k, v in runs.items()}, paper=PAPER)
+    print(f"wrote {args[1]}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

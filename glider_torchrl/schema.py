@@ -38,6 +38,9 @@ class AlgoConfig:
     anneal_frac: float = 0.5  # share of the training frames over which sigma is annealed
     grad_clip: float = 1.0  # max gradient norm, 0 disables
     warmup_episodes: int = 0  # episodes collected before the first update
+    # critic-only gradient steps before the actor's first step: the actor then starts from a critic
+    # that has seen data (a fresh critic can drive a tanh actor into saturation, where its gradient vanishes)
+    actor_warmup_updates: int = 0
 
     def validate(self) -> "AlgoConfig":
         p = "algo."
@@ -57,6 +60,7 @@ class AlgoConfig:
         _check(0 < self.anneal_frac <= 1, p + "anneal_frac", self.anneal_frac, "(0, 1]")
         _check(self.grad_clip >= 0, p + "grad_clip", self.grad_clip, ">= 0")
         _check(self.warmup_episodes >= 0, p + "warmup_episodes", self.warmup_episodes, ">= 0")
+        _check(self.actor_warmup_updates >= 0, p + "actor_warmup_updates", self.actor_warmup_updates, ">= 0")
         return self
 
 

@@ -123,7 +123,8 @@ class Trainer:
         if self.cfg.algo.grad_clip > 0:
             torch.nn.utils.clip_grad_norm_(self.actor_params, self.cfg.algo.grad_clip)
             torch.nn.utils.clip_grad_norm_(self.critic_params, self.cfg.algo.grad_clip)
-        self.opt_actor.step()
+        if self.counters["updates"] >= self.cfg.algo.actor_warmup_updates:
+            self.opt_actor.step()
         self.opt_critic.step()
         self.opt_actor.zero_grad(set_to_none=True)
         self.opt_critic.zero_grad(set_to_none=True)

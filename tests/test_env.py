@@ -790,8 +790,8 @@ def test_wrong_action_shape_is_rejected(shape):
 
 # --------------------------------------------------------------------------------------- 12. observation
 def test_observation_dims_by_hand():
-    assert make_env(agents=12, clusters=1).obs_dim == 45  # 19 own + 5 wind cue + 3 arc + 6 per neighbour * 3
-    assert make_env(agents=3, clusters=1).obs_dim == 39  # 2 neighbours
+    assert make_env(agents=12, clusters=1).obs_dim == 47  # 19 own + 5 wind cue + 5 arc + 6 per neighbour * 3
+    assert make_env(agents=3, clusters=1).obs_dim == 41  # 2 neighbours
     assert make_env(agents=1, clusters=1, neighbors=0, wind_cue=False, arc_features=False).obs_dim == 19
     env = make_env(agents=4, clusters=1)
     assert env.obs_dim == sum(s for _, s in env.layout)
@@ -897,22 +897,25 @@ def test_arc_features_encode_the_excess_burning_arcs():
 
 
 def test_arc_features_alone_steer_onto_the_target():
-    """A two-gain loop on the arc features only (fly the arc nearer the nose: yaw-rate demand
-    4.6 e + its turn rate, clockwise for the left-leaving arc, tracked by the yaw acceleration) brings
-    every aircraft within 1 km in calm air; flying straight on misses by kilometres."""
+    """A two-gain loop on the arc features (fly the arc nearer the nose: yaw-rate demand 4.6 e + its
+    turn rate, clockwise for the left-leaving arc, tracked by the yaw acceleration) is what the
+    arc_command features give; flown, it brings every aircraft within 1 km in calm air, while
+    flying straight on misses by kilometres."""
     env = make_env(agents=4, clusters=8, seed=5)
     names = [n for n, _ in env.layout]
     off = sum(size for _, size in env.layout[:names.index("arc_heading_error")])
     yaw = sum(size for _, size in env.layout[:names.index("yaw_rate")])
 
-    def arc_loop(obs):
+    def by_hand(obs):
         e_l, e_r, rate = obs[..., off] * math.pi, obs[..., off + 1] * math.pi, obs[..., off + 2]
-        left = e_l.abs() < e_r.abs()
-        demand = (4.6 * torch.where(left, e_l, e_r) + torch.where(left, -rate, rate)).clamp(-1, 1)
-        return (demand - obs[..., yaw]).clamp(-1, 1).unsqueeze(-1)
+        cmd_l = ((4.6 * e_l - rate).clamp(-1, 1) - obs[..., yaw]).clamp(-1, 1)
+        cmd_r = ((4.6 * e_r + rate).clamp(-1, 1) - obs[..., yaw]).clamp(-1, 1)
+        torch.testing.assert_close(obs[..., off + 3], cmd_l, rtol=0, atol=1e-5)  # the features are these
+        torch.testing.assert_close(obs[..., off + 4], cmd_r, rtol=0, atol=1e-5)
+        return torch.where(e_l.abs() < e_r.abs(), cmd_l, cmd_r).unsqueeze(-1)
 
     misses = {}
-    for name, fn in (("arc", arc_loop), ("straight", lambda o: torch.zeros(o.shape[:-1] + (1,)))):
+    for name, fn in (("arc", by_hand), ("straight", lambda o: torch.zeros(o.shape[:-1] + (1,)))):
         env.set_seed(3)
         td = env.reset()
         for _ in range(env.max_steps):
@@ -936,7 +939,8 @@ def test_wind_enters_the_observation_only_through_the_sensed_features():
     for name, size in windy.layout:
         a, b = o_w[..., off:off + size], o_c[..., off:off + size]
         off += size
-        if name in ("ground_velocity", "wind_cue", "aim_body", "aim_excess", "arc_heading_error", "arc_turn_rate"):
+        if name in ("ground_velocity", "wind_cue", "aim_body", "aim_excess", "arc_heading_error", "arc_turn_rate",
+                    "arc_command"):
             assert not torch.allclose(a, b), name
         elif name == "neighbor_rel_vel":
             torch.testing.assert_close(a, b, rtol=0, atol=1e-5)

@@ -8,7 +8,7 @@ share_actor_params: true    # identical aircraft: one actor network, still run p
 share_critic_params: true   # one centralised critic on each aircraft's ego-ordered joint (o, a): 12x the data per weight
 gamma: 0.99
 tau: 0.01
-lr_actor: 0.001
+lr_actor: 0.0003            # Table 1: 1e-3; at 1e-3 the shared tanh actor can saturate early and stall (docs/results.md)
 lr_critic: 0.0005
 buffer_size: 500000
 batch_size: 256
