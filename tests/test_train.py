@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from tensordict import TensorDict
@@ -212,3 +213,17 @@ def test_non_finite_loss_stops_and_keeps_the_last_checkpoint(tmp_path):
     with pytest.raises(NonFiniteLossError, match="non-finite loss"):
         tr.update()
     assert (tmp_path / "train_state.pt").read_bytes() == before
+
+
+def test_learning_curves_from_progress_csv(tiny_run, tmp_path):
+    """The docs' learning-curve figure: progress.csv read back (eval rows only), one PNG written."""
+    from glider_torchrl.plots import learning_curves, main, read_progress
+
+    p = read_progress(tiny_run)
+    assert p["episodes"][-1] == 16 and np.isfinite(p["wall_time_s"]).all()
+    assert np.isfinite(p["eval/mean_miss_km"]).any()  # the tiny run evaluates (eval.interval in experiment=tiny)
+    out = tmp_path / "curves.png"
+    learning_curves(out, {"a": tiny_run, "b": tiny_run}, paper={"mean_miss_km": 2.1, "hit_rate": 0.966})
+    assert out.stat().st_size > 10_000 and out.read_bytes()[:4] == b"\x89PNG"
+    assert main(["curves", str(tmp_path / "c2.png"), f"tiny={tiny_run}"]) == 0 and (tmp_path / "c2.png").is_file()
+    assert main(["curves"]) == 2  # usage error, nothing written
