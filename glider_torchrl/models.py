@@ -21,22 +21,66 @@ ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU, "silu": nn.SiLU}
 
 
 def actor_spec_dict(obs_dim: int, n_agents: int, hidden: int, depth: int, share_params: bool,
-                    activation: str) -> dict:
-    """Everything needed to rebuild an actor (stored beside its weights in actors.pt)."""
+                    activation: str, residual: dict | None = None, authority: float = 0.0) -> dict:
+    """Everything needed to rebuild an actor (stored beside its weights in actors.pt): plain data only.
+    residual: observation indices of the arc features (see `residual_indices`), or None.
+    authority: > 0 bounds the learned logit to +-authority (x = authority tanh(MLP)); 0: unbounded."""
     return {"obs_dim": int(obs_dim), "n_agents": int(n_agents), "hidden": int(hidden), "depth": int(depth),
-            "share_params": bool(share_params), "activation": str(activation)}
+            "share_params": bool(share_params), "activation": str(activation),
+            "residual": None if residual is None else {k: int(v) for k, v in residual.items()},
+            "authority": float(authority)}
+
+
+def residual_indices(layout) -> dict:
+    """Where the arc features sit in the observation (env.arc_features=true is required)."""
+    off, at = 0, {}
+    for name, size in layout:
+        at[name] = off
+        off += size
+    if "arc_heading_error" not in at or "arc_command" not in at:
+        raise ValueError("algo.actor_residual=true needs env.arc_features=true (the arc features in the observation)")
+    e, c = at["arc_heading_error"], at["arc_command"]
+    return {"e_left": e, "e_right": e + 1, "cmd_left": c, "cmd_right": c + 1}
+
+
+class Actor(nn.Module):
+    """mu_i(o_i) = tanh(b(o_i) + x(o_i)), bounded to [a_min, a_max] = [-1, 1] (Eq. 13), with x a
+    MultiAgentMLP run on each aircraft's own observation. Plain actor: b = 0. Residual actor:
+    b = atanh(0.995 c), c the flight-director command of the excess-burning arc nearer the nose (a
+    feature of the aircraft's own observation), so the untrained actor already flies that arc and
+    learning shapes the correction x (residual policy learning; still decentralised). With an
+    authority A > 0, x = A tanh(MLP): the correction can nudge the command but never take it over."""
+
+    def __init__(self, mlp: MultiAgentMLP, residual: dict | None, authority: float = 0.0):
+        super().__init__()
+        self.mlp = mlp
+        self.residual = residual
+        self.authority = float(authority)
+
+    def correction(self, obs: torch.Tensor) -> torch.Tensor:
+        x = self.mlp(obs)
+        return self.authority * torch.tanh(x) if self.authority > 0 else x
+
+    def base_logit(self, obs: torch.Tensor) -> torch.Tensor | float:
+        if self.residual is None:
+            return 0.0
+        r = self.residual
+        near_left = obs[..., r["e_left"]].abs() < obs[..., r["e_right"]].abs()
+        c = torch.where(near_left, obs[..., r["cmd_left"]], obs[..., r["cmd_right"]]).unsqueeze(-1)
+        return torch.atanh(0.995 * c.clamp(-1.0, 1.0))
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return torch.tanh(self.base_logit(obs) + self.correction(obs))
 
 
 def make_actor(spec: dict, device="cpu") -> TensorDictModule:
     """Deterministic actor: ("agents","observation") [.., N, obs_dim] -> ("agents","action") [.., N, 1]."""
-    net = nn.Sequential(
-        MultiAgentMLP(
-            n_agent_inputs=spec["obs_dim"], n_agent_outputs=1, n_agents=spec["n_agents"],
-            centralized=False, share_params=spec["share_params"], device=device,
-            depth=spec["depth"], num_cells=spec["hidden"], activation_class=ACTIVATIONS[spec["activation"]]),
-        nn.Tanh(),  # bounds the action to [-1, 1] = [a_min, a_max] (Eq. 13)
-    )
-    return TensorDictModule(net, in_keys=[OBS], out_keys=[ACTION])
+    mlp = MultiAgentMLP(
+        n_agent_inputs=spec["obs_dim"], n_agent_outputs=1, n_agents=spec["n_agents"],
+        centralized=False, share_params=spec["share_params"], device=device,
+        depth=spec["depth"], num_cells=spec["hidden"], activation_class=ACTIVATIONS[spec["activation"]])
+    return TensorDictModule(Actor(mlp, spec.get("residual"), spec.get("authority", 0.0)), in_keys=[OBS],
+                            out_keys=[ACTION])
 
 
 def _cat_obs_action(obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:

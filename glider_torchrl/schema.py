@@ -41,6 +41,10 @@ class AlgoConfig:
     # critic-only gradient steps before the actor's first step: the actor then starts from a critic
     # that has seen data (a fresh critic can drive a tanh actor into saturation, where its gradient vanishes)
     actor_warmup_updates: int = 0
+    actor_update_every: int = 1  # actor steps on every n-th gradient step only (the critic on all: a delayed policy)
+    actor_preact_reg: float = 0.0  # weight of mean(pre-tanh action^2) in the actor loss (0: off)
+    actor_residual: bool = False  # actor = tanh(atanh(arc flight-director command) + MLP): see models.Actor
+    actor_authority: float = 0.0  # > 0: the learned logit is actor_authority * tanh(MLP), bounded; 0: unbounded
 
     def validate(self) -> "AlgoConfig":
         p = "algo."
@@ -60,6 +64,9 @@ class AlgoConfig:
         _check(0 < self.anneal_frac <= 1, p + "anneal_frac", self.anneal_frac, "(0, 1]")
         _check(self.grad_clip >= 0, p + "grad_clip", self.grad_clip, ">= 0")
         _check(self.warmup_episodes >= 0, p + "warmup_episodes", self.warmup_episodes, ">= 0")
+        _check(self.actor_authority >= 0, p + "actor_authority", self.actor_authority, ">= 0")
+        _check(self.actor_update_every >= 1, p + "actor_update_every", self.actor_update_every, ">= 1")
+        _check(self.actor_preact_reg >= 0, p + "actor_preact_reg", self.actor_preact_reg, ">= 0")
         _check(self.actor_warmup_updates >= 0, p + "actor_warmup_updates", self.actor_warmup_updates, ">= 0")
         return self
 

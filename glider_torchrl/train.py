@@ -27,7 +27,7 @@ from tqdm import tqdm
 from .checkpoint import ACTORS_FORMAT, atomic_save, safe_load
 from .env import GliderClusterEnv, layout_signature
 from .metrics import rollout_metrics
-from .models import ACTION, OBS, Q_VALUE, actor_spec_dict, make_actor, make_critic
+from .models import ACTION, OBS, Q_VALUE, actor_spec_dict, make_actor, make_critic, residual_indices
 from .schema import TrainConfig, resolve_device
 
 STATE_FORMAT = "glider-torchrl/train_state/v1"
@@ -68,7 +68,8 @@ class Trainer:
 
         # actors mu_i(o_i) and critics Q_i(x, a_1..a_N)
         self.actor_spec = actor_spec_dict(obs_dim, n, a.actor_hidden, a.actor_depth, a.share_actor_params,
-                                          a.activation)
+                                          a.activation, residual_indices(self.env.layout) if a.actor_residual else None,
+                                          a.actor_authority)
         self.actor = make_actor(self.actor_spec, self.device)
         self.critic = make_critic(obs_dim, n, a.critic_hidden, a.critic_depth, a.centralized_critic,
                                   a.share_critic_params, a.activation, self.device)
@@ -113,6 +114,12 @@ class Trainer:
         batch = self.buffer.sample()
         losses = self.loss(batch)
         actor_loss, critic_loss = losses["loss_actor"], losses["loss_value"]
+        if self.cfg.algo.actor_preact_reg > 0:
+            # keep the actor's pre-tanh output of order one: where tanh saturates its gradient vanishes
+            # and a DDPG actor pushed there by a young critic can stay stuck (written here because
+            # DDPGLoss has no such term)
+            pre = self.actor.module.mlp(batch.get(OBS))
+            actor_loss = actor_loss + self.cfg.algo.actor_preact_reg * pre.pow(2).mean()
         if not (torch.isfinite(actor_loss) and torch.isfinite(critic_loss)):
             raise NonFiniteLossError(
                 f"non-finite loss at update {self.counters['updates']} (actor {float(actor_loss)}, critic "
@@ -123,7 +130,8 @@ class Trainer:
         if self.cfg.algo.grad_clip > 0:
             torch.nn.utils.clip_grad_norm_(self.actor_params, self.cfg.algo.grad_clip)
             torch.nn.utils.clip_grad_norm_(self.critic_params, self.cfg.algo.grad_clip)
-        if self.counters["updates"] >= self.cfg.algo.actor_warmup_updates:
+        a = self.cfg.algo
+        if self.counters["updates"] >= a.actor_warmup_updates and self.counters["updates"] % a.actor_update_every == 0:
             self.opt_actor.step()
         self.opt_critic.step()
         self.opt_actor.zero_grad(set_to_none=True)

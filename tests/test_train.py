@@ -14,6 +14,7 @@ import torch
 from tensordict import TensorDict
 
 from glider_torchrl.checkpoint import safe_load
+from glider_torchrl.env import GliderClusterEnv
 from glider_torchrl.models import ACTION, OBS, Q_VALUE, make_critic
 from glider_torchrl.schema import compose, to_train_config
 from glider_torchrl.train import Trainer
@@ -227,3 +228,26 @@ def test_learning_curves_from_progress_csv(tiny_run, tmp_path):
     assert out.stat().st_size > 10_000 and out.read_bytes()[:4] == b"\x89PNG"
     assert main(["curves", str(tmp_path / "c2.png"), f"tiny={tiny_run}"]) == 0 and (tmp_path / "c2.png").is_file()
     assert main(["curves"]) == 2  # usage error, nothing written
+
+
+def test_untrained_residual_actor_flies_the_arc_flight_director():
+    """algo.actor_residual=true: with its MLP's output layer zeroed the actor is tanh(atanh(0.995 c)),
+    c the arc command nearer the nose, so it already steers every aircraft within 1 km in calm air;
+    the plain actor with the same zeroed MLP flies straight (a = 0) and misses by kilometres."""
+    from glider_torchrl.models import actor_spec_dict, make_actor, residual_indices
+
+    env = GliderClusterEnv({"agents": 4, "clusters": 8}, {"mode": "none"}, seed=5)
+    misses = {}
+    for residual in (True, False):
+        spec = actor_spec_dict(env.obs_dim, 4, 16, 2, True, "relu", residual_indices(env.layout) if residual else None)
+        actor = make_actor(spec)
+        last = [m for m in actor.module.mlp.modules() if isinstance(m, torch.nn.Linear)][-1]
+        torch.nn.init.zeros_(last.weight), torch.nn.init.zeros_(last.bias)
+        env.set_seed(3)
+        with torch.no_grad():
+            ro = env.rollout(env.max_steps, actor)
+        misses[residual] = ro["next", "agents", "info", "distance_km"][:, -1]
+    assert misses[True].max() < 1.0
+    assert misses[False].mean() > 3.0
+    with pytest.raises(ValueError, match="arc_features"):
+        residual_indices(GliderClusterEnv({"agents": 2, "clusters": 1, "neighbors": 1, "arc_features": False}).layout)

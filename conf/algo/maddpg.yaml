@@ -23,3 +23,8 @@ sigma_end: 0.05
 anneal_frac: 0.5
 grad_clip: 1.0
 warmup_episodes: 0
+actor_preact_reg: 0.02      # keeps the pre-tanh action of order one: without it the actor can saturate and stall
+actor_update_every: 1
+actor_warmup_updates: 0
+actor_residual: false       # true: start from the arcs' flight director and learn a correction (docs/results.md)
+actor_authority: 0.0

@@ -8,3 +8,5 @@ share_critic_params: false
 updates_per_iter: 16
 grad_clip: 0.0
 warmup_episodes: 0
+lr_actor: 0.001            # Table 1
+actor_preact_reg: 0.0
