@@ -73,6 +73,19 @@ class Actor(nn.Module):
         return torch.tanh(self.base_logit(obs) + self.correction(obs))
 
 
+@torch.no_grad()
+def zero_correction(actor: TensorDictModule) -> TensorDictModule:
+    """Zero the output layer of the actor's MLP (MultiAgentMLP keeps its weights in `params.<i>`, the
+    last pair being the output layer): a residual actor then flies its flight director exactly, a
+    plain one flies straight (a = 0)."""
+    named = [(n, p) for n, p in actor.module.mlp.named_parameters()]
+    layer = named[-1][0].rsplit(".", 1)[0]
+    for n, p in named:
+        if n.rsplit(".", 1)[0] == layer:
+            p.zero_()
+    return actor
+
+
 def make_actor(spec: dict, device="cpu") -> TensorDictModule:
     """Deterministic actor: ("agents","observation") [.., N, obs_dim] -> ("agents","action") [.., N, 1]."""
     mlp = MultiAgentMLP(

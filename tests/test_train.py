@@ -234,15 +234,15 @@ def test_untrained_residual_actor_flies_the_arc_flight_director():
     """algo.actor_residual=true: with its MLP's output layer zeroed the actor is tanh(atanh(0.995 c)),
     c the arc command nearer the nose, so it already steers every aircraft within 1 km in calm air;
     the plain actor with the same zeroed MLP flies straight (a = 0) and misses by kilometres."""
-    from glider_torchrl.models import actor_spec_dict, make_actor, residual_indices
+    from glider_torchrl.models import actor_spec_dict, make_actor, residual_indices, zero_correction
 
     env = GliderClusterEnv({"agents": 4, "clusters": 8}, {"mode": "none"}, seed=5)
     misses = {}
     for residual in (True, False):
         spec = actor_spec_dict(env.obs_dim, 4, 16, 2, True, "relu", residual_indices(env.layout) if residual else None)
-        actor = make_actor(spec)
-        last = [m for m in actor.module.mlp.modules() if isinstance(m, torch.nn.Linear)][-1]
-        torch.nn.init.zeros_(last.weight), torch.nn.init.zeros_(last.bias)
+        actor = zero_correction(make_actor(spec))
+        obs = env.reset()["agents", "observation"]
+        assert torch.all(actor.module.correction(obs) == 0)
         env.set_seed(3)
         with torch.no_grad():
             ro = env.rollout(env.max_steps, actor)

@@ -34,6 +34,7 @@ env:
   neighbors: 3
   neighbor_scale: 20000.0
   wind_cue: true
+  arc_features: true
   record: false
   compile: false
 wind:
@@ -51,7 +52,7 @@ reward:
   K1: 1.0
   K2: 0.1
   K: 10.0
-  M: -10.0
+  M: -20.0
   r_a: -2.0
   d_window_km: 1.0
   d_gain: 1.0
@@ -66,7 +67,7 @@ algo:
   share_critic_params: true
   gamma: 0.99
   tau: 0.01
-  lr_actor: 0.001
+  lr_actor: 0.0003
   lr_critic: 0.0005
   buffer_size: 500000
   batch_size: 256
@@ -81,11 +82,16 @@ algo:
   anneal_frac: 0.5
   grad_clip: 1.0
   warmup_episodes: 0
+  actor_warmup_updates: 0
+  actor_update_every: 1
+  actor_preact_reg: 0.02
+  actor_residual: false
+  actor_authority: 0.0
 logger:
   backend: tensorboard
   project: glider-torchrl
 agents: 12
-episodes: 8000
+episodes: 6000
 seed: 0
 device: auto
 resume: null
