@@ -560,29 +560,29 @@ def test_collision_penalty_fires_and_is_recorded():
     assert torch.all(info(nxt, "out_of_area") == 0)
 
 
-def test_collision_between_decision_instants_is_caught():
-    """Head-on at Mach 2 the pair closes 2.72 km in one 2 s step: starting 1.36 km apart along x with a
-    300 m lateral offset, the two swap places within the step, so both instants are 1.39 km apart;
-    the closest approach, 300 m at t = 1 s, is inside the 500 m radius and must count."""
+def _head_on_step(offset_m: float):
+    """Two aircraft nose to nose 1.36 km apart along x, `offset_m` apart laterally, one 2 s step."""
     env = make_env(agents=2, clusters=1, reward_cfg={"r_a": -3.5})
     td = env.reset()
     env.r.zero_()
     env.x[0] = torch.tensor([20000.0, 21360.0])
-    env.y[0] = torch.tensor([30000.0, 30300.0])
+    env.y[0] = torch.tensor([30000.0, 30000.0 + offset_m])
     env.phi[0] = torch.tensor([0.0, math.pi])
-    nxt, td = act(env, td, 0.0)
+    nxt, _ = act(env, td, 0.0)
+    return env, nxt
+
+
+def test_collision_between_decision_instants_is_caught():
+    """Head-on at Mach 2 the pair closes 2.72 km in one 2 s step: starting 1.36 km apart along x with a
+    300 m lateral offset, the two swap places within the step, so both instants are 1.39 km apart;
+    the closest approach, 300 m at t = 1 s, is inside the 500 m radius and must count."""
+    env, nxt = _head_on_step(300.0)
     torch.testing.assert_close(env.x[0], torch.tensor([21360.0, 20000.0]), rtol=0, atol=0.05)  # swapped
     torch.testing.assert_close(info(nxt, "collided"), torch.ones(1, 2))
     torch.testing.assert_close(info(nxt, "r_a"), torch.tensor([[-3.5, -3.5]]))
     torch.testing.assert_close(info(nxt, "min_separation_km"), torch.tensor([[0.3, 0.3]]), rtol=0, atol=1e-3)
     # the same geometry with a 700 m offset passes clear: no collision, closest approach 0.7 km
-    env2 = make_env(agents=2, clusters=1, reward_cfg={"r_a": -3.5})
-    td = env2.reset()
-    env2.r.zero_()
-    env2.x[0] = torch.tensor([20000.0, 21360.0])
-    env2.y[0] = torch.tensor([30000.0, 30700.0])
-    env2.phi[0] = torch.tensor([0.0, math.pi])
-    nxt, _ = act(env2, td, 0.0)
+    _, nxt = _head_on_step(700.0)
     assert torch.all(info(nxt, "collided") == 0) and torch.all(info(nxt, "r_a") == 0)
     torch.testing.assert_close(info(nxt, "min_separation_km"), torch.tensor([[0.7, 0.7]]), rtol=0, atol=1e-3)
 
