@@ -95,6 +95,14 @@ def yaw_at(phi0: float, r0: float, u: float, tau: float, r_max: float) -> tuple[
     return phi0 + r0 * t1 + 0.5 * u * t1 * t1 + r1 * (tau - t1), r1
 
 
+def _wrap(a: float) -> float:
+    return math.atan2(math.sin(a), math.cos(a))
+
+
+def _clip1(a: float) -> float:
+    return min(max(a, -1.0), 1.0)
+
+
 def arc_half_angle(q: float, iters: int = 6) -> float:
     """Scalar twin of dynamics.arc_half_angle: theta / sin(theta) = q by Newton from above."""
     q = max(q, 1.0)
@@ -326,12 +334,10 @@ class LoopCluster:
             aim = max(aim, 1.0)
             theta = arc_half_angle(path_left / aim)
             eps = math.atan2(ay, ax) - ac.phi
-            wrap = lambda a: math.atan2(math.sin(a), math.cos(a))  # noqa: E731
-            e_l, e_r = wrap(eps + theta), wrap(eps - theta)
+            e_l, e_r = _wrap(eps + theta), _wrap(eps - theta)
             rate = min(2 * v * math.sin(theta) / aim / self.r_max, ARC_RATE_CLIP)
-            clip = lambda a: min(max(a, -1.0), 1.0)  # noqa: E731
-            f += [e_l / math.pi, e_r / math.pi, rate, clip(clip(ARC_KP * e_l - rate) - ac.r / self.r_max),
-                  clip(clip(ARC_KP * e_r + rate) - ac.r / self.r_max)]
+            f += [e_l / math.pi, e_r / math.pi, rate, _clip1(_clip1(ARC_KP * e_l - rate) - ac.r / self.r_max),
+                  _clip1(_clip1(ARC_KP * e_r + rate) - ac.r / self.r_max)]
         k = int(c.neighbors)
         if k > 0:
             nearest = sorted(others)[:k]

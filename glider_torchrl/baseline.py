@@ -84,6 +84,14 @@ def _slices(layout):
     return out, i
 
 
+def _gives_way(rel: torch.Tensor, right_deg: float) -> torch.Tensor:
+    """Rules of the air, per neighbour [..., k]: give way to one seen on the right, from the nose to
+    `right_deg` (deg) round to the right, or head-on (within 15 deg of the nose, where both give
+    way); one on the left keeps its plan. rel: body-frame relative positions [..., k, 2] (+y = left)."""
+    bearing = torch.atan2(rel[..., 1], rel[..., 0])  # rad, + = left
+    return ((bearing < 0) & (bearing >= -math.radians(right_deg))) | (bearing.abs() < math.radians(15))
+
+
 def _wrap(a: torch.Tensor) -> torch.Tensor:
     return torch.atan2(torch.sin(a), torch.cos(a))
 
@@ -125,6 +133,13 @@ class RangeExcessGuidance:
 
     def _f(self, obs, name):
         return obs[..., self.sl[name]]
+
+    def _neighbours(self, obs):
+        """The k observed neighbours in the body frame: relative position (m) and ground velocity
+        (m/s), each [..., k, 2]."""
+        rel = self._f(obs, "neighbor_rel_pos").unflatten(-1, (self.k, 2)) * self.cfg.neighbor_scale
+        relv = self._f(obs, "neighbor_rel_vel").unflatten(-1, (self.k, 2)) * self.cfg.v_xy
+        return rel, relv
 
     # ------------------------------------------------------------------ observation -> state
     def _state(self, obs):
@@ -199,8 +214,7 @@ class RangeExcessGuidance:
         # neighbours: straight-line extrapolation, in the world frame
         if self.k > 0 and g["avoid_m"] > 0:
             c0, s0 = torch.cos(st["phi"]).unsqueeze(-1), torch.sin(st["phi"]).unsqueeze(-1)
-            rel = self._f(obs, "neighbor_rel_pos").unflatten(-1, (self.k, 2)) * c.neighbor_scale
-            relv = self._f(obs, "neighbor_rel_vel").unflatten(-1, (self.k, 2)) * v
+            rel, relv = self._neighbours(obs)
             gv = self._f(obs, "ground_velocity") * v
             nx = st["x"].unsqueeze(-1) + c0 * rel[..., 0] - s0 * rel[..., 1]  # [..., k]
             ny = st["y"].unsqueeze(-1) + s0 * rel[..., 0] + c0 * rel[..., 1]
@@ -208,11 +222,7 @@ class RangeExcessGuidance:
             nvy = gv[..., 1:2] + s0 * relv[..., 0] + c0 * relv[..., 1]
             ok = torch.isfinite(nx) & torch.isfinite(nvx)
             if g["give_way"] > 0:
-                # rules of the air: of two converging aircraft the one that has the other on its right
-                # gives way; head-on (within 15 deg) both do; the one on the left keeps its plan
-                bearing = torch.atan2(rel[..., 1], rel[..., 0])  # body frame, + = left
-                head_on = (torch.cos(bearing) > math.cos(math.radians(15)))
-                ok = ok & ((bearing < 0) | head_on)
+                ok = ok & _gives_way(rel, right_deg=180.0)
             nx, ny = nx.nan_to_num(1e9, 1e9, 1e9), ny.nan_to_num(1e9, 1e9, 1e9)
             nvx, nvy = torch.where(ok, nvx, torch.zeros_like(nvx)), torch.where(ok, nvy, torch.zeros_like(nvy))
             # neighbour model: its air heading (ground velocity less the own wind estimate) turning at
@@ -293,11 +303,10 @@ class RangeExcessGuidance:
         """A neighbour whose straight-line closest approach is nearer than `escape_m` within
         `escape_s` (and before t_f) makes the aircraft turn at full rate away from the side of that
         point (right when it is dead ahead); each aircraft's turn widens the miss, so both add up."""
-        c, g, v = self.cfg, self.gains, self.cfg.v_xy
+        c, g = self.cfg, self.gains
         if self.k == 0 or g["escape_m"] <= 0:
             return a
-        rel = self._f(obs, "neighbor_rel_pos").unflatten(-1, (self.k, 2)) * c.neighbor_scale  # body frame
-        relv = self._f(obs, "neighbor_rel_vel").unflatten(-1, (self.k, 2)) * v
+        rel, relv = self._neighbours(obs)
         vv = (relv * relv).sum(-1).clamp_min(1e-6)
         t_cpa = (-(rel * relv).sum(-1) / vv).clamp_min(0.0)
         cpa = rel + relv * t_cpa.unsqueeze(-1)
@@ -328,16 +337,12 @@ class RangeExcessGuidance:
         c, g, v, r_max = self.cfg, self.gains, self.cfg.v_xy, self.cfg.yaw_rate_max
         if self.k == 0 or g["sep_m"] <= 0 or "neighbor_yaw_rate" not in self.sl:
             return a
-        rel = self._f(obs, "neighbor_rel_pos").unflatten(-1, (self.k, 2)) * c.neighbor_scale  # [..., k, 2]
-        relv = self._f(obs, "neighbor_rel_vel").unflatten(-1, (self.k, 2)) * v
+        rel, relv = self._neighbours(obs)
         r_j = self._f(obs, "neighbor_yaw_rate") * r_max  # [..., k]
         ok = torch.isfinite(rel).all(-1) & torch.isfinite(relv).all(-1) & torch.isfinite(r_j)
         rel, relv, r_j = rel.nan_to_num(0.0), relv.nan_to_num(0.0), r_j.nan_to_num(0.0)
         if g["sep_give_way"] > 0:
-            # rules of the air: give way to a neighbour on the right (ahead to 110 deg right) or
-            # head-on (within 15 deg of the nose); one on the left or behind keeps its own plan
-            bearing = torch.atan2(rel[..., 1], rel[..., 0])  # rad, body frame, + = left
-            ok = ok & (((bearing < 0) & (bearing > -math.radians(110))) | (bearing.abs() < math.radians(15)))
+            ok = ok & _gives_way(rel, right_deg=110.0)
         psi_j = torch.atan2(relv[..., 1], v + relv[..., 0])  # neighbour's heading, own body frame
         qx, qy = rel[..., 0], rel[..., 1]  # neighbour position, own body frame at t = 0
         # options [..., 1 + 2R]: the plan, then target rates -rho, +rho for each rho (right first)

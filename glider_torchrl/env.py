@@ -345,10 +345,10 @@ class GliderClusterEnv(EnvBase):
                 if s_ + 1 < k:
                     pd = torch.where(slot == j, float("inf"), pd)
             idx = torch.stack(idx, 0).long()  # [k, B, N]
-            gather = lambda t: torch.gather(t, 0, idx)  # noqa: E731  [N, B, N] -> [k, B, N]
-            other = lambda t: torch.gather(t.t().unsqueeze(-1).expand(N, B, N), 0, idx) - t  # noqa: E731
-            rx, ry, rvx, rvy = gather(self._rx), gather(self._ry), other(gvx), other(gvy)
-            r_j = torch.gather(self.r.t().unsqueeze(-1).expand(N, B, N), 0, idx)  # rad/s, the neighbours' own
+            pairs = lambda t: torch.gather(t, 0, idx)  # noqa: E731  pair matrix [N, B, N] -> [k, B, N]
+            theirs = lambda t: pairs(t.t().unsqueeze(-1).expand(N, B, N))  # noqa: E731  [B, N]: the neighbours' values
+            rx, ry = pairs(self._rx), pairs(self._ry)
+            rvx, rvy, r_j = theirs(gvx) - gvx, theirs(gvy) - gvy, theirs(self.r)  # m/s; r_j rad/s, their own
             inv = 1.0 / c.neighbor_scale
             bx, by = (cphi * rx + sphi * ry) * inv, (cphi * ry - sphi * rx) * inv  # body frame
             bvx, bvy = (cphi * rvx + sphi * rvy) / v, (cphi * rvy - sphi * rvx) / v
