@@ -22,15 +22,15 @@ The law
    control loop in a steady wind w, and the plan of least cost is taken:
      predicted miss (km)
      + w_boundary * intrusion of the predicted ground track into a `boundary_m` margin of the task space
-     + w_avoid * approach of an observed neighbour (its rel_pos/rel_vel features extrapolated on a
-       straight line) within `avoid_m` (+ a growth allowance) over `avoid_horizon_s`
+     + w_avoid * approach of an observed neighbour (predicted from its rel_pos/rel_vel features on
+       its observed yaw rate) within `avoid_m` (+ a growth allowance) over `avoid_horizon_s`
      + w_turn * |delta| + w_curv * (arc turn rate the plan relies on beyond `curv_soft` r_max).
    This chooses the side of the arc (away from the edges and from neighbours), a turn-on where the
    heading is far from both arcs, and in hopeless cases the least-bad miss inside the area.
 4. Yaw-acceleration loop: a PD law on the heading error e = wrap(psi - phi), written as a yaw-rate
    demand limited to the yaw-rate bound, r_d = clamp(kp e + r_ff / r_max, -1, 1), tracked by
    a = clamp(kd (r_d - r / r_max), -1, 1) (below saturation a = kp kd e + kd r_ff / r_max - kd r / r_max).
-5. Optional reflex (off by default, `escape_m` > 0): a straight-line closest approach nearer than
+5. Reflex (`escape_m` > 0, on by default): a straight-line closest approach nearer than
    `escape_m` within `escape_s` overrides the plan with a full-rate turn away from that point.
 
 The law needs only the observation; it never reads the env's state or the true wind.
@@ -56,14 +56,15 @@ DEFAULT_GAINS = dict(
     reach_deg=5.0,  # a turn-on is complete within this of its heading
     boundary_m=1500.0,  # predicted ground track kept this far inside the task space ...
     w_boundary=5.0,  # ... at this cost (km per km of intrusion)
-    avoid_m=500.0,  # predicted distance to an observed neighbour below which ...
-    avoid_grow=0.5,  # (+ this fraction of a full-rate turn's lateral offset, as the neighbour may turn)
-    w_avoid=50.0,  # ... a plan costs this much (km per unit of (radius - distance) / radius)
-    avoid_horizon_s=6.0,  # s, look-ahead of the neighbour check
+    avoid_m=800.0,  # predicted distance to an observed neighbour below which ...
+    avoid_grow=0.0,  # (+ this fraction of a full-rate turn's lateral offset, as the neighbour may turn)
+    w_avoid=20.0,  # ... a plan costs this much (km per unit of (radius - distance) / radius)
+    avoid_horizon_s=20.0,  # s, look-ahead of the neighbour check: 27 km of closing at 1360 m/s, early enough
+    # that a small change of plan clears the conflict (neighbours predicted on their arcs, see avoid_arc)
     give_way=0.0,  # 1: only the aircraft that sees the neighbour on its right (or head-on) avoids it
     avoid_arc=1.0,  # 1: neighbours predicted on their observed yaw rates (circles); 0: straight lines
-    escape_m=0.0,  # optional reflex: a straight-line closest approach below this (m) ...
-    escape_s=6.0,  # ... within this many seconds overrides the plan with a full-rate turn away
+    escape_m=600.0,  # reflex: a straight-line closest approach below this (m) ...
+    escape_s=8.0,  # ... within this many seconds overrides the plan with a full-rate turn away
     sep_m=0.0,  # separation layer: a predicted approach below this (m) ...
     sep_horizon_s=10.0,  # ... within this horizon (both aircraft on their current turn rates) ...
     sep_step_s=0.5,  # (prediction step, s) ... replaces the plan by the gentlest turn that keeps sep_m,

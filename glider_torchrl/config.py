@@ -56,6 +56,12 @@ class EnvConfig:
     reach_margin: float = 2000.0  # m, slack beyond the worst wind drift
     min_start_separation: float = 3000.0  # m, launch spacing between aircraft
     min_target_separation: float = 3000.0  # m, distinct targets, so no two aircraft must meet at t_f
+    # No launch onto a collision course that the turn performance cannot resolve: the straight launch
+    # tracks of every pair stay `launch_clear_m` apart for the first `launch_clear_s`. (Two aircraft whose
+    # straight tracks pass within the collision radius 5 s after launch stay inside it even when both
+    # turn away at full rate from t = 0: a full-rate turn opens only about 0.2 km in 5 s, 1.4 km in 10 s.)
+    launch_clear_m: float = 1000.0  # m, twice the collision radius
+    launch_clear_s: float = 10.0  # s, the time two full-rate turns need to open about 2 km
     collision_radius: float = 500.0  # m, safety bubble, 0.7 s of flight at Mach 2
     neighbors: int = 3  # k nearest neighbours in each observation
     neighbor_scale: float = 20000.0  # m, relative neighbour positions are divided by this
@@ -107,6 +113,8 @@ class EnvConfig:
         _check(self.reach_margin >= 0, p + "reach_margin", self.reach_margin, ">= 0 m")
         _check(self.min_start_separation >= 0, p + "min_start_separation", self.min_start_separation, ">= 0 m")
         _check(self.min_target_separation >= 0, p + "min_target_separation", self.min_target_separation, ">= 0 m")
+        _check(self.launch_clear_m >= 0, p + "launch_clear_m", self.launch_clear_m, ">= 0 m")
+        _check(self.launch_clear_s >= 0, p + "launch_clear_s", self.launch_clear_s, ">= 0 s")
         _check(self.collision_radius >= 0, p + "collision_radius", self.collision_radius, ">= 0 m")
         _check(0 <= int(self.neighbors) <= int(self.agents) - 1, p + "neighbors", self.neighbors,
                f"[0, agents-1={int(self.agents) - 1}]")

@@ -1,8 +1,8 @@
 """Random initial conditions (Eq. 2) and reachable pre-assigned targets, vectorised over clusters.
 
 A draw makes, for each cluster, N launch positions in the launch box with a minimum spacing,
-headings in the heading range, and one target per aircraft in the target box, at least
-`min_target_separation` apart, whose shortest turn-then-straight path length lies in
+headings in the heading range whose straight tracks keep `launch_clear_m` apart for the first
+`launch_clear_s`, and one target per aircraft in the target box, at least `min_target_separation` apart, whose shortest turn-then-straight path length lies in
 [min_path_frac * v_xy t_f, v_xy t_f - wind.max t_f - reach_margin]: reachable in t_f whatever the wind.
 Rejection sampling is done for all aircraft of all clusters at once; the retry loop runs over rounds only.
 """
@@ -34,6 +34,17 @@ def _uniform(gen, shape, lo, hi, device, dtype):
 def _pair_distance(x, y):
     """m, [b, n, n] distances between the points of each cluster."""
     return torch.hypot(x.unsqueeze(-1) - x.unsqueeze(-2), y.unsqueeze(-1) - y.unsqueeze(-2))
+
+
+def straight_track_clearance(x, y, phi, speed: float, horizon_s: float):
+    """m, [b, n, n] closest approach of every pair flying straight at `speed` (m/s) on headings phi (rad)
+    from (x, y) (m) during [0, horizon_s] s: the relative motion is a straight line, so the closest
+    approach is at t* = clamp(-r.w / |w|^2, 0, horizon_s) for relative position r and velocity w."""
+    rx, ry = x.unsqueeze(-1) - x.unsqueeze(-2), y.unsqueeze(-1) - y.unsqueeze(-2)
+    c, s = torch.cos(phi), torch.sin(phi)
+    wx, wy = speed * (c.unsqueeze(-1) - c.unsqueeze(-2)), speed * (s.unsqueeze(-1) - s.unsqueeze(-2))
+    t = (-(rx * wx + ry * wy) / (wx * wx + wy * wy).clamp_min(1e-9)).clamp(0.0, horizon_s)
+    return torch.hypot(rx + t * wx, ry + t * wy)
 
 
 def sample(env: EnvConfig, wind: WindConfig, batch: int, gen: torch.Generator, device, dtype=torch.float32):
@@ -79,11 +90,13 @@ def sample(env: EnvConfig, wind: WindConfig, batch: int, gen: torch.Generator, d
         found = torch.zeros_like(acc)
         found[redo] = ok.any(-1)
         conflict = ((_pair_distance(out["x0"], out["y0"]) < env.min_start_separation)
-                    | (_pair_distance(out["xf"], out["yf"]) < env.min_target_separation))  # [b, i, j]
+                    | (_pair_distance(out["xf"], out["yf"]) < env.min_target_separation)
+                    | (straight_track_clearance(out["x0"], out["y0"], out["phi0"], env.v_xy, env.launch_clear_s)
+                       < env.launch_clear_m))  # [b, i, j]
         conflict &= ~torch.eye(n, dtype=torch.bool, device=device)
         blocking = acc.unsqueeze(1) | (redo.unsqueeze(1) & lower)  # j accepted, or redrawn with j < i
         acc = acc | (redo & found & ~(conflict & blocking).any(-1))
     raise ConfigError(
         f"env: could not draw a reachable scenario in {MAX_ATTEMPTS} rounds: no target in env.target_x/"
         f"env.target_y within path lengths [{lo:.0f}, {hi:.0f}] m of a launch point in env.start_x/env.start_y "
-        f"with env.heading_deg, at env.min_start_separation/env.min_target_separation; widen the boxes")
+        f"with env.heading_deg, at env.min_start_separation/env.min_target_separation/env.launch_clear_m; widen the boxes")

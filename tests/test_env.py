@@ -151,6 +151,41 @@ def test_sampled_scenarios_respect_the_boxes_and_are_reachable():
     assert torch.all(scn["wind_amp"].norm(dim=-1).sum(-1) <= 0.4 * 30 + 1e-4)
 
 
+def test_launch_tracks_keep_clear_for_launch_clear_s():
+    # checked by brute force: both aircraft flown straight, positions sampled every 0.05 s over 10 s
+    env = make_env(agents=12, clusters=16, seed=5)
+    assert (env.cfg.launch_clear_m, env.cfg.launch_clear_s) == (1000.0, 10.0)
+    scn = env.sample_scenario()
+    t = torch.arange(0.0, 10.0 + 1e-9, 0.05, dtype=torch.float64)[:, None, None]
+    x0, y0, phi0 = (scn[k].double()[None] for k in ("x0", "y0", "phi0"))
+    x, y = x0 + V_XY * t * torch.cos(phi0), y0 + V_XY * t * torch.sin(phi0)  # [T, b, n]
+    d = torch.hypot(x[..., :, None] - x[..., None, :], y[..., :, None] - y[..., None, :])
+    d = d.masked_fill(torch.eye(12, dtype=torch.bool), 1e9)
+    assert d.min() >= 1000.0 - 1e-3
+    # without the rule the same draw does produce such launches: the check is not vacuous
+    env0 = make_env(agents=12, clusters=16, seed=5, launch_clear_m=0.0)
+    scn0 = env0.sample_scenario()
+    x0, y0, phi0 = (scn0[k].double()[None] for k in ("x0", "y0", "phi0"))
+    x, y = x0 + V_XY * t * torch.cos(phi0), y0 + V_XY * t * torch.sin(phi0)
+    d0 = torch.hypot(x[..., :, None] - x[..., None, :], y[..., :, None] - y[..., None, :])
+    assert d0.masked_fill(torch.eye(12, dtype=torch.bool), 1e9).min() < 1000.0
+
+
+def test_straight_track_clearance_by_hand():
+    from glider_torchrl.scenario import straight_track_clearance
+    # A at (0, 0) heading +x, B at (10 km, 1 km) heading -x: closing at 1360 m/s, passes 1 km abeam
+    # at t = 10000 / 1360 = 7.35 s; within 5 s the gap is hypot(10000 - 5 * 1360, 1000) m
+    x, y = torch.tensor([[0.0, 10000.0]]), torch.tensor([[0.0, 1000.0]])
+    phi = torch.tensor([[0.0, math.pi]])
+    d = straight_track_clearance(x, y, phi, 680.0, 10.0)
+    assert d[0, 0, 1].item() == pytest.approx(1000.0, abs=1e-2) and d[0, 1, 0].item() == pytest.approx(1000.0, abs=1e-2)
+    d5 = straight_track_clearance(x, y, phi, 680.0, 5.0)
+    assert d5[0, 0, 1].item() == pytest.approx(math.hypot(10000.0 - 5 * 1360.0, 1000.0), abs=1e-2)
+    # parallel tracks keep their launch distance
+    dp = straight_track_clearance(x, y, torch.zeros(1, 2), 680.0, 10.0)
+    assert dp[0, 0, 1].item() == pytest.approx(math.hypot(10000.0, 1000.0), rel=1e-6)
+
+
 # ------------------------------------------------------------------------------------ 3. constant wind
 def test_constant_wind_drift_is_w_times_t():
     wind = {"mode": "constant", "max": 30}

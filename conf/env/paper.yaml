@@ -22,6 +22,8 @@ min_path_frac: 0.75
 reach_margin: 2000.0
 min_start_separation: 3000.0
 min_target_separation: 3000.0
+launch_clear_m: 1000.0    # straight launch tracks stay 1 km apart ...
+launch_clear_s: 10.0      # ... for 10 s: no launch onto an unavoidable collision course
 collision_radius: 500.0
 neighbors: 3
 neighbor_scale: 20000.0
