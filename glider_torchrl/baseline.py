@@ -32,6 +32,9 @@ The law
    a = clamp(kd (r_d - r / r_max), -1, 1) (below saturation a = kp kd e + kd r_ff / r_max - kd r / r_max).
 5. Reflex (`escape_m` > 0, on by default): a straight-line closest approach nearer than
    `escape_m` within `escape_s` overrides the plan with a full-rate turn away from that point.
+6. Separation layer (`sep_m` > 0, on by default): each neighbour predicted on its own yaw rate and
+   the aircraft under its plan for `sep_horizon_s`; a closest approach below `sep_m` replaces the
+   plan by the gentlest turn that keeps `sep_m`.
 
 The law needs only the observation; it never reads the env's state or the true wind.
 """
@@ -65,7 +68,7 @@ DEFAULT_GAINS = dict(
     avoid_arc=1.0,  # 1: neighbours predicted on their observed yaw rates (circles); 0: straight lines
     escape_m=600.0,  # reflex: a straight-line closest approach below this (m) ...
     escape_s=8.0,  # ... within this many seconds overrides the plan with a full-rate turn away
-    sep_m=0.0,  # separation layer: a predicted approach below this (m) ...
+    sep_m=800.0,  # separation layer: a predicted approach below this (m) ...
     sep_horizon_s=10.0,  # ... within this horizon (both aircraft on their current turn rates) ...
     sep_step_s=0.5,  # (prediction step, s) ... replaces the plan by the gentlest turn that keeps sep_m,
     sep_give_way=0.0,  # 1: only the aircraft that has the other on its right (or head-on) turns

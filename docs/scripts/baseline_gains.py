@@ -1,0 +1,33 @@
+"""The classical baseline's separation table of docs/results.md: three gain sets on the paper's test
+(100 rounds x 12 aircraft, gusty wind <= 30 m/s) under several evaluation seeds, one JSON line each.
+
+    python docs/scripts/baseline_gains.py 2024 7 11 13 17 19
+"""
+import json
+import sys
+
+import torch
+
+from glider_torchrl.baseline import make_baseline_policy
+from glider_torchrl.env import GliderClusterEnv
+from glider_torchrl.metrics import rollout_metrics
+
+GAINS = {
+    "no avoidance": dict(avoid_m=0, escape_m=0),
+    "earlier defaults": dict(avoid_m=500, avoid_grow=0.5, w_avoid=50, avoid_horizon_s=6, escape_m=0,
+                             boundary_m=1500, w_boundary=5),
+    "defaults without the separation layer": dict(sep_m=0),
+    "defaults": {},
+}
+
+if __name__ == "__main__":
+    for seed in map(int, sys.argv[1:] or ["2024"]):
+        env = GliderClusterEnv({"clusters": 100}, {}, {}, seed=seed)  # the paper's test scenarios
+        for name, gains in GAINS.items():
+            env.set_seed(seed)
+            with torch.no_grad():
+                td = env.rollout(env.max_steps, make_baseline_policy(env, **gains), break_when_any_done=False)
+            m = rollout_metrics(td)
+            print(json.dumps({"seed": seed, "gains": name, **{k: m[k] for k in (
+                "mean_miss_km", "max_miss_km", "hit_rate", "collisions", "out_of_area", "min_separation_km")}}),
+                flush=True)
