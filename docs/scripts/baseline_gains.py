@@ -13,9 +13,9 @@ from glider_torchrl.env import GliderClusterEnv
 from glider_torchrl.metrics import rollout_metrics
 
 GAINS = {
-    "no avoidance": dict(avoid_m=0, escape_m=0),
+    "no avoidance": dict(avoid_m=0, escape_m=0, sep_m=0),
     "earlier defaults": dict(avoid_m=500, avoid_grow=0.5, w_avoid=50, avoid_horizon_s=6, escape_m=0,
-                             boundary_m=1500, w_boundary=5),
+                             boundary_m=1500, w_boundary=5, sep_m=0),
     "defaults without the separation layer": dict(sep_m=0),
     "defaults": {},
 }
