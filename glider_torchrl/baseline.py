@@ -73,6 +73,9 @@ DEFAULT_GAINS = dict(
     sep_step_s=0.5,  # (prediction step, s) ... replaces the plan by the gentlest turn that keeps sep_m,
     sep_give_way=0.0,  # 1: only the aircraft that has the other on its right (or head-on) turns
     sep_rates=(0.25, 0.5, 1.0),  # ... among turns to these yaw rates (units of r_max), both sides
+    fence_m=0.0,  # geofence (the shield's; off in the law, whose planner keeps the margin): when the better
+    fence_s=40.0,  # of a full-rate left and right turn, flown for fence_s (about a quarter circle), would come
+    # within fence_m of the task space's edge, that turn overrides the action
     w_turn=0.3,  # plan cost (km) per rad of turn-on
     curv_soft=0.6,  # plans whose arcs need more than this fraction of the yaw-rate bound ...
     w_curv=1.0,  # ... cost this much (km per unit beyond it): a margin for later corrections
@@ -396,6 +399,43 @@ class RangeExcessGuidance:
         if self.debug is not None:
             self.debug.update(separate=turn)
         return torch.where(turn, a_turn, a)
+
+
+    # ------------------------------------------------------------------ 7: geofence
+    def _geofence(self, st, a):
+        """Fly the full-rate left and right turns for `fence_s` (1 s steps, in the estimated wind); when
+        the better of the two would come within `fence_m` of an edge of the task space, take it: the
+        last moment at which the aircraft can still turn back inside."""
+        c, g, v, r_max = self.cfg, self.gains, self.cfg.v_xy, self.cfg.yaw_rate_max
+        if g["fence_m"] <= 0:
+            return a
+        side = torch.tensor([1.0, -1.0], dtype=a.dtype, device=a.device)  # left, right
+        e = lambda t: t.unsqueeze(-1).expand(*t.shape, 2)  # noqa: E731
+        x, y, phi, r = e(st["x"]), e(st["y"]), e(st["phi"]), e(st["r"])
+        wx, wy = e(st["wx"]), e(st["wy"])
+        u = side * c.u_max
+        margin = torch.full_like(x, float("inf"))
+        for _ in range(int(math.ceil(g["fence_s"]))):  # 1 s prediction steps, not aircraft
+            ph1, r = _yaw_at(phi, r, u, 1.0, r_max)
+            x = x + v * torch.cos(0.5 * (phi + ph1)) + wx
+            y = y + v * torch.sin(0.5 * (phi + ph1)) + wy
+            phi = ph1
+            margin = torch.minimum(margin, torch.minimum(torch.minimum(x, c.space_x - x),
+                                                         torch.minimum(y, c.space_y - y)))
+        best = torch.argmax(margin, -1)
+        need = margin.gather(-1, best.unsqueeze(-1)).squeeze(-1) < g["fence_m"]
+        if self.debug is not None:
+            self.debug.update(fence=need)
+        return torch.where(need, side[best], a)
+
+    def shield(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """The law's safety layers (escape reflex, separation layer, geofence) applied to another
+        policy's normalised action [..., N] in [-1, 1], from the same observation [..., N, obs_dim]."""
+        with torch.no_grad():
+            st = self._state(observation)
+            a = self._escape(st, observation, action)
+            a = self._separate(st, observation, a)
+            return self._geofence(st, a)
 
 
 class _LawModule(torch.nn.Module):

@@ -67,6 +67,10 @@ class EnvConfig:
     neighbor_scale: float = 20000.0  # m, relative neighbour positions are divided by this
     wind_cue: bool = True  # observe ground velocity minus air velocity (onboard air data + GNSS)
     arc_features: bool = True  # observe the heading errors to the two excess-burning arcs to the aim point
+    # Onboard safety layers on every policy's action (the classical law's escape reflex, separation layer
+    # and geofence, `glider_torchrl.baseline`): off, as in the paper, where the policy alone keeps apart
+    shield: bool = False
+    shield_fence_m: float = 1000.0  # m, geofence: the last turn back inside keeps this far from the edge
     record: bool = False  # keep whole trajectories (position, heading, yaw rate, action, wind)
     compile: bool = False  # torch.compile the step: faster at large B, costs a compile at start
 
@@ -118,6 +122,7 @@ class EnvConfig:
         _check(self.collision_radius >= 0, p + "collision_radius", self.collision_radius, ">= 0 m")
         _check(0 <= int(self.neighbors) <= int(self.agents) - 1, p + "neighbors", self.neighbors,
                f"[0, agents-1={int(self.agents) - 1}]")
+        _check(self.shield_fence_m >= 0, p + "shield_fence_m", self.shield_fence_m, ">= 0 m")
         _check(self.neighbor_scale > 0, p + "neighbor_scale", self.neighbor_scale, "> 0 m")
         return self
 

@@ -79,6 +79,13 @@ class GliderClusterEnv(EnvBase):
         self.recording: list[dict] | None = [] if c.record else None
         # env.compile: fuse the whole step into one graph with torch.compile (one-off compile cost)
         self._advance = self._advance_first_compiled if c.compile else self._advance_impl
+        # env.shield: the onboard safety layers of the classical law (escape reflex, separation layer,
+        # geofence) act on every policy's action before it is flown (imported here: baseline imports env)
+        self._shield = None
+        if c.shield:
+            from .baseline import RangeExcessGuidance
+
+            self._shield = RangeExcessGuidance(c, self.layout, fence_m=c.shield_fence_m)
         # a trial draw: fails at construction when the geometry leaves no reachable target
         trial = torch.Generator(device=self.device)
         trial.manual_seed(12345)
@@ -192,6 +199,8 @@ class GliderClusterEnv(EnvBase):
             raise ValueError(f"('agents', 'action') has shape {tuple(a.shape)}; expected {(B, N, 1)} "
                              f"(clusters, agents, 1) with values in [-1, 1]")
         a = a.squeeze(-1).to(self.x.dtype).clamp(-1.0, 1.0)
+        if self._shield is not None:  # each aircraft's layer reads only its own observation
+            a = self._shield.shield(tensordict.get(("agents", "observation")).to(a.dtype), a)
         out, wind = self._advance(a, self._cached_wind())
         self._wind_cache = (self._wind_key(), wind)  # outside the (optionally compiled) pure step
         if self.recording is not None:

@@ -128,3 +128,51 @@ def test_separation_layer_resolves_a_head_on_conflict():
                 nxt, td = env.step_and_maybe_reset(td)
         seps[name] = float(nxt["next", "agents", "info", "min_separation_km"].min())
     assert seps["straight"] < 0.5 < seps["separated"]
+
+
+def _fly_zero_actions(env, scn, steps):
+    """Zero actions from scenario `scn`; returns the last "next" info of the rollout."""
+    td = env.load_scenario(scn)
+    with torch.no_grad():
+        for _ in range(steps):
+            td["agents", "action"] = torch.zeros(1, env.n_agents, 1)
+            nxt, td = env.step_and_maybe_reset(td)
+    return nxt["next", "agents", "info"]
+
+
+@pytest.mark.parametrize("shield", [False, True])
+def test_env_shield_keeps_a_straight_flying_pair_apart(shield):
+    """The head-on pair above, flown by a policy that always commands 0: only env.shield=true
+    (the law's safety layers acting on every action inside the env) keeps the 500 m radius."""
+    env = GliderClusterEnv({"agents": 2, "clusters": 1, "neighbors": 1, "shield": shield}, {"mode": "none"}, seed=0)
+    scn = env.sample_scenario()
+    scn.update(x0=torch.tensor([[30000.0, 42000.0]]), y0=torch.tensor([[40000.0, 40300.0]]),
+               phi0=torch.tensor([[0.0, torch.pi]]), xf=torch.tensor([[90000.0, 5000.0]]),
+               yf=torch.tensor([[40000.0, 40300.0]]))
+    info = _fly_zero_actions(env, scn, 10)
+    sep = float(info["min_separation_km"].min())
+    assert (sep > 0.5) if shield else (sep < 0.5)
+    assert bool((info["collisions"] > 0).any()) != shield
+
+
+@pytest.mark.parametrize("shield", [False, True])
+def test_env_shield_geofence_turns_back_before_the_edge(shield):
+    """One aircraft 20 km from the east edge flying straight at it: with zero commands it leaves
+    the task space within 30 s; with the shield the geofence turns it back and it stays inside."""
+    env = GliderClusterEnv({"agents": 1, "clusters": 1, "neighbors": 0, "shield": shield}, {"mode": "none"}, seed=0)
+    scn = env.sample_scenario()
+    scn.update(x0=torch.tensor([[85000.0]]), y0=torch.tensor([[37500.0]]), phi0=torch.tensor([[0.0]]),
+               xf=torch.tensor([[60000.0]]), yf=torch.tensor([[37500.0]]))
+    info = _fly_zero_actions(env, scn, 25)
+    assert float(info["out_of_area"].max()) == (0.0 if shield else 1.0)
+    assert float(env.x.max()) < 105000.0 or not shield
+
+
+def test_geofence_leaves_a_safe_action_alone():
+    env = GliderClusterEnv({"agents": 1, "clusters": 1, "neighbors": 0}, {"mode": "none"}, seed=0)
+    scn = env.sample_scenario()
+    scn.update(x0=torch.tensor([[50000.0]]), y0=torch.tensor([[37500.0]]), phi0=torch.tensor([[0.0]]))
+    td = env.load_scenario(scn)
+    law = RangeExcessGuidance(env.cfg, env.layout, fence_m=1000.0)
+    a = torch.tensor([[0.37]])
+    assert torch.equal(law.shield(td["agents", "observation"], a), a)  # 55 km from the east edge

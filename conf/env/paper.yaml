@@ -29,5 +29,7 @@ neighbors: 3
 neighbor_scale: 20000.0
 wind_cue: true
 arc_features: true
+shield: false           # true: the classical law's escape, separation and geofence layers act on every action
+shield_fence_m: 1000.0
 record: false
 compile: false
