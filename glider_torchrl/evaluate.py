@@ -81,6 +81,14 @@ def decision_latency_ms(policy, n_agents: int, obs_dim: int, repeats: int = 200)
     return float(np.median(times) * 1000.0)
 
 
+def _with_shield(policy, shield):
+    def shielded(td):
+        td = policy(td)
+        td.set(("agents", "action"), shield.shield(td.get(OBS), td.get(("agents", "action")).squeeze(-1)).unsqueeze(-1))
+        return td
+    return shielded
+
+
 @torch.no_grad()
 def fly(env: GliderClusterEnv, policy, seed: int) -> tuple[dict, dict]:
     """One round per cluster from the scenarios drawn under `seed`; returns the metrics and trajectories."""
@@ -153,8 +161,10 @@ def evaluate(env_cfg: EnvConfig, wind_cfg: WindConfig, reward_cfg: RewardConfig,
     reports, trajs = {}, {}
     for name, (pol, info) in policies.items():
         metrics, traj = fly(env, pol, seed)
-        metrics["decision_latency_ms"] = decision_latency_ms(pol.to("cpu") if device == "cpu" else pol,
-                                                             env.n_agents, env.obs_dim)
+        timed = pol.to("cpu") if device == "cpu" else pol
+        if env.cfg.shield:  # the onboard safety layers act on every decision: time them with the policy
+            timed = _with_shield(timed, env._shield)
+        metrics["decision_latency_ms"] = decision_latency_ms(timed, env.n_agents, env.obs_dim)
         reports[name] = {**metrics, "policy": name, **info, "scenario": scenario}
         trajs[name] = traj
     result = reports[next(iter(reports))] if len(reports) == 1 else {"policies": reports, **{
