@@ -95,10 +95,10 @@ class GliderClusterEnv(EnvBase):
     def _make_specs(self, B: int, N: int) -> None:
         dev = self.device
         info = Composite({k: Unbounded(shape=(B, N, 1), device=dev) for k in INFO_KEYS}, shape=(B, N), device=dev)
-        self.observation_spec = Composite(
-            agents=Composite(observation=Unbounded(shape=(B, N, self.obs_dim), device=dev), info=info,
-                             shape=(B, N), device=dev),
-            shape=(B,), device=dev)
+        agents = dict(observation=Unbounded(shape=(B, N, self.obs_dim), device=dev), info=info)
+        if int(self.cfg.neighbors) > 0:  # which aircraft fill the neighbour slots (for critics, not actors)
+            agents["neighbor_index"] = Unbounded(shape=(B, N, int(self.cfg.neighbors)), dtype=torch.long, device=dev)
+        self.observation_spec = Composite(agents=Composite(**agents, shape=(B, N), device=dev), shape=(B,), device=dev)
         self.action_spec = Composite(
             agents=Composite(action=Bounded(-1.0, 1.0, shape=(B, N, 1), device=dev), shape=(B, N), device=dev),
             shape=(B,), device=dev)
@@ -354,6 +354,7 @@ class GliderClusterEnv(EnvBase):
                 if s_ + 1 < k:
                     pd = torch.where(slot == j, float("inf"), pd)
             idx = torch.stack(idx, 0).long()  # [k, B, N]
+            self._neighbor_index = idx.movedim(0, -1)  # [B, N, k]
             pairs = lambda t: torch.gather(t, 0, idx)  # noqa: E731  pair matrix [N, B, N] -> [k, B, N]
             theirs = lambda t: pairs(t.t().unsqueeze(-1).expand(N, B, N))  # noqa: E731  [B, N]: the neighbours' values
             rx, ry = pairs(self._rx), pairs(self._ry)
@@ -384,6 +385,8 @@ class GliderClusterEnv(EnvBase):
         done = out["done"]
         agents = {"observation": out["observation"], "info": TensorDict(out["info"], batch_size=(B, N)),
                   "done": done.clone(), "terminated": done.clone()}
+        if int(self.cfg.neighbors) > 0:
+            agents["neighbor_index"] = self._neighbor_index
         if with_reward:
             agents["reward"] = out["reward"]
         root_done = done.all(-2)

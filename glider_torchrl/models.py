@@ -117,15 +117,39 @@ class EgoJointInput(nn.Module):
         return z[..., self.idx.to(z.device), :].flatten(-2)  # [..., N, N * D]
 
 
+NEIGHBOR_INDEX = ("agents", "neighbor_index")
+
+
+class NeighborActionInput(nn.Module):
+    """For each aircraft i: (o_i, a_i, a_n1 .. a_nk), its own observation and action and the actions of
+    the k neighbours its observation shows (nearest first). A critic fed with it still conditions on
+    the other aircraft's actions (Eqs. 18-20) where they act on i's return, through the neighbours,
+    at 48 + k inputs instead of the cluster's N x 48."""
+
+    def forward(self, obs: torch.Tensor, action: torch.Tensor, neighbor_index: torch.Tensor) -> torch.Tensor:
+        a = action.squeeze(-1)  # [..., N]
+        idx = neighbor_index.long()  # [..., N, k]
+        theirs = torch.gather(a.unsqueeze(-2).expand(*idx.shape[:-1], a.shape[-1]), -1, idx)  # [..., N, k]
+        return torch.cat([obs, action, theirs], dim=-1)
+
+
 def make_critic(obs_dim: int, n_agents: int, hidden: int, depth: int, centralized: bool, share_params: bool,
-                activation: str, device="cpu") -> TensorDictSequential:
+                activation: str, device="cpu", scope: str = "cluster", neighbors: int = 0) -> TensorDictSequential:
     """Q_i for every aircraft: ("agents", obs, action) -> ("agents","state_action_value") [.., N, 1].
 
     centralized and not share_params: N critics, each on the whole cluster (the paper).
     centralized and share_params: one critic on each aircraft's ego-ordered joint input.
-    not centralized: each critic on its own aircraft only (IDDPG), shared or not."""
+    not centralized: each critic on its own aircraft only (IDDPG), shared or not.
+    scope="neighbors" (centralized): each critic on its own (o, a) and its k neighbours' actions."""
     act = ACTIVATIONS[activation]
-    if centralized and share_params:
+    if centralized and scope == "neighbors":
+        if neighbors <= 0:
+            raise ValueError("algo.critic_scope=neighbors needs env.neighbors >= 1")
+        mlp = MultiAgentMLP(n_agent_inputs=obs_dim + 1 + neighbors, n_agent_outputs=1, n_agents=n_agents,
+                            centralized=False, share_params=share_params, device=device, depth=depth,
+                            num_cells=hidden, activation_class=act)
+        cat = TensorDictModule(NeighborActionInput(), in_keys=[OBS, ACTION, NEIGHBOR_INDEX], out_keys=[OBS_ACTION])
+    elif centralized and share_params:
         mlp = MultiAgentMLP(n_agent_inputs=n_agents * (obs_dim + 1), n_agent_outputs=1, n_agents=n_agents,
                             centralized=False, share_params=True, device=device, depth=depth, num_cells=hidden,
                             activation_class=act)

@@ -21,6 +21,9 @@ class AlgoConfig:
     centralized_critic: bool = True  # Q_i(x, a_1..a_N), Eqs. 18-20; False = IDDPG ablation
     share_actor_params: bool = True  # identical aircraft share one actor (algo=maddpg_paper: one per aircraft)
     share_critic_params: bool = True  # one centralised critic on ego-ordered joint input (paper: one per aircraft)
+    # what a centralised critic sees: "cluster" = every aircraft's (o, a) (Eqs. 18-20 as printed);
+    # "neighbors" = its own (o, a) and the actions of the k neighbours in its observation
+    critic_scope: str = "cluster"
     gamma: float = 0.99  # Table 1
     tau: float = 0.01  # Table 1, Eq. 14
     lr_actor: float = 1e-3  # Table 1
@@ -57,6 +60,8 @@ class AlgoConfig:
         _check(self.updates_per_iter >= 0, p + "updates_per_iter", self.updates_per_iter, ">= 0")
         for n in ("actor_hidden", "actor_depth", "critic_hidden", "critic_depth"):
             _check(getattr(self, n) >= 1, p + n, getattr(self, n), ">= 1")
+        _check(self.critic_scope in ("cluster", "neighbors"), p + "critic_scope", self.critic_scope,
+               "one of ['cluster', 'neighbors']")
         _check(self.activation in ("tanh", "relu", "elu", "silu"), p + "activation", self.activation,
                "one of tanh, relu, elu, silu")
         _check(self.sigma_init >= 0 and self.sigma_end >= 0, p + "sigma_init/sigma_end",

@@ -27,7 +27,7 @@ from tqdm import tqdm
 from .checkpoint import ACTORS_FORMAT, atomic_save, safe_load
 from .env import GliderClusterEnv, layout_signature
 from .metrics import rollout_metrics
-from .models import ACTION, OBS, Q_VALUE, actor_spec_dict, make_actor, make_critic, residual_indices
+from .models import ACTION, NEIGHBOR_INDEX, OBS, Q_VALUE, actor_spec_dict, make_actor, make_critic, residual_indices
 from .schema import TrainConfig, resolve_device
 
 STATE_FORMAT = "glider-torchrl/train_state/v1"
@@ -72,7 +72,8 @@ class Trainer:
                                           a.actor_authority)
         self.actor = make_actor(self.actor_spec, self.device)
         self.critic = make_critic(obs_dim, n, a.critic_hidden, a.critic_depth, a.centralized_critic,
-                                  a.share_critic_params, a.activation, self.device)
+                                  a.share_critic_params, a.activation, self.device, scope=a.critic_scope,
+                                  neighbors=int(self.env.cfg.neighbors))
         # Eq. 13: Gaussian noise on the action, clipped to the action bounds, sigma annealed
         self.noise = AdditiveGaussianModule(
             spec=self.env.full_action_spec_unbatched[ACTION], sigma_init=a.sigma_init, sigma_end=a.sigma_end,
@@ -92,6 +93,9 @@ class Trainer:
         self.opt_actor = torch.optim.Adam(self.actor_params, lr=a.lr_actor)
         self.opt_critic = torch.optim.Adam(self.critic_params, lr=a.lr_critic)
 
+        # the neighbour-action critic also reads which aircraft fill each neighbour slot, now and next
+        self.buffer_keys = BUFFER_KEYS + ([NEIGHBOR_INDEX, ("next",) + NEIGHBOR_INDEX]
+                                          if a.centralized_critic and a.critic_scope == "neighbors" else [])
         self.buffer = TensorDictReplayBuffer(
             storage=LazyTensorStorage(a.buffer_size, device=self.device), sampler=RandomSampler(),
             batch_size=a.batch_size)
@@ -161,7 +165,7 @@ class Trainer:
                 data = next(data_iter)  # [clusters, steps]: one full episode per cluster
                 t_collect = time.perf_counter() - t0
                 self.noise.step(data.numel())
-                self.buffer.extend(data.select(*BUFFER_KEYS).reshape(-1))
+                self.buffer.extend(data.select(*self.buffer_keys).reshape(-1))
                 c["frames"] += data.numel()
                 c["episodes"] += self.clusters
                 c["iteration"] += 1

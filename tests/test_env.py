@@ -1019,3 +1019,22 @@ def test_trajectory_needs_record():
     env.reset()
     with pytest.raises(ConfigError, match="record"):
         env.trajectory()
+
+
+def test_neighbor_index_names_the_observed_neighbours():
+    """("agents", "neighbor_index") [B, N, k]: slot s holds the aircraft whose distance is the s-th
+    neighbour distance feature of the observation (checked against the positions)."""
+    env = make_env(agents=6, clusters=3, neighbors=3)
+    td = env.reset()
+    nxt, _ = act(env, td, 0.3)
+    idx = nxt["agents", "neighbor_index"]
+    assert idx.shape == (3, 6, 3) and idx.dtype == torch.long
+    sl, i = {}, 0
+    for name, size in env.layout:
+        sl[name] = slice(i, i + size)
+        i += size
+    observed = nxt["agents", "observation"][..., sl["neighbor_distance"]] * env.cfg.neighbor_scale  # m
+    xj, yj = torch.gather(env.x.unsqueeze(1).expand(-1, 6, -1), -1, idx), torch.gather(env.y.unsqueeze(1).expand(-1, 6, -1), -1, idx)
+    true = torch.hypot(xj - env.x.unsqueeze(-1), yj - env.y.unsqueeze(-1))
+    torch.testing.assert_close(observed, true, rtol=1e-5, atol=0.5)
+    assert torch.all(idx != torch.arange(6).view(1, 6, 1))  # never itself

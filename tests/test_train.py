@@ -251,3 +251,31 @@ def test_untrained_residual_actor_flies_the_arc_flight_director():
     assert misses[False].mean() > 3.0
     with pytest.raises(ValueError, match="arc_features"):
         residual_indices(GliderClusterEnv({"agents": 2, "clusters": 1, "neighbors": 1, "arc_features": False}).layout)
+
+
+def test_neighbor_action_critic_input_by_hand():
+    from glider_torchrl.models import NeighborActionInput
+    obs = torch.arange(2 * 4 * 2, dtype=torch.float32).view(2, 4, 2)  # [B=2, N=4, obs_dim=2]
+    action = torch.tensor([[0.1, 0.2, 0.3, 0.4], [-0.1, -0.2, -0.3, -0.4]]).unsqueeze(-1)
+    idx = torch.tensor([[[1, 2], [0, 3], [3, 1], [2, 0]]] * 2)  # [B, N, k=2]
+    z = NeighborActionInput()(obs, action, idx)
+    assert z.shape == (2, 4, 2 + 1 + 2)
+    torch.testing.assert_close(z[0, 2], torch.tensor([4.0, 5.0, 0.3, 0.4, 0.2]))  # o_2, a_2, a_3, a_1
+    torch.testing.assert_close(z[1, 3], torch.tensor([14.0, 15.0, -0.4, -0.3, -0.1]))
+
+
+def test_neighbor_scope_critic_sees_its_neighbours_actions_only(tmp_path):
+    from glider_torchrl.models import NEIGHBOR_INDEX
+    tr = Trainer(tiny_config("algo.critic_scope=neighbors", "env.neighbors=1"), tmp_path / "nb")
+    n, d = tr.env.n_agents, tr.env.obs_dim
+    td = _batch(n, d, b=8)
+    td.set(NEIGHBOR_INDEX, torch.tensor([[1], [0], [1]]).expand(8, n, 1).clone())  # 0 <-> 1, 2 -> 1
+    q0 = tr.critic(td.clone())[Q_VALUE]
+    flip1, flip2 = td.clone(), td.clone()
+    flip1[ACTION][:, 1] = -flip1[ACTION][:, 1]
+    flip2[ACTION][:, 2] = -flip2[ACTION][:, 2]
+    q1, q2 = tr.critic(flip1)[Q_VALUE], tr.critic(flip2)[Q_VALUE]
+    assert not torch.allclose(q0[:, 0], q1[:, 0])  # aircraft 1 is aircraft 0's neighbour
+    assert torch.equal(q0[:, 0], q2[:, 0])  # aircraft 2 is not
+    tr.train()  # the tiny run end to end: the buffer carries the neighbour indices
+    assert json.loads((tmp_path / "nb" / "final.json").read_text())["episodes"] == 16
