@@ -115,7 +115,7 @@ def test_critic_loss_falls_on_a_fixed_batch():
 
 @pytest.mark.parametrize("centralized", [True, False])
 def test_critic_centralisation_and_actor_decentralisation(centralized):
-    cfg = tiny_config() if centralized else tiny_config("algo=iddpg")
+    cfg = tiny_config("algo.critic_scope=cluster") if centralized else tiny_config("algo=iddpg")
     tr = Trainer(cfg, Path(os.environ.get("TMPDIR", "/tmp")) / "perturb_test")
     n, d = tr.env.n_agents, tr.env.obs_dim
     td = _batch(n, d, b=8)

@@ -5,7 +5,8 @@ defaults:
 name: maddpg
 centralized_critic: true
 share_actor_params: true    # identical aircraft: one actor network, still run per aircraft on its own observation
-share_critic_params: true   # one centralised critic on each aircraft's ego-ordered joint (o, a): 12x the data per weight
+share_critic_params: true   # one centralised critic shared by the aircraft: 12x the data per weight
+critic_scope: neighbors     # Q_i(o_i, a_i, a_neighbours): learns in 1/3 of the episodes of the whole-cluster input (docs/results.md)
 gamma: 0.99
 tau: 0.01
 lr_actor: 0.0003            # Table 1: 1e-3; at 1e-3 the shared tanh actor can saturate early and stall (docs/results.md)

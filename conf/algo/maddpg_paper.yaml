@@ -5,6 +5,7 @@ defaults:
 name: maddpg_paper
 share_actor_params: false
 share_critic_params: false
+critic_scope: cluster      # Eqs. 18-20 as printed: each critic sees the whole cluster
 updates_per_iter: 16
 grad_clip: 0.0
 warmup_episodes: 0

@@ -30,11 +30,15 @@ env:
   reach_margin: 2000.0
   min_start_separation: 3000.0
   min_target_separation: 3000.0
+  launch_clear_m: 1000.0
+  launch_clear_s: 10.0
   collision_radius: 500.0
   neighbors: 3
   neighbor_scale: 20000.0
   wind_cue: true
   arc_features: true
+  shield: false
+  shield_fence_m: 1000.0
   record: false
   compile: false
 wind:
@@ -65,6 +69,7 @@ algo:
   centralized_critic: true
   share_actor_params: true
   share_critic_params: true
+  critic_scope: neighbors
   gamma: 0.99
   tau: 0.01
   lr_actor: 0.0003
@@ -96,7 +101,7 @@ seed: 0
 device: auto
 resume: null
 threads: 0
-progress: false
+progress: true
 eval:
   interval: 10
   rounds: 20
