@@ -1,5 +1,6 @@
 """Training throughput of the default config: environment frames/s (collection with the exploring
-actors) and gradient steps/s (DDPGLoss + optimisers + SoftUpdate), and where one update's time goes.
+actors) and gradient steps/s (DDPGLoss + optimisers + SoftUpdate), and where one update's time goes;
+the same for the whole-cluster critic (`algo.critic_scope=cluster`) as the reference, in the same run.
 
     python benchmarks/train_throughput.py [--updates 50] [--overrides agents=12 algo.critic_hidden=256]
 
@@ -19,41 +20,37 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from glider_torchrl.schema import compose, to_train_config  # noqa: E402
-from glider_torchrl.train import BUFFER_KEYS, Trainer  # noqa: E402
+from glider_torchrl.train import Trainer  # noqa: E402
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--iterations", type=int, default=3, help="collections timed (one episode per cluster each)")
-    ap.add_argument("--updates", type=int, default=50, help="gradient steps timed")
-    ap.add_argument("--overrides", nargs="*", default=[])
-    args = ap.parse_args()
-    cfg = to_train_config(compose("train", ["logger=none", "progress=false", "device=cpu", *args.overrides]))
+def bench(overrides: list[str], iterations: int, updates: int, show_profile: bool) -> dict:
+    cfg = to_train_config(compose("train", ["logger=none", "progress=false", "device=cpu", *overrides]))
     tr = Trainer(cfg, Path(tempfile.mkdtemp(prefix="train_bench_")))
     it = iter(tr.collector)
     data = next(it)  # warm-up and first data
-    tr.buffer.extend(data.select(*BUFFER_KEYS).reshape(-1))
+    tr.buffer.extend(data.select(*tr.buffer_keys).reshape(-1))
     t0 = time.perf_counter()
     frames = 0
-    for _ in range(args.iterations):
+    for _ in range(iterations):
         data = next(it)
         frames += data.numel()
-        tr.buffer.extend(data.select(*BUFFER_KEYS).reshape(-1))
+        tr.buffer.extend(data.select(*tr.buffer_keys).reshape(-1))
     collect_s = time.perf_counter() - t0
     for _ in range(5):
         tr.update()  # warm-up
     t0 = time.perf_counter()
-    for _ in range(args.updates):
+    for _ in range(updates):
         tr.update()
     update_s = time.perf_counter() - t0
 
-    from torch.profiler import ProfilerActivity, profile, record_function
+    if show_profile:
+        from torch.profiler import ProfilerActivity, profile, record_function
 
-    with profile(activities=[ProfilerActivity.CPU]) as prof:
-        for _ in range(5):
-            with record_function("update"):
-                tr.update()
-    print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=15))
+        with profile(activities=[ProfilerActivity.CPU]) as prof:
+            for _ in range(5):
+                with record_function("update"):
+                    tr.update()
+        print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=15))
     # phases of one update, timed separately
     phases = {}
     batch = tr.buffer.sample()
@@ -69,12 +66,26 @@ def main() -> None:
     phases["forward_backward_ms"] = (time.perf_counter() - t) / 20 * 1e3
     tr.opt_actor.zero_grad(), tr.opt_critic.zero_grad()
     t = time.perf_counter(); [tr.target_updater.step() for _ in range(20)]; phases["soft_update_ms"] = (time.perf_counter() - t) / 20 * 1e3
-    print("phases of one update:", json.dumps({k: round(v, 2) for k, v in phases.items()}))
     tr.collector.shutdown()
-    out = {"env_frames_per_s": frames / collect_s, "agent_steps_per_s": frames * tr.env.n_agents / collect_s,
-           "grad_steps_per_s": args.updates / update_s, "agents": tr.env.n_agents, "clusters": tr.clusters,
-           "batch_size": cfg.algo.batch_size, "threads": torch.get_num_threads(),
-           **{k: round(v, 3) for k, v in phases.items()}}
+    return {"env_frames_per_s": frames / collect_s, "agent_steps_per_s": frames * tr.env.n_agents / collect_s,
+            "grad_steps_per_s": updates / update_s, "agents": tr.env.n_agents, "clusters": tr.clusters,
+            "batch_size": cfg.algo.batch_size, "critic_scope": cfg.algo.critic_scope, "threads": torch.get_num_threads(),
+            **{k: round(v, 3) for k, v in phases.items()}}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--iterations", type=int, default=3, help="collections timed (one episode per cluster each)")
+    ap.add_argument("--updates", type=int, default=50, help="gradient steps timed")
+    ap.add_argument("--overrides", nargs="*", default=[])
+    args = ap.parse_args()
+    out = bench(args.overrides, args.iterations, args.updates, show_profile=True)
+    # reference in the same run: the whole-cluster critic (Eqs. 18-20 as printed)
+    ref = bench([*args.overrides, "algo.critic_scope=cluster"], args.iterations, args.updates, show_profile=False)
+    print("phases of one update:", json.dumps({k: v for k, v in out.items() if k.endswith("_ms")}))
+    print("reference (algo.critic_scope=cluster):", json.dumps(ref))
+    out.update(reference_grad_steps_per_s=ref["grad_steps_per_s"], reference_critic_scope="cluster",
+               grad_speedup_vs_reference=out["grad_steps_per_s"] / ref["grad_steps_per_s"])
     print(json.dumps(out))
 
 
