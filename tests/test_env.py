@@ -777,6 +777,7 @@ def test_compiled_step_equals_eager_step():
     torch.testing.assert_close(y_c, y_e, rtol=1e-6, atol=0.05)
     torch.testing.assert_close(o_c, o_e, rtol=1e-4, atol=1e-4)
     torch.testing.assert_close(r_c, r_e, rtol=1e-4, atol=1e-4)
+    assert torch.equal(fused._neighbor_index, eager._neighbor_index)  # set inside the compiled step too
     assert fused._advance is not fused._advance_impl  # it really ran compiled, with no fallback
 
 
