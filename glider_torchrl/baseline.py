@@ -47,7 +47,7 @@ from tensordict.nn import TensorDictModule
 
 from .config import EnvConfig
 from .dynamics import arc_half_angle  # noqa: F401  (re-exported: part of the law)
-from .env import WIND_SCALE
+from .env import WIND_SCALE, layout_slices
 
 DEFAULT_GAINS = dict(
     kp=4.6,  # heading error (rad) -> yaw-rate demand in units of r_max: 1 / (5 s * r_max)
@@ -83,14 +83,6 @@ DEFAULT_GAINS = dict(
 )
 
 
-def _slices(layout):
-    out, i = {}, 0
-    for name, size in layout:
-        out[name] = slice(i, i + size)
-        i += size
-    return out, i
-
-
 def _gives_way(rel: torch.Tensor, right_deg: float) -> torch.Tensor:
     """Rules of the air, per neighbour [..., k]: give way to one seen on the right, from the nose to
     `right_deg` (deg) round to the right, or head-on (within 15 deg of the nose, where both give
@@ -101,6 +93,13 @@ def _gives_way(rel: torch.Tensor, right_deg: float) -> torch.Tensor:
 
 def _wrap(a: torch.Tensor) -> torch.Tensor:
     return torch.atan2(torch.sin(a), torch.cos(a))
+
+
+def _swept_distance(r0x, r0y, drx, dry):
+    """m, closest approach over a prediction step of a relative position moving on a straight line
+    from (r0x, r0y) by (drx, dry)."""
+    sc = (-(r0x * drx + r0y * dry) / (drx * drx + dry * dry).clamp_min(1e-6)).clamp(0.0, 1.0)
+    return torch.hypot(r0x + sc * drx, r0y + sc * dry)
 
 
 def _yaw_at(phi0, r0, u, tau: float, r_max: float):
@@ -123,7 +122,7 @@ class RangeExcessGuidance:
             raise ValueError(f"unknown gain(s) {unknown}; allowed: {sorted(DEFAULT_GAINS)}")
         self.cfg = env_cfg
         self.gains = {**DEFAULT_GAINS, **gains}
-        self.sl, self.obs_dim = _slices(layout)
+        self.sl, self.obs_dim = layout_slices(layout)
         for need in ("position_xyz", "heading_cos_sin", "target_xy", "yaw_rate", "ground_velocity",
                      "time_to_go"):
             if need not in self.sl:
@@ -273,8 +272,7 @@ class RangeExcessGuidance:
                 drx = x.unsqueeze(-1) - qx.unsqueeze(-2) - r0x
                 dry = y.unsqueeze(-1) - qy.unsqueeze(-2) - r0y
                 nx, ny, n_psi = qx, qy, n_psi + n_r * c.dt
-                sc = (-(r0x * drx + r0y * dry) / (drx * drx + dry * dry).clamp_min(1e-6)).clamp(0.0, 1.0)
-                dist = torch.hypot(r0x + sc * drx, r0y + sc * dry)
+                dist = _swept_distance(r0x, r0y, drx, dry)
                 dist = torch.where(ok.unsqueeze(-2), dist, torch.full_like(dist, float("inf"))).amin(-1)
                 dist = torch.where(live, dist, torch.full_like(dist, float("inf")))
                 radius = g["avoid_m"] + g["avoid_grow"] * 0.5 * v * r_max * tk * tk  # neighbour may turn
@@ -300,10 +298,12 @@ class RangeExcessGuidance:
             raise ValueError(f"observation has {observation.shape[-1]} features; the layout has {self.obs_dim}")
         with torch.no_grad():
             st = self._state(observation)
-            a = self._select(st, observation)
-            a = self._escape(st, observation, a)
-            a = self._separate(st, observation, a)
+            a = self._safety_layers(st, observation, self._select(st, observation))
         return a.unsqueeze(-1)
+
+    def _safety_layers(self, st, obs, a):
+        """5-7 on top of an action: escape reflex, separation layer, geofence (each off at a zero gain)."""
+        return self._geofence(st, self._separate(st, obs, self._escape(st, obs, a)))
 
     # ------------------------------------------------------------------ 5: last-moment separation
     def _escape(self, st, obs, a):
@@ -330,7 +330,6 @@ class RangeExcessGuidance:
         if self.debug is not None:
             self.debug.update(escape=hit)
         return torch.where(hit, a_esc, a)
-
 
     # ------------------------------------------------------------------ 6: predictive separation
     def _separate(self, st, obs, a):
@@ -379,8 +378,7 @@ class RangeExcessGuidance:
             nqy = qy + h * v * torch.sin(psi_j + 0.5 * r_j * h)
             r0x, r0y = qx - px.unsqueeze(-1), qy - py.unsqueeze(-1)  # [..., n_opt, k]
             drx, dry = nqx - npx.unsqueeze(-1) - r0x, nqy - npy.unsqueeze(-1) - r0y
-            sc = (-(r0x * drx + r0y * dry) / (drx * drx + dry * dry).clamp_min(1e-6)).clamp(0.0, 1.0)
-            d = torch.hypot(r0x + sc * drx, r0y + sc * dry)
+            d = _swept_distance(r0x, r0y, drx, dry)
             live = (torch.full_like(horizon, t1 - h) < horizon).unsqueeze(-1)  # [..., 1, 1]
             dmin = torch.where(live, torch.minimum(dmin, d), dmin)
             px, py, psi, r = npx, npy, psi_new, r_new
@@ -399,7 +397,6 @@ class RangeExcessGuidance:
         if self.debug is not None:
             self.debug.update(separate=turn)
         return torch.where(turn, a_turn, a)
-
 
     # ------------------------------------------------------------------ 7: geofence
     def _geofence(self, st, a):
@@ -432,10 +429,7 @@ class RangeExcessGuidance:
         """The law's safety layers (escape reflex, separation layer, geofence) applied to another
         policy's normalised action [..., N] in [-1, 1], from the same observation [..., N, obs_dim]."""
         with torch.no_grad():
-            st = self._state(observation)
-            a = self._escape(st, observation, action)
-            a = self._separate(st, observation, a)
-            return self._geofence(st, a)
+            return self._safety_layers(self._state(observation), observation, action)
 
 
 class _LawModule(torch.nn.Module):

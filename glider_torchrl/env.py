@@ -50,6 +50,15 @@ def observation_layout(cfg: EnvConfig) -> list[tuple[str, int]]:
     return layout
 
 
+def layout_slices(layout) -> tuple[dict[str, slice], int]:
+    """Where each named feature block sits in the observation's last axis, and the total width."""
+    out, i = {}, 0
+    for name, size in layout:
+        out[name] = slice(i, i + size)
+        i += size
+    return out, i
+
+
 def layout_signature(layout) -> str:
     return hashlib.sha1(repr(list(map(tuple, layout))).encode()).hexdigest()[:12]
 

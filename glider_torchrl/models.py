@@ -12,6 +12,8 @@ from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 from torchrl.modules import MultiAgentMLP, ValueOperator
 
+from .env import layout_slices
+
 OBS = ("agents", "observation")
 ACTION = ("agents", "action")
 OBS_ACTION = ("agents", "obs_action")
@@ -33,13 +35,10 @@ def actor_spec_dict(obs_dim: int, n_agents: int, hidden: int, depth: int, share_
 
 def residual_indices(layout) -> dict:
     """Where the arc features sit in the observation (env.arc_features=true is required)."""
-    off, at = 0, {}
-    for name, size in layout:
-        at[name] = off
-        off += size
+    at, _ = layout_slices(layout)
     if "arc_heading_error" not in at or "arc_command" not in at:
         raise ValueError("algo.actor_residual=true needs env.arc_features=true (the arc features in the observation)")
-    e, c = at["arc_heading_error"], at["arc_command"]
+    e, c = at["arc_heading_error"].start, at["arc_command"].start
     return {"e_left": e, "e_right": e + 1, "cmd_left": c, "cmd_right": c + 1}
 
 

@@ -2,7 +2,8 @@
 
 A draw makes, for each cluster, N launch positions in the launch box with a minimum spacing,
 headings in the heading range whose straight tracks keep `launch_clear_m` apart for the first
-`launch_clear_s`, and one target per aircraft in the target box, at least `min_target_separation` apart, whose shortest turn-then-straight path length lies in
+`launch_clear_s`, and one target per aircraft in the target box, at least `min_target_separation`
+apart, whose shortest turn-then-straight path length lies in
 [min_path_frac * v_xy t_f, v_xy t_f - wind.max t_f - reach_margin]: reachable in t_f whatever the wind.
 Rejection sampling is done for all aircraft of all clusters at once; the retry loop runs over rounds only.
 """

@@ -16,7 +16,7 @@ from torchrl.envs.utils import check_env_specs, step_mdp
 
 from glider_torchrl import dynamics, reward
 from glider_torchrl.config import ConfigError, RewardConfig
-from glider_torchrl.env import GliderClusterEnv
+from glider_torchrl.env import GliderClusterEnv, layout_slices
 
 V_XY, V_Z, Z0, DT = 680.0, 150.0, 15000.0, 2.0  # the defaults of EnvConfig, written out by hand
 T_STEPS = 50  # z0 / v_z / dt = 15000 / 150 / 2
@@ -1030,10 +1030,7 @@ def test_neighbor_index_names_the_observed_neighbours():
     nxt, _ = act(env, td, 0.3)
     idx = nxt["agents", "neighbor_index"]
     assert idx.shape == (3, 6, 3) and idx.dtype == torch.long
-    sl, i = {}, 0
-    for name, size in env.layout:
-        sl[name] = slice(i, i + size)
-        i += size
+    sl, _ = layout_slices(env.layout)
     observed = nxt["agents", "observation"][..., sl["neighbor_distance"]] * env.cfg.neighbor_scale  # m
     xj, yj = torch.gather(env.x.unsqueeze(1).expand(-1, 6, -1), -1, idx), torch.gather(env.y.unsqueeze(1).expand(-1, 6, -1), -1, idx)
     true = torch.hypot(xj - env.x.unsqueeze(-1), yj - env.y.unsqueeze(-1))
