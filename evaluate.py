@@ -8,6 +8,7 @@
 from __future__ import annotations
 
 import sys
+from dataclasses import asdict
 from pathlib import Path
 
 import hydra
@@ -16,7 +17,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
 from glider_torchrl.checkpoint import CheckpointError
-from glider_torchrl.config import ConfigError
+from glider_torchrl.config import ConfigError, EnvConfig
 from glider_torchrl.schema import register_evaluate, to_evaluate_config
 
 register_evaluate()
@@ -29,7 +30,8 @@ def _with_checkpoint_scenario(cfg: DictConfig, checkpoint: Path) -> DictConfig:
 
     _, payload = load_actors(checkpoint)
     given = [o for o in HydraConfig.get().overrides.task]
-    env = OmegaConf.create(payload["env"])
+    # fields newer than the checkpoint take EnvConfig's defaults, which keep the behaviour it was trained with
+    env = OmegaConf.create(asdict(EnvConfig()) | dict(payload["env"]))
     env.record = False
     cfg.env = OmegaConf.merge(cfg.env, env)
     if not any(o.startswith("agents=") for o in given):

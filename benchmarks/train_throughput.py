@@ -1,6 +1,7 @@
 """Training throughput of the default config: environment frames/s (collection with the exploring
 actors) and gradient steps/s (DDPGLoss + optimisers + SoftUpdate), and where one update's time goes;
-the same for the whole-cluster critic (`algo.critic_scope=cluster`) as the reference, in the same run.
+the same for the whole-cluster critic (`algo.critic_scope=cluster`) as the reference, in the same run,
+and the collection rate without the onboard geofence (`env.shield=false`).
 
     python benchmarks/train_throughput.py [--updates 50] [--overrides agents=12 algo.critic_hidden=256]
 
@@ -82,10 +83,13 @@ def main() -> None:
     out = bench(args.overrides, args.iterations, args.updates, show_profile=True)
     # reference in the same run: the whole-cluster critic (Eqs. 18-20 as printed)
     ref = bench([*args.overrides, "algo.critic_scope=cluster"], args.iterations, args.updates, show_profile=False)
+    # and collection without the recipe's onboard geofence (env.shield=false), for its cost
+    bare = bench([*args.overrides, "env.shield=false"], args.iterations, 5, show_profile=False)
     print("phases of one update:", json.dumps({k: v for k, v in out.items() if k.endswith("_ms")}))
     print("reference (algo.critic_scope=cluster):", json.dumps(ref))
     out.update(reference_grad_steps_per_s=ref["grad_steps_per_s"], reference_critic_scope="cluster",
-               grad_speedup_vs_reference=out["grad_steps_per_s"] / ref["grad_steps_per_s"])
+               grad_speedup_vs_reference=out["grad_steps_per_s"] / ref["grad_steps_per_s"],
+               env_frames_per_s_without_geofence=bare["env_frames_per_s"])
     print(json.dumps(out))
 
 

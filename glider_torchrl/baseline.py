@@ -35,6 +35,10 @@ The law
 6. Separation layer (`sep_m` > 0, on by default): each neighbour predicted on its own yaw rate and
    the aircraft under its plan for `sep_horizon_s`; a closest approach below `sep_m` replaces the
    plan by the gentlest turn that keeps `sep_m`.
+7. Geofence (`fence_m` > 0; off in the law, on in the env's shield): the action, held for one decision,
+   then the better full-rate turn back, is flown ahead for `fence_s` (up to t_f); where that recovery
+   would come within `fence_m` of an edge, the aircraft turns now, to the target's side if that turn
+   keeps `fence_m`.
 
 The law needs only the observation; it never reads the env's state or the true wind.
 """
@@ -73,9 +77,9 @@ DEFAULT_GAINS = dict(
     sep_step_s=0.5,  # (prediction step, s) ... replaces the plan by the gentlest turn that keeps sep_m,
     sep_give_way=0.0,  # 1: only the aircraft that has the other on its right (or head-on) turns
     sep_rates=(0.25, 0.5, 1.0),  # ... among turns to these yaw rates (units of r_max), both sides
-    fence_m=0.0,  # geofence (the shield's; off in the law, whose planner keeps the margin): when the better
-    fence_s=40.0,  # of a full-rate left and right turn, flown for fence_s (about a quarter circle), would come
-    # within fence_m of the task space's edge, that turn overrides the action
+    fence_m=0.0,  # geofence (the shield's; off in the law, whose planner keeps the margin): when the action,
+    fence_s=40.0,  # held for dt and then followed by the better full-rate turn, flown for fence_s (and no
+    # further than t_f), would come within fence_m of the task space's edge, a full-rate turn now overrides it
     w_turn=0.3,  # plan cost (km) per rad of turn-on
     curv_soft=0.6,  # plans whose arcs need more than this fraction of the yaw-rate bound ...
     w_curv=1.0,  # ... cost this much (km per unit beyond it): a margin for later corrections
@@ -400,27 +404,40 @@ class RangeExcessGuidance:
 
     # ------------------------------------------------------------------ 7: geofence
     def _geofence(self, st, a):
-        """Fly the full-rate left and right turns for `fence_s` (1 s steps, in the estimated wind); when
-        the better of the two would come within `fence_m` of an edge of the task space, take it: the
-        last moment at which the aircraft can still turn back inside."""
+        """Fly the action for one decision (dt) and then a full-rate left or right turn, for `fence_s` in
+        all (1 s steps, in the estimated wind, and no further than t_f: the flight ends there). When even
+        the better of the two recoveries would come within `fence_m` of an edge of the task space, the
+        action is not taken: the aircraft turns now, at full rate, to the side whose turn keeps the most
+        margin (the side of the target when its turn keeps `fence_m`). Checking the recovery after the
+        action (not from the current state) is what makes this the last moment: the action is held for dt
+        before the next decision can turn back."""
         c, g, v, r_max = self.cfg, self.gains, self.cfg.v_xy, self.cfg.yaw_rate_max
         if g["fence_m"] <= 0:
             return a
-        side = torch.tensor([1.0, -1.0], dtype=a.dtype, device=a.device)  # left, right
-        e = lambda t: t.unsqueeze(-1).expand(*t.shape, 2)  # noqa: E731
+        # options: [the action, then left; the action, then right; left now; right now]
+        side = torch.tensor([1.0, -1.0, 1.0, -1.0], dtype=a.dtype, device=a.device)
+        holds = torch.tensor([True, True, False, False], device=a.device)
+        e = lambda t: t.unsqueeze(-1).expand(*t.shape, 4)  # noqa: E731
         x, y, phi, r = e(st["x"]), e(st["y"]), e(st["phi"]), e(st["r"])
-        wx, wy = e(st["wx"]), e(st["wy"])
-        u = side * c.u_max
+        wx, wy, t_go = e(st["wx"]), e(st["wy"]), e(st["t_go"])
+        u_action, u_turn = e(a * c.u_max), side * c.u_max
         margin = torch.full_like(x, float("inf"))
-        for _ in range(int(math.ceil(g["fence_s"]))):  # 1 s prediction steps, not aircraft
+        for i in range(int(math.ceil(g["fence_s"]))):  # 1 s prediction steps, not aircraft
+            u = torch.where(holds & (i < c.dt - 1e-9), u_action, u_turn)
             ph1, r = _yaw_at(phi, r, u, 1.0, r_max)
             x = x + v * torch.cos(0.5 * (phi + ph1)) + wx
             y = y + v * torch.sin(0.5 * (phi + ph1)) + wy
             phi = ph1
-            margin = torch.minimum(margin, torch.minimum(torch.minimum(x, c.space_x - x),
-                                                         torch.minimum(y, c.space_y - y)))
-        best = torch.argmax(margin, -1)
-        need = margin.gather(-1, best.unsqueeze(-1)).squeeze(-1) < g["fence_m"]
+            gap = torch.minimum(torch.minimum(x, c.space_x - x), torch.minimum(y, c.space_y - y))
+            margin = torch.where(t_go > i, torch.minimum(margin, gap), margin)  # only while still flying
+        need = margin[..., :2].amax(-1) < g["fence_m"]
+        # the side of the target if its turn keeps fence_m (the other may lead into a corner, away from
+        # the target, where the next override has no room left), else the side that keeps the most margin
+        los = torch.atan2(st["yf"] - st["y"], st["xf"] - st["x"]) - st["phi"]
+        toward = torch.where(torch.sin(los) >= 0, 0, 1)  # 0 = left, 1 = right
+        now = margin[..., 2:]
+        best = torch.where(now.gather(-1, toward.unsqueeze(-1)).squeeze(-1) >= g["fence_m"], toward,
+                           torch.argmax(now, -1))
         if self.debug is not None:
             self.debug.update(fence=need)
         return torch.where(need, side[best], a)

@@ -67,10 +67,22 @@ class EnvConfig:
     neighbor_scale: float = 20000.0  # m, relative neighbour positions are divided by this
     wind_cue: bool = True  # observe ground velocity minus air velocity (onboard air data + GNSS)
     arc_features: bool = True  # observe the heading errors to the two excess-burning arcs to the aim point
+    # observe, per neighbour, the straight-line closest approach (body frame, / conflict_scale, clipped to
+    # +-1) and its time (/ conflict_horizon_s, in [0, 1]); and the nearest edge (distance / edge_scale,
+    # clipped to 1, and its bearing): the geometry of a conflict as a near-linear input, where the raw
+    # offsets / neighbor_scale put a 500 m pass at 0.025
+    conflict_features: bool = False
+    conflict_scale: float = 2000.0  # m
+    conflict_horizon_s: float = 20.0  # s
+    edge_features: bool = False
+    edge_scale: float = 10000.0  # m
     # Onboard safety layers on every policy's action (the classical law's escape reflex, separation layer
     # and geofence, `glider_torchrl.baseline`): off, as in the paper, where the policy alone keeps apart
     shield: bool = False
     shield_fence_m: float = 1000.0  # m, geofence: the last turn back inside keeps this far from the edge
+    shield_fence_s: float = 40.0  # s, how far ahead the geofence flies its recovery turn (up to t_f)
+    shield_escape_m: float = 600.0  # m, escape reflex of the shield (0 = off); the law's escape_m
+    shield_sep_m: float = 800.0  # m, separation layer of the shield (0 = off); the law's sep_m
     record: bool = False  # keep whole trajectories (position, heading, yaw rate, action, wind)
     compile: bool = False  # torch.compile the step: faster at large B, costs a compile at start
 
@@ -122,8 +134,12 @@ class EnvConfig:
         _check(self.collision_radius >= 0, p + "collision_radius", self.collision_radius, ">= 0 m")
         _check(0 <= int(self.neighbors) <= int(self.agents) - 1, p + "neighbors", self.neighbors,
                f"[0, agents-1={int(self.agents) - 1}]")
-        _check(self.shield_fence_m >= 0, p + "shield_fence_m", self.shield_fence_m, ">= 0 m")
+        for f in ("shield_fence_m", "shield_escape_m", "shield_sep_m"):
+            _check(getattr(self, f) >= 0, p + f, getattr(self, f), ">= 0 m (0 = that layer off)")
+        _check(self.shield_fence_s >= 1, p + "shield_fence_s", self.shield_fence_s, ">= 1 s")
         _check(self.neighbor_scale > 0, p + "neighbor_scale", self.neighbor_scale, "> 0 m")
+        for f in ("conflict_scale", "conflict_horizon_s", "edge_scale"):
+            _check(getattr(self, f) > 0, p + f, getattr(self, f), "> 0")
         return self
 
 
@@ -165,6 +181,17 @@ class RewardConfig:
     # whatever d is. With True the progress term d_gain (d' - d) is paid inside the window too: as
     # d = D_f at t_f, the progress terms sum to d_gain (d_0 - D_f), a dense signal for the miss itself.
     shaping_inside_window: bool = False
+    # Safety shaping (not in the paper, whose r_a is paid only while a pair is inside the radius or an
+    # aircraft is outside: at 1360 m/s of closing that is one 2 s step, too late to steer clear).
+    # r_s = -w_conflict * clip(1 - d_cpa / conflict_m, 0, 1) - w_edge * clip(1 - margin / edge_m, 0, 1)
+    # per step, with d_cpa the straight-line closest approach (m) to the nearest other aircraft within
+    # conflict_s (s, and before t_f), and margin the distance (m) to the nearest edge of the task space.
+    w_conflict: float = 0.0
+    conflict_m: float = 1000.0
+    conflict_s: float = 10.0
+    w_edge: float = 0.0
+    edge_m: float = 2000.0
+    w_override: float = 0.0  # with env.shield=true, paid per step the shield overrides an aircraft's action
 
     def validate(self) -> "RewardConfig":
         p = "reward."
@@ -172,6 +199,10 @@ class RewardConfig:
         _check(self.d_window_km > 0, p + "d_window_km", self.d_window_km, "> 0 km")
         _check(self.hit_km > 0, p + "hit_km", self.hit_km, "> 0 km")
         _check(self.terminal_gain >= 0, p + "terminal_gain", self.terminal_gain, ">= 0")
+        for f in ("w_conflict", "w_edge", "w_override"):
+            _check(getattr(self, f) >= 0, p + f, getattr(self, f), ">= 0 (the weight of a penalty)")
+        for f in ("conflict_m", "conflict_s", "edge_m"):
+            _check(getattr(self, f) > 0, p + f, getattr(self, f), "> 0")
         for f in ("K1", "K2", "K", "M", "d_gain", "d_bonus"):
             v = getattr(self, f)
             _check(math.isfinite(v), p + f, v, "a finite number")

@@ -3,7 +3,7 @@
 Keys (B = clusters, N = aircraft):
     ("agents", "observation")  [B, N, obs_dim]  each aircraft's own onboard observation
     ("agents", "action")       [B, N, 1]        normalised yaw acceleration in [-1, 1] (u = a u_max)
-    ("agents", "reward")       [B, N, 1]        r_t + r_f + r_a (Eqs. 8, 10 and r_a)
+    ("agents", "reward")       [B, N, 1]        r_t + r_f + r_a (Eqs. 8, 10 and r_a) + r_s (our safety shaping)
     ("agents", "done"/"terminated") [B, N, 1]   True at t = t_f for every aircraft
     ("agents", "info", ...)    [B, N, 1]        reward terms and episode metrics, for logging
     "done"/"terminated"        [B, 1]
@@ -29,7 +29,7 @@ EXCESS_SCALE = 10000.0  # m, normalisation of the range excess
 ARC_RATE_CLIP = 3.0  # units of r_max, largest arc turn rate observed (keeps the feature of order one)
 ARC_KP = 4.6  # 1/rad, flight-director gain: a heading error closes in about 5 s (1 / (5 s * r_max))
 
-INFO_KEYS = ("r_d", "r_u", "r_f", "r_a", "distance_km", "path_error_km",
+INFO_KEYS = ("r_d", "r_u", "r_f", "r_a", "r_s", "distance_km", "path_error_km",
              "min_separation_km", "collisions", "collided", "out_of_area")
 
 
@@ -47,6 +47,10 @@ def observation_layout(cfg: EnvConfig) -> list[tuple[str, int]]:
     if cfg.neighbors > 0:
         layout += [("neighbor_rel_pos", 2 * cfg.neighbors), ("neighbor_rel_vel", 2 * cfg.neighbors),
                    ("neighbor_distance", cfg.neighbors), ("neighbor_yaw_rate", cfg.neighbors)]
+        if cfg.conflict_features:
+            layout += [("neighbor_cpa_body", 2 * cfg.neighbors), ("neighbor_t_cpa", cfg.neighbors)]
+    if cfg.edge_features:
+        layout += [("edge_distance", 1), ("edge_bearing_cos_sin", 2)]
     return layout
 
 
@@ -94,7 +98,8 @@ class GliderClusterEnv(EnvBase):
         if c.shield:
             from .baseline import RangeExcessGuidance
 
-            self._shield = RangeExcessGuidance(c, self.layout, fence_m=c.shield_fence_m)
+            self._shield = RangeExcessGuidance(c, self.layout, fence_m=c.shield_fence_m, fence_s=c.shield_fence_s,
+                                               escape_m=c.shield_escape_m, sep_m=c.shield_sep_m)
         # a trial draw: fails at construction when the geometry leaves no reachable target
         trial = torch.Generator(device=self.device)
         trial.manual_seed(12345)
@@ -180,7 +185,7 @@ class GliderClusterEnv(EnvBase):
             self.recording = []
             self._record(torch.zeros_like(self.x))
         zero = torch.zeros(B, self.n_agents, device=self.device)
-        terms = {"r_d": zero, "r_u": zero, "r_f": zero, "r_a": zero}
+        terms = {"r_d": zero, "r_u": zero, "r_f": zero, "r_a": zero, "r_s": zero}
         wind = self._wind_now()
         self._wind_cache = (self._wind_key(), wind)
         return self._pack(self._outputs(terms, dist_km, d, zero.bool(), wind=wind), with_reward=False)
@@ -208,9 +213,16 @@ class GliderClusterEnv(EnvBase):
             raise ValueError(f"('agents', 'action') has shape {tuple(a.shape)}; expected {(B, N, 1)} "
                              f"(clusters, agents, 1) with values in [-1, 1]")
         a = a.squeeze(-1).to(self.x.dtype).clamp(-1.0, 1.0)
+        overridden = None
         if self._shield is not None:  # each aircraft's layer reads only its own observation
-            a = self._shield.shield(tensordict.get(("agents", "observation")).to(a.dtype), a)
+            shielded = self._shield.shield(tensordict.get(("agents", "observation")).to(a.dtype), a)
+            overridden = (shielded - a).abs() > 1e-6
+            a = shielded
         out, wind = self._advance(a, self._cached_wind())
+        if overridden is not None and self.reward_cfg.w_override > 0:  # r_s: the shield had to act
+            pay = -self.reward_cfg.w_override * overridden.to(out["reward"].dtype).unsqueeze(-1)
+            out["reward"] = out["reward"] + pay
+            out["info"]["r_s"] = out["info"]["r_s"] + pay
         self._wind_cache = (self._wind_key(), wind)  # outside the (optionally compiled) pure step
         if self.recording is not None:
             self._record(a)
@@ -255,13 +267,19 @@ class GliderClusterEnv(EnvBase):
         sep, close = self._separation(x0, y0)
         outside = ((self.x - 0.5 * c.space_x).abs() > 0.5 * c.space_x) | ((self.y - 0.5 * c.space_y).abs() > 0.5 * c.space_y)
         r_a = reward.safety_penalty(sep < c.collision_radius, outside, rc)  # nearest closer than the radius
+        if rc.w_conflict > 0 or rc.w_edge > 0:  # our shaping ahead of r_a (reward.safety_shaping)
+            edge = torch.minimum(torch.minimum(self.x, c.space_x - self.x), torch.minimum(self.y, c.space_y - self.y))
+            r_s = reward.safety_shaping(self._predicted_approach(), edge, rc)
+        else:
+            r_s = torch.zeros_like(d)
         self.min_sep = torch.minimum(self.min_sep, sep)
         self.pair_hit = self.pair_hit | close
         self.out = self.out | outside
         self.d_prev, self.a_prev = d, a
-        total = rc.K1 * r_d + rc.K2 * r_u + r_f + r_a  # Eq. 8 plus r_f and r_a
+        total = rc.K1 * r_d + rc.K2 * r_u + r_f + r_a + r_s  # Eq. 8 plus r_f, r_a and r_s
         wind = self._wind_now()
-        return self._outputs({"r_d": r_d, "r_u": r_u, "r_f": r_f, "r_a": r_a}, dist_km, d, done, total, wind), wind
+        terms = {"r_d": r_d, "r_u": r_u, "r_f": r_f, "r_a": r_a, "r_s": r_s}
+        return self._outputs(terms, dist_km, d, done, total, wind), wind
 
     # ------------------------------------------------------------------ helpers
     def _separation(self, x0=None, y0=None):
@@ -283,6 +301,19 @@ class GliderClusterEnv(EnvBase):
         s = (-(rx0 * drx + ry0 * dry) / (drx * drx + dry * dry).clamp_min(1e-6)).clamp(0.0, 1.0)
         closest = torch.hypot(rx0 + s * drx, ry0 + s * dry) + self._diag_inf
         return closest.amin(0), closest < self.cfg.collision_radius
+
+    def _predicted_approach(self) -> torch.Tensor:
+        """m, [B, N]: closest approach of each aircraft to its nearest other one if both flew straight
+        on from now, within reward.conflict_s (and before t_f). Air velocities: the wind, nearly uniform
+        over a few km, drifts a pair alike. Uses the pair offsets cached by _separation."""
+        v, rc = self.cfg.v_xy, self.reward_cfg
+        vx, vy = v * torch.cos(self.phi), v * torch.sin(self.phi)
+        rvx = vx.t().unsqueeze(-1) - vx.unsqueeze(0)  # [j, b, i]: v_j - v_i, m/s
+        rvy = vy.t().unsqueeze(-1) - vy.unsqueeze(0)
+        horizon = (self.z[:, :1] / self.cfg.v_z).clamp(max=rc.conflict_s).unsqueeze(0)  # s, [1, B, 1]
+        tc = (-(self._rx * rvx + self._ry * rvy) / (rvx * rvx + rvy * rvy).clamp_min(1e-6)).clamp(min=0.0)
+        tc = torch.minimum(tc, horizon)
+        return (torch.hypot(self._rx + rvx * tc, self._ry + rvy * tc) + self._diag_inf).amin(0)
 
     def _cached_wind(self):
         """Wind (m/s) at the current positions and time, as last evaluated for the observation, or
@@ -373,6 +404,21 @@ class GliderClusterEnv(EnvBase):
             bvx, bvy = (cphi * rvx + sphi * rvy) / v, (cphi * rvy - sphi * rvx) / v
             blocks += [torch.stack([bx, by], 1).reshape(2 * k, B, N), torch.stack([bvx, bvy], 1).reshape(2 * k, B, N),
                        torch.stack(nd, 0) * inv, r_j / self.r_max]
+            if c.conflict_features:  # straight-line closest approach on ground velocities, within the horizon
+                H = c.conflict_horizon_s
+                tc = (-(rx * rvx + ry * rvy) / (rvx * rvx + rvy * rvy).clamp_min(1e-6)).clamp(0.0, H)  # s
+                cx, cy = rx + rvx * tc, ry + rvy * tc  # m, world frame
+                cs = 1.0 / c.conflict_scale
+                cbx = ((cphi * cx + sphi * cy) * cs).clamp(-1.0, 1.0)
+                cby = ((cphi * cy - sphi * cx) * cs).clamp(-1.0, 1.0)
+                blocks += [torch.stack([cbx, cby], 1).reshape(2 * k, B, N), (tc / H).reshape(k, B, N)]
+        if c.edge_features:  # nearest edge of the task space: distance and bearing in the body frame
+            gaps = torch.stack([self.x, c.space_x - self.x, self.y, c.space_y - self.y], 0)  # m, [4, B, N]
+            gap, side = gaps.min(0)
+            ex_, ey_ = [torch.tensor(v, dtype=self.x.dtype, device=self.device)[side] for v in
+                        ((-1.0, 1.0, 0.0, 0.0), (0.0, 0.0, -1.0, 1.0))]  # outward normal of that edge
+            blocks += [(gap / c.edge_scale).clamp(max=1.0).unsqueeze(0),
+                       torch.stack([cphi * ex_ + sphi * ey_, cphi * ey_ - sphi * ex_], 0)]
         # features on a leading axis, viewed as [B, N, F]: far cheaper on CPU than interleaving
         # them into the last axis
         return torch.cat(blocks, 0).movedim(0, -1) if len(blocks) > 1 else blocks[0].movedim(0, -1)

@@ -148,6 +148,9 @@ def evaluate(env_cfg: EnvConfig, wind_cfg: WindConfig, reward_cfg: RewardConfig,
     out_dir.mkdir(parents=True, exist_ok=True)
     env_d = asdict(env_cfg) | {"clusters": int(rounds), "record": True}
     env = GliderClusterEnv(env_d, asdict(wind_cfg), asdict(reward_cfg), device=device, seed=seed)
+    # env.shield is a learned policy's onboard layer; the classical law flies its own layers, without it
+    law_env = env if not env.cfg.shield else GliderClusterEnv(
+        env_d | {"shield": False}, asdict(wind_cfg), asdict(reward_cfg), device=device, seed=seed)
     policies = {}
     if policy in ("learned", "both"):
         actor, payload = load_actors(checkpoint, device)
@@ -155,17 +158,18 @@ def evaluate(env_cfg: EnvConfig, wind_cfg: WindConfig, reward_cfg: RewardConfig,
         policies["learned"] = (actor, {"checkpoint": str(resolve_checkpoint(checkpoint)),
                                        "algo": payload.get("algo"), "trained_episodes": payload.get("episodes")})
     if policy in ("baseline", "both"):
-        policies["baseline"] = (make_baseline(env), {"law": "range-excess guidance with wind-corrected aim"})
+        policies["baseline"] = (make_baseline(law_env), {"law": "range-excess guidance with wind-corrected aim"})
     scenario = {"env": asdict(env_cfg), "wind": asdict(wind_cfg), "reward": asdict(reward_cfg), "seed": seed,
                 "t_f_s": env_cfg.t_f, "decisions": env.max_steps, "yaw_rate_max_rad_s": env_cfg.yaw_rate_max}
     reports, trajs = {}, {}
     for name, (pol, info) in policies.items():
-        metrics, traj = fly(env, pol, seed)
+        flown = law_env if name == "baseline" else env
+        metrics, traj = fly(flown, pol, seed)
         timed = pol.to("cpu") if device == "cpu" else pol
-        if env.cfg.shield:  # the onboard safety layers act on every decision: time them with the policy
+        if flown.cfg.shield:  # the onboard safety layers act on every decision: time them with the policy
             timed = _with_shield(timed, env._shield)
         metrics["decision_latency_ms"] = decision_latency_ms(timed, env.n_agents, env.obs_dim)
-        reports[name] = {**metrics, "policy": name, **info, "scenario": scenario}
+        reports[name] = {**metrics, "policy": name, **info, "onboard_shield": bool(flown.cfg.shield), "scenario": scenario}
         trajs[name] = traj
     result = reports[next(iter(reports))] if len(reports) == 1 else {"policies": reports, **{
         k: v for k, v in reports[next(iter(reports))].items() if k in ("rounds", "agents")}}

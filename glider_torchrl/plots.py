@@ -122,16 +122,21 @@ def read_progress(run_dir: Path) -> dict[str, np.ndarray]:
 
 def learning_curves(path: Path, runs: dict[str, Path], hit_km: float = 5.0, paper: dict | None = None) -> None:
     """Deterministic evaluation miss and hit rate (eval/* of progress.csv) of several runs, against
-    episodes (left) and training wall-clock (right), with the paper's figures as dashed lines."""
-    fig, axes = plt.subplots(2, 2, figsize=(12, 7), sharey="row")
-    for name, run in runs.items():
-        p = read_progress(run)
+    episodes (left) and training wall-clock (right), with the paper's figures as dashed lines; and a
+    third row, colliding pairs and aircraft out of the area per evaluation, where the runs log them."""
+    progress = {name: read_progress(run) for name, run in runs.items()}
+    safety = any("eval/collisions" in p for p in progress.values())
+    fig, axes = plt.subplots(3 if safety else 2, 2, figsize=(12, 10 if safety else 7), sharey="row")
+    for (name, p), color in zip(progress.items(), plt.rcParams["axes.prop_cycle"].by_key()["color"] * 4):
         ok = np.isfinite(p["eval/mean_miss_km"])
         for col, xkey, xlabel in ((0, "episodes", "training episodes"), (1, "wall_time_s", "training wall-clock (min)")):
             x = p[xkey][ok] / (60.0 if xkey == "wall_time_s" else 1.0)
-            axes[0, col].plot(x, p["eval/mean_miss_km"][ok], label=name)
-            axes[1, col].plot(x, 100 * p["eval/hit_rate"][ok], label=name)
-            axes[1, col].set_xlabel(xlabel)
+            axes[0, col].plot(x, p["eval/mean_miss_km"][ok], label=name, color=color)
+            axes[1, col].plot(x, 100 * p["eval/hit_rate"][ok], label=name, color=color)
+            if safety and "eval/collisions" in p:
+                axes[2, col].plot(x, p["eval/collisions"][ok], label=f"{name}: colliding pairs", color=color)
+                axes[2, col].plot(x, p["eval/out_of_area"][ok], ls=":", label=f"{name}: out of area", color=color)
+            axes[-1, col].set_xlabel(xlabel)
     for col in (0, 1):
         if paper:
             axes[0, col].axhline(paper["mean_miss_km"], color="k", ls="--", lw=1, label="paper (2.1 km)")
@@ -140,9 +145,14 @@ def learning_curves(path: Path, runs: dict[str, Path], hit_km: float = 5.0, pape
         axes[0, col].grid(True, which="both", alpha=0.3)
         axes[1, col].grid(True, alpha=0.3)
         axes[1, col].set_ylim(0, 101)
+        if safety:
+            axes[2, col].grid(True, alpha=0.3)
     axes[0, 0].set_ylabel("eval mean miss (km, log)")
     axes[1, 0].set_ylabel(f"eval hit rate (% within {hit_km:g} km)")
     axes[0, 1].legend(fontsize=8)
+    if safety:
+        axes[2, 0].set_ylabel("per evaluation (all rounds)")
+        axes[2, 1].legend(fontsize=7)
     fig.suptitle("learning curves: deterministic evaluation on fixed scenarios during training")
     fig.tight_layout()
     fig.savefig(path, dpi=110)

@@ -43,3 +43,12 @@ def safety_penalty(collided_now, outside_now, cfg: RewardConfig) -> torch.Tensor
     """r_a: applied at each step an aircraft is within the collision radius of another one or
     outside the task space (paper Sec. 4.1, last paragraph)."""
     return cfg.r_a * (collided_now | outside_now).to(torch.get_default_dtype())
+
+
+def safety_shaping(cpa_m, edge_margin_m, cfg: RewardConfig) -> torch.Tensor:
+    """r_s (ours, reward.w_conflict / w_edge): a graded penalty before the fact, growing linearly to
+    w_conflict as the predicted closest approach cpa_m (m) falls from conflict_m to 0, and to w_edge as
+    the distance to the nearest edge edge_margin_m (m, negative outside) falls from edge_m to 0."""
+    conflict = (1.0 - cpa_m / cfg.conflict_m).clamp(0.0, 1.0)
+    edge = (1.0 - edge_margin_m / cfg.edge_m).clamp(0.0, 1.0)
+    return -cfg.w_conflict * conflict - cfg.w_edge * edge

@@ -103,9 +103,13 @@ class EvalConfig:
 class CheckpointConfig:
     interval: int = 5  # iterations between checkpoints (train_state.pt, actors.pt)
     save_buffer: bool = False  # also store the replay buffer in train_state.pt (large)
+    # best_actors.pt: the actors of the evaluation (eval.*, scenarios apart from the test's) with the lowest
+    # mean miss (km) + best_safety_km x (colliding pairs + aircraft out of the area) per round
+    best_safety_km: float = 1.0
 
     def validate(self) -> "CheckpointConfig":
         _check(self.interval >= 1, "checkpoint.interval", self.interval, ">= 1")
+        _check(self.best_safety_km >= 0, "checkpoint.best_safety_km", self.best_safety_km, ">= 0 km")
         return self
 
 

@@ -33,7 +33,7 @@ from .schema import TrainConfig, resolve_device
 STATE_FORMAT = "glider-torchrl/train_state/v1"
 BUFFER_KEYS = [OBS, ACTION, ("next",) + OBS, ("next", "agents", "reward"), ("next", "agents", "done"),
                ("next", "agents", "terminated")]
-TERMS = ("r_d", "r_u", "r_f", "r_a")
+TERMS = ("r_d", "r_u", "r_f", "r_a", "r_s")
 
 
 class NonFiniteLossError(RuntimeError):
@@ -180,6 +180,7 @@ class Trainer:
                 if cfg.eval.interval and c["iteration"] % cfg.eval.interval == 0:
                     self.last_eval = self.evaluate()
                     scalars.update({f"eval/{k}": v for k, v in self.last_eval.items() if isinstance(v, (int, float))})
+                    self._keep_best(self.last_eval)
                 self._log(scalars)
                 bar.set_postfix(miss_km=f"{scalars['train/mean_miss_km']:.2f}",
                                 hit=f"{scalars['train/hit_rate']:.3f}",
@@ -191,7 +192,9 @@ class Trainer:
             bar.close()
             self.collector.shutdown()
         final = self.evaluate()
-        final.update(episodes=c["episodes"], frames=c["frames"], updates=c["updates"], wall_time_s=c["wall_time"])
+        final.update(episodes=c["episodes"], frames=c["frames"], updates=c["updates"], wall_time_s=c["wall_time"],
+                     best_score=c.get("best_score"), best_episodes=c.get("best_episodes"),
+                     final_score=self.selection_score(final))
         (self.run_dir / "final.json").write_text(json.dumps(final, indent=2))
         if self.logger is not None:
             for k, v in final.items():
@@ -247,8 +250,12 @@ class Trainer:
                **{k: v for k, v in scalars.items() if k.startswith(("train/", "eval/"))}}
         path = self.run_dir / "progress.csv"
         fields = ["iteration", "episodes", "wall_time_s", "train/mean_miss_km", "train/hit_rate",
-                  "train/episode_return", "eval/mean_miss_km", "eval/hit_rate", "eval/max_miss_km"]
+                  "train/episode_return", "eval/mean_miss_km", "eval/hit_rate", "eval/max_miss_km",
+                  "eval/collisions", "eval/out_of_area"]
         new = not path.exists()
+        if not new:  # a run resumed from an earlier version keeps its own columns
+            with open(path, newline="") as f:
+                fields = next(csv.reader(f), fields) or fields
         with open(path, "a", newline="") as f:
             w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
             if new:
@@ -264,6 +271,19 @@ class Trainer:
                 "env": asdict(self.env.cfg), "wind": asdict(self.cfg.wind),
                 "reward": asdict(self.cfg.reward), "algo": self.cfg.algo.name,
                 "episodes": self.counters["episodes"], "seed": self.cfg.seed}
+
+    def selection_score(self, metrics: dict) -> float:
+        """Validation score of best_actors.pt (lower is better): km of mean miss, plus
+        checkpoint.best_safety_km per colliding pair or aircraft out of the area per round."""
+        unsafe = (metrics["collisions"] + metrics["out_of_area"]) / max(metrics["rounds"], 1)
+        return float(metrics["mean_miss_km"] + self.cfg.checkpoint.best_safety_km * unsafe)
+
+    def _keep_best(self, metrics: dict) -> None:
+        score = self.selection_score(metrics)
+        if score < self.counters.get("best_score", math.inf):
+            self.counters["best_score"], self.counters["best_episodes"] = score, self.counters["episodes"]
+            atomic_save(self.actors_payload() | {"selection": {"score": score, "eval": {
+                k: v for k, v in metrics.items() if isinstance(v, (int, float))}}}, self.run_dir / "best_actors.pt")
 
     def save(self) -> None:
         state = {"format": STATE_FORMAT, "loss": self.loss.state_dict(), "opt_actor": self.opt_actor.state_dict(),

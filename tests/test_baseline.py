@@ -4,7 +4,7 @@ import torch
 from tensordict.nn import TensorDictModule
 
 from glider_torchrl.baseline import RangeExcessGuidance, arc_half_angle, make_baseline_policy
-from glider_torchrl.env import GliderClusterEnv
+from glider_torchrl.env import GliderClusterEnv, layout_slices
 
 
 def _final_info(env, policy):
@@ -168,6 +168,29 @@ def test_env_shield_geofence_turns_back_before_the_edge(shield):
     assert float(env.x.max()) < 105000.0 or not shield
 
 
+def test_shield_override_penalty_is_paid_on_the_overridden_steps_only():
+    """reward.w_override: on the head-on pair above, r_s is -w_override exactly on the steps where the
+    shield changed an aircraft's zero command (its action differs from 0), and 0 on the others."""
+    env = GliderClusterEnv({"agents": 2, "clusters": 1, "neighbors": 1, "shield": True}, {"mode": "none"},
+                           {"w_override": 1.5}, seed=0)
+    scn = env.sample_scenario()
+    scn.update(x0=torch.tensor([[30000.0, 42000.0]]), y0=torch.tensor([[40000.0, 40300.0]]),
+               phi0=torch.tensor([[0.0, torch.pi]]), xf=torch.tensor([[90000.0, 5000.0]]),
+               yf=torch.tensor([[40000.0, 40300.0]]))
+    td = env.load_scenario(scn)
+    paid, acted = [], []
+    with torch.no_grad():
+        for _ in range(10):
+            obs = td["agents", "observation"]
+            acted.append(env._shield.shield(obs, torch.zeros(1, 2)).abs() > 1e-6)  # what the shield will do
+            td["agents", "action"] = torch.zeros(1, 2, 1)
+            nxt, td = env.step_and_maybe_reset(td)
+            paid.append(nxt["next", "agents", "info", "r_s"].squeeze(-1))
+    paid, acted = torch.stack(paid), torch.stack(acted)
+    assert bool(acted.any()) and not bool(acted.all())
+    torch.testing.assert_close(paid, torch.where(acted, -1.5, 0.0))
+
+
 def test_geofence_leaves_a_safe_action_alone():
     env = GliderClusterEnv({"agents": 1, "clusters": 1, "neighbors": 0}, {"mode": "none"}, seed=0)
     scn = env.sample_scenario()
@@ -176,3 +199,20 @@ def test_geofence_leaves_a_safe_action_alone():
     law = RangeExcessGuidance(env.cfg, env.layout, fence_m=1000.0)
     a = torch.tensor([[0.37]])
     assert torch.equal(law.shield(td["agents", "observation"], a), a)  # 55 km from the east edge
+
+
+@pytest.mark.parametrize("t_go,overrides", [(100.0, True), (15.0, True), (10.0, False)])
+def test_geofence_looks_no_further_than_t_f(t_go, overrides):
+    """8 km from the east edge, flying straight at it with 2 s of room to spare per km: a full-rate
+    turn cannot keep 1 km from the edge within 40 s, so with most of the flight left the geofence acts.
+    With t_go = 10 s the flight ends 6.8 km on, 1.2 km inside: nothing to protect, so it does not;
+    with t_go = 15 s the aircraft would leave before t_f, so it does."""
+    env = GliderClusterEnv({"agents": 1, "clusters": 1, "neighbors": 0}, {"mode": "none"}, seed=0)
+    scn = env.sample_scenario()
+    scn.update(x0=torch.tensor([[97000.0]]), y0=torch.tensor([[37500.0]]), phi0=torch.tensor([[0.0]]))
+    obs = env.load_scenario(scn)["agents", "observation"].clone()
+    sl, _ = layout_slices(env.layout)
+    obs[..., sl["time_to_go"]] = t_go / env.cfg.t_f
+    law = RangeExcessGuidance(env.cfg, env.layout, fence_m=1000.0)
+    a = law.shield(obs, torch.zeros(1, 1))
+    assert bool((a.abs() > 0).all()) == overrides

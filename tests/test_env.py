@@ -657,6 +657,39 @@ def test_collision_and_leaving_together_is_one_penalty():
     assert torch.all(info(nxt, "out_of_area") == 1) and torch.all(info(nxt, "collided") == 1)
 
 
+def test_safety_shaping_by_hand():
+    """r_s: after one straight 2 s step, aircraft 0 and 1 are head-on 10 km apart along x with a 300 m
+    lateral offset: closing at 1360 m/s, the straight-line closest approach is 300 m at 7.35 s (inside
+    the 10 s horizon), so both pay w_conflict (1 - 300 / 1000) = 0.7 w_conflict. Aircraft 2 flies
+    parallel to 0, 30 km away, 500 m from the southern edge: it pays w_edge (1 - 500 / 2000)."""
+    rc = {"w_conflict": 2.0, "conflict_m": 1000.0, "conflict_s": 10.0, "w_edge": 4.0, "edge_m": 2000.0}
+    env = make_env(agents=3, clusters=1, reward_cfg=rc)
+    td = env.reset()
+    env.r.zero_()
+    env.x[0] = torch.tensor([20000.0 - 2 * V_XY, 30000.0 + 2 * V_XY, 20000.0])
+    env.y[0] = torch.tensor([30000.0, 30300.0, 500.0])
+    env.phi[0] = torch.tensor([0.0, math.pi, 0.0])
+    nxt, td = act(env, td, 0.0)
+    torch.testing.assert_close(info(nxt, "r_s"), torch.tensor([[-1.4, -1.4, -3.0]]), rtol=0, atol=1e-3)
+    base = env.reward_cfg.K1 * info(nxt, "r_d") + env.reward_cfg.K2 * 1.0 + info(nxt, "r_f") + info(nxt, "r_a")
+    torch.testing.assert_close(nxt["agents", "reward"].squeeze(-1), base + info(nxt, "r_s"))
+    # beyond the horizon: 20 km apart, after 10 s still 6.4 km apart -> no conflict penalty
+    env.x[0, 1] = env.x[0, 0] + 20000.0 + 2 * 2 * V_XY
+    nxt, td = act(env, td, 0.0)
+    torch.testing.assert_close(info(nxt, "r_s")[0, :2], torch.zeros(2), rtol=0, atol=1e-6)
+    # the paper's reward has no shaping
+    env0 = make_env(agents=3, clusters=1)
+    nxt0, _ = act(env0, env0.reset(), 0.0)
+    assert torch.all(info(nxt0, "r_s") == 0)
+
+
+@pytest.mark.parametrize("field,value", [("w_conflict", -1.0), ("conflict_m", 0.0), ("conflict_s", -2.0),
+                                         ("w_edge", -0.5), ("edge_m", 0.0)])
+def test_bad_safety_shaping_names_the_field(field, value):
+    with pytest.raises(ConfigError, match=rf"reward\.{field}="):
+        RewardConfig(**{field: value}).validate()
+
+
 # ------------------------------------------------------------------------------------ 8. partial reset
 STATE = ("x", "y", "z", "phi", "r", "xf", "yf", "t", "a_prev", "d_prev")
 

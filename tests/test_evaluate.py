@@ -64,6 +64,9 @@ def test_tiny_checkpoint_evaluates_and_writes_everything(tiny_ckpt, tmp_path):
     assert np.allclose(np.linalg.norm(pos - z["target"], axis=-1) / 1000, z["learned/miss_km"], atol=1e-3)
     # both policies flew the same scenarios
     assert np.array_equal(z["learned/position"][:, 0], z["baseline/position"][:, 0])
+    # the checkpoint carries the recipe's geofence (env.shield): the actors fly with it, the law without
+    assert report["policies"]["learned"]["onboard_shield"] is True
+    assert report["policies"]["baseline"]["onboard_shield"] is False
 
 
 def test_report_path_override(tiny_ckpt, tmp_path):
@@ -72,6 +75,23 @@ def test_report_path_override(tiny_ckpt, tmp_path):
             f"report={rep}", f"hydra.run.dir={out}")
     assert r.returncode == 0, r.stderr[-3000:]
     assert json.loads(rep.read_text())["rounds"] == 2
+
+
+def test_checkpoint_older_than_a_field_keeps_the_behaviour_it_was_trained_with(tiny_ckpt, tmp_path):
+    """An actors.pt written before env.shield_escape_m / shield_sep_m existed (its shield ran every
+    layer) is evaluated with EnvConfig's defaults for them (600 m, 800 m), not with conf/env/paper.yaml's
+    recipe values (0: geofence only)."""
+    payload = torch.load(tiny_ckpt / "actors.pt", weights_only=True)
+    for k in ("shield_escape_m", "shield_sep_m"):
+        del payload["env"][k]
+    payload["env"]["shield"] = True
+    old = tmp_path / "old_actors.pt"
+    atomic_save(payload, old)
+    out = tmp_path / "eval"
+    r = run("evaluate.py", f"checkpoint={old}", "rounds=2", "figures=false", "trajectories=false", f"hydra.run.dir={out}")
+    assert r.returncode == 0, r.stderr[-3000:]
+    env = json.loads((out / "report.json").read_text())["scenario"]["env"]
+    assert env["shield"] is True and env["shield_escape_m"] == 600.0 and env["shield_sep_m"] == 800.0
 
 
 def test_actions_depend_on_own_observation_only(tiny_ckpt):

@@ -15,6 +15,7 @@ from tensordict import TensorDict
 
 from glider_torchrl.checkpoint import safe_load
 from glider_torchrl.env import GliderClusterEnv
+from glider_torchrl.evaluate import load_actors
 from glider_torchrl.models import ACTION, OBS, Q_VALUE, make_critic
 from glider_torchrl.schema import compose, to_train_config
 from glider_torchrl.train import Trainer
@@ -52,6 +53,24 @@ def test_tiny_training_writes_every_artefact(tiny_run):
     state = safe_load(tiny_run / "train_state.pt")
     assert state["counters"]["episodes"] == 16 and state["counters"]["updates"] > 0
     assert any(k.startswith("target_value_network_params") for k in state["loss"])
+
+
+def test_best_actors_are_the_lowest_validation_score(tiny_run):
+    """best_actors.pt holds the evaluation (eval.* scenarios) of least mean miss + best_safety_km x
+    unsafe events per round, checked against the eval rows of progress.csv recomputed by hand."""
+    best = safe_load(tiny_run / "best_actors.pt")
+    with open(tiny_run / "progress.csv", newline="") as f:
+        rows = [r for r in csv.DictReader(f) if r["eval/mean_miss_km"]]
+    assert len(rows) == 16 // 4 // 2  # 4 clusters per iteration, eval every 2 iterations
+    scores = [float(r["eval/mean_miss_km"]) + 1.0 * (float(r["eval/collisions"]) + float(r["eval/out_of_area"])) / 4
+              for r in rows]
+    i = min(range(len(scores)), key=scores.__getitem__)
+    assert best["selection"]["score"] == pytest.approx(scores[i], rel=1e-6)
+    assert best["episodes"] == int(rows[i]["episodes"])
+    final = json.loads((tiny_run / "final.json").read_text())
+    assert final["best_episodes"] == best["episodes"] and final["best_score"] == pytest.approx(min(scores))
+    actor, _ = load_actors(tiny_run / "best_actors.pt")  # evaluate.py loads it like actors.pt
+    assert sum(p.numel() for p in actor.parameters()) > 0
 
 
 def test_tensorboard_scalars_read_back(tiny_run):

@@ -29,7 +29,20 @@ neighbors: 3
 neighbor_scale: 20000.0
 wind_cue: true
 arc_features: true
-shield: false           # true: the classical law's escape, separation and geofence layers act on every action
-shield_fence_m: 1000.0
+# Onboard safety layers of the classical law on every action of a learned policy (each aircraft on its
+# own observation). The recipe keeps the geofence only: the actors do not learn the boundary from r_a
+# (38-40 of 1200 aircraft out), and the geofence takes that to 0 at a small cost in hits (99.42-99.75%
+# against 99.92-100%), where the escape reflex and separation layer, reactive, cost 2-4% (docs/results.md)
+shield: true
+shield_fence_m: 500.0     # m; each layer of the shield, 0 = off. 500 m: the recovery after the held action is
+shield_fence_s: 60.0      # checked ahead up to t_f, so the margin covers only gusts; 60 s (a 150 deg turn) sees a corner
+# coming, where 40 s led one aircraft into the south-west corner (docs/results.md)
+shield_escape_m: 0.0
+shield_sep_m: 0.0
+conflict_features: false  # per-neighbour closest-approach features (tried: no fewer collisions, docs/results.md)
+conflict_scale: 2000.0
+conflict_horizon_s: 20.0
+edge_features: false
+edge_scale: 10000.0
 record: false
 compile: false

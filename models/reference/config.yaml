@@ -37,8 +37,16 @@ env:
   neighbor_scale: 20000.0
   wind_cue: true
   arc_features: true
-  shield: false
-  shield_fence_m: 1000.0
+  conflict_features: false
+  conflict_scale: 2000.0
+  conflict_horizon_s: 20.0
+  edge_features: false
+  edge_scale: 10000.0
+  shield: true
+  shield_fence_m: 500.0
+  shield_fence_s: 60.0
+  shield_escape_m: 0.0
+  shield_sep_m: 0.0
   record: false
   compile: false
 wind:
@@ -64,6 +72,12 @@ reward:
   hit_km: 5.0
   terminal_gain: 5.0
   shaping_inside_window: true
+  w_conflict: 0.0
+  conflict_m: 1000.0
+  conflict_s: 10.0
+  w_edge: 0.0
+  edge_m: 2000.0
+  w_override: 2.0
 algo:
   name: maddpg
   centralized_critic: true
@@ -101,7 +115,7 @@ seed: 0
 device: auto
 resume: null
 threads: 0
-progress: true
+progress: false
 eval:
   interval: 10
   rounds: 20
@@ -109,3 +123,4 @@ eval:
 checkpoint:
   interval: 5
   save_buffer: false
+  best_safety_km: 1.0
