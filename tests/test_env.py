@@ -683,6 +683,30 @@ def test_safety_shaping_by_hand():
     assert torch.all(info(nxt0, "r_s") == 0)
 
 
+def test_conflict_and_edge_features_by_hand():
+    """env.conflict_features / edge_features on the head-on pair of test_safety_shaping_by_hand: each
+    sees the other's closest approach 300 m to its left (0.15 of the 2 km scale) at 7.35 s (0.3676 of
+    20 s); aircraft 2, 500 m from the southern edge and flying east, sees it at 0.05 of 10 km, on its
+    right (body frame (0, -1))."""
+    env = make_env(agents=3, clusters=1, neighbors=2, conflict_features=True, edge_features=True)
+    td = env.reset()
+    env.r.zero_()
+    env.x[0] = torch.tensor([20000.0 - 2 * V_XY, 30000.0 + 2 * V_XY, 20000.0])
+    env.y[0] = torch.tensor([30000.0, 30300.0, 500.0])
+    env.phi[0] = torch.tensor([0.0, math.pi, 0.0])
+    nxt, _ = act(env, td, 0.0)
+    sl, width = layout_slices(env.layout)
+    obs = nxt["agents", "observation"][0]
+    assert width == env.obs_dim == obs.shape[-1]
+    cpa, t_cpa = obs[:, sl["neighbor_cpa_body"]], obs[:, sl["neighbor_t_cpa"]]
+    for i in (0, 1):  # nearest neighbour (slot 0) of each is the other one
+        torch.testing.assert_close(cpa[i, :2], torch.tensor([0.0, 0.15]), rtol=0, atol=1e-4)
+        torch.testing.assert_close(t_cpa[i, 0], torch.tensor(10000.0 / 1360.0 / 20.0), rtol=0, atol=1e-4)
+    torch.testing.assert_close(obs[2, sl["edge_distance"]], torch.tensor([0.05]), rtol=0, atol=1e-5)
+    torch.testing.assert_close(obs[2, sl["edge_bearing_cos_sin"]], torch.tensor([0.0, -1.0]), rtol=0, atol=1e-5)
+    torch.testing.assert_close(obs[0, sl["edge_bearing_cos_sin"]], torch.tensor([-1.0, 0.0]), rtol=0, atol=1e-5)  # west edge behind
+
+
 @pytest.mark.parametrize("field,value", [("w_conflict", -1.0), ("conflict_m", 0.0), ("conflict_s", -2.0),
                                          ("w_edge", -0.5), ("edge_m", 0.0)])
 def test_bad_safety_shaping_names_the_field(field, value):
