@@ -657,6 +657,17 @@ def test_collision_and_leaving_together_is_one_penalty():
     assert torch.all(info(nxt, "out_of_area") == 1) and torch.all(info(nxt, "collided") == 1)
 
 
+def _head_on_pair_and_one_by_the_edge(env):
+    """One straight 2 s step into: aircraft 0 and 1 head-on 10 km apart along x, 300 m apart
+    laterally; aircraft 2 flying east 500 m from the southern edge. Returns act()'s pair."""
+    td = env.reset()
+    env.r.zero_()
+    env.x[0] = torch.tensor([20000.0 - 2 * V_XY, 30000.0 + 2 * V_XY, 20000.0])
+    env.y[0] = torch.tensor([30000.0, 30300.0, 500.0])
+    env.phi[0] = torch.tensor([0.0, math.pi, 0.0])
+    return act(env, td, 0.0)
+
+
 def test_safety_shaping_by_hand():
     """r_s: after one straight 2 s step, aircraft 0 and 1 are head-on 10 km apart along x with a 300 m
     lateral offset: closing at 1360 m/s, the straight-line closest approach is 300 m at 7.35 s (inside
@@ -664,12 +675,7 @@ def test_safety_shaping_by_hand():
     parallel to 0, 30 km away, 500 m from the southern edge: it pays w_edge (1 - 500 / 2000)."""
     rc = {"w_conflict": 2.0, "conflict_m": 1000.0, "conflict_s": 10.0, "w_edge": 4.0, "edge_m": 2000.0}
     env = make_env(agents=3, clusters=1, reward_cfg=rc)
-    td = env.reset()
-    env.r.zero_()
-    env.x[0] = torch.tensor([20000.0 - 2 * V_XY, 30000.0 + 2 * V_XY, 20000.0])
-    env.y[0] = torch.tensor([30000.0, 30300.0, 500.0])
-    env.phi[0] = torch.tensor([0.0, math.pi, 0.0])
-    nxt, td = act(env, td, 0.0)
+    nxt, td = _head_on_pair_and_one_by_the_edge(env)
     torch.testing.assert_close(info(nxt, "r_s"), torch.tensor([[-1.4, -1.4, -3.0]]), rtol=0, atol=1e-3)
     base = env.reward_cfg.K1 * info(nxt, "r_d") + env.reward_cfg.K2 * 1.0 + info(nxt, "r_f") + info(nxt, "r_a")
     torch.testing.assert_close(nxt["agents", "reward"].squeeze(-1), base + info(nxt, "r_s"))
@@ -689,12 +695,7 @@ def test_conflict_and_edge_features_by_hand():
     20 s); aircraft 2, 500 m from the southern edge and flying east, sees it at 0.05 of 10 km, on its
     right (body frame (0, -1))."""
     env = make_env(agents=3, clusters=1, neighbors=2, conflict_features=True, edge_features=True)
-    td = env.reset()
-    env.r.zero_()
-    env.x[0] = torch.tensor([20000.0 - 2 * V_XY, 30000.0 + 2 * V_XY, 20000.0])
-    env.y[0] = torch.tensor([30000.0, 30300.0, 500.0])
-    env.phi[0] = torch.tensor([0.0, math.pi, 0.0])
-    nxt, _ = act(env, td, 0.0)
+    nxt, _ = _head_on_pair_and_one_by_the_edge(env)
     sl, width = layout_slices(env.layout)
     obs = nxt["agents", "observation"][0]
     assert width == env.obs_dim == obs.shape[-1]
