@@ -51,7 +51,7 @@ from tensordict.nn import TensorDictModule
 
 from .config import EnvConfig
 from .dynamics import arc_half_angle  # noqa: F401  (re-exported: part of the law)
-from .env import WIND_SCALE, layout_slices
+from .env import WIND_SCALE, closest_approach_time, layout_slices
 
 DEFAULT_GAINS = dict(
     kp=4.6,  # heading error (rad) -> yaw-rate demand in units of r_max: 1 / (5 s * r_max)
@@ -318,8 +318,7 @@ class RangeExcessGuidance:
         if self.k == 0 or g["escape_m"] <= 0:
             return a
         rel, relv = self._neighbours(obs)
-        vv = (relv * relv).sum(-1).clamp_min(1e-6)
-        t_cpa = (-(rel * relv).sum(-1) / vv).clamp_min(0.0)
+        t_cpa = closest_approach_time(rel[..., 0], rel[..., 1], relv[..., 0], relv[..., 1])
         cpa = rel + relv * t_cpa.unsqueeze(-1)
         d_cpa = torch.sqrt((cpa * cpa).sum(-1))
         horizon = torch.minimum(st["t_go"], torch.full_like(st["t_go"], g["escape_s"])).unsqueeze(-1)

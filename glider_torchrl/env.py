@@ -63,6 +63,12 @@ def layout_slices(layout) -> tuple[dict[str, slice], int]:
     return out, i
 
 
+def closest_approach_time(rx, ry, rvx, rvy) -> torch.Tensor:
+    """s, >= 0: when a relative position (rx, ry) (m) moving on a straight line at (rvx, rvy) (m/s)
+    comes closest to the origin (0 for a pair already drawing apart)."""
+    return (-(rx * rvx + ry * rvy) / (rvx * rvx + rvy * rvy).clamp_min(1e-6)).clamp(min=0.0)
+
+
 def layout_signature(layout) -> str:
     return hashlib.sha1(repr(list(map(tuple, layout))).encode()).hexdigest()[:12]
 
@@ -311,8 +317,7 @@ class GliderClusterEnv(EnvBase):
         rvx = vx.t().unsqueeze(-1) - vx.unsqueeze(0)  # [j, b, i]: v_j - v_i, m/s
         rvy = vy.t().unsqueeze(-1) - vy.unsqueeze(0)
         horizon = (self.z[:, :1] / self.cfg.v_z).clamp(max=rc.conflict_s).unsqueeze(0)  # s, [1, B, 1]
-        tc = (-(self._rx * rvx + self._ry * rvy) / (rvx * rvx + rvy * rvy).clamp_min(1e-6)).clamp(min=0.0)
-        tc = torch.minimum(tc, horizon)
+        tc = torch.minimum(closest_approach_time(self._rx, self._ry, rvx, rvy), horizon)
         return (torch.hypot(self._rx + rvx * tc, self._ry + rvy * tc) + self._diag_inf).amin(0)
 
     def _cached_wind(self):
@@ -406,7 +411,7 @@ class GliderClusterEnv(EnvBase):
                        torch.stack(nd, 0) * inv, r_j / self.r_max]
             if c.conflict_features:  # straight-line closest approach on ground velocities, within the horizon
                 H = c.conflict_horizon_s
-                tc = (-(rx * rvx + ry * rvy) / (rvx * rvx + rvy * rvy).clamp_min(1e-6)).clamp(0.0, H)  # s
+                tc = closest_approach_time(rx, ry, rvx, rvy).clamp(max=H)  # s
                 cx, cy = rx + rvx * tc, ry + rvy * tc  # m, world frame
                 cs = 1.0 / c.conflict_scale
                 cbx = ((cphi * cx + sphi * cy) * cs).clamp(-1.0, 1.0)

@@ -81,7 +81,9 @@ def decision_latency_ms(policy, n_agents: int, obs_dim: int, repeats: int = 200)
     return float(np.median(times) * 1000.0)
 
 
-def _with_shield(policy, shield):
+def with_shield(policy, shield):
+    """`policy` followed by the onboard safety layers `shield` (a RangeExcessGuidance) on its actions,
+    each aircraft on its own observation: what env.shield does inside the env, as one policy."""
     def shielded(td):
         td = policy(td)
         td.set(("agents", "action"), shield.shield(td.get(OBS), td.get(("agents", "action")).squeeze(-1)).unsqueeze(-1))
@@ -149,7 +151,7 @@ def evaluate(env_cfg: EnvConfig, wind_cfg: WindConfig, reward_cfg: RewardConfig,
     env_d = asdict(env_cfg) | {"clusters": int(rounds), "record": True}
     env = GliderClusterEnv(env_d, asdict(wind_cfg), asdict(reward_cfg), device=device, seed=seed)
     # env.shield is a learned policy's onboard layer; the classical law flies its own layers, without it
-    law_env = env if not env.cfg.shield else GliderClusterEnv(
+    law_env = env if not env.cfg.shield or policy == "learned" else GliderClusterEnv(
         env_d | {"shield": False}, asdict(wind_cfg), asdict(reward_cfg), device=device, seed=seed)
     policies = {}
     if policy in ("learned", "both"):
@@ -167,7 +169,7 @@ def evaluate(env_cfg: EnvConfig, wind_cfg: WindConfig, reward_cfg: RewardConfig,
         metrics, traj = fly(flown, pol, seed)
         timed = pol.to("cpu") if device == "cpu" else pol
         if flown.cfg.shield:  # the onboard safety layers act on every decision: time them with the policy
-            timed = _with_shield(timed, env._shield)
+            timed = with_shield(timed, env._shield)
         metrics["decision_latency_ms"] = decision_latency_ms(timed, env.n_agents, env.obs_dim)
         reports[name] = {**metrics, "policy": name, **info, "onboard_shield": bool(flown.cfg.shield), "scenario": scenario}
         trajs[name] = traj

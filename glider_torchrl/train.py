@@ -34,6 +34,9 @@ STATE_FORMAT = "glider-torchrl/train_state/v1"
 BUFFER_KEYS = [OBS, ACTION, ("next",) + OBS, ("next", "agents", "reward"), ("next", "agents", "done"),
                ("next", "agents", "terminated")]
 TERMS = ("r_d", "r_u", "r_f", "r_a", "r_s")
+PROGRESS_FIELDS = ["iteration", "episodes", "wall_time_s", "train/mean_miss_km", "train/hit_rate",
+                   "train/episode_return", "eval/mean_miss_km", "eval/hit_rate", "eval/max_miss_km",
+                   "eval/collisions", "eval/out_of_area"]
 
 
 class NonFiniteLossError(RuntimeError):
@@ -101,6 +104,7 @@ class Trainer:
             batch_size=a.batch_size)
         self.counters = {"iteration": 0, "frames": 0, "episodes": 0, "updates": 0, "wall_time": 0.0}
         self.last_eval: dict | None = None
+        self._progress_fields: list[str] | None = None  # progress.csv's columns, read once at the first row
         if cfg.resume:
             self._load_state(self.run_dir / "train_state.pt")
         # reset_at_each_iter: each batch is exactly one episode per cluster, drawn from the env's
@@ -249,15 +253,14 @@ class Trainer:
         row = {"iteration": self.counters["iteration"], "episodes": step, "wall_time_s": self.counters["wall_time"],
                **{k: v for k, v in scalars.items() if k.startswith(("train/", "eval/"))}}
         path = self.run_dir / "progress.csv"
-        fields = ["iteration", "episodes", "wall_time_s", "train/mean_miss_km", "train/hit_rate",
-                  "train/episode_return", "eval/mean_miss_km", "eval/hit_rate", "eval/max_miss_km",
-                  "eval/collisions", "eval/out_of_area"]
         new = not path.exists()
-        if not new:  # a run resumed from an earlier version keeps its own columns
-            with open(path, newline="") as f:
-                fields = next(csv.reader(f), fields) or fields
+        if self._progress_fields is None:
+            self._progress_fields = PROGRESS_FIELDS
+            if not new:  # a run resumed from an earlier version keeps its own columns
+                with open(path, newline="") as f:
+                    self._progress_fields = next(csv.reader(f), None) or PROGRESS_FIELDS
         with open(path, "a", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
+            w = csv.DictWriter(f, fieldnames=self._progress_fields, extrasaction="ignore")
             if new:
                 w.writeheader()
             w.writerow(row)

@@ -20,7 +20,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from glider_torchrl.baseline import RangeExcessGuidance
 from glider_torchrl.env import GliderClusterEnv
-from glider_torchrl.evaluate import load_actors
+from glider_torchrl.evaluate import load_actors, with_shield
 from glider_torchrl.metrics import rollout_metrics
 from glider_torchrl.models import OBS
 
@@ -31,15 +31,6 @@ SHIELDS = {"escape reflex and separation layer (the law's)": {}, "separation lay
            "all three (the law's layers and the recipe's geofence)": {"fence_m": 500, "fence_s": 60}}
 SWITCHES = {"sep 1 km / 20 s, fence 2 km, hold 5": ({"sep_m": 1000, "sep_horizon_s": 20, "fence_m": 2000}, 5),
             "sep 0.8 km / 15 s, fence 1 km, hold 3": ({"sep_m": 800, "sep_horizon_s": 15, "fence_m": 1000}, 3)}
-
-
-def shielded(actor, layers):
-    def policy(td):
-        td = actor(td)
-        a = layers.shield(td.get(OBS), td.get(("agents", "action")).squeeze(-1))
-        td.set(("agents", "action"), a.unsqueeze(-1))
-        return td
-    return policy
 
 
 def switched(actor, detector, law, hold):
@@ -65,7 +56,8 @@ if __name__ == "__main__":
     actor, _ = load_actors(sys.argv[1])
     env = GliderClusterEnv({"clusters": 100}, {}, {}, seed=SEED)  # the paper's test scenarios
     runs = {"actor": actor}
-    runs.update({f"shield {k}": shielded(actor, RangeExcessGuidance(env.cfg, env.layout, **g)) for k, g in SHIELDS.items()})
+    runs.update({f"shield {k}": with_shield(actor, RangeExcessGuidance(env.cfg, env.layout, **g))
+                 for k, g in SHIELDS.items()})
     law = RangeExcessGuidance(env.cfg, env.layout)
     if "--no-switch" not in sys.argv:
         runs.update({f"switch {k}": switched(actor, RangeExcessGuidance(env.cfg, env.layout, **g), law, h)
