@@ -51,6 +51,7 @@ from tensordict.nn import TensorDictModule
 
 from .config import EnvConfig
 from .dynamics import arc_half_angle  # noqa: F401  (re-exported: part of the law)
+from .dynamics import yaw_at
 from .env import WIND_SCALE, closest_approach_time, layout_slices
 
 DEFAULT_GAINS = dict(
@@ -77,6 +78,15 @@ DEFAULT_GAINS = dict(
     sep_step_s=0.5,  # (prediction step, s) ... replaces the plan by the gentlest turn that keeps sep_m,
     sep_give_way=0.0,  # 1: only the aircraft that has the other on its right (or head-on) turns
     sep_rates=(0.25, 0.5, 1.0),  # ... among turns to these yaw rates (units of r_max), both sides
+    dc_m=0.0,  # deconfliction (off in the law, whose planner looks ahead itself): a predicted approach below
+    dc_horizon_s=20.0,  # this (m) within this horizon, the aircraft on its plan and each neighbour on its own
+    dc_step_s=1.0,  # yaw rate (prediction step, s), replaces the plan by the turn to the heading offset ...
+    dc_turns_deg=(5.0, 10.0, 20.0, 35.0, 60.0, 90.0),  # ... among these (deg, both sides) that keeps dc_m
+    w_dc_turn=1.0,  # at the least cost: this much per rad of heading offset ...
+    dc_excess_m=1000.0,  # ... plus w_dc_excess per km by which the range excess left after the horizon
+    w_dc_excess=2.0,  # falls short of dc_excess_m (a turn that spends the excess the target needs is a miss)
+    dc_give_way=0.0,  # 1: only the aircraft that has the other on its right (or head-on) turns
+    dc_plan_arc=0.0,  # the plan after dt: 0 = the yaw rate it reached, 1 = the law's arc to the aim point
     fence_m=0.0,  # geofence (the shield's; off in the law, whose planner keeps the margin): when the action,
     fence_s=40.0,  # held for dt and then followed by the better full-rate turn, flown for fence_s (and no
     # further than t_f), would come within fence_m of the task space's edge, a full-rate turn now overrides it
@@ -307,7 +317,7 @@ class RangeExcessGuidance:
 
     def _safety_layers(self, st, obs, a):
         """5-7 on top of an action: escape reflex, separation layer, geofence (each off at a zero gain)."""
-        return self._geofence(st, self._separate(st, obs, self._escape(st, obs, a)))
+        return self._geofence(st, self._deconflict(st, obs, self._separate(st, obs, self._escape(st, obs, a))))
 
     # ------------------------------------------------------------------ 5: last-moment separation
     def _escape(self, st, obs, a):
@@ -401,6 +411,92 @@ class RangeExcessGuidance:
             self.debug.update(separate=turn)
         return torch.where(turn, a_turn, a)
 
+    # ------------------------------------------------------------------ 6b: look-ahead deconfliction
+    def _deconflict(self, st, obs, a):
+        """A look-ahead separation layer that keeps the target reachable. In the air frame (wind-free:
+        both aircraft drift alike; the aim point A = target - w t_go is fixed there) and the aircraft's
+        body axes, each observed neighbour is flown on its own yaw rate and the aircraft on its plan (the
+        action for dt, then the rate it reaches) for `dc_horizon_s` (no further than t_f). Where the plan
+        comes within `dc_m` of a neighbour, and nearer than now, the action is replaced by the law's
+        loop toward a heading offset from `dc_turns_deg` (both sides, also flown ahead) that keeps
+        `dc_m` at the least cost: w_dc_turn per rad of offset plus w_dc_excess per km by which the range
+        excess left after the horizon, v (t_go - T) - |A - p(T)|, falls short of `dc_excess_m`. Where no
+        offset keeps dc_m, the one that opens the gap most."""
+        c, g, v, r_max = self.cfg, self.gains, self.cfg.v_xy, self.cfg.yaw_rate_max
+        if self.k == 0 or g["dc_m"] <= 0 or "neighbor_yaw_rate" not in self.sl:
+            return a
+        rel, relv = self._neighbours(obs)
+        r_j = self._f(obs, "neighbor_yaw_rate") * r_max  # [..., k]
+        ok = torch.isfinite(rel).all(-1) & torch.isfinite(relv).all(-1) & torch.isfinite(r_j)
+        rel, relv, r_j = rel.nan_to_num(0.0), relv.nan_to_num(0.0), r_j.nan_to_num(0.0)
+        if g["dc_give_way"] > 0:
+            ok = ok & _gives_way(rel, right_deg=110.0)
+        psi_j = torch.atan2(relv[..., 1], v + relv[..., 0]).unsqueeze(-2)  # neighbour heading, body frame
+        qx, qy, r_j = rel[..., 0].unsqueeze(-2), rel[..., 1].unsqueeze(-2), r_j.unsqueeze(-2)  # [..., 1, k]
+        turns = torch.tensor([s * math.radians(t) for t in g["dc_turns_deg"] for s in (-1.0, 1.0)],
+                             dtype=a.dtype, device=a.device)  # right (-) before left (+) at equal offsets
+        n_opt = 1 + turns.numel()
+        shape = a.shape + (n_opt,)
+        offset = torch.cat([torch.zeros(1, dtype=a.dtype, device=a.device), turns]).expand(shape)
+        is_plan = torch.zeros(n_opt, dtype=torch.bool, device=a.device)
+        is_plan[0] = True
+        r = st["r"].unsqueeze(-1).expand(shape)
+        psi, px, py = torch.zeros(shape, dtype=a.dtype, device=a.device), torch.zeros(shape, dtype=a.dtype, device=a.device), \
+            torch.zeros(shape, dtype=a.dtype, device=a.device)
+        u_plan = (a * c.u_max).unsqueeze(-1).expand(shape)
+        h = float(g["dc_step_s"])
+        t_go = st["t_go"].unsqueeze(-1)
+        horizon = t_go.clamp(max=g["dc_horizon_s"])  # [..., 1]
+        dmin = torch.full(shape + (self.k,), float("inf"), dtype=a.dtype, device=a.device)
+        # the aim point in the air frame and body axes (fixed there in a steady wind)
+        c0, s0 = torch.cos(st["phi"]), torch.sin(st["phi"])
+        ax = st["xf"] - st["wx"] * st["t_go"] - st["x"]
+        ay = st["yf"] - st["wy"] * st["t_go"] - st["y"]
+        bx, by = (c0 * ax + s0 * ay).unsqueeze(-1), (-s0 * ax + c0 * ay).unsqueeze(-1)
+        zero, no = torch.zeros_like(psi), torch.zeros(shape, dtype=torch.bool, device=a.device)
+        for i in range(int(math.ceil(g["dc_horizon_s"] / h - 1e-9))):  # prediction instants, not aircraft
+            t1 = (i + 1) * h
+            r_d = (g["kp"] * _wrap(offset - psi)).clamp(-1.0, 1.0)
+            u_law = (g["kd"] * (r_d - r / r_max)).clamp(-1.0, 1.0) * c.u_max
+            # the plan: the action for dt, then the law's arc to the aim point (a policy that seeks its target)
+            u_arc = self._command(px, py, psi, r, (t_go - (t1 - h)).clamp_min(0.0), bx, by, zero, zero, zero, no)[0]
+            u_after = u_arc * c.u_max if g["dc_plan_arc"] > 0 else torch.zeros_like(u_plan)
+            u_hold = torch.where(torch.full_like(r, t1) <= c.dt + 1e-9, u_plan, u_after)
+            u = torch.where(is_plan, u_hold, u_law)
+            psi_new, r_new = _yaw_at(psi, r, u, h, r_max)
+            live = torch.full_like(horizon, t1 - h) < horizon  # [..., 1]
+            npx = torch.where(live, px + h * v * torch.cos(0.5 * (psi + psi_new)), px)
+            npy = torch.where(live, py + h * v * torch.sin(0.5 * (psi + psi_new)), py)
+            nqx = qx + h * v * torch.cos(psi_j + 0.5 * r_j * h)
+            nqy = qy + h * v * torch.sin(psi_j + 0.5 * r_j * h)
+            r0x, r0y = qx - px.unsqueeze(-1), qy - py.unsqueeze(-1)  # [..., n_opt, k]
+            drx, dry = nqx - npx.unsqueeze(-1) - r0x, nqy - npy.unsqueeze(-1) - r0y
+            d = _swept_distance(r0x, r0y, drx, dry)
+            dmin = torch.where(live.unsqueeze(-1), torch.minimum(dmin, d), dmin)
+            px, py, psi, r = npx, npy, torch.where(live, psi_new, psi), torch.where(live, r_new, r)
+            qx, qy, psi_j = nqx, nqy, psi_j + r_j * h
+        dmin = torch.where(ok.unsqueeze(-2), dmin, torch.full_like(dmin, float("inf"))).amin(-1)  # [..., n_opt]
+        now = torch.where(ok, torch.hypot(rel[..., 0], rel[..., 1]), torch.full_like(r_j[..., 0, :], float("inf"))).amin(-1)
+        threat = (dmin[..., 0] < g["dc_m"]) & (dmin[..., 0] < now - 1.0)
+        # excess left after the horizon, less what turning onto the aim point then takes at full rate
+        # (radius R = v / r_max; a turn by eps flies R eps for a chord of 2 R sin(eps / 2))
+        eps = _wrap(torch.atan2(by - py, bx - px) - psi).abs()
+        excess = (v * (t_go - horizon) - torch.hypot(bx - px, by - py)
+                  - v / r_max * (eps - 2.0 * torch.sin(0.5 * eps)))  # m, [..., n_opt]
+        cost = (g["w_dc_turn"] * _wrap(psi - psi[..., :1]).abs()  # rad of heading away from the plan's
+                + g["w_dc_excess"] * (g["dc_excess_m"] - excess).clamp_min(0.0) / 1000.0)
+        cost, gap = cost[..., 1:], dmin[..., 1:]
+        safe = gap >= g["dc_m"]
+        pick = torch.where(safe.any(-1), torch.where(safe, cost, torch.full_like(cost, float("inf"))).argmin(-1),
+                           gap.argmax(-1))
+        turn = threat & (gap.gather(-1, pick.unsqueeze(-1)).squeeze(-1) > dmin[..., 0] + 1.0)
+        head = turns[pick]
+        r_d = (g["kp"] * head).clamp(-1.0, 1.0)
+        a_turn = (g["kd"] * (r_d - st["r"] / r_max)).clamp(-1.0, 1.0)
+        if self.debug is not None:
+            self.debug.update(deconflict=turn)
+        return torch.where(turn, a_turn, a)
+
     # ------------------------------------------------------------------ 7: geofence
     def _geofence(self, st, a):
         """Fly the action for one decision (dt) and then a full-rate left or right turn, for `fence_s` in
@@ -416,19 +512,23 @@ class RangeExcessGuidance:
         # options: [the action, then left; the action, then right; left now; right now]
         side = torch.tensor([1.0, -1.0, 1.0, -1.0], dtype=a.dtype, device=a.device)
         holds = torch.tensor([True, True, False, False], device=a.device)
-        e = lambda t: t.unsqueeze(-1).expand(*t.shape, 4)  # noqa: E731
-        x, y, phi, r = e(st["x"]), e(st["y"]), e(st["phi"]), e(st["r"])
-        wx, wy, t_go = e(st["wx"]), e(st["wy"]), e(st["t_go"])
-        u_action, u_turn = e(a * c.u_max), side * c.u_max
-        margin = torch.full_like(x, float("inf"))
-        for i in range(int(math.ceil(g["fence_s"]))):  # 1 s prediction steps, not aircraft
-            u = torch.where(holds & (i < c.dt - 1e-9), u_action, u_turn)
-            ph1, r = _yaw_at(phi, r, u, 1.0, r_max)
-            x = x + v * torch.cos(0.5 * (phi + ph1)) + wx
-            y = y + v * torch.sin(0.5 * (phi + ph1)) + wy
-            phi = ph1
-            gap = torch.minimum(torch.minimum(x, c.space_x - x), torch.minimum(y, c.space_y - y))
-            margin = torch.where(t_go > i, torch.minimum(margin, gap), margin)  # only while still flying
+        # all 1 s prediction instants at once, on a trailing time axis [..., 4, S]: the heading is exact
+        # in closed form (dynamics.yaw_at: the action held for dt, then the full-rate turn), the position
+        # sums 1 s chords at the mid-step heading, in the estimated wind
+        e = lambda t: t.unsqueeze(-1).unsqueeze(-1)  # noqa: E731  [...] -> [..., 1, 1]
+        n_steps = int(math.ceil(g["fence_s"]))
+        ts = torch.arange(1, n_steps + 1, dtype=a.dtype, device=a.device)  # s, end of each step
+        n_hold = float(int(math.ceil(c.dt - 1e-9)))  # whole 1 s steps on which the action is held
+        t_a = torch.where(holds.unsqueeze(-1), ts.clamp(max=n_hold), torch.zeros_like(ts))  # [4, S]
+        phi_a, r_a = yaw_at(e(st["phi"]), e(st["r"]), e(a * c.u_max), t_a, r_max)
+        phi_t, _ = yaw_at(phi_a, r_a, (side * c.u_max).unsqueeze(-1), ts - t_a, r_max)  # [..., 4, S]
+        phi_0 = e(st["phi"]).expand(*phi_t.shape[:-1], 1)
+        mid = 0.5 * (torch.cat([phi_0, phi_t[..., :-1]], -1) + phi_t)
+        x = e(st["x"]) + torch.cumsum(v * torch.cos(mid) + e(st["wx"]), -1)
+        y = e(st["y"]) + torch.cumsum(v * torch.sin(mid) + e(st["wy"]), -1)
+        gap = torch.minimum(torch.minimum(x, c.space_x - x), torch.minimum(y, c.space_y - y))
+        flying = (ts - 1.0) < e(st["t_go"])  # only while still flying (the flight ends at t_f)
+        margin = torch.where(flying, gap, torch.full_like(gap, float("inf"))).amin(-1)  # [..., 4]
         need = margin[..., :2].amax(-1) < g["fence_m"]
         # the side of the target if its turn keeps fence_m (the other may lead into a corner, away from
         # the target, where the next override has no room left), else the side that keeps the most margin

@@ -83,6 +83,8 @@ class EnvConfig:
     shield_fence_s: float = 40.0  # s, how far ahead the geofence flies its recovery turn (up to t_f)
     shield_escape_m: float = 600.0  # m, escape reflex of the shield (0 = off); the law's escape_m
     shield_sep_m: float = 800.0  # m, separation layer of the shield (0 = off); the law's sep_m
+    shield_dc_m: float = 0.0  # m, look-ahead deconfliction of the shield (0 = off); the law's dc_m
+    shield_dc_s: float = 20.0  # s, its look-ahead; the law's dc_horizon_s
     record: bool = False  # keep whole trajectories (position, heading, yaw rate, action, wind)
     compile: bool = False  # torch.compile the step: faster at large B, costs a compile at start
 
@@ -134,9 +136,10 @@ class EnvConfig:
         _check(self.collision_radius >= 0, p + "collision_radius", self.collision_radius, ">= 0 m")
         _check(0 <= int(self.neighbors) <= int(self.agents) - 1, p + "neighbors", self.neighbors,
                f"[0, agents-1={int(self.agents) - 1}]")
-        for f in ("shield_fence_m", "shield_escape_m", "shield_sep_m"):
+        for f in ("shield_fence_m", "shield_escape_m", "shield_sep_m", "shield_dc_m"):
             _check(getattr(self, f) >= 0, p + f, getattr(self, f), ">= 0 m (0 = that layer off)")
         _check(self.shield_fence_s >= 1, p + "shield_fence_s", self.shield_fence_s, ">= 1 s")
+        _check(self.shield_dc_s >= 1, p + "shield_dc_s", self.shield_dc_s, ">= 1 s")
         _check(self.neighbor_scale > 0, p + "neighbor_scale", self.neighbor_scale, "> 0 m")
         for f in ("conflict_scale", "conflict_horizon_s", "edge_scale"):
             _check(getattr(self, f) > 0, p + f, getattr(self, f), "> 0")

@@ -105,7 +105,8 @@ class GliderClusterEnv(EnvBase):
             from .baseline import RangeExcessGuidance
 
             self._shield = RangeExcessGuidance(c, self.layout, fence_m=c.shield_fence_m, fence_s=c.shield_fence_s,
-                                               escape_m=c.shield_escape_m, sep_m=c.shield_sep_m)
+                                               escape_m=c.shield_escape_m, sep_m=c.shield_sep_m,
+                                               dc_m=c.shield_dc_m, dc_horizon_s=c.shield_dc_s)
         # a trial draw: fails at construction when the geometry leaves no reachable target
         trial = torch.Generator(device=self.device)
         trial.manual_seed(12345)

@@ -1,4 +1,6 @@
 """Tests of the classical range-excess-matching guidance law (glider_torchrl.baseline)."""
+import math
+
 import pytest
 import torch
 from tensordict.nn import TensorDictModule
@@ -216,3 +218,86 @@ def test_geofence_looks_no_further_than_t_f(t_go, overrides):
     law = RangeExcessGuidance(env.cfg, env.layout, fence_m=1000.0)
     a = law.shield(obs, torch.zeros(1, 1))
     assert bool((a.abs() > 0).all()) == overrides
+
+
+def _pair(x0, y0, phi0, xf, yf, **env):
+    """A two-aircraft cluster in still air, loaded with these start states and targets (m, rad)."""
+    env = GliderClusterEnv({"agents": 2, "clusters": 1, "neighbors": 1, **env}, {"mode": "none"}, seed=0)
+    scn = env.sample_scenario()
+    t = lambda v: torch.tensor([v], dtype=torch.float32)  # noqa: E731
+    scn.update(x0=t(x0), y0=t(y0), phi0=t(phi0), xf=t(xf), yf=t(yf))
+    return env, scn
+
+
+def _fly(env, scn, fn, steps):
+    """Commands fn(observation [1, 2, obs_dim]) -> [1, 2] for `steps` decisions; the last info."""
+    td = env.load_scenario(scn)
+    with torch.no_grad():
+        for _ in range(steps):
+            td["agents", "action"] = fn(td["agents", "observation"]).unsqueeze(-1)
+            nxt, td = env.step_and_maybe_reset(td)
+    return nxt["next", "agents", "info"]
+
+
+def _deconflicted_straight(law):
+    return lambda obs: law._deconflict(law._state(obs), obs, torch.zeros(obs.shape[:-1]))
+
+
+def test_deconfliction_resolves_a_crossing_it_sees_coming():
+    """Two aircraft on straight tracks crossing at 90 deg, both 12 km from the crossing point: they
+    meet there after 17.6 s. The look-ahead deconfliction (dc_m = 800 m over 20 s) sees it from the
+    first decision, where the 10 s separation layer does not yet; flown straight they pass through
+    the 500 m radius, deconflicted they stay apart."""
+    env, scn = _pair([38000.0, 50000.0], [30000.0, 18000.0], [0.0, math.pi / 2], [95000.0, 50000.0],
+                     [30000.0, 70000.0])
+    law = RangeExcessGuidance(env.cfg, env.layout, dc_m=800.0)
+    law.debug = {}
+    obs = env.load_scenario(scn)["agents", "observation"]
+    law._deconflict(law._state(obs), obs, torch.zeros(1, 2))
+    assert law.debug["deconflict"].all()
+    sep = RangeExcessGuidance(env.cfg, env.layout, sep_m=800.0)
+    sep.debug = {}
+    sep._separate(sep._state(obs), obs, torch.zeros(1, 2))
+    assert not sep.debug["separate"].any()  # 17.6 s ahead: beyond the separation layer's 10 s
+    straight = _fly(env, scn, lambda obs: torch.zeros(obs.shape[:-1]), 15)
+    flown = _fly(env, scn, _deconflicted_straight(law), 15)
+    assert float(straight["min_separation_km"].min()) < 0.5 < float(flown["min_separation_km"].min())
+
+
+def test_deconfliction_leaves_clear_traffic_alone():
+    """Opposite parallel tracks 3 km apart (closest approach 3 km) and a crossing 40 s ahead (beyond
+    the 20 s look-ahead): no action is changed at any decision."""
+    law_acts = []
+    for ys, phis, xs in (([30000.0, 33000.0], [0.0, math.pi], [30000.0, 50000.0]),
+                         ([30000.0, 2800.0], [0.0, math.pi / 2], [30000.0, 57200.0])):
+        env, scn = _pair(xs, ys, phis, [95000.0, 5000.0], [ys[0], 70000.0])
+        law = RangeExcessGuidance(env.cfg, env.layout, dc_m=800.0)
+        law.debug = {}
+        a = torch.tensor([[0.3, -0.2]])
+        td = env.load_scenario(scn)
+        with torch.no_grad():
+            for _ in range(5):
+                obs = td["agents", "observation"]
+                torch.testing.assert_close(law._deconflict(law._state(obs), obs, a), a)
+                law_acts.append(law.debug["deconflict"])
+                td["agents", "action"] = a.unsqueeze(-1)
+                _, td = env.step_and_maybe_reset(td)
+    assert not torch.stack(law_acts).any()
+
+
+def test_deconfliction_turns_to_the_side_that_keeps_the_target_reachable():
+    """The crossing of test_deconfliction_resolves_a_crossing_it_sees_coming, with aircraft 0's target
+    30 deg to its left and only 1.1 km of range excess: a right turn away from its target would spend
+    the excess the target needs, so it resolves the conflict with a left turn (a > 0), and hits."""
+    d = 68000.0 / 1.017  # m: 100 s at 680 m/s is 68 km of path, 1.7 % more than the distance
+    xf0, yf0 = 38000.0 + d * math.cos(math.pi / 6), 30000.0 + d * math.sin(math.pi / 6)
+    env, scn = _pair([38000.0, 50000.0], [30000.0, 18000.0], [0.0, math.pi / 2], [xf0, 50000.0],
+                     [yf0, 70000.0])
+    law = RangeExcessGuidance(env.cfg, env.layout, dc_m=800.0)
+    obs = env.load_scenario(scn)["agents", "observation"]
+    assert float(law._deconflict(law._state(obs), obs, torch.zeros(1, 2))[0, 0]) > 0
+    # over the classical planner without its own avoidance: apart, and aircraft 0 still hits
+    planner = RangeExcessGuidance(env.cfg, env.layout, dc_m=800.0, avoid_m=0.0, escape_m=0.0, sep_m=0.0)
+    info = _fly(env, scn, lambda obs: planner(obs).squeeze(-1), env.max_steps)
+    assert float(info["min_separation_km"].min()) > 0.5
+    assert float(info["distance_km"][0, 0]) < 1.0
