@@ -35,6 +35,10 @@ The law
 6. Separation layer (`sep_m` > 0, on by default): each neighbour predicted on its own yaw rate and
    the aircraft under its plan for `sep_horizon_s`; a closest approach below `sep_m` replaces the
    plan by the gentlest turn that keeps `sep_m`.
+6b. Look-ahead deconfliction (`dc_m` > 0; off in the law, whose planner looks ahead itself; an option of
+   the env's shield): the plan and heading-offset turns flown `dc_horizon_s` ahead against each
+   neighbour on its own yaw rate; where the plan comes within `dc_m`, the offset that keeps `dc_m` with
+   the least change of heading and the least loss of the range excess the target needs.
 7. Geofence (`fence_m` > 0; off in the law, on in the env's shield): the action, held for one decision,
    then the better full-rate turn back, is flown ahead for `fence_s` (up to t_f); where that recovery
    would come within `fence_m` of an edge, the aircraft turns now, to the target's side if that turn
@@ -416,12 +420,15 @@ class RangeExcessGuidance:
         """A look-ahead separation layer that keeps the target reachable. In the air frame (wind-free:
         both aircraft drift alike; the aim point A = target - w t_go is fixed there) and the aircraft's
         body axes, each observed neighbour is flown on its own yaw rate and the aircraft on its plan (the
-        action for dt, then the rate it reaches) for `dc_horizon_s` (no further than t_f). Where the plan
-        comes within `dc_m` of a neighbour, and nearer than now, the action is replaced by the law's
-        loop toward a heading offset from `dc_turns_deg` (both sides, also flown ahead) that keeps
-        `dc_m` at the least cost: w_dc_turn per rad of offset plus w_dc_excess per km by which the range
-        excess left after the horizon, v (t_go - T) - |A - p(T)|, falls short of `dc_excess_m`. Where no
-        offset keeps dc_m, the one that opens the gap most."""
+        action for dt, then the yaw rate it reached, or with `dc_plan_arc` the law's arc to A) for
+        `dc_horizon_s` (no further than t_f), at `dc_step_s`. Where the plan comes within `dc_m` of a
+        neighbour, and nearer than now, the action is replaced by the law's loop toward a heading offset
+        from `dc_turns_deg` (both sides, each flown ahead the same way) that keeps `dc_m` at the least
+        cost: w_dc_turn per rad by which its heading at the horizon T differs from the plan's, plus
+        w_dc_excess per km by which the range excess it leaves falls short of `dc_excess_m`. That excess
+        is v (t_go - T) - |A - p(T)| less what the full-rate turn onto A then costs (R (eps - 2 sin(eps/2)),
+        R = v / r_max, eps the heading error to A): a turn that spends the excess the target needs is a
+        miss. Where no offset keeps dc_m, the one that opens the gap most."""
         c, g, v, r_max = self.cfg, self.gains, self.cfg.v_xy, self.cfg.yaw_rate_max
         if self.k == 0 or g["dc_m"] <= 0 or "neighbor_yaw_rate" not in self.sl:
             return a
@@ -441,8 +448,8 @@ class RangeExcessGuidance:
         is_plan = torch.zeros(n_opt, dtype=torch.bool, device=a.device)
         is_plan[0] = True
         r = st["r"].unsqueeze(-1).expand(shape)
-        psi, px, py = torch.zeros(shape, dtype=a.dtype, device=a.device), torch.zeros(shape, dtype=a.dtype, device=a.device), \
-            torch.zeros(shape, dtype=a.dtype, device=a.device)
+        psi = torch.zeros(shape, dtype=a.dtype, device=a.device)
+        px, py = torch.zeros_like(psi), torch.zeros_like(psi)
         u_plan = (a * c.u_max).unsqueeze(-1).expand(shape)
         h = float(g["dc_step_s"])
         t_go = st["t_go"].unsqueeze(-1)
@@ -458,9 +465,11 @@ class RangeExcessGuidance:
             t1 = (i + 1) * h
             r_d = (g["kp"] * _wrap(offset - psi)).clamp(-1.0, 1.0)
             u_law = (g["kd"] * (r_d - r / r_max)).clamp(-1.0, 1.0) * c.u_max
-            # the plan: the action for dt, then the law's arc to the aim point (a policy that seeks its target)
-            u_arc = self._command(px, py, psi, r, (t_go - (t1 - h)).clamp_min(0.0), bx, by, zero, zero, zero, no)[0]
-            u_after = u_arc * c.u_max if g["dc_plan_arc"] > 0 else torch.zeros_like(u_plan)
+            # the plan: the action for dt, then the rate it reached (u = 0) or the law's arc to the aim point
+            u_after = torch.zeros_like(u_plan)
+            if g["dc_plan_arc"] > 0:
+                u_after = c.u_max * self._command(px, py, psi, r, (t_go - (t1 - h)).clamp_min(0.0), bx, by, zero,
+                                                  zero, zero, no)[0]
             u_hold = torch.where(torch.full_like(r, t1) <= c.dt + 1e-9, u_plan, u_after)
             u = torch.where(is_plan, u_hold, u_law)
             psi_new, r_new = _yaw_at(psi, r, u, h, r_max)

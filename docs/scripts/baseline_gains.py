@@ -1,4 +1,4 @@
-"""The classical baseline's separation table of docs/results.md: three gain sets on the paper's test
+"""The classical baseline's separation table of docs/results.md: five gain sets on the paper's test
 (100 rounds x 12 aircraft, gusty wind <= 30 m/s) under several evaluation seeds, one JSON line each.
 
     python docs/scripts/baseline_gains.py 2024 7 11 13 17 19
@@ -18,6 +18,7 @@ GAINS = {
                              boundary_m=1500, w_boundary=5, sep_m=0),
     "defaults without the separation layer": dict(sep_m=0),
     "defaults": {},
+    "no avoidance, look-ahead deconfliction 0.8 km / 20 s": dict(avoid_m=0, escape_m=0, sep_m=0, dc_m=800),
 }
 
 if __name__ == "__main__":

@@ -3,12 +3,13 @@ test (100 rounds x 12 aircraft, gusty wind <= 30 m/s, seed 2024) under three kin
 layer, each aircraft on its own observation, one JSON line each:
 
 - "actor": the actor alone;
-- "shield <gains>": the classical law's escape reflex, separation layer and geofence
-  (`RangeExcessGuidance.shield`) with these gains on every action;
+- "shield <gains>": the classical law's escape reflex, separation layer, look-ahead deconfliction and
+  geofence (`RangeExcessGuidance.shield`) with these gains on every action;
 - "switch <gains> hold H": runtime assurance: when those layers would override an aircraft's action,
   that aircraft flies the whole classical law (planner and layers) for the next H decisions.
 
     python docs/scripts/safety_layers_over_actors.py outputs/results3/nb_seed0 [--no-switch]
+    python docs/scripts/safety_layers_over_actors.py models/reference --no-switch
 
 (the switches run the classical law's planner every decision: about 3 minutes each on 2 cores)
 """
@@ -28,7 +29,11 @@ SEED = 2024
 SHIELDS = {"escape reflex and separation layer (the law's)": {}, "separation layer off": {"sep_m": 0},
            "escape reflex off": {"escape_m": 0}, "sep_m 600, give way": {"sep_m": 600, "sep_give_way": 1},
            "geofence only (the recipe's: 0.5 km, 60 s)": {"escape_m": 0, "sep_m": 0, "fence_m": 500, "fence_s": 60},
-           "all three (the law's layers and the recipe's geofence)": {"fence_m": 500, "fence_s": 60}}
+           "all three (the law's layers and the recipe's geofence)": {"fence_m": 500, "fence_s": 60},
+           "look-ahead deconfliction 0.8 km / 20 s and the recipe's geofence":
+               {"escape_m": 0, "sep_m": 0, "dc_m": 800, "fence_m": 500, "fence_s": 60},
+           "look-ahead deconfliction 0.6 km / 20 s and the recipe's geofence":
+               {"escape_m": 0, "sep_m": 0, "dc_m": 600, "fence_m": 500, "fence_s": 60}}
 SWITCHES = {"sep 1 km / 20 s, fence 2 km, hold 5": ({"sep_m": 1000, "sep_horizon_s": 20, "fence_m": 2000}, 5),
             "sep 0.8 km / 15 s, fence 1 km, hold 3": ({"sep_m": 800, "sep_horizon_s": 15, "fence_m": 1000}, 3)}
 
