@@ -165,6 +165,19 @@ class RangeExcessGuidance:
         relv = self._f(obs, "neighbor_rel_vel").unflatten(-1, (self.k, 2)) * self.cfg.v_xy
         return rel, relv
 
+    def _neighbour_tracks(self, obs, give_way: bool):
+        """The observed neighbours for a prediction in the body frame: relative position (m) and ground
+        velocity (m/s) [..., k, 2], own yaw rate (rad/s) and heading (rad) [..., k], and which slots to
+        heed [..., k] (filled; with give_way only those the rules of the air make this aircraft avoid)."""
+        rel, relv = self._neighbours(obs)
+        r_j = self._f(obs, "neighbor_yaw_rate") * self.cfg.yaw_rate_max
+        ok = torch.isfinite(rel).all(-1) & torch.isfinite(relv).all(-1) & torch.isfinite(r_j)
+        rel, relv, r_j = rel.nan_to_num(0.0), relv.nan_to_num(0.0), r_j.nan_to_num(0.0)
+        if give_way:
+            ok = ok & _gives_way(rel, right_deg=110.0)
+        psi_j = torch.atan2(relv[..., 1], self.cfg.v_xy + relv[..., 0])  # air velocities differ by relv
+        return rel, relv, r_j, psi_j, ok
+
     # ------------------------------------------------------------------ observation -> state
     def _state(self, obs):
         c, g, v = self.cfg, self.gains, self.cfg.v_xy
@@ -360,13 +373,7 @@ class RangeExcessGuidance:
         c, g, v, r_max = self.cfg, self.gains, self.cfg.v_xy, self.cfg.yaw_rate_max
         if self.k == 0 or g["sep_m"] <= 0 or "neighbor_yaw_rate" not in self.sl:
             return a
-        rel, relv = self._neighbours(obs)
-        r_j = self._f(obs, "neighbor_yaw_rate") * r_max  # [..., k]
-        ok = torch.isfinite(rel).all(-1) & torch.isfinite(relv).all(-1) & torch.isfinite(r_j)
-        rel, relv, r_j = rel.nan_to_num(0.0), relv.nan_to_num(0.0), r_j.nan_to_num(0.0)
-        if g["sep_give_way"] > 0:
-            ok = ok & _gives_way(rel, right_deg=110.0)
-        psi_j = torch.atan2(relv[..., 1], v + relv[..., 0])  # neighbour's heading, own body frame
+        rel, relv, r_j, psi_j, ok = self._neighbour_tracks(obs, g["sep_give_way"] > 0)
         qx, qy = rel[..., 0], rel[..., 1]  # neighbour position, own body frame at t = 0
         # options [..., 1 + 2R]: the plan, then target rates -rho, +rho for each rho (right first)
         rates = []
@@ -432,13 +439,8 @@ class RangeExcessGuidance:
         c, g, v, r_max = self.cfg, self.gains, self.cfg.v_xy, self.cfg.yaw_rate_max
         if self.k == 0 or g["dc_m"] <= 0 or "neighbor_yaw_rate" not in self.sl:
             return a
-        rel, relv = self._neighbours(obs)
-        r_j = self._f(obs, "neighbor_yaw_rate") * r_max  # [..., k]
-        ok = torch.isfinite(rel).all(-1) & torch.isfinite(relv).all(-1) & torch.isfinite(r_j)
-        rel, relv, r_j = rel.nan_to_num(0.0), relv.nan_to_num(0.0), r_j.nan_to_num(0.0)
-        if g["dc_give_way"] > 0:
-            ok = ok & _gives_way(rel, right_deg=110.0)
-        psi_j = torch.atan2(relv[..., 1], v + relv[..., 0]).unsqueeze(-2)  # neighbour heading, body frame
+        rel, relv, r_j, psi_j, ok = self._neighbour_tracks(obs, g["dc_give_way"] > 0)
+        psi_j = psi_j.unsqueeze(-2)
         qx, qy, r_j = rel[..., 0].unsqueeze(-2), rel[..., 1].unsqueeze(-2), r_j.unsqueeze(-2)  # [..., 1, k]
         turns = torch.tensor([s * math.radians(t) for t in g["dc_turns_deg"] for s in (-1.0, 1.0)],
                              dtype=a.dtype, device=a.device)  # right (-) before left (+) at equal offsets
@@ -547,7 +549,7 @@ class RangeExcessGuidance:
         best = torch.where(now.gather(-1, toward.unsqueeze(-1)).squeeze(-1) >= g["fence_m"], toward,
                            torch.argmax(now, -1))
         if self.debug is not None:
-            self.debug.update(fence=need)
+            self.debug.update(fence=need, fence_margin=margin)
         return torch.where(need, side[best], a)
 
     def shield(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:

@@ -301,3 +301,29 @@ def test_deconfliction_turns_to_the_side_that_keeps_the_target_reachable():
     info = _fly(env, scn, lambda obs: planner(obs).squeeze(-1), env.max_steps)
     assert float(info["min_separation_km"].min()) > 0.5
     assert float(info["distance_km"][0, 0]) < 1.0
+
+
+@pytest.mark.parametrize("action", [0.4, -1.0])
+def test_geofence_prediction_matches_the_env_flying_the_same_commands(action):
+    """The geofence's predicted edge margins (all 1 s instants at once, closed-form heading) against
+    the env itself flying the same four options in still air: the action for one 2 s decision then
+    full left (+1) or right (-1), and full left or right from now, for 60 s. The minimum distance to
+    an edge over the flown track agrees within 30 m (the env integrates position by RK4 over 2 s,
+    the geofence by 1 s chords; its margin is checked at the 1 s instants, the env's at 2 s)."""
+    env = GliderClusterEnv({"agents": 1, "clusters": 1, "neighbors": 0}, {"mode": "none"}, seed=0)
+    scn = env.sample_scenario()
+    scn.update(x0=torch.tensor([[60000.0]]), y0=torch.tensor([[20000.0]]), phi0=torch.tensor([[-1.2]]))
+    obs = env.load_scenario(scn)["agents", "observation"]
+    law = RangeExcessGuidance(env.cfg, env.layout, fence_m=500.0, fence_s=60.0)
+    law.debug = {}
+    law._geofence(law._state(obs), torch.tensor([[action]]))
+    predicted = law.debug["fence_margin"][0, 0]  # [4] m
+    for k, commands in enumerate(([action] + [1.0] * 29, [action] + [-1.0] * 29, [1.0] * 30, [-1.0] * 30)):
+        td = env.load_scenario(scn)
+        gaps = []
+        with torch.no_grad():
+            for u in commands:
+                td["agents", "action"] = torch.tensor([[[u]]])
+                _, td = env.step_and_maybe_reset(td)
+                gaps.append(min(float(env.x), 105000.0 - float(env.x), float(env.y), 75000.0 - float(env.y)))
+        assert abs(min(gaps) - float(predicted[k])) < 30.0, (k, min(gaps), float(predicted[k]))

@@ -47,6 +47,8 @@ env:
   shield_fence_s: 60.0
   shield_escape_m: 0.0
   shield_sep_m: 0.0
+  shield_dc_m: 0.0
+  shield_dc_s: 20.0
   record: false
   compile: false
 wind:
@@ -110,7 +112,7 @@ logger:
   backend: tensorboard
   project: glider-torchrl
 agents: 12
-episodes: 6000
+episodes: 12000
 seed: 0
 device: auto
 resume: null
