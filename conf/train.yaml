@@ -11,7 +11,7 @@ defaults:
   - override hydra/job_logging: disabled  # keep stdout for the progress bar; TensorBoard holds the metrics
 
 agents: 12          # aircraft per cluster (paper Sec. 5)
-episodes: 12000     # Table 1 says 3000; twice the earlier 6000 lifts the hit rate of seed 0 from 99.42 to 99.83% (docs/results.md)
+episodes: 12000     # Table 1 says 3000; twice the earlier 6000 lifts the hit rate of seed 0 from 99.42 to 99.75%, every seed >= 99.5% (docs/results.md)
 seed: 0
 device: auto        # cuda when present, else cpu
 resume: null        # a run directory to continue

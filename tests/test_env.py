@@ -851,6 +851,8 @@ def test_compiled_step_equals_eager_step():
     (dict(wind={"max": -1}), "wind.max"),
     (dict(wind={"mode": "hurricane"}), "wind.mode"),
     (dict(reward_cfg={"r_a": 1.0}), "reward.r_a"),
+    (dict(env={"shield_dc_m": -800.0}), "env.shield_dc_m"),
+    (dict(env={"shield_dc_s": 0.5}), "env.shield_dc_s"),
     # t_f = 2 s: 1.36 km of path, less than the wind drift plus margin
     (dict(env={"z0": 300.0}), "env.min_path_frac"),
     # 30 m/s * 100 s + margin leaves [40.8, 16] km: empty

@@ -39,8 +39,8 @@ shield_fence_s: 60.0      # checked ahead up to t_f, so the margin covers only g
 # coming, where 40 s led one aircraft into the south-west corner (docs/results.md)
 shield_escape_m: 0.0
 shield_sep_m: 0.0
-shield_dc_m: 0.0          # look-ahead deconfliction (m, 0 = off) over shield_dc_s (s)
-shield_dc_s: 20.0
+shield_dc_m: 0.0          # look-ahead deconfliction (m, 0 = off) over shield_dc_s (s): off, it cuts the pairs to
+shield_dc_s: 20.0         # 4-8 per 100 rounds but costs 1-2.5% of hits (docs/results.md)
 conflict_features: false  # per-neighbour closest-approach features (tried: no fewer collisions, docs/results.md)
 conflict_scale: 2000.0
 conflict_horizon_s: 20.0
