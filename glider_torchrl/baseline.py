@@ -86,9 +86,9 @@ DEFAULT_GAINS = dict(
     dc_horizon_s=20.0,  # this (m) within this horizon, the aircraft on its plan and each neighbour on its own
     dc_step_s=1.0,  # yaw rate (prediction step, s), replaces the plan by the turn to the heading offset ...
     dc_turns_deg=(5.0, 10.0, 20.0, 35.0, 60.0, 90.0),  # ... among these (deg, both sides) that keeps dc_m
-    w_dc_turn=1.0,  # at the least cost: this much per rad of heading offset ...
-    dc_excess_m=1000.0,  # ... plus w_dc_excess per km by which the range excess left after the horizon
-    w_dc_excess=2.0,  # falls short of dc_excess_m (a turn that spends the excess the target needs is a miss)
+    w_dc_turn=1.0,  # at the least cost: this much per rad its heading at the horizon differs from the plan's
+    dc_excess_m=1000.0,  # ... plus w_dc_excess per km by which the range excess left after the horizon (less
+    w_dc_excess=2.0,  # the turn back) falls short of dc_excess_m (spending the excess the target needs is a miss)
     dc_give_way=0.0,  # 1: only the aircraft that has the other on its right (or head-on) turns
     dc_plan_arc=0.0,  # the plan after dt: 0 = the yaw rate it reached, 1 = the law's arc to the aim point
     fence_m=0.0,  # geofence (the shield's; off in the law, whose planner keeps the margin): when the action,
@@ -333,7 +333,8 @@ class RangeExcessGuidance:
         return a.unsqueeze(-1)
 
     def _safety_layers(self, st, obs, a):
-        """5-7 on top of an action: escape reflex, separation layer, geofence (each off at a zero gain)."""
+        """5-7 on top of an action: escape reflex, separation layer, look-ahead deconfliction, geofence (each
+        off at a zero gain)."""
         return self._geofence(st, self._deconflict(st, obs, self._separate(st, obs, self._escape(st, obs, a))))
 
     # ------------------------------------------------------------------ 5: last-moment separation
@@ -553,7 +554,7 @@ class RangeExcessGuidance:
         return torch.where(need, side[best], a)
 
     def shield(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        """The law's safety layers (escape reflex, separation layer, geofence) applied to another
+        """The law's safety layers (escape reflex, separation layer, deconfliction, geofence) applied to another
         policy's normalised action [..., N] in [-1, 1], from the same observation [..., N, obs_dim]."""
         with torch.no_grad():
             return self._safety_layers(self._state(observation), observation, action)
