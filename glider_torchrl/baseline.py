@@ -90,7 +90,6 @@ DEFAULT_GAINS = dict(
     dc_excess_m=1000.0,  # ... plus w_dc_excess per km by which the range excess left after the horizon (less
     w_dc_excess=2.0,  # the turn back) falls short of dc_excess_m (spending the excess the target needs is a miss)
     dc_give_way=0.0,  # 1: only the aircraft that has the other on its right (or head-on) turns
-    dc_plan_arc=0.0,  # the plan after dt: 0 = the yaw rate it reached, 1 = the law's arc to the aim point
     fence_m=0.0,  # geofence (the shield's; off in the law, whose planner keeps the margin): when the action,
     fence_s=40.0,  # held for dt and then followed by the better full-rate turn, flown for fence_s (and no
     # further than t_f), would come within fence_m of the task space's edge, a full-rate turn now overrides it
@@ -428,7 +427,7 @@ class RangeExcessGuidance:
         """A look-ahead separation layer that keeps the target reachable. In the air frame (wind-free:
         both aircraft drift alike; the aim point A = target - w t_go is fixed there) and the aircraft's
         body axes, each observed neighbour is flown on its own yaw rate and the aircraft on its plan (the
-        action for dt, then the yaw rate it reached, or with `dc_plan_arc` the law's arc to A) for
+        action for dt, then the yaw rate it reached) for
         `dc_horizon_s` (no further than t_f), at `dc_step_s`. Where the plan comes within `dc_m` of a
         neighbour, and nearer than now, the action is replaced by the law's loop toward a heading offset
         from `dc_turns_deg` (both sides, each flown ahead the same way) that keeps `dc_m` at the least
@@ -463,17 +462,12 @@ class RangeExcessGuidance:
         ax = st["xf"] - st["wx"] * st["t_go"] - st["x"]
         ay = st["yf"] - st["wy"] * st["t_go"] - st["y"]
         bx, by = (c0 * ax + s0 * ay).unsqueeze(-1), (-s0 * ax + c0 * ay).unsqueeze(-1)
-        zero, no = torch.zeros_like(psi), torch.zeros(shape, dtype=torch.bool, device=a.device)
         for i in range(int(math.ceil(g["dc_horizon_s"] / h - 1e-9))):  # prediction instants, not aircraft
             t1 = (i + 1) * h
             r_d = (g["kp"] * _wrap(offset - psi)).clamp(-1.0, 1.0)
             u_law = (g["kd"] * (r_d - r / r_max)).clamp(-1.0, 1.0) * c.u_max
-            # the plan: the action for dt, then the rate it reached (u = 0) or the law's arc to the aim point
-            u_after = torch.zeros_like(u_plan)
-            if g["dc_plan_arc"] > 0:
-                u_after = c.u_max * self._command(px, py, psi, r, (t_go - (t1 - h)).clamp_min(0.0), bx, by, zero,
-                                                  zero, zero, no)[0]
-            u_hold = torch.where(torch.full_like(r, t1) <= c.dt + 1e-9, u_plan, u_after)
+            # the plan: the action for dt, then the yaw rate it reached (u = 0)
+            u_hold = torch.where(torch.full_like(r, t1) <= c.dt + 1e-9, u_plan, torch.zeros_like(u_plan))
             u = torch.where(is_plan, u_hold, u_law)
             psi_new, r_new = _yaw_at(psi, r, u, h, r_max)
             live = torch.full_like(horizon, t1 - h) < horizon  # [..., 1]
