@@ -119,17 +119,6 @@ def _swept_distance(r0x, r0y, drx, dry):
     return torch.hypot(r0x + sc * drx, r0y + sc * dry)
 
 
-def _yaw_at(phi0, r0, u, tau: float, r_max: float):
-    """Heading and yaw rate after tau s of yaw acceleration u from (phi0, r0), |r| clamped to r_max
-    (the env's model, `dynamics.yaw_at`)."""
-    bound = torch.where(u >= 0, torch.full_like(u, r_max), torch.full_like(u, -r_max))
-    u_safe = torch.where(u == 0, torch.ones_like(u), u)
-    t_sat = torch.where(u == 0, torch.full_like(u, float("inf")), (bound - r0) / u_safe)
-    t1 = t_sat.clamp(0.0, tau)
-    r1 = r0 + u * t1
-    return phi0 + r0 * t1 + 0.5 * u * t1 * t1 + r1 * (tau - t1), r1
-
-
 class RangeExcessGuidance:
     """Observation [..., N, obs_dim] -> normalised yaw acceleration [..., N, 1] in [-1, 1]."""
 
@@ -279,8 +268,8 @@ class RangeExcessGuidance:
                 a0 = a
             turning = turning & (err.abs() > math.radians(g["reach_deg"]))
             u = a * c.u_max
-            ph_m, _ = _yaw_at(phi, r, u, 0.5 * c.dt, r_max)
-            ph_e, r_e = _yaw_at(phi, r, u, c.dt, r_max)
+            ph_m, _ = yaw_at(phi, r, u, 0.5 * c.dt, r_max)
+            ph_e, r_e = yaw_at(phi, r, u, c.dt, r_max)
             cx = (torch.cos(phi) + 4 * torch.cos(ph_m) + torch.cos(ph_e)) / 6.0
             sy = (torch.sin(phi) + 4 * torch.sin(ph_m) + torch.sin(ph_e)) / 6.0
             px, py = x, y
@@ -469,7 +458,7 @@ class RangeExcessGuidance:
             # the plan: the action for dt, then the yaw rate it reached (u = 0)
             u_hold = torch.where(torch.full_like(r, t1) <= c.dt + 1e-9, u_plan, torch.zeros_like(u_plan))
             u = torch.where(is_plan, u_hold, u_law)
-            psi_new, r_new = _yaw_at(psi, r, u, h, r_max)
+            psi_new, r_new = yaw_at(psi, r, u, h, r_max)
             live = torch.full_like(horizon, t1 - h) < horizon  # [..., 1]
             npx = torch.where(live, px + h * v * torch.cos(0.5 * (psi + psi_new)), px)
             npy = torch.where(live, py + h * v * torch.sin(0.5 * (psi + psi_new)), py)
