@@ -75,6 +75,10 @@ DEFAULT_GAINS = dict(
     # that a small change of plan clears the conflict (neighbours predicted on their arcs, see avoid_arc)
     give_way=0.0,  # 1: only the aircraft that sees the neighbour on its right (or head-on) avoids it
     avoid_arc=1.0,  # 1: neighbours predicted on their observed yaw rates (circles); 0: straight lines
+    avoid_intent=0.0,  # 1: with env.neighbor_intent, neighbours predicted flying this law to their own targets
+    avoid_sense=0.0,  # 1: a plan must pass each neighbour in the sense the nominal plan does (see _evaluate)
+    avoid_priority=0.0,  # 1: avoid only the neighbours with less range excess (they have the right of way);
+    # 2: only those whose callsign comes first (env.neighbor_intent's neighbor_precedes)
     escape_m=600.0,  # reflex: a straight-line closest approach below this (m) ...
     escape_s=8.0,  # ... within this many seconds overrides the plan with a full-rate turn away
     sep_m=800.0,  # separation layer: a predicted approach below this (m) ...
@@ -90,6 +94,8 @@ DEFAULT_GAINS = dict(
     dc_excess_m=1000.0,  # ... plus w_dc_excess per km by which the range excess left after the horizon (less
     w_dc_excess=2.0,  # the turn back) falls short of dc_excess_m (spending the excess the target needs is a miss)
     dc_give_way=0.0,  # 1: only the aircraft that has the other on its right (or head-on) turns
+    switch=0.0,  # 1: planner switch (the shield's; off in the law): where another policy's action, then this law,
+    # comes within avoid_m of a neighbour (predicted as the planner does), fly the planner's plan this step
     fence_m=0.0,  # geofence (the shield's; off in the law, whose planner keeps the margin): when the action,
     fence_s=40.0,  # held for dt and then followed by the better full-rate turn, flown for fence_s (and no
     # further than t_f), would come within fence_m of the task space's edge, a full-rate turn now overrides it
@@ -213,19 +219,35 @@ class RangeExcessGuidance:
         """First action of the best plan per aircraft: a coarse grid of turn-ons, then a finer one
         around the best."""
         d = self.deltas.to(st["x"].device, st["x"].dtype).expand(*st["x"].shape, -1)
-        a, best, _ = self._evaluate(st, obs, d)
+        a, best, _, _ = self._evaluate(st, obs, d, nominal_plan=int(self.deltas.abs().argmin()))
         fine = torch.tensor(self.fine, dtype=d.dtype, device=d.device)
         if fine.numel() == 0:
             return a
         lim = math.radians(self.gains["max_turn_deg"])
         d2 = (best.unsqueeze(-1) + fine).clamp(-lim, lim)
         d2 = torch.cat([best.unsqueeze(-1), d2], -1)
-        a2, _, _ = self._evaluate(st, obs, d2)
+        # the fine grid's column 0 is the best coarse plan: with avoid_sense the pass sense is taken from it
+        a2, _, _, _ = self._evaluate(st, obs, d2, nominal_plan=0)
         return a2
 
-    def _evaluate(self, st, obs, d):
+    def _advance(self, x, y, phi, r, a, wx, wy, live):
+        """One decision (dt) of the env's kinematics under the normalised action a, in a steady wind
+        (exact yaw, Simpson's rule for the position); frozen where not `live` (landed)."""
+        c, v, r_max = self.cfg, self.cfg.v_xy, self.cfg.yaw_rate_max
+        u = a * c.u_max
+        ph_m, _ = yaw_at(phi, r, u, 0.5 * c.dt, r_max)
+        ph_e, r_e = yaw_at(phi, r, u, c.dt, r_max)
+        cx = (torch.cos(phi) + 4 * torch.cos(ph_m) + torch.cos(ph_e)) / 6.0
+        sy = (torch.sin(phi) + 4 * torch.sin(ph_m) + torch.sin(ph_e)) / 6.0
+        x = torch.where(live, x + c.dt * (v * cx + wx), x)
+        y = torch.where(live, y + c.dt * (v * sy + wy), y)
+        return x, y, torch.where(live, ph_e, phi), torch.where(live, r_e, r)
+
+    def _evaluate(self, st, obs, d, first=None, nominal_plan=0):
         """Simulate the plans "turn on by d [..., J] (rad), then the law of 2." to t_f; returns the
-        first action of the cheapest plan, its turn-on and its cost."""
+        first action of the cheapest plan, its turn-on, its cost, and every plan's approach to the
+        neighbours [..., J] (0 = clear of avoid_m). With `first` [...], plan 0 flies that action for the
+        first decision instead (another policy's action), then the law."""
         c, g, v, r_max = self.cfg, self.gains, self.cfg.v_xy, self.cfg.yaw_rate_max
         J = d.shape[-1]
         e = lambda t: t.unsqueeze(-1).expand(*t.shape, J)  # noqa: E731
@@ -257,7 +279,25 @@ class RangeExcessGuidance:
             n_r = torch.zeros_like(n_psi)
             if g["avoid_arc"] > 0 and "neighbor_yaw_rate" in self.sl:
                 n_r = (self._f(obs, "neighbor_yaw_rate") * r_max).nan_to_num(0.0)
+            intent = g["avoid_intent"] > 0 and "neighbor_target_xy" in self.sl
+            if intent:  # the neighbour flies this law (no turn-on) to its own target: its path to t_f
+                ntg = self._f(obs, "neighbor_target_xy").unflatten(-1, (self.k, 2)).nan_to_num(0.0)
+                nxf, nyf = (ntg[..., 0] + 1) * 0.5 * c.space_x, (ntg[..., 1] + 1) * 0.5 * c.space_y
+                n_tgo = st["t_go"].unsqueeze(-1).expand_as(nx)
+                no_turn = torch.zeros_like(nx, dtype=torch.bool)
+                if g["avoid_priority"] >= 2:  # right of way to the neighbour whose callsign comes first
+                    ok = ok & (self._f(obs, "neighbor_precedes") > 0.5)
+                elif g["avoid_priority"] > 0:  # right of way to the neighbour with less range excess
+                    tg = st["t_go"].unsqueeze(-1)
+                    e_own = v * tg - torch.hypot(st["xf"].unsqueeze(-1) - wxk * tg - st["x"].unsqueeze(-1),
+                                                 st["yf"].unsqueeze(-1) - wyk * tg - st["y"].unsqueeze(-1))
+                    e_nb = v * tg - torch.hypot(nxf - wxk * tg - nx, nyf - wyk * tg - ny)
+                    ok = ok & (e_nb < e_own)
         steps = int(math.ceil(float(st["t_go"].max()) / c.dt - 1e-6)) if st["t_go"].numel() else 0
+        sense = None
+        if self.k > 0 and g["avoid_m"] > 0 and g["avoid_sense"] > 0:
+            dmin_k = torch.full(x.shape + (self.k,), float("inf"), dtype=x.dtype, device=x.device)
+            sense = torch.zeros_like(dmin_k)
         a0 = None
         for k in range(steps):  # loop over predicted time steps, never over aircraft
             live = t_go > 1e-6
@@ -265,17 +305,12 @@ class RangeExcessGuidance:
             if k >= 2:
                 demand = torch.maximum(demand, torch.where(live, ff.abs(), torch.zeros_like(ff)))
             if a0 is None:
+                if first is not None:
+                    a = torch.cat([first.unsqueeze(-1).to(a.dtype), a[..., 1:]], -1)
                 a0 = a
             turning = turning & (err.abs() > math.radians(g["reach_deg"]))
-            u = a * c.u_max
-            ph_m, _ = yaw_at(phi, r, u, 0.5 * c.dt, r_max)
-            ph_e, r_e = yaw_at(phi, r, u, c.dt, r_max)
-            cx = (torch.cos(phi) + 4 * torch.cos(ph_m) + torch.cos(ph_e)) / 6.0
-            sy = (torch.sin(phi) + 4 * torch.sin(ph_m) + torch.sin(ph_e)) / 6.0
             px, py = x, y
-            x = torch.where(live, x + c.dt * (v * cx + wx), x)
-            y = torch.where(live, y + c.dt * (v * sy + wy), y)
-            phi, r = torch.where(live, ph_e, phi), torch.where(live, r_e, r)
+            x, y, phi, r = self._advance(x, y, phi, r, a, wx, wy, live)
             t_go = (t_go - c.dt).clamp_min(0.0)
             m = torch.minimum(torch.minimum(x, c.space_x - x), torch.minimum(y, c.space_y - y))
             margin = torch.minimum(margin, m)
@@ -283,19 +318,41 @@ class RangeExcessGuidance:
                 tk = (k + 1) * c.dt
                 # the neighbour over this step (a chord of its circle), then the closest approach over
                 # the step: relative motion on a straight line between instants
-                psi_m = n_psi + 0.5 * n_r * c.dt
-                qx = nx + c.dt * (v * torch.cos(psi_m) + wxk)
-                qy = ny + c.dt * (v * torch.sin(psi_m) + wyk)
+                if intent:
+                    nlive = n_tgo > 1e-6
+                    na, _, _ = self._command(nx, ny, n_psi, n_r, n_tgo, nxf, nyf, wxk, wyk, n_psi, no_turn)
+                    qx, qy, n_psi_next, n_r = self._advance(nx, ny, n_psi, n_r, na, wxk, wyk, nlive)
+                    n_tgo = (n_tgo - c.dt).clamp_min(0.0)
+                else:
+                    psi_m = n_psi + 0.5 * n_r * c.dt
+                    qx = nx + c.dt * (v * torch.cos(psi_m) + wxk)
+                    qy = ny + c.dt * (v * torch.sin(psi_m) + wyk)
+                    n_psi_next = n_psi + n_r * c.dt
                 r0x = px.unsqueeze(-1) - nx.unsqueeze(-2)  # [..., J, k]
                 r0y = py.unsqueeze(-1) - ny.unsqueeze(-2)
                 drx = x.unsqueeze(-1) - qx.unsqueeze(-2) - r0x
                 dry = y.unsqueeze(-1) - qy.unsqueeze(-2) - r0y
-                nx, ny, n_psi = qx, qy, n_psi + n_r * c.dt
+                nx, ny, n_psi = qx, qy, n_psi_next
                 dist = _swept_distance(r0x, r0y, drx, dry)
+                if sense is not None:  # per neighbour: nearest approach so far and the sense it passes in
+                    sc = (-(r0x * drx + r0y * dry) / (drx * drx + dry * dry).clamp_min(1e-6)).clamp(0.0, 1.0)
+                    turn = torch.sign((r0x + sc * drx) * dry - (r0y + sc * dry) * drx)  # sign of r x dr
+                    nearer = (dist < dmin_k) & live.unsqueeze(-1)
+                    dmin_k, sense = torch.where(nearer, dist, dmin_k), torch.where(nearer, turn, sense)
                 dist = torch.where(ok.unsqueeze(-2), dist, torch.full_like(dist, float("inf"))).amin(-1)
                 dist = torch.where(live, dist, torch.full_like(dist, float("inf")))
                 radius = g["avoid_m"] + g["avoid_grow"] * 0.5 * v * r_max * tk * tk  # neighbour may turn
                 close = torch.maximum(close, ((radius - dist) / radius).clamp_min(0.0))
+        if sense is not None:
+            # the pair keeps the sense in which its nominal paths pass (the sign of r x dv is the same seen
+            # from either aircraft): a plan that passes the other way counts as a conflict as deep as its
+            # pass is wide, so both aircraft widen the gap on the same side
+            R = g["avoid_m"]
+            nominal = sense[..., nominal_plan : nominal_plan + 1, :]
+            rule = (dmin_k[..., nominal_plan : nominal_plan + 1, :] < 3 * R) & (nominal != 0)
+            d_eff = torch.where(rule & (sense != nominal), dmin_k - 2 * R, dmin_k)  # free beyond 3 R
+            d_eff = torch.where(ok.unsqueeze(-2), d_eff, torch.full_like(d_eff, float("inf"))).amin(-1)
+            close = ((R - d_eff) / R).clamp_min(0.0)
         miss = torch.sqrt((x - xf) ** 2 + (y - yf) ** 2)
         cost = (miss / 1000.0 + g["w_boundary"] * (g["boundary_m"] - margin).clamp_min(0.0) / 1000.0
                 + g["w_avoid"] * close + g["w_turn"] * d.abs()
@@ -309,7 +366,7 @@ class RangeExcessGuidance:
                               margin_pred=margin.gather(-1, best).squeeze(-1),
                               close_pred=close.gather(-1, best).squeeze(-1))
         pick = lambda t: torch.gather(t, -1, best).squeeze(-1)  # noqa: E731
-        return pick(a0), pick(d), pick(cost)
+        return pick(a0), pick(d), pick(cost), close
 
     # ------------------------------------------------------------------ the law
     def __call__(self, observation: torch.Tensor) -> torch.Tensor:
@@ -323,7 +380,32 @@ class RangeExcessGuidance:
     def _safety_layers(self, st, obs, a):
         """5-7 on top of an action: escape reflex, separation layer, look-ahead deconfliction, geofence (each
         off at a zero gain)."""
+        a = self._switch(st, obs, a)
         return self._geofence(st, self._deconflict(st, obs, self._separate(st, obs, self._escape(st, obs, a))))
+
+    # ------------------------------------------------------------------ 5a: planner switch
+    def _switch(self, st, obs, a):
+        """Another policy's action `a`, followed by this law to t_f, is one more plan for the predictor of 3.;
+        where that plan comes within `avoid_m` of a neighbour over `avoid_horizon_s` (the neighbours as the
+        planner predicts them: with `avoid_intent`, flying this law to their own targets), the aircraft
+        flies the cheapest plan instead (which may still be that one)."""
+        if self.gains["switch"] <= 0 or self.k == 0 or self.gains["avoid_m"] <= 0:
+            return a
+        # two stages: the policy's plan alone for every aircraft, then the whole predictor only for those
+        # in conflict (a few percent of decisions), gathered into one flat batch
+        zero = torch.zeros(*a.shape, 1, dtype=a.dtype, device=a.device)
+        _, _, _, close = self._evaluate(st, obs, zero, first=a)
+        conflict = close[..., 0] > 0
+        if self.debug is not None:
+            self.debug.update(switch=conflict)
+        if not bool(conflict.any()):
+            return a
+        sub = {k: v[conflict] for k, v in st.items()}
+        d = torch.cat([torch.zeros(1, dtype=self.deltas.dtype), self.deltas]).to(a.device, a.dtype)
+        a_best, _, _, _ = self._evaluate(sub, obs[conflict], d.expand(sub["x"].shape[0], -1), first=a[conflict])
+        out = a.clone()
+        out[conflict] = a_best
+        return out
 
     # ------------------------------------------------------------------ 5: last-moment separation
     def _escape(self, st, obs, a):

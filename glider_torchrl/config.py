@@ -76,6 +76,9 @@ class EnvConfig:
     conflict_horizon_s: float = 20.0  # s
     edge_features: bool = False
     edge_scale: float = 10000.0  # m
+    # intent on the datalink: each neighbour's assigned target (normalised like target_xy), last in the
+    # observation, so that a neighbour's path can be predicted to t_f and not only on its current turn
+    neighbor_intent: bool = False
     # Onboard safety layers on every policy's action (the classical law's escape reflex, separation layer
     # and geofence, `glider_torchrl.baseline`): off, as in the paper, where the policy alone keeps apart
     shield: bool = False
@@ -85,6 +88,12 @@ class EnvConfig:
     shield_sep_m: float = 800.0  # m, separation layer of the shield (0 = off); the law's sep_m
     shield_dc_m: float = 0.0  # m, look-ahead deconfliction of the shield (0 = off); the law's dc_m
     shield_dc_s: float = 20.0  # s, its look-ahead; the law's dc_horizon_s
+    # planner switch (0 = off): where the policy's action, then the classical law, comes within this (m) of a
+    # neighbour over shield_switch_s (the neighbours flying the law to their targets, with neighbor_intent),
+    # the classical planner's plan is flown that step; the law's switch with avoid_m, avoid_horizon_s
+    shield_switch_m: float = 0.0
+    shield_switch_s: float = 100.0  # s, up to t_f
+    shield_switch_train: bool = False  # also in the training episodes (false: only in evaluation and flight)
     record: bool = False  # keep whole trajectories (position, heading, yaw rate, action, wind)
     compile: bool = False  # torch.compile the step: faster at large B, costs a compile at start
 
@@ -136,10 +145,11 @@ class EnvConfig:
         _check(self.collision_radius >= 0, p + "collision_radius", self.collision_radius, ">= 0 m")
         _check(0 <= int(self.neighbors) <= int(self.agents) - 1, p + "neighbors", self.neighbors,
                f"[0, agents-1={int(self.agents) - 1}]")
-        for f in ("shield_fence_m", "shield_escape_m", "shield_sep_m", "shield_dc_m"):
+        for f in ("shield_fence_m", "shield_escape_m", "shield_sep_m", "shield_dc_m", "shield_switch_m"):
             _check(getattr(self, f) >= 0, p + f, getattr(self, f), ">= 0 m (0 = that layer off)")
         _check(self.shield_fence_s >= 1, p + "shield_fence_s", self.shield_fence_s, ">= 1 s")
         _check(self.shield_dc_s >= 1, p + "shield_dc_s", self.shield_dc_s, ">= 1 s")
+        _check(self.shield_switch_s >= 1, p + "shield_switch_s", self.shield_switch_s, ">= 1 s")
         _check(self.neighbor_scale > 0, p + "neighbor_scale", self.neighbor_scale, "> 0 m")
         for f in ("conflict_scale", "conflict_horizon_s", "edge_scale"):
             _check(getattr(self, f) > 0, p + f, getattr(self, f), "> 0")

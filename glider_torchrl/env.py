@@ -33,6 +33,10 @@ INFO_KEYS = ("r_d", "r_u", "r_f", "r_a", "r_s", "distance_km", "path_error_km",
              "min_separation_km", "collisions", "collided", "out_of_area")
 
 
+# features for the onboard shield only (env.neighbor_intent): the learned policies read the layout before them
+DATALINK_ONLY = ("neighbor_target_xy", "neighbor_precedes")
+
+
 def observation_layout(cfg: EnvConfig) -> list[tuple[str, int]]:
     """Names and sizes of the observation features, in order."""
     layout = [
@@ -51,7 +55,19 @@ def observation_layout(cfg: EnvConfig) -> list[tuple[str, int]]:
             layout += [("neighbor_cpa_body", 2 * cfg.neighbors), ("neighbor_t_cpa", cfg.neighbors)]
     if cfg.edge_features:
         layout += [("edge_distance", 1), ("edge_bearing_cos_sin", 2)]
+    if cfg.neighbors > 0 and cfg.neighbor_intent:  # last: an actor trained without it reads the prefix
+        layout += [("neighbor_target_xy", 2 * cfg.neighbors), ("neighbor_precedes", cfg.neighbors)]
     return layout
+
+
+def shield_switch_gains(cfg: EnvConfig) -> dict:
+    """The classical law's gains of env.shield's planner switch (empty when it is off): neighbours on
+    their intent (the law to their own targets) where the datalink carries it, and each conflict kept on
+    the side the nominal paths pass."""
+    if cfg.shield_switch_m <= 0:
+        return {}
+    return dict(switch=1.0, avoid_m=cfg.shield_switch_m, avoid_horizon_s=cfg.shield_switch_s,
+                avoid_intent=float(cfg.neighbor_intent), avoid_sense=1.0)
 
 
 def layout_slices(layout) -> tuple[dict[str, slice], int]:
@@ -87,6 +103,8 @@ class GliderClusterEnv(EnvBase):
         super().__init__(batch_size=torch.Size([B]), device=torch.device(device))
         self.layout = observation_layout(c)
         self.obs_dim = sum(s for _, s in self.layout)
+        # what actors and critics read: all but the datalink-only features, which come last
+        self.policy_obs_dim = sum(s for n, s in self.layout if n not in DATALINK_ONLY)
         self.max_steps = c.steps
         self.r_max = c.yaw_rate_max
         self.rng = torch.Generator(device=self.device)
@@ -106,7 +124,8 @@ class GliderClusterEnv(EnvBase):
 
             self._shield = RangeExcessGuidance(c, self.layout, fence_m=c.shield_fence_m, fence_s=c.shield_fence_s,
                                                escape_m=c.shield_escape_m, sep_m=c.shield_sep_m,
-                                               dc_m=c.shield_dc_m, dc_horizon_s=c.shield_dc_s)
+                                               dc_m=c.shield_dc_m, dc_horizon_s=c.shield_dc_s,
+                                               **shield_switch_gains(c))
         # a trial draw: fails at construction when the geometry leaves no reachable target
         trial = torch.Generator(device=self.device)
         trial.manual_seed(12345)
@@ -418,6 +437,8 @@ class GliderClusterEnv(EnvBase):
                 cbx = ((cphi * cx + sphi * cy) * cs).clamp(-1.0, 1.0)
                 cby = ((cphi * cy - sphi * cx) * cs).clamp(-1.0, 1.0)
                 blocks += [torch.stack([cbx, cby], 1).reshape(2 * k, B, N), (tc / H).reshape(k, B, N)]
+            if c.neighbor_intent:
+                intent = torch.stack([theirs(self.xf / c.space_x * 2 - 1), theirs(self.yf / c.space_y * 2 - 1)], 1)
         if c.edge_features:  # nearest edge of the task space: distance and bearing in the body frame
             gaps = torch.stack([self.x, c.space_x - self.x, self.y, c.space_y - self.y], 0)  # m, [4, B, N]
             gap, side = gaps.min(0)
@@ -425,6 +446,11 @@ class GliderClusterEnv(EnvBase):
                         ((-1.0, 1.0, 0.0, 0.0), (0.0, 0.0, -1.0, 1.0))]  # outward normal of that edge
             blocks += [(gap / c.edge_scale).clamp(max=1.0).unsqueeze(0),
                        torch.stack([cphi * ex_ + sphi * ey_, cphi * ey_ - sphi * ex_], 0)]
+        if k > 0 and c.neighbor_intent:
+            # and whether the neighbour's callsign (aircraft index) comes before this aircraft's: an order
+            # both aircraft of a pair read alike, for a rule of who gives way
+            precedes = (idx < torch.arange(N, device=idx.device)).to(self.x.dtype)  # [k, B, N]
+            blocks += [intent.reshape(2 * k, B, N), precedes]
         # features on a leading axis, viewed as [B, N, F]: far cheaper on CPU than interleaving
         # them into the last axis
         return torch.cat(blocks, 0).movedim(0, -1) if len(blocks) > 1 else blocks[0].movedim(0, -1)

@@ -50,9 +50,10 @@ class Actor(nn.Module):
     learning shapes the correction x (residual policy learning; still decentralised). With an
     authority A > 0, x = A tanh(MLP): the correction can nudge the command but never take it over."""
 
-    def __init__(self, mlp: MultiAgentMLP, residual: dict | None, authority: float = 0.0):
+    def __init__(self, mlp: MultiAgentMLP, residual: dict | None, authority: float = 0.0, obs_dim: int | None = None):
         super().__init__()
         self.mlp = mlp
+        self.obs_dim = obs_dim  # reads the first obs_dim features: the datalink-only ones come after them
         self.residual = residual
         self.authority = float(authority)
 
@@ -68,7 +69,11 @@ class Actor(nn.Module):
         c = torch.where(near_left, obs[..., r["cmd_left"]], obs[..., r["cmd_right"]]).unsqueeze(-1)
         return torch.atanh(0.995 * c.clamp(-1.0, 1.0))
 
+    def inputs(self, obs: torch.Tensor) -> torch.Tensor:
+        return obs if self.obs_dim is None else obs[..., : self.obs_dim]
+
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        obs = self.inputs(obs)
         return torch.tanh(self.base_logit(obs) + self.correction(obs))
 
 
@@ -91,12 +96,19 @@ def make_actor(spec: dict, device="cpu") -> TensorDictModule:
         n_agent_inputs=spec["obs_dim"], n_agent_outputs=1, n_agents=spec["n_agents"],
         centralized=False, share_params=spec["share_params"], device=device,
         depth=spec["depth"], num_cells=spec["hidden"], activation_class=ACTIVATIONS[spec["activation"]])
-    return TensorDictModule(Actor(mlp, spec.get("residual"), spec.get("authority", 0.0)), in_keys=[OBS],
+    return TensorDictModule(Actor(mlp, spec.get("residual"), spec.get("authority", 0.0), spec["obs_dim"]), in_keys=[OBS],
                             out_keys=[ACTION])
 
 
-def _cat_obs_action(obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-    return torch.cat([obs, action], dim=-1)
+class ObsActionInput(nn.Module):
+    """(o_i, a_i) for each aircraft: its own first obs_dim observation features and action."""
+
+    def __init__(self, obs_dim: int):
+        super().__init__()
+        self.obs_dim = obs_dim
+
+    def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return torch.cat([obs[..., : self.obs_dim], action], dim=-1)
 
 
 class EgoJointInput(nn.Module):
@@ -106,13 +118,14 @@ class EgoJointInput(nn.Module):
     MultiAgentMLP(centralized=True, share_params=True) all aircraft would get the same value, which
     is wrong for per-aircraft rewards, hence this module."""
 
-    def __init__(self, n_agents: int):
+    def __init__(self, n_agents: int, obs_dim: int):
         super().__init__()
+        self.obs_dim = obs_dim
         # a plain attribute, not a buffer: the loss would otherwise treat it as a (soft-updated) parameter
         self.idx = (torch.arange(n_agents).unsqueeze(1) + torch.arange(n_agents).unsqueeze(0)) % n_agents
 
     def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        z = torch.cat([obs, action], dim=-1)  # [..., N, D]
+        z = torch.cat([obs[..., : self.obs_dim], action], dim=-1)  # [..., N, D]
         return z[..., self.idx.to(z.device), :].flatten(-2)  # [..., N, N * D]
 
 
@@ -125,11 +138,15 @@ class NeighborActionInput(nn.Module):
     the other aircraft's actions (Eqs. 18-20) where they act on i's return, through the neighbours,
     at 48 + k inputs instead of the cluster's N x 48."""
 
+    def __init__(self, obs_dim: int):
+        super().__init__()
+        self.obs_dim = obs_dim
+
     def forward(self, obs: torch.Tensor, action: torch.Tensor, neighbor_index: torch.Tensor) -> torch.Tensor:
         a = action.squeeze(-1)  # [..., N]
         idx = neighbor_index.long()  # [..., N, k]
         theirs = torch.gather(a.unsqueeze(-2).expand(*idx.shape[:-1], a.shape[-1]), -1, idx)  # [..., N, k]
-        return torch.cat([obs, action, theirs], dim=-1)
+        return torch.cat([obs[..., : self.obs_dim], action, theirs], dim=-1)
 
 
 def make_critic(obs_dim: int, n_agents: int, hidden: int, depth: int, centralized: bool, share_params: bool,
@@ -139,7 +156,8 @@ def make_critic(obs_dim: int, n_agents: int, hidden: int, depth: int, centralize
     centralized and not share_params: N critics, each on the whole cluster (the paper).
     centralized and share_params: one critic on each aircraft's ego-ordered joint input.
     not centralized: each critic on its own aircraft only (IDDPG), shared or not.
-    scope="neighbors" (centralized): each critic on its own (o, a) and its k neighbours' actions."""
+    scope="neighbors" (centralized): each critic on its own (o, a) and its k neighbours' actions.
+    Every critic reads the first obs_dim features of each observation (the policy's, see make_actor)."""
     act = ACTIVATIONS[activation]
     if centralized and scope == "neighbors":
         if neighbors <= 0:
@@ -147,15 +165,15 @@ def make_critic(obs_dim: int, n_agents: int, hidden: int, depth: int, centralize
         mlp = MultiAgentMLP(n_agent_inputs=obs_dim + 1 + neighbors, n_agent_outputs=1, n_agents=n_agents,
                             centralized=False, share_params=share_params, device=device, depth=depth,
                             num_cells=hidden, activation_class=act)
-        cat = TensorDictModule(NeighborActionInput(), in_keys=[OBS, ACTION, NEIGHBOR_INDEX], out_keys=[OBS_ACTION])
+        cat = TensorDictModule(NeighborActionInput(obs_dim), in_keys=[OBS, ACTION, NEIGHBOR_INDEX], out_keys=[OBS_ACTION])
     elif centralized and share_params:
         mlp = MultiAgentMLP(n_agent_inputs=n_agents * (obs_dim + 1), n_agent_outputs=1, n_agents=n_agents,
                             centralized=False, share_params=True, device=device, depth=depth, num_cells=hidden,
                             activation_class=act)
-        cat = TensorDictModule(EgoJointInput(n_agents).to(device), in_keys=[OBS, ACTION], out_keys=[OBS_ACTION])
+        cat = TensorDictModule(EgoJointInput(n_agents, obs_dim).to(device), in_keys=[OBS, ACTION], out_keys=[OBS_ACTION])
     else:
         mlp = MultiAgentMLP(n_agent_inputs=obs_dim + 1, n_agent_outputs=1, n_agents=n_agents,
                             centralized=centralized, share_params=share_params, device=device,
                             depth=depth, num_cells=hidden, activation_class=act)
-        cat = TensorDictModule(_cat_obs_action, in_keys=[OBS, ACTION], out_keys=[OBS_ACTION])
+        cat = TensorDictModule(ObsActionInput(obs_dim), in_keys=[OBS, ACTION], out_keys=[OBS_ACTION])
     return TensorDictSequential(cat, ValueOperator(mlp, in_keys=[OBS_ACTION], out_keys=[Q_VALUE]))

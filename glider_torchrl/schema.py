@@ -28,6 +28,8 @@ class AlgoConfig:
     tau: float = 0.01  # Table 1, Eq. 14
     lr_actor: float = 1e-3  # Table 1
     lr_critic: float = 5e-4  # Table 1
+    # both learning rates fall linearly over the run to this fraction of lr_actor / lr_critic (1: constant)
+    lr_end_frac: float = 1.0
     buffer_size: int = 500000  # Table 1, transitions (one cluster step each)
     batch_size: int = 256  # Table 1
     updates_per_iter: int = 32  # gradient steps after each collection of one episode per cluster
@@ -55,6 +57,7 @@ class AlgoConfig:
         _check(0 < self.tau <= 1, p + "tau", self.tau, "(0, 1]")
         _check(self.lr_actor > 0, p + "lr_actor", self.lr_actor, "> 0")
         _check(self.lr_critic > 0, p + "lr_critic", self.lr_critic, "> 0")
+        _check(0 < self.lr_end_frac <= 1, p + "lr_end_frac", self.lr_end_frac, "(0, 1]")
         _check(self.buffer_size >= 1, p + "buffer_size", self.buffer_size, ">= 1")
         _check(1 <= self.batch_size, p + "batch_size", self.batch_size, ">= 1")
         _check(self.updates_per_iter >= 0, p + "updates_per_iter", self.updates_per_iter, ">= 0")

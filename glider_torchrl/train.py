@@ -43,8 +43,14 @@ class NonFiniteLossError(RuntimeError):
     pass
 
 
-def make_env(cfg: TrainConfig, device, clusters: int | None = None, seed: int | None = None, record=False):
+def make_env(cfg: TrainConfig, device, clusters: int | None = None, seed: int | None = None, record=False,
+             training: bool = False):
+    """The env of the training episodes (`training`) or of the evaluations. The shield's planner switch
+    flies in the evaluations, and in training only with env.shield_switch_train (it costs about 4x the
+    collection time there, where the actors are far from their final paths)."""
     env_cfg = asdict(cfg.env)
+    if training and not cfg.env.shield_switch_train:
+        env_cfg["shield_switch_m"] = 0.0
     # no more clusters than episodes asked for
     env_cfg.update(agents=cfg.agents, record=record,
                    clusters=min(cfg.env.clusters, cfg.episodes) if clusters is None else clusters)
@@ -61,9 +67,9 @@ class Trainer:
         self.device = resolve_device(cfg.device)
         torch.manual_seed(cfg.seed)
         a = cfg.algo
-        self.env = make_env(cfg, self.device)
+        self.env = make_env(cfg, self.device, training=True)
         self.eval_env = make_env(cfg, self.device, clusters=cfg.eval.rounds, seed=cfg.eval.seed)
-        n, obs_dim = self.env.n_agents, self.env.obs_dim
+        n, obs_dim = self.env.n_agents, self.env.policy_obs_dim  # the datalink-only features are the shield's
         self.steps = self.env.max_steps
         self.clusters = self.env.batch_size[0]
         self.iterations = math.ceil(cfg.episodes / self.clusters)
@@ -126,7 +132,7 @@ class Trainer:
             # keep the actor's pre-tanh output of order one: where tanh saturates its gradient vanishes
             # and a DDPG actor pushed there by a young critic can stay stuck (written here because
             # DDPGLoss has no such term)
-            pre = self.actor.module.mlp(batch.get(OBS))
+            pre = self.actor.module.mlp(self.actor.module.inputs(batch.get(OBS)))
             actor_loss = actor_loss + self.cfg.algo.actor_preact_reg * pre.pow(2).mean()
         if not (torch.isfinite(actor_loss) and torch.isfinite(critic_loss)):
             raise NonFiniteLossError(
@@ -147,6 +153,15 @@ class Trainer:
         self.target_updater.step()
         self.counters["updates"] += 1
         return {"loss_actor": float(actor_loss.detach()), "loss_critic": float(critic_loss.detach())}
+
+    def _set_learning_rates(self) -> None:
+        """Linear decay from lr to lr_end_frac * lr over the iterations; computed from the iteration
+        counter alone, so a resumed run continues on the same schedule."""
+        a = self.cfg.algo
+        frac = 1.0 - (1.0 - a.lr_end_frac) * (self.counters["iteration"] - 1) / max(self.iterations - 1, 1)
+        for opt, lr in ((self.opt_actor, a.lr_actor), (self.opt_critic, a.lr_critic)):
+            for group in opt.param_groups:
+                group["lr"] = lr * frac
 
     # ------------------------------------------------------------------ deterministic evaluation
     @torch.no_grad()
@@ -176,6 +191,7 @@ class Trainer:
                 t1 = time.perf_counter()
                 losses = []
                 if c["iteration"] > warmup_iters and len(self.buffer) >= cfg.algo.batch_size:
+                    self._set_learning_rates()
                     losses = [self.update() for _ in range(cfg.algo.updates_per_iter)]
                 self.collector.update_policy_weights_()
                 t_update = time.perf_counter() - t1
@@ -271,7 +287,8 @@ class Trainer:
                 "state_dict": {k: v.detach().cpu() for k, v in self.actor.state_dict().items()},
                 "layout": [[name, size] for name, size in self.env.layout],
                 "layout_signature": layout_signature(self.env.layout),
-                "env": asdict(self.env.cfg), "wind": asdict(self.cfg.wind),
+                "env": asdict(self.eval_env.cfg) | {"clusters": self.env.cfg.clusters},  # as flown in evaluation
+                "wind": asdict(self.cfg.wind),
                 "reward": asdict(self.cfg.reward), "algo": self.cfg.algo.name,
                 "episodes": self.counters["episodes"], "seed": self.cfg.seed}
 

@@ -327,3 +327,67 @@ def test_geofence_prediction_matches_the_env_flying_the_same_commands(action):
                 _, td = env.step_and_maybe_reset(td)
                 gaps.append(min(float(env.x), 105000.0 - float(env.x), float(env.y), 75000.0 - float(env.y)))
         assert abs(min(gaps) - float(predicted[k])) < 30.0, (k, min(gaps), float(predicted[k]))
+
+
+def _crossing_45(lag_m=0.0):
+    """Aircraft 0 flies east, aircraft 1 north-east (45 deg), each with its target exactly 68 km (v t_f)
+    straight ahead, so that the law flies both straight (no range excess); flown straight they reach
+    the crossing point (50, 40) km together after 40 s, or aircraft 1 `lag_m` behind."""
+    c45 = math.cos(math.pi / 4)
+    x1, y1 = 50000.0 - (27200.0 + lag_m) * c45, 40000.0 - (27200.0 + lag_m) * c45
+    return _pair([22800.0, x1], [40000.0, y1], [0.0, math.pi / 4], [90800.0, x1 + 68000.0 * c45],
+                 [40000.0, y1 + 68000.0 * c45], neighbor_intent=True)
+
+
+def _switched_law(env, law):
+    """The classical law without any avoidance of its own (it flies _crossing_45 straight), under `law`'s
+    shield layers."""
+    plain = RangeExcessGuidance(env.cfg, env.layout, avoid_m=0.0, escape_m=0.0, sep_m=0.0)
+    return lambda obs: law.shield(obs, plain(obs).squeeze(-1))
+
+
+def test_planner_switch_resolves_a_crossing_40_s_ahead():
+    """The crossing of _crossing_45 is 40 s ahead: beyond the 20 s deconfliction, inside the planner
+    switch's look-ahead to t_f. Flown by the law without avoidance the pair passes through the 500 m
+    radius; with the switch over that law both aircraft are overridden at the first decision and stay
+    apart, and both still hit."""
+    env, scn = _crossing_45()
+    from glider_torchrl.env import shield_switch_gains
+
+    env.cfg.shield_switch_m = 800.0
+    law = RangeExcessGuidance(env.cfg, env.layout, **shield_switch_gains(env.cfg))
+    law.debug = {}
+    obs = env.load_scenario(scn)["agents", "observation"]
+    law.shield(obs, torch.zeros(1, 2))
+    assert law.debug["switch"].all()
+    dc = RangeExcessGuidance(env.cfg, env.layout, dc_m=800.0)
+    dc.debug = {}
+    dc._deconflict(dc._state(obs), obs, torch.zeros(1, 2))
+    assert not dc.debug["deconflict"].any()  # 40 s ahead: beyond its 20 s
+    plain = RangeExcessGuidance(env.cfg, env.layout, avoid_m=0.0, escape_m=0.0, sep_m=0.0)
+    straight = _fly(env, scn, lambda obs: plain(obs).squeeze(-1), env.max_steps)
+    flown = _fly(env, scn, _switched_law(env, law), env.max_steps)
+    assert float(straight["min_separation_km"].min()) < 0.5 < float(flown["min_separation_km"].min())
+    assert float(flown["distance_km"].max()) < 5.0
+
+
+def test_planner_switch_leaves_clear_traffic_alone():
+    """The same crossing with aircraft 1 4 km behind (its closest approach, flown straight, is over
+    2 km): the switch changes no action at any decision."""
+    env, scn = _crossing_45(lag_m=4000.0)
+    from glider_torchrl.env import shield_switch_gains
+
+    env.cfg.shield_switch_m = 800.0
+    law = RangeExcessGuidance(env.cfg, env.layout, **shield_switch_gains(env.cfg))
+    law.debug = {}
+    straight = _fly(env, scn, lambda obs: torch.zeros(obs.shape[:-1]), env.max_steps)
+    assert float(straight["min_separation_km"].min()) > 2.0
+    td = env.load_scenario(scn)
+    a = torch.zeros(1, 2)
+    with torch.no_grad():
+        for _ in range(env.max_steps):
+            obs = td["agents", "observation"]
+            torch.testing.assert_close(law.shield(obs, a), a)
+            assert not law.debug["switch"].any()
+            td["agents", "action"] = a.unsqueeze(-1)
+            _, td = env.step_and_maybe_reset(td)

@@ -853,6 +853,8 @@ def test_compiled_step_equals_eager_step():
     (dict(reward_cfg={"r_a": 1.0}), "reward.r_a"),
     (dict(env={"shield_dc_m": -800.0}), "env.shield_dc_m"),
     (dict(env={"shield_dc_s": 0.5}), "env.shield_dc_s"),
+    (dict(env={"shield_switch_m": -1.0}), "env.shield_switch_m"),
+    (dict(env={"shield_switch_s": 0.0}), "env.shield_switch_s"),
     # t_f = 2 s: 1.36 km of path, less than the wind drift plus margin
     (dict(env={"z0": 300.0}), "env.min_path_frac"),
     # 30 m/s * 100 s + margin leaves [40.8, 16] km: empty
@@ -967,6 +969,28 @@ def test_neighbor_yaw_rate_is_each_neighbours_own():
     off = sum(size for name, size in env.layout[:[n for n, _ in env.layout].index("neighbor_yaw_rate")])
     torch.testing.assert_close(o[0, 0, off:off + 3], torch.tensor([-0.02, -0.04, 0.03]) / env.r_max)
     torch.testing.assert_close(o[0, 2, off:off + 3], torch.tensor([-0.04, -0.02, 0.01]) / env.r_max)
+
+
+def test_neighbor_intent_is_each_neighbours_target_and_callsign_order():
+    """env.neighbor_intent: per neighbour slot, that neighbour's own target (normalised like target_xy)
+    and whether its index comes before this aircraft's; appended last, after the same layout as without."""
+    env = make_env(agents=4, clusters=1, neighbor_intent=True)
+    base = make_env(agents=4, clusters=1)
+    assert env.layout[:len(base.layout)] == base.layout
+    assert env.layout[len(base.layout):] == [("neighbor_target_xy", 6), ("neighbor_precedes", 3)]
+    env.reset()
+    env.x[0] = torch.tensor([20000.0, 21000.0, 26000.0, 23000.0])  # from aircraft 0: 1, 3, 2 by distance
+    env.y[0] = 30000.0
+    env.xf[0] = torch.tensor([60000.0, 70000.0, 80000.0, 90000.0])
+    env.yf[0] = torch.tensor([10000.0, 20000.0, 40000.0, 50000.0])
+    env._separation()
+    o = env._observation(reward.horizontal_distance_km(env.x, env.y, env.xf, env.yf))
+    sl, _ = layout_slices(env.layout)
+    c = env.cfg
+    for i, order in ((0, [1, 3, 2]), (2, [3, 1, 0])):
+        want = torch.stack([env.xf[0, order] / c.space_x * 2 - 1, env.yf[0, order] / c.space_y * 2 - 1], -1)
+        torch.testing.assert_close(o[0, i, sl["neighbor_target_xy"]], want.reshape(-1))
+        torch.testing.assert_close(o[0, i, sl["neighbor_precedes"]], (torch.tensor(order) < i).float())
 
 
 def test_arc_features_encode_the_excess_burning_arcs():

@@ -214,7 +214,7 @@ def test_multirun_writes_summary(tmp_path):
 
 @pytest.mark.parametrize("override,field", [("agents=0", "agents"), ("algo.gamma=1.5", "algo.gamma"),
                                             ("wind.max=-3", "wind.max"), ("algo.gama=0.9", "gama"),
-                                            ("env.v_z=0", "env.v_z")])
+                                            ("env.v_z=0", "env.v_z"), ("algo.lr_end_frac=0", "algo.lr_end_frac")])
 def test_bad_override_fails_with_a_clear_message(override, field, tmp_path):
     r = run_cli(override, f"hydra.run.dir={tmp_path}", timeout=120)
     assert r.returncode != 0
@@ -277,7 +277,7 @@ def test_neighbor_action_critic_input_by_hand():
     obs = torch.arange(2 * 4 * 2, dtype=torch.float32).view(2, 4, 2)  # [B=2, N=4, obs_dim=2]
     action = torch.tensor([[0.1, 0.2, 0.3, 0.4], [-0.1, -0.2, -0.3, -0.4]]).unsqueeze(-1)
     idx = torch.tensor([[[1, 2], [0, 3], [3, 1], [2, 0]]] * 2)  # [B, N, k=2]
-    z = NeighborActionInput()(obs, action, idx)
+    z = NeighborActionInput(obs.shape[-1])(obs, action, idx)
     assert z.shape == (2, 4, 2 + 1 + 2)
     torch.testing.assert_close(z[0, 2], torch.tensor([4.0, 5.0, 0.3, 0.4, 0.2]))  # o_2, a_2, a_3, a_1
     torch.testing.assert_close(z[1, 3], torch.tensor([14.0, 15.0, -0.4, -0.3, -0.1]))
@@ -298,3 +298,31 @@ def test_neighbor_scope_critic_sees_its_neighbours_actions_only(tmp_path):
     assert torch.equal(q0[:, 0], q2[:, 0])  # aircraft 2 is not
     tr.train()  # the tiny run end to end: the buffer carries the neighbour indices
     assert json.loads((tmp_path / "nb" / "final.json").read_text())["episodes"] == 16
+
+
+def test_planner_switch_flies_in_evaluation_not_in_training(tmp_path):
+    """env.shield_switch_m acts in the periodic evaluations and is saved with the actors (so evaluate.py
+    flies it), but not in the training episodes unless env.shield_switch_train=true; the actors and
+    critics read the observation before the datalink-only intent features."""
+    tr = Trainer(tiny_config("env.shield=true", "env.shield_switch_m=800", "env.neighbor_intent=true"), tmp_path / "a")
+    assert tr.env.cfg.shield_switch_m == 0.0 and tr.eval_env.cfg.shield_switch_m == 800.0
+    assert tr.actors_payload()["env"]["shield_switch_m"] == 800.0
+    assert tr.actors_payload()["env"]["clusters"] == tr.env.cfg.clusters
+    both = Trainer(tiny_config("env.shield=true", "env.shield_switch_m=800", "env.shield_switch_train=true"),
+                   tmp_path / "b")
+    assert both.env.cfg.shield_switch_m == 800.0
+    assert tr.env.policy_obs_dim == tr.env.obs_dim - 3 * tr.env.cfg.neighbors < tr.env.obs_dim
+    td = tr.env.reset()
+    a0 = tr.actor(td.clone())[ACTION]
+    td[OBS][..., tr.env.policy_obs_dim:] += 5.0  # the datalink-only features
+    torch.testing.assert_close(tr.actor(td.clone())[ACTION], a0)
+
+
+def test_learning_rates_fall_linearly_to_lr_end_frac(tmp_path):
+    tr = Trainer(tiny_config("algo.lr_end_frac=0.25", "episodes=20"), tmp_path)  # 5 iterations
+    a = tr.cfg.algo
+    for it, frac in ((1, 1.0), (3, 0.625), (5, 0.25)):
+        tr.counters["iteration"] = it
+        tr._set_learning_rates()
+        assert tr.opt_actor.param_groups[0]["lr"] == pytest.approx(a.lr_actor * frac)
+        assert tr.opt_critic.param_groups[0]["lr"] == pytest.approx(a.lr_critic * frac)

@@ -10,4 +10,5 @@ updates_per_iter: 16
 grad_clip: 0.0
 warmup_episodes: 0
 lr_actor: 0.001            # Table 1
+lr_end_frac: 1.0           # Table 1: constant rates
 actor_preact_reg: 0.0

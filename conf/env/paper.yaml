@@ -41,6 +41,15 @@ shield_escape_m: 0.0
 shield_sep_m: 0.0
 shield_dc_m: 0.0          # look-ahead deconfliction (m, 0 = off) over shield_dc_s (s): off, it cuts the pairs to
 shield_dc_s: 20.0         # 4-8 per 100 rounds but costs 1-2.5% of hits (docs/results.md)
+# Planner switch (m, 0 = off) over shield_switch_s (s, up to t_f): where the actor's action, then the classical law,
+# comes within shield_switch_m of a neighbour flying the law to its own target, the classical planner (its conflicts
+# kept on the side the nominal paths pass) flies that step. 800 m: the planner's own radius; 600 m left 5-8 pairs
+# and 1 km no fewer than 800 m (docs/results.md). In flight and evaluation only (shield_switch_train: 4x collection time)
+shield_switch_m: 800.0
+shield_switch_s: 100.0
+shield_switch_train: false
+neighbor_intent: true     # each neighbour's target and callsign order on the datalink, for the shield only (the actors
+# and critics read the observation before them): the switch predicts a neighbour to t_f, not only on its current turn
 conflict_features: false  # per-neighbour closest-approach features (tried: no fewer collisions, docs/results.md)
 conflict_scale: 2000.0
 conflict_horizon_s: 20.0

@@ -10,6 +10,11 @@ layer, each aircraft on its own observation, one JSON line each:
 
     python docs/scripts/safety_layers_over_actors.py outputs/results3/nb_seed0 [--no-switch]
     python docs/scripts/safety_layers_over_actors.py models/reference --no-switch
+    python docs/scripts/safety_layers_over_actors.py outputs/results7/seed0 --no-switch --only "planner switch"
+
+(the env carries env.neighbor_intent, which the planner switch reads; actors trained without it read the
+observation before those features, so any checkpoint flies here; --only SUBSTR keeps the rows whose name
+contains SUBSTR)
 
 (the switches run the classical law's planner every decision: about 3 minutes each on 2 cores)
 """
@@ -26,6 +31,8 @@ from glider_torchrl.metrics import rollout_metrics
 from glider_torchrl.models import OBS
 
 SEED = 2024
+PLANNER_SWITCH = {"escape_m": 0, "sep_m": 0, "fence_m": 500, "fence_s": 60, "switch": 1, "avoid_m": 800,
+                  "avoid_horizon_s": 100, "avoid_intent": 1, "avoid_sense": 1}
 SHIELDS = {"escape reflex and separation layer (the law's)": {}, "separation layer off": {"sep_m": 0},
            "escape reflex off": {"escape_m": 0}, "sep_m 600, give way": {"sep_m": 600, "sep_give_way": 1},
            "geofence only (the recipe's: 0.5 km, 60 s)": {"escape_m": 0, "sep_m": 0, "fence_m": 500, "fence_s": 60},
@@ -33,7 +40,17 @@ SHIELDS = {"escape reflex and separation layer (the law's)": {}, "separation lay
            "look-ahead deconfliction 0.8 km / 20 s and the recipe's geofence":
                {"escape_m": 0, "sep_m": 0, "dc_m": 800, "fence_m": 500, "fence_s": 60},
            "look-ahead deconfliction 0.6 km / 20 s and the recipe's geofence":
-               {"escape_m": 0, "sep_m": 0, "dc_m": 600, "fence_m": 500, "fence_s": 60}}
+               {"escape_m": 0, "sep_m": 0, "dc_m": 600, "fence_m": 500, "fence_s": 60},
+           # the planner switch (env.shield_switch_m): the actor's action, then the law, checked against the
+           # neighbours to t_f; in conflict the classical planner's plan flies that step
+           "planner switch 0.8 km to t_f (intent, pass sense: the recipe's) and the recipe's geofence": PLANNER_SWITCH,
+           "planner switch 0.8 km to t_f, intent, no pass sense": PLANNER_SWITCH | {"avoid_sense": 0},
+           "planner switch 0.8 km / 20 s, neighbours on their yaw rates (no intent)":
+               PLANNER_SWITCH | {"avoid_intent": 0, "avoid_sense": 0, "avoid_horizon_s": 20},
+           "planner switch 0.6 km to t_f": PLANNER_SWITCH | {"avoid_m": 600},
+           "planner switch 1 km to t_f": PLANNER_SWITCH | {"avoid_m": 1000},
+           "planner switch, intent, right of way to the lower callsign": PLANNER_SWITCH | {"avoid_priority": 2,
+                                                                                            "avoid_sense": 0}}
 SWITCHES = {"sep 1 km / 20 s, fence 2 km, hold 5": ({"sep_m": 1000, "sep_horizon_s": 20, "fence_m": 2000}, 5),
             "sep 0.8 km / 15 s, fence 1 km, hold 3": ({"sep_m": 800, "sep_horizon_s": 15, "fence_m": 1000}, 3)}
 
@@ -59,12 +76,14 @@ def switched(actor, detector, law, hold):
 if __name__ == "__main__":
     torch.set_num_threads(2)
     actor, _ = load_actors(sys.argv[1])
-    env = GliderClusterEnv({"clusters": 100}, {}, {}, seed=SEED)  # the paper's test scenarios
+    env = GliderClusterEnv({"clusters": 100, "neighbor_intent": True}, {}, {}, seed=SEED)  # the paper's test scenarios
+    only = sys.argv[sys.argv.index("--only") + 1] if "--only" in sys.argv else ""
     runs = {"actor": actor}
     runs.update({f"shield {k}": with_shield(actor, RangeExcessGuidance(env.cfg, env.layout, **g))
                  for k, g in SHIELDS.items()})
+    runs = {k: v for k, v in runs.items() if only in k}
     law = RangeExcessGuidance(env.cfg, env.layout)
-    if "--no-switch" not in sys.argv:
+    if "--no-switch" not in sys.argv and not only:
         runs.update({f"switch {k}": switched(actor, RangeExcessGuidance(env.cfg, env.layout, **g), law, h)
                      for k, (g, h) in SWITCHES.items()})
     for name, policy in runs.items():
