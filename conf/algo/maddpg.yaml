@@ -11,7 +11,8 @@ gamma: 0.99
 tau: 0.01
 lr_actor: 0.0003            # Table 1: 1e-3; at 1e-3 the shared tanh actor can saturate early and stall (docs/results.md)
 lr_critic: 0.0005
-lr_end_frac: 0.1            # both rates fall linearly to 1/10 over the run: seed 0 0.333 -> 0.257 km mean miss (docs/results.md)
+lr_end_frac: 0.1            # both rates fall linearly to 1/10 over the run. Measured on 3 seeds with the geofence alone: 0.419 /
+# 0.335 / 0.289 km against 0.333 / 0.339 / 0.315 km at constant rates, within the seed spread; the default's seeds ran with it
 buffer_size: 500000
 batch_size: 256
 updates_per_iter: 32        # gradient steps after each iteration (16 episodes, 800 transitions)

@@ -43,8 +43,9 @@ shield_dc_m: 0.0          # look-ahead deconfliction (m, 0 = off) over shield_dc
 shield_dc_s: 20.0         # 4-8 per 100 rounds but costs 1-2.5% of hits (docs/results.md)
 # Planner switch (m, 0 = off) over shield_switch_s (s, up to t_f): where the actor's action, then the classical law,
 # comes within shield_switch_m of a neighbour flying the law to its own target, the classical planner (its conflicts
-# kept on the side the nominal paths pass) flies that step. 800 m: the planner's own radius; 600 m left 5-8 pairs
-# and 1 km no fewer than 800 m (docs/results.md). In flight and evaluation only (shield_switch_train: 4x collection time)
+# kept on the side the nominal paths pass) flies that step. 800 m: the planner's own radius; over the same actors 600 m
+# left 8 pairs where 800 m left 4, 1 km 2 at fewer hits (docs/results.md). In flight and evaluation only
+# (shield_switch_train=true: in training too, at about 4x the collection time)
 shield_switch_m: 800.0
 shield_switch_s: 100.0
 shield_switch_train: false

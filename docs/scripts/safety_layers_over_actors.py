@@ -20,6 +20,7 @@ contains SUBSTR)
 """
 import json
 import sys
+import time
 
 import torch
 from torchrl.envs.utils import ExplorationType, set_exploration_type
@@ -88,9 +89,11 @@ if __name__ == "__main__":
                      for k, (g, h) in SWITCHES.items()})
     for name, policy in runs.items():
         env.set_seed(SEED)
+        t0 = time.perf_counter()
         with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
             td = env.rollout(env.max_steps, policy, break_when_any_done=False)
         m = rollout_metrics(td)
-        print(json.dumps({"checkpoint": sys.argv[1], "layers": name, **{k: m[k] for k in (
+        print(json.dumps({"checkpoint": sys.argv[1], "layers": name, "seconds": round(time.perf_counter() - t0, 1),
+                          **{k: m[k] for k in (
             "mean_miss_km", "max_miss_km", "hit_rate", "collisions", "out_of_area", "min_separation_km")}}),
             flush=True)

@@ -42,6 +42,7 @@ env:
   conflict_horizon_s: 20.0
   edge_features: false
   edge_scale: 10000.0
+  neighbor_intent: true
   shield: true
   shield_fence_m: 500.0
   shield_fence_s: 60.0
@@ -49,6 +50,9 @@ env:
   shield_sep_m: 0.0
   shield_dc_m: 0.0
   shield_dc_s: 20.0
+  shield_switch_m: 800.0
+  shield_switch_s: 100.0
+  shield_switch_train: false
   record: false
   compile: false
 wind:
@@ -90,6 +94,7 @@ algo:
   tau: 0.01
   lr_actor: 0.0003
   lr_critic: 0.0005
+  lr_end_frac: 0.1
   buffer_size: 500000
   batch_size: 256
   updates_per_iter: 32
