@@ -18,7 +18,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from .checkpoint import ACTORS_FORMAT, CheckpointError, safe_load
 from .config import EnvConfig, RewardConfig, WindConfig
-from .env import GliderClusterEnv, layout_signature
+from .env import DATALINK_ONLY, GliderClusterEnv, layout_signature
 from .metrics import summarize, terminal_info
 from .models import OBS, make_actor
 
@@ -54,7 +54,10 @@ def check_compatible(payload: dict, env: GliderClusterEnv, source: str) -> None:
     if n != env.n_agents:
         raise CheckpointError(f"{source} was trained for agents={n}, but the evaluation has agents={env.n_agents}; "
                               f"pass agents={n} or another checkpoint")
-    if payload.get("layout_signature") != layout_signature(env.layout):
+    # actors read the observation before the datalink-only features (env.neighbor_intent), so actors
+    # trained without them fly an env that has them
+    policy_layout = [entry for entry in env.layout if entry[0] not in DATALINK_ONLY]
+    if payload.get("layout_signature") not in (layout_signature(env.layout), layout_signature(policy_layout)):
         raise CheckpointError(
             f"{source} was trained on another observation layout ({payload.get('layout')}) than this env's "
             f"({[list(x) for x in env.layout]}); match env.neighbors/env.wind_cue to the training config")

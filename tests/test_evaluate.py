@@ -14,8 +14,9 @@ import torch
 from tensordict import TensorDict
 
 from glider_torchrl.checkpoint import CheckpointError, atomic_save
+from glider_torchrl.config import EnvConfig
 from glider_torchrl.evaluate import check_compatible, load_actors
-from glider_torchrl.env import GliderClusterEnv
+from glider_torchrl.env import GliderClusterEnv, layout_signature, observation_layout
 from glider_torchrl.metrics import summarize, wilson_interval
 from glider_torchrl.models import ACTION, OBS
 
@@ -171,3 +172,18 @@ def test_mismatched_checkpoint_fails_clearly(tiny_ckpt, tmp_path):
     assert r.returncode == 2 and "agents=3" in r.stderr
     r = run("evaluate.py", f"checkpoint={tmp_path / 'missing'}", f"hydra.run.dir={tmp_path / 'e2'}")
     assert r.returncode == 2 and "not found" in r.stderr
+
+
+def test_actors_trained_without_intent_fly_an_env_with_it(tiny_ckpt, tmp_path):
+    """The datalink-only intent features come after the policy's observation: a checkpoint trained
+    without them passes the layout check of an env with them (its actors read the same prefix), and
+    one trained with them does not fit an env without them."""
+    _, payload = load_actors(tiny_ckpt)
+    cfg = dict(payload["env"]) | {"clusters": 1}
+    without = dict(payload, layout_signature=layout_signature(
+        observation_layout(EnvConfig(**(cfg | {"neighbor_intent": False})))))
+    check_compatible(without, GliderClusterEnv(cfg | {"neighbor_intent": True}), "ckpt")
+    with pytest.raises(CheckpointError, match="observation layout"):
+        check_compatible(dict(payload, layout_signature=layout_signature(
+            observation_layout(EnvConfig(**(cfg | {"neighbor_intent": True}))))),
+            GliderClusterEnv(cfg | {"neighbor_intent": False}), "ckpt")
