@@ -94,6 +94,9 @@ class EnvConfig:
     shield_switch_m: float = 0.0
     shield_switch_s: float = 100.0  # s, up to t_f
     shield_switch_train: bool = False  # also in the training episodes (false: only in evaluation and flight)
+    # neighbours on the switch's datalink (nearest first): more than the policy's `neighbors` gives the
+    # switch its own observation with that many; -1: every other aircraft of the cluster; 0: the policy's
+    shield_neighbors: int = -1
     record: bool = False  # keep whole trajectories (position, heading, yaw rate, action, wind)
     compile: bool = False  # torch.compile the step: faster at large B, costs a compile at start
 
@@ -145,6 +148,8 @@ class EnvConfig:
         _check(self.collision_radius >= 0, p + "collision_radius", self.collision_radius, ">= 0 m")
         _check(0 <= int(self.neighbors) <= int(self.agents) - 1, p + "neighbors", self.neighbors,
                f"[0, agents-1={int(self.agents) - 1}]")
+        _check(-1 <= int(self.shield_neighbors) <= int(self.agents) - 1, p + "shield_neighbors", self.shield_neighbors,
+               f"-1 (all) or [0, agents-1={int(self.agents) - 1}]")
         for f in ("shield_fence_m", "shield_escape_m", "shield_sep_m", "shield_dc_m", "shield_switch_m"):
             _check(getattr(self, f) >= 0, p + f, getattr(self, f), ">= 0 m (0 = that layer off)")
         _check(self.shield_fence_s >= 1, p + "shield_fence_s", self.shield_fence_s, ">= 1 s")

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import hashlib
 import warnings
+from dataclasses import replace
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -119,10 +120,14 @@ class GliderClusterEnv(EnvBase):
         # env.shield: the onboard safety layers of the classical law (escape reflex, separation layer,
         # geofence) act on every policy's action before it is flown (imported here: baseline imports env)
         self._shield = None
+        # the planner switch may see more neighbours on its datalink than the policy's observation shows
+        k_dl = N - 1 if int(c.shield_neighbors) < 0 else int(c.shield_neighbors)
+        self._shield_k = k_dl if (c.shield and c.shield_switch_m > 0 and k_dl > int(c.neighbors)) else 0
+        self.shield_layout = observation_layout(replace(c, neighbors=self._shield_k)) if self._shield_k else self.layout
         if c.shield:
             from .baseline import RangeExcessGuidance
 
-            self._shield = RangeExcessGuidance(c, self.layout, fence_m=c.shield_fence_m, fence_s=c.shield_fence_s,
+            self._shield = RangeExcessGuidance(c, self.shield_layout, fence_m=c.shield_fence_m, fence_s=c.shield_fence_s,
                                                escape_m=c.shield_escape_m, sep_m=c.shield_sep_m,
                                                dc_m=c.shield_dc_m, dc_horizon_s=c.shield_dc_s,
                                                **shield_switch_gains(c))
@@ -240,8 +245,9 @@ class GliderClusterEnv(EnvBase):
                              f"(clusters, agents, 1) with values in [-1, 1]")
         a = a.squeeze(-1).to(self.x.dtype).clamp(-1.0, 1.0)
         overridden = None
-        if self._shield is not None:  # each aircraft's layer reads only its own observation
-            shielded = self._shield.shield(tensordict.get(("agents", "observation")).to(a.dtype), a)
+        if self._shield is not None:  # each aircraft's layer reads only its own observation (and datalink)
+            obs = self._shield_obs if self._shield_k else tensordict.get(("agents", "observation"))
+            shielded = self._shield.shield(obs.to(a.dtype), a)
             overridden = (shielded - a).abs() > 1e-6
             a = shielded
         out, wind = self._advance(a, self._cached_wind())
@@ -359,8 +365,11 @@ class GliderClusterEnv(EnvBase):
         wx, wy = self._wind_now() if wind is None else wind
         return self.cfg.v_xy * torch.cos(self.phi) + wx, self.cfg.v_xy * torch.sin(self.phi) + wy, wx, wy
 
-    def _observation(self, dist_km, wind=None) -> torch.Tensor:
+    def _observation(self, dist_km, wind=None, k: int | None = None) -> torch.Tensor:
+        """Each aircraft's observation, with its k nearest neighbours (default env.neighbors; the
+        shield's own datalink with env.shield_neighbors)."""
         c = self.cfg
+        policy = k is None
         B, N = self.batch_size[0], self.n_agents
         v = c.v_xy
         cphi, sphi = torch.cos(self.phi), torch.sin(self.phi)
@@ -405,7 +414,7 @@ class GliderClusterEnv(EnvBase):
             cmd_right = ((ARC_KP * e_right + rate).clamp(-1.0, 1.0) - r_n).clamp(-1.0, 1.0)
             f += [e_left / torch.pi, e_right / torch.pi, rate, cmd_left, cmd_right]
         blocks = [torch.stack(f, 0)]  # [F0, B, N]
-        k = int(c.neighbors)
+        k = int(c.neighbors) if k is None else int(k)
         if k > 0:
             # k nearest neighbours by k rounds of min over the leading (other-aircraft) axis of the
             # [j, b, i] distance matrix; ties go to the lowest index j
@@ -419,7 +428,8 @@ class GliderClusterEnv(EnvBase):
                 if s_ + 1 < k:
                     pd = torch.where(slot == j, float("inf"), pd)
             idx = torch.stack(idx, 0).long()  # [k, B, N]
-            self._neighbor_index = idx.movedim(0, -1)  # [B, N, k]
+            if policy:
+                self._neighbor_index = idx.movedim(0, -1)  # [B, N, k]
             pairs = lambda t: torch.gather(t, 0, idx)  # noqa: E731  pair matrix [N, B, N] -> [k, B, N]
             theirs = lambda t: pairs(t.t().unsqueeze(-1).expand(N, B, N))  # noqa: E731  [B, N]: the neighbours' values
             rx, ry = pairs(self._rx), pairs(self._ry)
@@ -463,12 +473,16 @@ class GliderClusterEnv(EnvBase):
                     out_of_area=self.out.to(d.dtype))
         out = {"info": {k: v.unsqueeze(-1) for k, v in info.items()}, "observation": self._observation(dist_km, wind),
                "done": done.unsqueeze(-1)}
+        if self._shield_k:  # the shield's datalink shows more neighbours than the policy's observation
+            out["shield_observation"] = self._observation(dist_km, wind, k=self._shield_k)
         if total is not None:
             out["reward"] = total.unsqueeze(-1)
         return out
 
     def _pack(self, out: dict, with_reward: bool) -> TensorDictBase:
         B, N = self.batch_size[0], self.n_agents
+        if "shield_observation" in out:  # kept for the shield's next decision, from the same state
+            self._shield_obs = out["shield_observation"]
         done = out["done"]
         agents = {"observation": out["observation"], "info": TensorDict(out["info"], batch_size=(B, N)),
                   "done": done.clone(), "terminated": done.clone()}

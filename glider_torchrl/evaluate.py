@@ -86,10 +86,15 @@ def decision_latency_ms(policy, n_agents: int, obs_dim: int, repeats: int = 200)
 
 def with_shield(policy, shield):
     """`policy` followed by the onboard safety layers `shield` (a RangeExcessGuidance) on its actions,
-    each aircraft on its own observation: what env.shield does inside the env, as one policy."""
+    each aircraft on its own observation: what env.shield does inside the env, as one policy. Where the
+    shield reads a wider datalink than the policy's observation (env.shield_neighbors), it gets a random
+    one of its own width: for timing only."""
     def shielded(td):
         td = policy(td)
-        td.set(("agents", "action"), shield.shield(td.get(OBS), td.get(("agents", "action")).squeeze(-1)).unsqueeze(-1))
+        obs = td.get(OBS)
+        if obs.shape[-1] != shield.obs_dim:
+            obs = torch.randn(*obs.shape[:-1], shield.obs_dim, dtype=obs.dtype)
+        td.set(("agents", "action"), shield.shield(obs, td.get(("agents", "action")).squeeze(-1)).unsqueeze(-1))
         return td
     return shielded
 

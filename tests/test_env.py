@@ -855,6 +855,7 @@ def test_compiled_step_equals_eager_step():
     (dict(env={"shield_dc_s": 0.5}), "env.shield_dc_s"),
     (dict(env={"shield_switch_m": -1.0}), "env.shield_switch_m"),
     (dict(env={"shield_switch_s": 0.0}), "env.shield_switch_s"),
+    (dict(env={"shield_neighbors": -2}), "env.shield_neighbors"),
     # t_f = 2 s: 1.36 km of path, less than the wind drift plus margin
     (dict(env={"z0": 300.0}), "env.min_path_frac"),
     # 30 m/s * 100 s + margin leaves [40.8, 16] km: empty
@@ -991,6 +992,25 @@ def test_neighbor_intent_is_each_neighbours_target_and_callsign_order():
         want = torch.stack([env.xf[0, order] / c.space_x * 2 - 1, env.yf[0, order] / c.space_y * 2 - 1], -1)
         torch.testing.assert_close(o[0, i, sl["neighbor_target_xy"]], want.reshape(-1))
         torch.testing.assert_close(o[0, i, sl["neighbor_precedes"]], (torch.tensor(order) < i).float())
+
+
+def test_shield_datalink_shows_every_other_aircraft():
+    """env.shield_neighbors=-1 with the planner switch: the shield reads its own observation of the
+    same state with all N-1 neighbours (nearest first), whose first slots are the policy's."""
+    env = make_env(agents=5, clusters=2, neighbors=2, shield=True, shield_switch_m=800.0, neighbor_intent=True,
+                   shield_neighbors=-1)
+    assert env._shield.k == 4  # the shield's layout: 4 neighbour slots, the policy's 2
+    td = env.reset()
+    obs, dl = td["agents", "observation"], env._shield_obs
+    sl, _ = layout_slices(env.layout)
+    sd, _ = layout_slices(env.shield_layout)
+    assert dl.shape == (2, 5, env._shield.obs_dim) and sd["neighbor_rel_pos"].stop - sd["neighbor_rel_pos"].start == 8
+    torch.testing.assert_close(dl[..., sd["neighbor_rel_pos"]][..., :4], obs[..., sl["neighbor_rel_pos"]])
+    torch.testing.assert_close(dl[..., sd["neighbor_distance"]][..., :2], obs[..., sl["neighbor_distance"]])
+    assert bool((dl[..., sd["neighbor_distance"]].diff(dim=-1) >= 0).all())  # nearest first
+    td["agents", "action"] = torch.zeros(2, 5, 1)
+    nxt = env.step(td)["next"]
+    assert nxt["agents", "observation"].shape[-1] == env.obs_dim  # the policy's observation is unchanged
 
 
 def test_arc_features_encode_the_excess_burning_arcs():

@@ -49,6 +49,8 @@ shield_dc_s: 20.0         # 4-8 per 100 rounds but costs 1-2.5% of hits (docs/re
 shield_switch_m: 800.0
 shield_switch_s: 100.0
 shield_switch_train: false
+shield_neighbors: -1      # the switch sees every other aircraft of the cluster on its datalink (the actors: the 3 nearest):
+# 0 colliding pairs on the three seeds, where the 3 nearest left 2-4 (docs/results.md)
 neighbor_intent: true     # each neighbour's target and callsign order on the datalink, for the shield only (the actors
 # and critics read the observation before them): the switch predicts a neighbour to t_f, not only on its current turn
 conflict_features: false  # per-neighbour closest-approach features (tried: no fewer collisions, docs/results.md)
