@@ -118,11 +118,16 @@ def _wrap(a: torch.Tensor) -> torch.Tensor:
     return torch.atan2(torch.sin(a), torch.cos(a))
 
 
-def _swept_distance(r0x, r0y, drx, dry):
-    """m, closest approach over a prediction step of a relative position moving on a straight line
-    from (r0x, r0y) by (drx, dry)."""
+def _swept_closest(r0x, r0y, drx, dry):
+    """The closest relative position (m) over a prediction step of a relative position moving on a
+    straight line from (r0x, r0y) by (drx, dry)."""
     sc = (-(r0x * drx + r0y * dry) / (drx * drx + dry * dry).clamp_min(1e-6)).clamp(0.0, 1.0)
-    return torch.hypot(r0x + sc * drx, r0y + sc * dry)
+    return r0x + sc * drx, r0y + sc * dry
+
+
+def _swept_distance(r0x, r0y, drx, dry):
+    """m, closest approach over a prediction step (see _swept_closest)."""
+    return torch.hypot(*_swept_closest(r0x, r0y, drx, dry))
 
 
 class RangeExcessGuidance:
@@ -333,10 +338,10 @@ class RangeExcessGuidance:
                 drx = x.unsqueeze(-1) - qx.unsqueeze(-2) - r0x
                 dry = y.unsqueeze(-1) - qy.unsqueeze(-2) - r0y
                 nx, ny, n_psi = qx, qy, n_psi_next
-                dist = _swept_distance(r0x, r0y, drx, dry)
+                cpx, cpy = _swept_closest(r0x, r0y, drx, dry)
+                dist = torch.hypot(cpx, cpy)
                 if sense is not None:  # per neighbour: nearest approach so far and the sense it passes in
-                    sc = (-(r0x * drx + r0y * dry) / (drx * drx + dry * dry).clamp_min(1e-6)).clamp(0.0, 1.0)
-                    turn = torch.sign((r0x + sc * drx) * dry - (r0y + sc * dry) * drx)  # sign of r x dr
+                    turn = torch.sign(cpx * dry - cpy * drx)  # sign of r x dr
                     nearer = (dist < dmin_k) & live.unsqueeze(-1)
                     dmin_k, sense = torch.where(nearer, dist, dmin_k), torch.where(nearer, turn, sense)
                 dist = torch.where(ok.unsqueeze(-2), dist, torch.full_like(dist, float("inf"))).amin(-1)

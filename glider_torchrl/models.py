@@ -50,10 +50,10 @@ class Actor(nn.Module):
     learning shapes the correction x (residual policy learning; still decentralised). With an
     authority A > 0, x = A tanh(MLP): the correction can nudge the command but never take it over."""
 
-    def __init__(self, mlp: MultiAgentMLP, residual: dict | None, authority: float = 0.0, obs_dim: int | None = None):
+    def __init__(self, mlp: MultiAgentMLP, residual: dict | None, authority: float, obs_dim: int):
         super().__init__()
         self.mlp = mlp
-        self.obs_dim = obs_dim  # reads the first obs_dim features: the datalink-only ones come after them
+        self.obs_dim = int(obs_dim)  # reads the first obs_dim features: the datalink-only ones come after them
         self.residual = residual
         self.authority = float(authority)
 
@@ -70,7 +70,7 @@ class Actor(nn.Module):
         return torch.atanh(0.995 * c.clamp(-1.0, 1.0))
 
     def inputs(self, obs: torch.Tensor) -> torch.Tensor:
-        return obs if self.obs_dim is None else obs[..., : self.obs_dim]
+        return obs[..., : self.obs_dim]
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         obs = self.inputs(obs)
