@@ -49,6 +49,7 @@ The law needs only the observation; it never reads the env's state or the true w
 from __future__ import annotations
 
 import math
+import warnings
 
 import torch
 from tensordict.nn import TensorDictModule
@@ -153,6 +154,29 @@ class RangeExcessGuidance:
         nf = int(round(0.5 * st / fs - 1e-9)) if fs > 0 else 0
         self.fine = [i * math.radians(fs) for i in range(-nf, nf + 1) if i != 0]
         self.debug = None  # set to a dict to receive intermediate tensors
+        self.compiled = False
+
+    def compile(self) -> "RangeExcessGuidance":
+        """Fuse the predictor's per-decision step with torch.compile: it is ~100 small operations on a few
+        hundred plans, so on a CPU its cost is the operations' overhead, not their arithmetic. Needs a C++
+        compiler for inductor; the first calls compile (tens of seconds). Results equal the eager ones to
+        float rounding, which can flip a near-tie between plans."""
+        compiled = torch.compile(self._plan_step, dynamic=True)
+
+        def first_call(*args):  # where compiling fails, warn once and go on eager (the same plans)
+            try:
+                out = compiled(*args)
+            except Exception as e:  # noqa: BLE001  (any backend failure: missing compiler, unsupported op)
+                warnings.warn(f"the planner's compiled predictor failed ({type(e).__name__}: {e}); running it "
+                              f"eager", RuntimeWarning, stacklevel=3)
+                self.compiled = False
+                return self._plan_step(*args)
+            self._plan_step_compiled = compiled
+            return out
+
+        self._plan_step_compiled = first_call
+        self.compiled = True
+        return self
 
     def _f(self, obs, name):
         return obs[..., self.sl[name]]
@@ -248,6 +272,62 @@ class RangeExcessGuidance:
         y = torch.where(live, y + c.dt * (v * sy + wy), y)
         return x, y, torch.where(live, ph_e, phi), torch.where(live, r_e, r)
 
+    def _plan_step(self, s, const, first, track_demand, near: bool, intent: bool, radius):
+        """One decision of _evaluate's plans: the law's action (plan 0's replaced by `first` when given),
+        the own aircraft and (when `near`, within the avoidance horizon; `radius` m the conflict distance
+        at that instant) its neighbours advanced
+        over dt, and the running margin to the edges, closeness and arc-rate demand. Returns the action and
+        the new state; `s` and `const` are dicts of tensors, left unchanged."""
+        c, g, v, r_max = self.cfg, self.gains, self.cfg.v_xy, self.cfg.yaw_rate_max
+        s = dict(s)
+        x, y, phi, r, t_go = s["x"], s["y"], s["phi"], s["r"], s["t_go"]
+        xf, yf, wx, wy = const["xf"], const["yf"], const["wx"], const["wy"]
+        live = t_go > 1e-6
+        a, err, ff = self._command(x, y, phi, r, t_go, xf, yf, wx, wy, s["head"], s["turning"])
+        demand = torch.maximum(s["demand"], torch.where(live, ff.abs(), torch.zeros_like(ff)))
+        s["demand"] = torch.where(track_demand, demand, s["demand"])
+        if first is not None:
+            a = torch.cat([first.unsqueeze(-1).to(a.dtype), a[..., 1:]], -1)
+        s["turning"] = s["turning"] & (err.abs() > math.radians(g["reach_deg"]))
+        px, py = x, y
+        x, y, phi, r = self._advance(x, y, phi, r, a, wx, wy, live)
+        s.update(x=x, y=y, phi=phi, r=r, t_go=(t_go - c.dt).clamp_min(0.0))
+        m = torch.minimum(torch.minimum(x, c.space_x - x), torch.minimum(y, c.space_y - y))
+        s["margin"] = torch.minimum(s["margin"], m)
+        if near:
+            nx, ny, n_psi, n_r = s["nx"], s["ny"], s["n_psi"], s["n_r"]
+            wxk, wyk = const["wxk"], const["wyk"]
+            # the neighbour over this step (a chord of its circle), then the closest approach over
+            # the step: relative motion on a straight line between instants
+            if intent:
+                n_tgo = s["n_tgo"]
+                nlive = n_tgo > 1e-6
+                na, _, _ = self._command(nx, ny, n_psi, n_r, n_tgo, const["nxf"], const["nyf"], wxk, wyk, n_psi,
+                                         const["no_turn"])
+                qx, qy, n_psi_next, n_r = self._advance(nx, ny, n_psi, n_r, na, wxk, wyk, nlive)
+                s["n_tgo"] = (n_tgo - c.dt).clamp_min(0.0)
+            else:
+                psi_m = n_psi + 0.5 * n_r * c.dt
+                qx = nx + c.dt * (v * torch.cos(psi_m) + wxk)
+                qy = ny + c.dt * (v * torch.sin(psi_m) + wyk)
+                n_psi_next = n_psi + n_r * c.dt
+            r0x = px.unsqueeze(-1) - nx.unsqueeze(-2)  # [..., J, k]
+            r0y = py.unsqueeze(-1) - ny.unsqueeze(-2)
+            drx = x.unsqueeze(-1) - qx.unsqueeze(-2) - r0x
+            dry = y.unsqueeze(-1) - qy.unsqueeze(-2) - r0y
+            s.update(nx=qx, ny=qy, n_psi=n_psi_next, n_r=n_r)
+            cpx, cpy = _swept_closest(r0x, r0y, drx, dry)
+            dist = torch.hypot(cpx, cpy)
+            if "sense" in s:  # per neighbour: nearest approach so far and the sense it passes in
+                turn = torch.sign(cpx * dry - cpy * drx)  # sign of r x dr
+                nearer = (dist < s["dmin_k"]) & live.unsqueeze(-1)
+                s["dmin_k"], s["sense"] = torch.where(nearer, dist, s["dmin_k"]), torch.where(nearer, turn, s["sense"])
+            ok = const["ok"]
+            dist = torch.where(ok.unsqueeze(-2), dist, torch.full_like(dist, float("inf"))).amin(-1)
+            dist = torch.where(live, dist, torch.full_like(dist, float("inf")))
+            s["close"] = torch.maximum(s["close"], ((radius - dist) / radius).clamp_min(0.0))
+        return a, s
+
     def _evaluate(self, st, obs, d, first=None, nominal_plan=0):
         """Simulate the plans "turn on by d [..., J] (rad), then the law of 2." to t_f; returns the
         first action of the cheapest plan, its turn-on, its cost, and every plan's approach to the
@@ -261,6 +341,7 @@ class RangeExcessGuidance:
         head = phi + d
         turning = d.abs() > math.radians(g["reach_deg"])
         margin = torch.full_like(x, float("inf"))
+        intent = False  # neighbours predicted on the law to their own targets (below, where they are watched)
         close = torch.zeros_like(x)
         demand = torch.zeros_like(x)  # largest arc turn rate (units of r_max) the plan relies on
         # neighbours: straight-line extrapolation, in the world frame
@@ -303,51 +384,35 @@ class RangeExcessGuidance:
         if self.k > 0 and g["avoid_m"] > 0 and g["avoid_sense"] > 0:
             dmin_k = torch.full(x.shape + (self.k,), float("inf"), dtype=x.dtype, device=x.device)
             sense = torch.zeros_like(dmin_k)
+        # the plan's state, advanced one decision at a time by _plan_step (a pure function of tensors, so
+        # that `compile` can fuse its ~100 small operations into a few kernels)
+        s = dict(x=x, y=y, phi=phi, r=r, t_go=t_go, head=head, turning=turning, margin=margin, close=close,
+                 demand=demand)
+        const = dict(xf=xf, yf=yf, wx=wx, wy=wy)
+        watch = self.k > 0 and g["avoid_m"] > 0
+        if watch:
+            s.update(nx=nx, ny=ny, n_psi=n_psi, n_r=n_r)
+            const.update(wxk=wxk, wyk=wyk, ok=ok)
+            if intent:
+                s["n_tgo"] = n_tgo
+                const.update(nxf=nxf, nyf=nyf, no_turn=no_turn)
+            if sense is not None:
+                s.update(dmin_k=dmin_k, sense=sense)
         a0 = None
         for k in range(steps):  # loop over predicted time steps, never over aircraft
-            live = t_go > 1e-6
-            a, err, ff = self._command(x, y, phi, r, t_go, xf, yf, wx, wy, head, turning)
-            if k >= 2:
-                demand = torch.maximum(demand, torch.where(live, ff.abs(), torch.zeros_like(ff)))
+            near = watch and (k + 1) * c.dt <= g["avoid_horizon_s"]
+            tk = (k + 1) * c.dt
+            radius = g["avoid_m"] + g["avoid_grow"] * 0.5 * v * r_max * tk * tk  # m: the neighbour may turn
+            radius = torch.tensor(radius, dtype=x.dtype, device=x.device)  # a tensor: no recompile per step
+            # the first decision (which may fly `first`) eager, the rest compiled with `compile`: one graph
+            track = torch.tensor(k >= 2, device=x.device)  # a tensor flag: one graph for every later step
+            step = self._plan_step_compiled if (self.compiled and k > 0) else self._plan_step
+            a, s = step(s, const, first if k == 0 else None, track, near, intent, radius)
             if a0 is None:
-                if first is not None:
-                    a = torch.cat([first.unsqueeze(-1).to(a.dtype), a[..., 1:]], -1)
                 a0 = a
-            turning = turning & (err.abs() > math.radians(g["reach_deg"]))
-            px, py = x, y
-            x, y, phi, r = self._advance(x, y, phi, r, a, wx, wy, live)
-            t_go = (t_go - c.dt).clamp_min(0.0)
-            m = torch.minimum(torch.minimum(x, c.space_x - x), torch.minimum(y, c.space_y - y))
-            margin = torch.minimum(margin, m)
-            if self.k > 0 and g["avoid_m"] > 0 and (k + 1) * c.dt <= g["avoid_horizon_s"]:
-                tk = (k + 1) * c.dt
-                # the neighbour over this step (a chord of its circle), then the closest approach over
-                # the step: relative motion on a straight line between instants
-                if intent:
-                    nlive = n_tgo > 1e-6
-                    na, _, _ = self._command(nx, ny, n_psi, n_r, n_tgo, nxf, nyf, wxk, wyk, n_psi, no_turn)
-                    qx, qy, n_psi_next, n_r = self._advance(nx, ny, n_psi, n_r, na, wxk, wyk, nlive)
-                    n_tgo = (n_tgo - c.dt).clamp_min(0.0)
-                else:
-                    psi_m = n_psi + 0.5 * n_r * c.dt
-                    qx = nx + c.dt * (v * torch.cos(psi_m) + wxk)
-                    qy = ny + c.dt * (v * torch.sin(psi_m) + wyk)
-                    n_psi_next = n_psi + n_r * c.dt
-                r0x = px.unsqueeze(-1) - nx.unsqueeze(-2)  # [..., J, k]
-                r0y = py.unsqueeze(-1) - ny.unsqueeze(-2)
-                drx = x.unsqueeze(-1) - qx.unsqueeze(-2) - r0x
-                dry = y.unsqueeze(-1) - qy.unsqueeze(-2) - r0y
-                nx, ny, n_psi = qx, qy, n_psi_next
-                cpx, cpy = _swept_closest(r0x, r0y, drx, dry)
-                dist = torch.hypot(cpx, cpy)
-                if sense is not None:  # per neighbour: nearest approach so far and the sense it passes in
-                    turn = torch.sign(cpx * dry - cpy * drx)  # sign of r x dr
-                    nearer = (dist < dmin_k) & live.unsqueeze(-1)
-                    dmin_k, sense = torch.where(nearer, dist, dmin_k), torch.where(nearer, turn, sense)
-                dist = torch.where(ok.unsqueeze(-2), dist, torch.full_like(dist, float("inf"))).amin(-1)
-                dist = torch.where(live, dist, torch.full_like(dist, float("inf")))
-                radius = g["avoid_m"] + g["avoid_grow"] * 0.5 * v * r_max * tk * tk  # neighbour may turn
-                close = torch.maximum(close, ((radius - dist) / radius).clamp_min(0.0))
+        x, y, margin, close, demand = s["x"], s["y"], s["margin"], s["close"], s["demand"]
+        if sense is not None:
+            dmin_k, sense = s["dmin_k"], s["sense"]
         if sense is not None:
             # the pair keeps the sense in which its nominal paths pass (the sign of r x dv is the same seen
             # from either aircraft): a plan that passes the other way counts as a conflict as deep as its

@@ -131,6 +131,8 @@ class GliderClusterEnv(EnvBase):
                                                escape_m=c.shield_escape_m, sep_m=c.shield_sep_m,
                                                dc_m=c.shield_dc_m, dc_horizon_s=c.shield_dc_s,
                                                **shield_switch_gains(c))
+            if c.shield_compile and c.shield_switch_m > 0:
+                self._shield.compile()
         # a trial draw: fails at construction when the geometry leaves no reachable target
         trial = torch.Generator(device=self.device)
         trial.manual_seed(12345)

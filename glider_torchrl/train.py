@@ -46,8 +46,8 @@ class NonFiniteLossError(RuntimeError):
 def make_env(cfg: TrainConfig, device, clusters: int | None = None, seed: int | None = None, record=False,
              training: bool = False):
     """The env of the training episodes (`training`) or of the evaluations. The shield's planner switch
-    flies in the evaluations, and in training only with env.shield_switch_train (it costs about 4x the
-    collection time there, where the actors are far from their final paths)."""
+    flies in the evaluations, and in training only with env.shield_switch_train (measured: twice the
+    training time with env.shield_compile, and no gain beyond the seed spread; docs/results.md)."""
     env_cfg = asdict(cfg.env)
     if training and not cfg.env.shield_switch_train:
         env_cfg["shield_switch_m"] = 0.0

@@ -391,3 +391,29 @@ def test_planner_switch_leaves_clear_traffic_alone():
             assert not law.debug["switch"].any()
             td["agents", "action"] = a.unsqueeze(-1)
             _, td = env.step_and_maybe_reset(td)
+
+
+def test_compiled_switch_predictor_equals_eager():
+    """RangeExcessGuidance.compile() (env.shield_compile) fuses the predictor's per-decision step with
+    torch.compile: over random actions in a crowded cluster, where the switch overrides many aircraft
+    (both stages run), it gives the same shielded actions as the eager predictor, and it really ran
+    compiled (no fallback)."""
+    from glider_torchrl.env import shield_switch_gains
+
+    env = GliderClusterEnv({"agents": 8, "clusters": 3, "neighbors": 3, "neighbor_intent": True,
+                            "shield_switch_m": 800.0}, {"mode": "gusty", "max": 30}, seed=3)
+    eager = RangeExcessGuidance(env.cfg, env.layout, **shield_switch_gains(env.cfg))
+    fused = RangeExcessGuidance(env.cfg, env.layout, **shield_switch_gains(env.cfg)).compile()
+    eager.debug, g = {}, torch.Generator().manual_seed(4)
+    td = env.reset()
+    switched = 0
+    with torch.no_grad():
+        for _ in range(6):
+            obs = td["agents", "observation"]
+            a = torch.rand(3, 8, generator=g) * 2 - 1
+            out = eager.shield(obs, a)
+            switched += int(eager.debug["switch"].sum())
+            torch.testing.assert_close(fused.shield(obs, a), out, rtol=0, atol=1e-5)
+            td["agents", "action"] = a.unsqueeze(-1)
+            _, td = env.step_and_maybe_reset(td)
+    assert switched > 0 and fused.compiled

@@ -45,10 +45,13 @@ shield_dc_s: 20.0         # 4-8 per 100 rounds but costs 1-2.5% of hits (docs/re
 # comes within shield_switch_m of a neighbour flying the law to its own target, the classical planner (its conflicts
 # kept on the side the nominal paths pass) flies that step. 800 m: the planner's own radius; over the same actors 600 m
 # left 8 pairs where 800 m left 4, 1 km 2 at fewer hits (docs/results.md). In flight and evaluation only
-# (shield_switch_train=true: in training too, at about 4x the collection time)
+# (shield_switch_train=true: in training too, 1299-1325 s for the 12000 episodes against 618-631 s, and on two seeds no
+# gain beyond the seed spread: docs/results.md)
 shield_switch_m: 800.0
 shield_switch_s: 100.0
 shield_switch_train: false
+shield_compile: true      # torch.compile the switch's predictor step: 3.5x faster decisions on CPU (benchmarks/switch_predictor.py),
+# the same plans to float rounding; a one-off compile of 20-60 s (eager, with a warning, where it fails)
 shield_neighbors: -1      # the switch sees every other aircraft of the cluster on its datalink (the actors: the 3 nearest):
 # 0 colliding pairs on the three seeds, where the 3 nearest left 2-4 (docs/results.md)
 neighbor_intent: true     # each neighbour's target and callsign order on the datalink, for the shield only (the actors
