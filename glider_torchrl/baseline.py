@@ -163,18 +163,16 @@ class RangeExcessGuidance:
         float rounding, which can flip a near-tie between plans."""
         compiled = torch.compile(self._plan_step, dynamic=True)
 
-        def first_call(*args):  # where compiling fails, warn once and go on eager (the same plans)
+        def guarded(*args):  # where a compile fails (first call or a later shape), warn and go on eager
             try:
-                out = compiled(*args)
+                return compiled(*args)
             except Exception as e:  # noqa: BLE001  (any backend failure: missing compiler, unsupported op)
                 warnings.warn(f"the planner's compiled predictor failed ({type(e).__name__}: {e}); running it "
                               f"eager", RuntimeWarning, stacklevel=3)
                 self.compiled = False
                 return self._plan_step(*args)
-            self._plan_step_compiled = compiled
-            return out
 
-        self._plan_step_compiled = first_call
+        self._plan_step_compiled = guarded
         self.compiled = True
         return self
 

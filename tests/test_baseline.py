@@ -417,3 +417,26 @@ def test_compiled_switch_predictor_equals_eager():
             td["agents", "action"] = a.unsqueeze(-1)
             _, td = env.step_and_maybe_reset(td)
     assert switched > 0 and fused.compiled
+
+
+def test_compiled_predictor_falls_back_to_eager_with_a_warning(monkeypatch):
+    """Where torch.compile fails (no C++ compiler, an unsupported op), the predictor warns and goes on
+    eager: the same actions as a law that was never compiled."""
+    from glider_torchrl.env import shield_switch_gains
+
+    def broken(fn, **kw):
+        def run(*args):
+            raise RuntimeError("no C++ compiler")
+        return run
+
+    env, scn = _crossing_45()
+    env.cfg.shield_switch_m = 800.0
+    obs = env.load_scenario(scn)["agents", "observation"]
+    eager = RangeExcessGuidance(env.cfg, env.layout, **shield_switch_gains(env.cfg))
+    monkeypatch.setattr(torch, "compile", broken)
+    law = RangeExcessGuidance(env.cfg, env.layout, **shield_switch_gains(env.cfg)).compile()
+    with pytest.warns(RuntimeWarning, match="compiled predictor failed"):
+        out = law.shield(obs, torch.zeros(1, 2))
+    assert not law.compiled
+    torch.testing.assert_close(out, eager.shield(obs, torch.zeros(1, 2)))
+    assert not torch.equal(out, torch.zeros(1, 2))  # the crossing is switched: the predictor ran

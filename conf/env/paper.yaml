@@ -45,7 +45,7 @@ shield_dc_s: 20.0         # 4-8 per 100 rounds but costs 1-2.5% of hits (docs/re
 # comes within shield_switch_m of a neighbour flying the law to its own target, the classical planner (its conflicts
 # kept on the side the nominal paths pass) flies that step. 800 m: the planner's own radius; over the same actors 600 m
 # left 8 pairs where 800 m left 4, 1 km 2 at fewer hits (docs/results.md). In flight and evaluation only
-# (shield_switch_train=true: in training too, 1299-1325 s for the 12000 episodes against 618-631 s, and on two seeds no
+# (shield_switch_train=true: in training too, 1299-1334 s for the 12000 episodes against 618-631 s, and on three seeds no
 # gain beyond the seed spread: docs/results.md)
 shield_switch_m: 800.0
 shield_switch_s: 100.0
