@@ -51,7 +51,8 @@ shield_switch_m: 800.0
 shield_switch_s: 100.0
 shield_switch_train: false
 shield_compile: true      # torch.compile the switch's predictor step: 3.5x faster decisions on CPU (benchmarks/switch_predictor.py),
-# the same plans to float rounding; a one-off compile of 20-60 s (eager, with a warning, where it fails)
+# the same plans to float rounding; a one-off compile per process, up to 2-3 minutes with a cold cache (eager,
+# with a warning, where it fails)
 shield_neighbors: -1      # the switch sees every other aircraft of the cluster on its datalink (the actors: the 3 nearest):
 # 0 colliding pairs on the three seeds, where the 3 nearest left 2-4 (docs/results.md)
 neighbor_intent: true     # each neighbour's target and callsign order on the datalink, for the shield only (the actors
