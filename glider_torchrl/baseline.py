@@ -155,6 +155,7 @@ class RangeExcessGuidance:
         self.fine = [i * math.radians(fs) for i in range(-nf, nf + 1) if i != 0]
         self.debug = None  # set to a dict to receive intermediate tensors
         self.compiled = False
+        self.switched = None  # [..., N] bool: which aircraft the planner switch flew at the last call
 
     def compile(self) -> "RangeExcessGuidance":
         """Fuse the predictor's per-decision step with torch.compile: it is ~100 small operations on a few
@@ -445,35 +446,38 @@ class RangeExcessGuidance:
             a = self._safety_layers(st, observation, self._select(st, observation))
         return a.unsqueeze(-1)
 
-    def _safety_layers(self, st, obs, a):
-        """5-7 on top of an action: escape reflex, separation layer, look-ahead deconfliction, geofence (each
-        off at a zero gain)."""
-        a = self._switch(st, obs, a)
+    def _safety_layers(self, st, obs, a, handed=None):
+        """5-7 on top of an action: planner switch, escape reflex, separation layer, look-ahead deconfliction,
+        geofence (each off at a zero gain). `handed` [...]: aircraft the planner flies whatever the check."""
+        a, self.switched = self._switch(st, obs, a, handed)
         return self._geofence(st, self._deconflict(st, obs, self._separate(st, obs, self._escape(st, obs, a))))
 
     # ------------------------------------------------------------------ 5a: planner switch
-    def _switch(self, st, obs, a):
+    def _switch(self, st, obs, a, handed=None):
         """Another policy's action `a`, followed by this law to t_f, is one more plan for the predictor of 3.;
         where that plan comes within `avoid_m` of a neighbour over `avoid_horizon_s` (the neighbours as the
-        planner predicts them: with `avoid_intent`, flying this law to their own targets), the aircraft
-        flies the cheapest plan instead (which may still be that one)."""
+        planner predicts them: with `avoid_intent`, flying this law to their own targets), or where the
+        aircraft is `handed` to the planner, it flies the cheapest plan instead (which may still be that
+        one). Returns the actions and which aircraft the planner flew [...]."""
         if self.gains["switch"] <= 0 or self.k == 0 or self.gains["avoid_m"] <= 0:
-            return a
+            return a, torch.zeros_like(a, dtype=torch.bool)
         # two stages: the policy's plan alone for every aircraft, then the whole predictor only for those
         # in conflict (a few percent of decisions), gathered into one flat batch
         zero = torch.zeros(*a.shape, 1, dtype=a.dtype, device=a.device)
         _, _, _, close = self._evaluate(st, obs, zero, first=a)
         conflict = close[..., 0] > 0
+        if handed is not None:
+            conflict = conflict | handed
         if self.debug is not None:
             self.debug.update(switch=conflict)
         if not bool(conflict.any()):
-            return a
+            return a, conflict
         sub = {k: v[conflict] for k, v in st.items()}
         d = torch.cat([torch.zeros(1, dtype=self.deltas.dtype), self.deltas]).to(a.device, a.dtype)
         a_best, _, _, _ = self._evaluate(sub, obs[conflict], d.expand(sub["x"].shape[0], -1), first=a[conflict])
         out = a.clone()
         out[conflict] = a_best
-        return out
+        return out, conflict
 
     # ------------------------------------------------------------------ 5: last-moment separation
     def _escape(self, st, obs, a):
@@ -686,11 +690,13 @@ class RangeExcessGuidance:
             self.debug.update(fence=need, fence_margin=margin)
         return torch.where(need, side[best], a)
 
-    def shield(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        """The law's safety layers (escape reflex, separation layer, deconfliction, geofence) applied to another
-        policy's normalised action [..., N] in [-1, 1], from the same observation [..., N, obs_dim]."""
+    def shield(self, observation: torch.Tensor, action: torch.Tensor, handed: torch.Tensor | None = None) -> torch.Tensor:
+        """The law's safety layers (planner switch, escape reflex, separation layer, deconfliction, geofence)
+        applied to another policy's normalised action [..., N] in [-1, 1], from the same observation
+        [..., N, obs_dim]; `handed` [..., N]: aircraft the switch's planner flies in any case. Which aircraft
+        the planner flew is left in `self.switched`."""
         with torch.no_grad():
-            return self._safety_layers(self._state(observation), observation, action)
+            return self._safety_layers(self._state(observation), observation, action, handed)
 
 
 class _LawModule(torch.nn.Module):

@@ -94,6 +94,7 @@ class EnvConfig:
     shield_switch_m: float = 0.0
     shield_switch_s: float = 100.0  # s, up to t_f
     shield_switch_train: bool = False  # also in the training episodes (false: only in evaluation and flight)
+    shield_switch_latch: bool = False  # once switched, the classical planner flies the aircraft to the end of its flight
     shield_compile: bool = False  # torch.compile the switch's per-decision predictor step: 3.5x faster on CPU, compiles at start
     # neighbours on the switch's datalink (nearest first): more than the policy's `neighbors` gives the
     # switch its own observation with that many; -1: every other aircraft of the cluster; 0: the policy's

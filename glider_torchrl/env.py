@@ -172,6 +172,7 @@ class GliderClusterEnv(EnvBase):
         self._slot = torch.arange(N, device=self.device, dtype=torch.float32).view(N, 1, 1)  # float: amin is slow on int
         self._wind_cache = None  # wind at the current state, reused as the first RK4 stage
         self.out = torch.zeros(B, N, dtype=torch.bool, device=self.device)
+        self.switched = torch.zeros(B, N, dtype=torch.bool, device=self.device)  # the planner switch flew it once
         self.t = torch.zeros(B, dtype=torch.long, device=self.device)  # decisions taken
 
     def _set_seed(self, seed: int | None) -> None:
@@ -214,6 +215,7 @@ class GliderClusterEnv(EnvBase):
         self.min_sep[mask] = sep[mask]
         self.pair_hit[:, mask] = False
         self.out[mask] = False
+        self.switched[mask] = False
         if self.recording is not None and bool(mask.all()):
             self.recording = []
             self._record(torch.zeros_like(self.x))
@@ -249,7 +251,9 @@ class GliderClusterEnv(EnvBase):
         overridden = None
         if self._shield is not None:  # each aircraft's layer reads only its own observation (and datalink)
             obs = self._shield_obs if self._shield_k else tensordict.get(("agents", "observation"))
-            shielded = self._shield.shield(obs.to(a.dtype), a)
+            # env.shield_switch_latch: an aircraft the switch flew once stays with the planner to t_f
+            shielded = self._shield.shield(obs.to(a.dtype), a, self.switched if self.cfg.shield_switch_latch else None)
+            self.switched = self.switched | self._shield.switched
             overridden = (shielded - a).abs() > 1e-6
             a = shielded
         out, wind = self._advance(a, self._cached_wind())

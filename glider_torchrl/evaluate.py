@@ -108,7 +108,15 @@ def fly(env: GliderClusterEnv, policy, seed: int) -> tuple[dict, dict]:
     terminal = terminal_info(td)
     traj = env.trajectory()
     traj["miss_km"] = terminal["miss_km"].cpu()
-    return summarize(**terminal, hit_km=env.reward_cfg.hit_km), traj
+    metrics = summarize(**terminal, hit_km=env.reward_cfg.hit_km)
+    if env.cfg.shield and env.cfg.shield_switch_m > 0:  # aircraft the planner switch flew at one decision or more
+        switched = env.switched.cpu()
+        traj["switched"] = switched
+        miss = terminal["miss_km"].cpu()
+        metrics["switched_aircraft"] = int(switched.sum())
+        metrics["switched_mean_miss_km"] = float(miss[switched].mean()) if bool(switched.any()) else float("nan")
+        metrics["unswitched_mean_miss_km"] = float(miss[~switched].mean()) if not bool(switched.all()) else float("nan")
+    return metrics, traj
 
 
 def markdown_table(reports: dict[str, dict]) -> str:
@@ -131,12 +139,15 @@ def markdown_table(reports: dict[str, dict]) -> str:
 def save_trajectories(path: Path, trajs: dict[str, dict], env: GliderClusterEnv) -> None:
     """trajectories.npz: for each policy P, arrays P/position [R, T+1, N, 3] (m), P/heading (rad),
     P/yaw_rate (rad/s), P/action (normalised, [-1, 1]; entry t led to state t), P/wind [R, T+1, N, 2]
-    (m/s at each aircraft), P/miss_km [R, N]; plus target [R, N, 2] (m), dt (s) and the scenario."""
+    (m/s at each aircraft), P/miss_km [R, N], P/switched [R, N] (the planner switch flew it at one decision or
+    more; with env.shield_switch_m > 0); plus target [R, N, 2] (m), dt (s) and the scenario."""
     out = {}
     for name, tr in trajs.items():
         for k in ("position", "heading", "yaw_rate", "action", "wind"):
             out[f"{name}/{k}"] = tr[k].transpose(0, 1).numpy()  # [R, T+1, N, ...]
         out[f"{name}/miss_km"] = tr["miss_km"].numpy()
+        if "switched" in tr:
+            out[f"{name}/switched"] = tr["switched"].numpy()
     first = next(iter(trajs.values()))
     out["target"] = first["target"].numpy()
     out["dt"] = np.float64(env.cfg.dt)

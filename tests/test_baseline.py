@@ -329,14 +329,14 @@ def test_geofence_prediction_matches_the_env_flying_the_same_commands(action):
         assert abs(min(gaps) - float(predicted[k])) < 30.0, (k, min(gaps), float(predicted[k]))
 
 
-def _crossing_45(lag_m=0.0):
+def _crossing_45(lag_m=0.0, **env):
     """Aircraft 0 flies east, aircraft 1 north-east (45 deg), each with its target exactly 68 km (v t_f)
     straight ahead, so that the law flies both straight (no range excess); flown straight they reach
     the crossing point (50, 40) km together after 40 s, or aircraft 1 `lag_m` behind."""
     c45 = math.cos(math.pi / 4)
     x1, y1 = 50000.0 - (27200.0 + lag_m) * c45, 40000.0 - (27200.0 + lag_m) * c45
     return _pair([22800.0, x1], [40000.0, y1], [0.0, math.pi / 4], [90800.0, x1 + 68000.0 * c45],
-                 [40000.0, y1 + 68000.0 * c45], neighbor_intent=True)
+                 [40000.0, y1 + 68000.0 * c45], neighbor_intent=True, **env)
 
 
 def _switched_law(env, law):
@@ -369,6 +369,30 @@ def test_planner_switch_resolves_a_crossing_40_s_ahead():
     flown = _fly(env, scn, _switched_law(env, law), env.max_steps)
     assert float(straight["min_separation_km"].min()) < 0.5 < float(flown["min_separation_km"].min())
     assert float(flown["distance_km"].max()) < 5.0
+
+
+@pytest.mark.parametrize("latch", [False, True])
+def test_planner_switch_latch_keeps_the_planner_to_t_f(latch):
+    """_crossing_45 in the env, its shield's switch over the law without avoidance (which flies it straight).
+    The switch flies both aircraft at the first decision. Without env.shield_switch_latch it hands them
+    back once that law's plan is clear; with it, the planner flies every later decision. Both keep the
+    pair apart and hit."""
+    env, scn = _crossing_45(shield=True, shield_fence_m=0.0, shield_switch_m=800.0, shield_switch_latch=latch)
+    plain = RangeExcessGuidance(env.cfg, env.layout, avoid_m=0.0, escape_m=0.0, sep_m=0.0)
+    td = env.load_scenario(scn)
+    flown, ever = [], []
+    with torch.no_grad():
+        for _ in range(env.max_steps):
+            td["agents", "action"] = plain(td["agents", "observation"])
+            ever.append(env.switched.clone())  # before the step: the last one resets the finished cluster
+            nxt, td = env.step_and_maybe_reset(td)
+            flown.append(env._shield.switched.clone())
+    flown = torch.stack(flown)  # [decisions, 1, 2]
+    assert flown[0].all() and not ever[0].any() and ever[-1].all()
+    assert bool(flown.all()) == latch
+    info = nxt["next", "agents", "info"]
+    assert float(info["min_separation_km"].min()) > 0.5
+    assert float(info["distance_km"].max()) < 5.0
 
 
 def test_planner_switch_leaves_clear_traffic_alone():

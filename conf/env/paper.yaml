@@ -43,13 +43,15 @@ shield_dc_m: 0.0          # look-ahead deconfliction (m, 0 = off) over shield_dc
 shield_dc_s: 20.0         # 4-8 per 100 rounds but costs 1-2.5% of hits (docs/results.md)
 # Planner switch (m, 0 = off) over shield_switch_s (s, up to t_f): where the actor's action, then the classical law,
 # comes within shield_switch_m of a neighbour flying the law to its own target, the classical planner (its conflicts
-# kept on the side the nominal paths pass) flies that step. 800 m: the planner's own radius; over the same actors 600 m
-# left 8 pairs where 800 m left 4, 1 km 2 at fewer hits (docs/results.md). In flight and evaluation only
+# kept on the side the nominal paths pass) flies that step. 1000 m with the latch below: over the same three seeds' actors
+# 800 m left 1-2 pairs per 100 rounds, 1000 m none (docs/results.md). In flight and evaluation only
 # (shield_switch_train=true: in training too, 1299-1334 s for the 12000 episodes against 618-631 s, and on three seeds no
 # gain beyond the seed spread: docs/results.md)
-shield_switch_m: 800.0
+shield_switch_m: 1000.0
 shield_switch_s: 100.0
 shield_switch_train: false
+shield_switch_latch: true # an aircraft the switch flew once stays with the planner to t_f. Handed back to the actor, 8 of
+# seed 0's 10 misses had been switched (99.17-99.58% hits on three seeds); latched, 99.50-99.67% (docs/results.md)
 shield_compile: true      # torch.compile the switch's predictor step: 3.5x faster decisions on CPU (benchmarks/switch_predictor.py),
 # the same plans to float rounding; a one-off compile per process, up to 2-3 minutes with a cold cache (eager,
 # with a warning, where it fails)

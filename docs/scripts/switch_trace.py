@@ -2,13 +2,16 @@
 switch included) on the paper's test: for each pair that came within the collision radius, when, and at
 which decisions each aircraft was switched to the planner; for each miss over 5 km, the same.
 
-    python docs/scripts/switch_trace.py outputs/results8/seed2
+    python docs/scripts/switch_trace.py outputs/results8/seed2 [shield_switch_latch=true ...]
+
+Arguments after the checkpoint override the checkpoint's env fields (YAML values).
 """
 import sys
 from dataclasses import asdict
 
 import numpy as np
 import torch
+import yaml
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from glider_torchrl.config import EnvConfig
@@ -20,14 +23,15 @@ SEED = 2024
 
 if __name__ == "__main__":
     actor, payload = load_actors(sys.argv[1])
-    env_d = asdict(EnvConfig()) | dict(payload["env"]) | {"clusters": 100, "record": True}
+    overrides = {k: yaml.safe_load(v) for k, _, v in (a.partition("=") for a in sys.argv[2:])}
+    env_d = asdict(EnvConfig()) | dict(payload["env"]) | overrides | {"clusters": 100, "record": True}
     env = GliderClusterEnv(env_d, {}, {}, seed=SEED)  # the paper's test scenarios, the checkpoint's shield
     law, flags = env._shield, []
     law.debug = {}
     shield = law.shield
 
-    def recording_shield(obs, a):  # the env's own shield call, with its switch decisions kept
-        out = shield(obs, a)
+    def recording_shield(obs, a, *rest):  # the env's own shield call, with its switch decisions kept
+        out = shield(obs, a, *rest)
         flags.append(law.debug.get("switch", torch.zeros_like(a, dtype=torch.bool)).clone())
         return out
 
