@@ -27,7 +27,9 @@ REPORT_ROWS = [("mean miss (km)", "mean_miss_km"), ("median miss (km)", "median_
                ("p95 miss (km)", "p95_miss_km"), ("min miss (km)", "min_miss_km"), ("max miss (km)", "max_miss_km"),
                ("hit rate (<= 5 km)", "hit_rate"), ("hit rate (<= 1 km)", "hit_rate_1km"),
                ("collisions (pairs)", "collisions"), ("min separation (km)", "min_separation_km"),
-               ("out of area (aircraft)", "out_of_area"), ("decision latency (ms)", "decision_latency_ms")]
+               ("out of area (aircraft)", "out_of_area"), ("decision latency (ms)", "decision_latency_ms"),
+               ("aircraft the planner switch flew", "switched_aircraft"),
+               ("  their mean miss (km)", "switched_mean_miss_km"), ("  the others' mean miss (km)", "unswitched_mean_miss_km")]
 
 
 def resolve_checkpoint(path) -> Path:
@@ -123,6 +125,8 @@ def markdown_table(reports: dict[str, dict]) -> str:
     names = list(reports)
     lines = ["| metric | paper | " + " | ".join(names) + " |", "|---|---|" + "---|" * len(names)]
     for label, key in REPORT_ROWS:
+        if all(key not in reports[n] for n in names):  # the switch's rows only where it flew
+            continue
         paper = PAPER.get(key)
         cells = []
         for n in names:

@@ -187,3 +187,25 @@ def test_actors_trained_without_intent_fly_an_env_with_it(tiny_ckpt, tmp_path):
         check_compatible(dict(payload, layout_signature=layout_signature(
             observation_layout(EnvConfig(**(cfg | {"neighbor_intent": True}))))),
             GliderClusterEnv(cfg | {"neighbor_intent": False}), "ckpt")
+
+
+def test_fly_reports_the_aircraft_the_planner_switch_flew():
+    """With env.shield_switch_m > 0, fly() counts the aircraft the switch flew at one decision or more, and
+    splits the mean miss between them and the others; the split recombines to the mean."""
+    from glider_torchrl.baseline import make_baseline_policy
+    from glider_torchrl.evaluate import fly
+
+    env = GliderClusterEnv({"agents": 6, "clusters": 4, "shield": True, "shield_fence_m": 0.0, "shield_switch_m": 2000.0,
+                            "neighbor_intent": True, "shield_switch_latch": True, "record": True}, {"mode": "none"}, seed=0)
+    # the law without avoidance as the "actor": the switch has conflicts to resolve on a 2 km radius
+    actor = make_baseline_policy(env, avoid_m=0.0, escape_m=0.0, sep_m=0.0)
+    metrics, traj = fly(env, actor, seed=5)
+    n = metrics["switched_aircraft"]
+    assert n == int(traj["switched"].sum()) and 0 < n < 24
+    total = 24 * metrics["mean_miss_km"]
+    recombined = n * metrics["switched_mean_miss_km"] + (24 - n) * metrics["unswitched_mean_miss_km"]
+    assert abs(total - recombined) < 1e-4
+    no_switch = GliderClusterEnv({"agents": 6, "clusters": 4, "shield": True, "shield_fence_m": 0.0, "record": True,
+                                  "neighbor_intent": True},
+                                 {"mode": "none"}, seed=0)
+    assert "switched_aircraft" not in fly(no_switch, actor, seed=5)[0]

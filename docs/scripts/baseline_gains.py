@@ -26,6 +26,8 @@ GAINS = {
     # shared intent (env.neighbor_intent): neighbours flown on this law to their own targets, to t_f
     "intent to t_f": dict(avoid_intent=1, avoid_horizon_s=100),
     "intent to t_f, pass sense": dict(avoid_intent=1, avoid_horizon_s=100, avoid_sense=1),
+    # the planner that the latched switch (env.shield_switch_m=1000) hands an aircraft to
+    "intent to t_f, pass sense, 1 km": dict(avoid_m=1000, avoid_intent=1, avoid_horizon_s=100, avoid_sense=1),
     "intent to t_f, right of way to less excess": dict(avoid_intent=1, avoid_horizon_s=100, avoid_priority=1),
     "intent to t_f, right of way to the lower callsign": dict(avoid_intent=1, avoid_horizon_s=100, avoid_priority=2),
 }

@@ -50,9 +50,12 @@ env:
   shield_sep_m: 0.0
   shield_dc_m: 0.0
   shield_dc_s: 20.0
-  shield_switch_m: 800.0
+  shield_switch_m: 1000.0
   shield_switch_s: 100.0
   shield_switch_train: false
+  shield_switch_latch: true
+  shield_compile: true
+  shield_neighbors: -1
   record: false
   compile: false
 wind:
