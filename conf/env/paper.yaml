@@ -44,7 +44,7 @@ shield_dc_s: 20.0         # 4-8 per 100 rounds but costs 1-2.5% of hits (docs/re
 # Planner switch (m, 0 = off) over shield_switch_s (s, up to t_f): where the actor's action, then the classical law,
 # comes within shield_switch_m of a neighbour flying the law to its own target, the classical planner (its conflicts
 # kept on the side the nominal paths pass) flies that step. 1000 m with the latch below: over the same three seeds' actors
-# 800 m left 1-2 pairs per 100 rounds, 1000 m none (docs/results.md). In flight and evaluation only
+# 800 m left 1-2 pairs per 100 rounds of the paper's test, 1000 m none (docs/results.md). In flight and evaluation only
 # (shield_switch_train=true: in training too, 1299-1334 s for the 12000 episodes against 618-631 s, and on three seeds no
 # gain beyond the seed spread: docs/results.md)
 shield_switch_m: 1000.0
