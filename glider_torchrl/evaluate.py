@@ -116,8 +116,8 @@ def fly(env: GliderClusterEnv, policy, seed: int) -> tuple[dict, dict]:
         traj["switched"] = switched
         miss = terminal["miss_km"].cpu()
         metrics["switched_aircraft"] = int(switched.sum())
-        metrics["switched_mean_miss_km"] = float(miss[switched].mean()) if bool(switched.any()) else float("nan")
-        metrics["unswitched_mean_miss_km"] = float(miss[~switched].mean()) if not bool(switched.all()) else float("nan")
+        metrics["switched_mean_miss_km"] = float(miss[switched].mean()) if bool(switched.any()) else None
+        metrics["unswitched_mean_miss_km"] = float(miss[~switched].mean()) if not bool(switched.all()) else None
     return metrics, traj
 
 
