@@ -398,21 +398,23 @@ class RangeExcessGuidance:
             if sense is not None:
                 s.update(dmin_k=dmin_k, sense=sense)
         a0 = None
+        # tensors, not Python numbers, so that the compiled step is one graph for every later step
+        track_flags = (torch.tensor(False, device=x.device), torch.tensor(True, device=x.device))
+        tensor = lambda r_m: torch.tensor(r_m, dtype=x.dtype, device=x.device)  # noqa: E731
+        radius = tensor(g["avoid_m"])
         for k in range(steps):  # loop over predicted time steps, never over aircraft
-            near = watch and (k + 1) * c.dt <= g["avoid_horizon_s"]
             tk = (k + 1) * c.dt
-            radius = g["avoid_m"] + g["avoid_grow"] * 0.5 * v * r_max * tk * tk  # m: the neighbour may turn
-            radius = torch.tensor(radius, dtype=x.dtype, device=x.device)  # a tensor: no recompile per step
+            near = watch and tk <= g["avoid_horizon_s"]
+            if g["avoid_grow"] > 0:  # m: the neighbour may turn
+                radius = tensor(g["avoid_m"] + g["avoid_grow"] * 0.5 * v * r_max * tk * tk)
             # the first decision (which may fly `first`) eager, the rest compiled with `compile`: one graph
-            track = torch.tensor(k >= 2, device=x.device)  # a tensor flag: one graph for every later step
             step = self._plan_step_compiled if (self.compiled and k > 0) else self._plan_step
-            a, s = step(s, const, first if k == 0 else None, track, near, intent, radius)
+            a, s = step(s, const, first if k == 0 else None, track_flags[k >= 2], near, intent, radius)
             if a0 is None:
                 a0 = a
         x, y, margin, close, demand = s["x"], s["y"], s["margin"], s["close"], s["demand"]
         if sense is not None:
             dmin_k, sense = s["dmin_k"], s["sense"]
-        if sense is not None:
             # the pair keeps the sense in which its nominal paths pass (the sign of r x dv is the same seen
             # from either aircraft): a plan that passes the other way counts as a conflict as deep as its
             # pass is wide, so both aircraft widen the gap on the same side

@@ -253,7 +253,8 @@ class GliderClusterEnv(EnvBase):
             obs = self._shield_obs if self._shield_k else tensordict.get(("agents", "observation"))
             # env.shield_switch_latch: an aircraft the switch flew once stays with the planner to t_f
             shielded = self._shield.shield(obs.to(a.dtype), a, self.switched if self.cfg.shield_switch_latch else None)
-            self.switched = self.switched | self._shield.switched
+            if self.cfg.shield_switch_m > 0:  # off in the training episodes: nothing to record there
+                self.switched = self.switched | self._shield.switched
             overridden = (shielded - a).abs() > 1e-6
             a = shielded
         out, wind = self._advance(a, self._cached_wind())
