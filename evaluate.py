@@ -8,7 +8,6 @@
 from __future__ import annotations
 
 import sys
-from dataclasses import asdict
 from pathlib import Path
 
 import hydra
@@ -16,37 +15,36 @@ import yaml
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
-from glider_torchrl.checkpoint import CheckpointError
-from glider_torchrl.config import ConfigError, EnvConfig
-from glider_torchrl.schema import register_evaluate, to_evaluate_config
+from glider_torchrl.checks import ConfigError
+from glider_torchrl.config import check_argv, register, to_object
+from glider_torchrl.rl.checkpoint import CheckpointError
 
-register_evaluate()
+register()
 REFERENCE = Path(__file__).resolve().parent / "models" / "reference" / "actors.pt"
 
 
 def _with_checkpoint_scenario(cfg: DictConfig, checkpoint: Path) -> DictConfig:
-    """Start from the env the actors were trained on, then re-apply env.*/agents given on the command line."""
-    from glider_torchrl.evaluate import load_actors
+    """Start from the env (scenario and onboard layers) the actors were trained to fly with, then re-apply
+    the env.* and agents= given on the command line."""
+    from glider_torchrl.eval.evaluate import load_actors
 
     _, payload = load_actors(checkpoint)
-    given = [o for o in HydraConfig.get().overrides.task]
-    # fields newer than the checkpoint take EnvConfig's defaults, which keep the behaviour it was trained with
-    env = OmegaConf.create(asdict(EnvConfig()) | dict(payload["env"]))
-    env.record = False
-    cfg.env = OmegaConf.merge(cfg.env, env)
+    given = list(HydraConfig.get().overrides.task)
+    saved = {k: v for k, v in payload["env"].items() if k in cfg.env}
+    cfg.env = OmegaConf.merge(cfg.env, OmegaConf.create(saved | {"record": False}))
     if not any(o.startswith("agents=") for o in given):
         cfg.agents = payload["env"]["agents"]
+    cfg.env.agents = "${agents}"
     for o in given:
         key, _, value = o.partition("=")
         if key.startswith("env."):
             OmegaConf.update(cfg, key, yaml.safe_load(value) if value else None, merge=True)
-    cfg.env.agents = cfg.agents
     return cfg
 
 
 @hydra.main(version_base=None, config_path="conf", config_name="evaluate")
 def main(cfg: DictConfig) -> None:
-    from glider_torchrl.evaluate import evaluate
+    from glider_torchrl.eval.evaluate import evaluate
 
     out_dir = Path(HydraConfig.get().runtime.output_dir)
     try:
@@ -54,9 +52,7 @@ def main(cfg: DictConfig) -> None:
         if cfg.policy in ("learned", "both"):
             checkpoint = Path(cfg.checkpoint) if cfg.checkpoint else REFERENCE
             cfg = _with_checkpoint_scenario(cfg, checkpoint)
-        else:
-            cfg.env.agents = cfg.agents
-        ec = to_evaluate_config(cfg)
+        ec = to_object(cfg)
         evaluate(ec.env, ec.wind, ec.reward, policy=ec.policy, checkpoint=checkpoint, rounds=ec.rounds,
                  seed=ec.seed, out_dir=out_dir, report_path=ec.report, figures=ec.figures,
                  trajectories=ec.trajectories, device=ec.device)
@@ -67,4 +63,5 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
+    check_argv()
     main()

@@ -14,8 +14,8 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
-from glider_torchrl.config import ConfigError
-from glider_torchrl.schema import register, to_train_config
+from glider_torchrl.checks import ConfigError
+from glider_torchrl.config import check_argv, register, to_object
 
 register()
 
@@ -38,7 +38,7 @@ def _resume_config(cfg: DictConfig) -> DictConfig:
 
 @hydra.main(version_base=None, config_path="conf", config_name="train")
 def main(cfg: DictConfig) -> float:
-    from glider_torchrl.train import Trainer
+    from glider_torchrl.rl.trainer import Trainer
 
     try:
         if cfg.resume:
@@ -46,7 +46,7 @@ def main(cfg: DictConfig) -> float:
             run_dir = Path(cfg.resume)
         else:
             run_dir = Path(HydraConfig.get().runtime.output_dir)
-        tc = to_train_config(cfg)
+        tc = to_object(cfg)
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         sys.exit(2)
@@ -61,4 +61,5 @@ def main(cfg: DictConfig) -> float:
 
 
 if __name__ == "__main__":
+    check_argv()
     main()

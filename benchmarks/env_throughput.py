@@ -39,9 +39,12 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
-from glider_torchrl.config import EnvConfig, RewardConfig, WindConfig
-from glider_torchrl.env import ARC_KP, ARC_RATE_CLIP, EXCESS_SCALE, WIND_SCALE, GliderClusterEnv
-from glider_torchrl.scenario import path_window
+from glider_torchrl.env import GliderClusterEnv
+from glider_torchrl.env.observation import ARC_KP, ARC_RATE_CLIP, EXCESS_SCALE, WIND_SCALE
+from glider_torchrl.env.reward import RewardConfig
+from glider_torchrl.sim.config import ScenarioConfig as EnvConfig
+from glider_torchrl.sim.config import WindConfig
+from glider_torchrl.sim.scenario import path_window
 
 N_AGENTS = 12
 ENV_BATCHES = (1, 64, 1024)
@@ -233,7 +236,7 @@ class LoopCluster:
     # ---------------------------------------------------------------- step
     def step(self, actions) -> tuple[list[np.ndarray], list[float], bool]:
         c = self.c
-        h = c.dt / int(c.substeps)
+        h = c.dt / 1
         t0 = self.t * c.dt
         v, r_max, wind = c.v_xy, self.r_max, self.wind
         for ac, a in zip(self.aircraft, actions):
@@ -241,7 +244,7 @@ class LoopCluster:
             u = a * c.u_max
             x, y, phi, r = ac.x, ac.y, ac.phi, ac.r
             ac.x0, ac.y0 = x, y
-            for k in range(int(c.substeps)):
+            for k in range(1):
                 ts = t0 + k * h
                 phi_m, _ = yaw_at(phi, r, u, 0.5 * h, r_max)
                 phi_e, r_e = yaw_at(phi, r, u, h, r_max)

@@ -20,8 +20,8 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from glider_torchrl.schema import compose, to_train_config  # noqa: E402
-from glider_torchrl.train import Trainer  # noqa: E402
+from glider_torchrl.config import compose, to_object as to_train_config  # noqa: E402
+from glider_torchrl.rl.trainer import Trainer  # noqa: E402
 
 
 def bench(overrides: list[str], iterations: int, updates: int, show_profile: bool) -> dict:
@@ -68,8 +68,8 @@ def bench(overrides: list[str], iterations: int, updates: int, show_profile: boo
     tr.opt_actor.zero_grad(), tr.opt_critic.zero_grad()
     t = time.perf_counter(); [tr.target_updater.step() for _ in range(20)]; phases["soft_update_ms"] = (time.perf_counter() - t) / 20 * 1e3
     tr.collector.shutdown()
-    return {"env_frames_per_s": frames / collect_s, "agent_steps_per_s": frames * tr.env.n_agents / collect_s,
-            "grad_steps_per_s": updates / update_s, "agents": tr.env.n_agents, "clusters": tr.clusters,
+    return {"env_frames_per_s": frames / collect_s, "agent_steps_per_s": frames * tr.env.base_env.n_agents / collect_s,
+            "grad_steps_per_s": updates / update_s, "agents": tr.env.base_env.n_agents, "clusters": tr.clusters,
             "batch_size": cfg.algo.batch_size, "critic_scope": cfg.algo.critic_scope, "threads": torch.get_num_threads(),
             **{k: round(v, 3) for k, v in phases.items()}}
 

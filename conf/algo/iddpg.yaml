@@ -1,6 +1,6 @@
 # Ablation: each critic sees only its own aircraft (independent DDPG).
 defaults:
-  - maddpg
+  - algo_schema
   - _self_
 name: iddpg
 centralized_critic: false

@@ -1,4 +1,4 @@
-# A tiny scenario for end-to-end tests: 3 aircraft, 4 clusters, 10 decisions of 10 s.
+# A tiny scenario for end-to-end tests: 4 clusters, 10 decisions of 10 s (with experiment=tiny: 3 aircraft).
 defaults:
   - paper
   - _self_

@@ -1,3 +1,2 @@
 defaults:
   - logger_schema
-backend: tensorboard

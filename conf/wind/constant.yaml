@@ -1,5 +1,5 @@
 # One random wind vector per episode, speed uniform in [0, max].
 defaults:
-  - gusty
+  - wind_schema
   - _self_
 mode: constant

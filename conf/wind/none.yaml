@@ -1,5 +1,5 @@
 defaults:
-  - gusty
+  - wind_schema
   - _self_
 mode: none
 max: 0.0

@@ -160,14 +160,14 @@ def learning_curves(path: Path, runs: dict[str, Path], hit_km: float = 5.0, pape
 
 
 def main(argv=None) -> int:
-    """python -m glider_torchrl.plots curves OUT.png NAME=RUN_DIR [NAME=RUN_DIR ...]"""
+    """python -m glider_torchrl.eval.plots curves OUT.png NAME=RUN_DIR [NAME=RUN_DIR ...]"""
     import sys
 
     args = list(sys.argv[1:] if argv is None else argv)
     if len(args) < 3 or args[0] != "curves" or any("=" not in a for a in args[2:]):
         print(main.__doc__, file=sys.stderr)
         return 2
-    from .evaluate import PAPER
+    from .report import PAPER
 
     runs = dict(a.split("=", 1) for a in args[2:])
     learning_curves(Path(args[1]), {k: Path(v) for k, v in runs.items()}, paper=PAPER)

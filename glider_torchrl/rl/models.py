@@ -12,8 +12,6 @@ from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 from torchrl.modules import MultiAgentMLP, ValueOperator
 
-from .env import layout_slices
-
 OBS = ("agents", "observation")
 ACTION = ("agents", "action")
 OBS_ACTION = ("agents", "obs_action")
@@ -23,71 +21,22 @@ ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU, "silu": nn.SiLU}
 
 
 def actor_spec_dict(obs_dim: int, n_agents: int, hidden: int, depth: int, share_params: bool,
-                    activation: str, residual: dict | None = None, authority: float = 0.0) -> dict:
-    """Everything needed to rebuild an actor (stored beside its weights in actors.pt): plain data only.
-    residual: observation indices of the arc features (see `residual_indices`), or None.
-    authority: > 0 bounds the learned logit to +-authority (x = authority tanh(MLP)); 0: unbounded."""
+                    activation: str) -> dict:
+    """Everything needed to rebuild an actor (stored beside its weights in actors.pt): plain data only."""
     return {"obs_dim": int(obs_dim), "n_agents": int(n_agents), "hidden": int(hidden), "depth": int(depth),
-            "share_params": bool(share_params), "activation": str(activation),
-            "residual": None if residual is None else {k: int(v) for k, v in residual.items()},
-            "authority": float(authority)}
-
-
-def residual_indices(layout) -> dict:
-    """Where the arc features sit in the observation (env.arc_features=true is required)."""
-    at, _ = layout_slices(layout)
-    if "arc_heading_error" not in at or "arc_command" not in at:
-        raise ValueError("algo.actor_residual=true needs env.arc_features=true (the arc features in the observation)")
-    e, c = at["arc_heading_error"].start, at["arc_command"].start
-    return {"e_left": e, "e_right": e + 1, "cmd_left": c, "cmd_right": c + 1}
+            "share_params": bool(share_params), "activation": str(activation)}
 
 
 class Actor(nn.Module):
-    """mu_i(o_i) = tanh(b(o_i) + x(o_i)), bounded to [a_min, a_max] = [-1, 1] (Eq. 13), with x a
-    MultiAgentMLP run on each aircraft's own observation. Plain actor: b = 0. Residual actor:
-    b = atanh(0.995 c), c the flight-director command of the excess-burning arc nearer the nose (a
-    feature of the aircraft's own observation), so the untrained actor already flies that arc and
-    learning shapes the correction x (residual policy learning; still decentralised). With an
-    authority A > 0, x = A tanh(MLP): the correction can nudge the command but never take it over."""
+    """mu_i(o_i) = tanh(MLP(o_i)), bounded to [a_min, a_max] = [-1, 1] (Eq. 13), the MultiAgentMLP run on
+    each aircraft's own observation only."""
 
-    def __init__(self, mlp: MultiAgentMLP, residual: dict | None, authority: float, obs_dim: int):
+    def __init__(self, mlp: MultiAgentMLP):
         super().__init__()
         self.mlp = mlp
-        self.obs_dim = int(obs_dim)  # reads the first obs_dim features: the datalink-only ones come after them
-        self.residual = residual
-        self.authority = float(authority)
-
-    def correction(self, obs: torch.Tensor) -> torch.Tensor:
-        x = self.mlp(obs)
-        return self.authority * torch.tanh(x) if self.authority > 0 else x
-
-    def base_logit(self, obs: torch.Tensor) -> torch.Tensor | float:
-        if self.residual is None:
-            return 0.0
-        r = self.residual
-        near_left = obs[..., r["e_left"]].abs() < obs[..., r["e_right"]].abs()
-        c = torch.where(near_left, obs[..., r["cmd_left"]], obs[..., r["cmd_right"]]).unsqueeze(-1)
-        return torch.atanh(0.995 * c.clamp(-1.0, 1.0))
-
-    def inputs(self, obs: torch.Tensor) -> torch.Tensor:
-        return obs[..., : self.obs_dim]
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        obs = self.inputs(obs)
-        return torch.tanh(self.base_logit(obs) + self.correction(obs))
-
-
-@torch.no_grad()
-def zero_correction(actor: TensorDictModule) -> TensorDictModule:
-    """Zero the output layer of the actor's MLP (MultiAgentMLP keeps its weights in `params.<i>`, the
-    last pair being the output layer): a residual actor then flies its flight director exactly, a
-    plain one flies straight (a = 0)."""
-    named = [(n, p) for n, p in actor.module.mlp.named_parameters()]
-    layer = named[-1][0].rsplit(".", 1)[0]
-    for n, p in named:
-        if n.rsplit(".", 1)[0] == layer:
-            p.zero_()
-    return actor
+        return torch.tanh(self.mlp(obs))
 
 
 def make_actor(spec: dict, device="cpu") -> TensorDictModule:
@@ -96,19 +45,14 @@ def make_actor(spec: dict, device="cpu") -> TensorDictModule:
         n_agent_inputs=spec["obs_dim"], n_agent_outputs=1, n_agents=spec["n_agents"],
         centralized=False, share_params=spec["share_params"], device=device,
         depth=spec["depth"], num_cells=spec["hidden"], activation_class=ACTIVATIONS[spec["activation"]])
-    return TensorDictModule(Actor(mlp, spec.get("residual"), spec.get("authority", 0.0), spec["obs_dim"]), in_keys=[OBS],
-                            out_keys=[ACTION])
+    return TensorDictModule(Actor(mlp), in_keys=[OBS], out_keys=[ACTION])
 
 
 class ObsActionInput(nn.Module):
-    """(o_i, a_i) for each aircraft: its own first obs_dim observation features and action."""
-
-    def __init__(self, obs_dim: int):
-        super().__init__()
-        self.obs_dim = obs_dim
+    """(o_i, a_i) for each aircraft: its own observation and action."""
 
     def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        return torch.cat([obs[..., : self.obs_dim], action], dim=-1)
+        return torch.cat([obs, action], dim=-1)
 
 
 class EgoJointInput(nn.Module):
@@ -118,14 +62,13 @@ class EgoJointInput(nn.Module):
     MultiAgentMLP(centralized=True, share_params=True) all aircraft would get the same value, which
     is wrong for per-aircraft rewards, hence this module."""
 
-    def __init__(self, n_agents: int, obs_dim: int):
+    def __init__(self, n_agents: int):
         super().__init__()
-        self.obs_dim = obs_dim
         # a plain attribute, not a buffer: the loss would otherwise treat it as a (soft-updated) parameter
         self.idx = (torch.arange(n_agents).unsqueeze(1) + torch.arange(n_agents).unsqueeze(0)) % n_agents
 
     def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        z = torch.cat([obs[..., : self.obs_dim], action], dim=-1)  # [..., N, D]
+        z = torch.cat([obs, action], dim=-1)  # [..., N, D]
         return z[..., self.idx.to(z.device), :].flatten(-2)  # [..., N, N * D]
 
 
@@ -138,15 +81,11 @@ class NeighborActionInput(nn.Module):
     the other aircraft's actions (Eqs. 18-20) where they act on i's return, through the neighbours,
     at 48 + k inputs instead of the cluster's N x 48."""
 
-    def __init__(self, obs_dim: int):
-        super().__init__()
-        self.obs_dim = obs_dim
-
     def forward(self, obs: torch.Tensor, action: torch.Tensor, neighbor_index: torch.Tensor) -> torch.Tensor:
         a = action.squeeze(-1)  # [..., N]
         idx = neighbor_index.long()  # [..., N, k]
         theirs = torch.gather(a.unsqueeze(-2).expand(*idx.shape[:-1], a.shape[-1]), -1, idx)  # [..., N, k]
-        return torch.cat([obs[..., : self.obs_dim], action, theirs], dim=-1)
+        return torch.cat([obs, action, theirs], dim=-1)
 
 
 def make_critic(obs_dim: int, n_agents: int, hidden: int, depth: int, centralized: bool, share_params: bool,
@@ -157,7 +96,7 @@ def make_critic(obs_dim: int, n_agents: int, hidden: int, depth: int, centralize
     centralized and share_params: one critic on each aircraft's ego-ordered joint input.
     not centralized: each critic on its own aircraft only (IDDPG), shared or not.
     scope="neighbors" (centralized): each critic on its own (o, a) and its k neighbours' actions.
-    Every critic reads the first obs_dim features of each observation (the policy's, see make_actor)."""
+    Critics read ("agents", "observation"), never the datalink."""
     act = ACTIVATIONS[activation]
     if centralized and scope == "neighbors":
         if neighbors <= 0:
@@ -165,15 +104,15 @@ def make_critic(obs_dim: int, n_agents: int, hidden: int, depth: int, centralize
         mlp = MultiAgentMLP(n_agent_inputs=obs_dim + 1 + neighbors, n_agent_outputs=1, n_agents=n_agents,
                             centralized=False, share_params=share_params, device=device, depth=depth,
                             num_cells=hidden, activation_class=act)
-        cat = TensorDictModule(NeighborActionInput(obs_dim), in_keys=[OBS, ACTION, NEIGHBOR_INDEX], out_keys=[OBS_ACTION])
+        cat = TensorDictModule(NeighborActionInput(), in_keys=[OBS, ACTION, NEIGHBOR_INDEX], out_keys=[OBS_ACTION])
     elif centralized and share_params:
         mlp = MultiAgentMLP(n_agent_inputs=n_agents * (obs_dim + 1), n_agent_outputs=1, n_agents=n_agents,
                             centralized=False, share_params=True, device=device, depth=depth, num_cells=hidden,
                             activation_class=act)
-        cat = TensorDictModule(EgoJointInput(n_agents, obs_dim).to(device), in_keys=[OBS, ACTION], out_keys=[OBS_ACTION])
+        cat = TensorDictModule(EgoJointInput(n_agents).to(device), in_keys=[OBS, ACTION], out_keys=[OBS_ACTION])
     else:
         mlp = MultiAgentMLP(n_agent_inputs=obs_dim + 1, n_agent_outputs=1, n_agents=n_agents,
                             centralized=centralized, share_params=share_params, device=device,
                             depth=depth, num_cells=hidden, activation_class=act)
-        cat = TensorDictModule(ObsActionInput(obs_dim), in_keys=[OBS, ACTION], out_keys=[OBS_ACTION])
+        cat = TensorDictModule(ObsActionInput(), in_keys=[OBS, ACTION], out_keys=[OBS_ACTION])
     return TensorDictSequential(cat, ValueOperator(mlp, in_keys=[OBS_ACTION], out_keys=[Q_VALUE]))

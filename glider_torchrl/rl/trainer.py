@@ -7,15 +7,14 @@ One iteration = one episode of every cluster, collected by `Collector` with the 
 """
 from __future__ import annotations
 
-import csv
 import json
 import math
-import os
 import time
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import torch
+from tensordict import TensorDict
 from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
@@ -24,42 +23,41 @@ from torchrl.modules import AdditiveGaussianModule
 from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 from tqdm import tqdm
 
+from ..env.cluster import GliderClusterEnv
+from ..env.metrics import rollout_metrics
+from ..safety.stack import flight_stack, training_stack
+from .best import BestActors, selection_score
 from .checkpoint import ACTORS_FORMAT, atomic_save, safe_load
-from .env import GliderClusterEnv, layout_signature
-from .metrics import rollout_metrics
-from .models import ACTION, NEIGHBOR_INDEX, OBS, Q_VALUE, actor_spec_dict, make_actor, make_critic, residual_indices
-from .schema import TrainConfig, resolve_device
+from .config import resolve_device
+from .logging import log_scalars, make_logger
+from .models import ACTION, NEIGHBOR_INDEX, OBS, Q_VALUE, actor_spec_dict, make_actor, make_critic
+from .progress import ProgressFile
 
 STATE_FORMAT = "glider-torchrl/train_state/v1"
 BUFFER_KEYS = [OBS, ACTION, ("next",) + OBS, ("next", "agents", "reward"), ("next", "agents", "done"),
                ("next", "agents", "terminated")]
-TERMS = ("r_d", "r_u", "r_f", "r_a", "r_s")
-PROGRESS_FIELDS = ["iteration", "episodes", "wall_time_s", "train/mean_miss_km", "train/hit_rate",
-                   "train/episode_return", "eval/mean_miss_km", "eval/hit_rate", "eval/max_miss_km",
-                   "eval/collisions", "eval/out_of_area"]
+TERMS = ("r_d", "r_u", "r_f", "r_a", "r_override")
 
 
 class NonFiniteLossError(RuntimeError):
     pass
 
 
-def make_env(cfg: TrainConfig, device, clusters: int | None = None, seed: int | None = None, record=False,
-             training: bool = False):
-    """The env of the training episodes (`training`) or of the evaluations. The shield's planner switch
-    flies in the evaluations, and in training only with env.shield_switch_train (measured: twice the
-    training time with env.shield_compile, and no gain beyond the seed spread; docs/results.md)."""
-    env_cfg = asdict(cfg.env)
-    if training and not cfg.env.shield_switch_train:
-        env_cfg["shield_switch_m"] = 0.0
-    # no more clusters than episodes asked for
-    env_cfg.update(agents=cfg.agents, record=record,
-                   clusters=min(cfg.env.clusters, cfg.episodes) if clusters is None else clusters)
-    return GliderClusterEnv(env_cfg, asdict(cfg.wind), asdict(cfg.reward), device=device,
-                            seed=cfg.seed if seed is None else seed)
+def make_envs(cfg, device):
+    """The training env (the geofence and its override cost around the world) and the evaluation env (the
+    flight stack: planner switch, then geofence), on fixed scenarios of their own seed."""
+    scn = cfg.env.scenario()
+    onboard = cfg.env.onboard()
+    train_scn = replace(scn, clusters=min(scn.clusters, cfg.episodes))  # no more clusters than episodes asked for
+    train = training_stack(GliderClusterEnv(train_scn, cfg.wind, cfg.reward, device=device, seed=cfg.seed), onboard)
+    evaluation = flight_stack(GliderClusterEnv(replace(scn, clusters=cfg.eval.rounds), cfg.wind, cfg.reward, device=device,
+                                               seed=cfg.eval.seed, datalink=onboard.switch), onboard)
+    return train, evaluation
 
 
 class Trainer:
-    def __init__(self, cfg: TrainConfig, run_dir: Path):
+    def __init__(self, cfg, run_dir: Path):
+        """cfg: a validated glider_torchrl.config.TrainConfig."""
         self.cfg, self.run_dir = cfg, Path(run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
         if cfg.threads:
@@ -67,22 +65,20 @@ class Trainer:
         self.device = resolve_device(cfg.device)
         torch.manual_seed(cfg.seed)
         a = cfg.algo
-        self.env = make_env(cfg, self.device, training=True)
-        self.eval_env = make_env(cfg, self.device, clusters=cfg.eval.rounds, seed=cfg.eval.seed)
-        n, obs_dim = self.env.n_agents, self.env.policy_obs_dim  # the datalink-only features are the shield's
-        self.steps = self.env.max_steps
-        self.clusters = self.env.batch_size[0]
+        self.env, self.eval_env = make_envs(cfg, self.device)
+        world = self.env.base_env
+        n, obs_dim = world.n_agents, world.obs_dim
+        self.steps = world.max_steps
+        self.clusters = world.batch_size[0]
         self.iterations = math.ceil(cfg.episodes / self.clusters)
         frames_per_batch = self.clusters * self.steps
 
         # actors mu_i(o_i) and critics Q_i(x, a_1..a_N)
-        self.actor_spec = actor_spec_dict(obs_dim, n, a.actor_hidden, a.actor_depth, a.share_actor_params,
-                                          a.activation, residual_indices(self.env.layout) if a.actor_residual else None,
-                                          a.actor_authority)
+        self.actor_spec = actor_spec_dict(obs_dim, n, a.actor_hidden, a.actor_depth, a.share_actor_params, a.activation)
         self.actor = make_actor(self.actor_spec, self.device)
         self.critic = make_critic(obs_dim, n, a.critic_hidden, a.critic_depth, a.centralized_critic,
                                   a.share_critic_params, a.activation, self.device, scope=a.critic_scope,
-                                  neighbors=int(self.env.cfg.neighbors))
+                                  neighbors=int(world.cfg.neighbors))
         # Eq. 13: Gaussian noise on the action, clipped to the action bounds, sigma annealed
         self.noise = AdditiveGaussianModule(
             spec=self.env.full_action_spec_unbatched[ACTION], sigma_init=a.sigma_init, sigma_end=a.sigma_end,
@@ -110,7 +106,8 @@ class Trainer:
             batch_size=a.batch_size)
         self.counters = {"iteration": 0, "frames": 0, "episodes": 0, "updates": 0, "wall_time": 0.0}
         self.last_eval: dict | None = None
-        self._progress_fields: list[str] | None = None  # progress.csv's columns, read once at the first row
+        self.best = BestActors(self.run_dir / "best_actors.pt", cfg.checkpoint.best_safety_km)
+        self.progress = ProgressFile(self.run_dir / "progress.csv")
         if cfg.resume:
             self._load_state(self.run_dir / "train_state.pt")
         # reset_at_each_iter: each batch is exactly one episode per cluster, drawn from the env's
@@ -119,9 +116,9 @@ class Trainer:
                                    device=self.device, reset_at_each_iter=True,
                                    auto_register_policy_transforms=False)
         if cfg.resume:  # after the collector's first reset, so the next iteration draws what it would have
-            self.env.rng.set_state(self._rng_states["env"])
+            world.rng.set_state(self._rng_states["env"])
             torch.set_rng_state(self._rng_states["torch"])
-        self.logger = self._make_logger()
+        self.logger = make_logger(cfg.logger, self.run_dir)
 
     # ------------------------------------------------------------------ one update (Algorithm 1, lines 10-14)
     def update(self) -> dict:
@@ -132,7 +129,7 @@ class Trainer:
             # keep the actor's pre-tanh output of order one: where tanh saturates its gradient vanishes
             # and a DDPG actor pushed there by a young critic can stay stuck (written here because
             # DDPGLoss has no such term)
-            pre = self.actor.module.mlp(self.actor.module.inputs(batch.get(OBS)))
+            pre = self.actor.module.mlp(batch.get(OBS))
             actor_loss = actor_loss + self.cfg.algo.actor_preact_reg * pre.pow(2).mean()
         if not (torch.isfinite(actor_loss) and torch.isfinite(critic_loss)):
             raise NonFiniteLossError(
@@ -144,9 +141,7 @@ class Trainer:
         if self.cfg.algo.grad_clip > 0:
             torch.nn.utils.clip_grad_norm_(self.actor_params, self.cfg.algo.grad_clip)
             torch.nn.utils.clip_grad_norm_(self.critic_params, self.cfg.algo.grad_clip)
-        a = self.cfg.algo
-        if self.counters["updates"] >= a.actor_warmup_updates and self.counters["updates"] % a.actor_update_every == 0:
-            self.opt_actor.step()
+        self.opt_actor.step()
         self.opt_critic.step()
         self.opt_actor.zero_grad(set_to_none=True)
         self.opt_critic.zero_grad(set_to_none=True)
@@ -200,8 +195,10 @@ class Trainer:
                 if cfg.eval.interval and c["iteration"] % cfg.eval.interval == 0:
                     self.last_eval = self.evaluate()
                     scalars.update({f"eval/{k}": v for k, v in self.last_eval.items() if isinstance(v, (int, float))})
-                    self._keep_best(self.last_eval)
-                self._log(scalars)
+                    self.best.offer(self.last_eval, self.actors_payload(), c["episodes"])
+                log_scalars(self.logger, scalars, c["episodes"])
+                self.progress.append({"iteration": c["iteration"], "episodes": c["episodes"],
+                                      "wall_time_s": c["wall_time"], **scalars})
                 bar.set_postfix(miss_km=f"{scalars['train/mean_miss_km']:.2f}",
                                 hit=f"{scalars['train/hit_rate']:.3f}",
                                 eval_miss=f"{self.last_eval['mean_miss_km']:.2f}" if self.last_eval else "-")
@@ -213,13 +210,11 @@ class Trainer:
             self.collector.shutdown()
         final = self.evaluate()
         final.update(episodes=c["episodes"], frames=c["frames"], updates=c["updates"], wall_time_s=c["wall_time"],
-                     best_score=c.get("best_score"), best_episodes=c.get("best_episodes"),
-                     final_score=self.selection_score(final))
+                     best_score=None if math.isinf(self.best.score) else self.best.score,
+                     best_episodes=self.best.episodes,
+                     final_score=selection_score(final, self.cfg.checkpoint.best_safety_km))
         (self.run_dir / "final.json").write_text(json.dumps(final, indent=2))
-        if self.logger is not None:
-            for k, v in final.items():
-                if isinstance(v, (int, float)):
-                    self.logger.log_scalar(f"final/{k}", v, step=c["episodes"])
+        log_scalars(self.logger, {f"final/{k}": v for k, v in final.items()}, c["episodes"])
         return final
 
     def _train_scalars(self, data, losses, t_collect, t_update) -> dict:
@@ -231,85 +226,34 @@ class Trainer:
              "train/collisions": m["collisions"], "train/out_of_area": m["out_of_area"],
              "train/exploration_sigma": float(self.noise.sigma),
              "perf/env_frames_per_s": data.numel() / max(t_collect, 1e-9),
-             "perf/agent_steps_per_s": data.numel() * self.env.n_agents / max(t_collect, 1e-9),
+             "perf/agent_steps_per_s": data.numel() * self.env.base_env.n_agents / max(t_collect, 1e-9),
              "time/wall_s": self.counters["wall_time"], "time/updates": self.counters["updates"]}
         for term in TERMS:
-            s[f"train/return_{term}"] = float(nxt["info", term].sum(1).mean())
+            if ("info", term) in nxt.keys(True):
+                s[f"train/return_{term}"] = float(nxt["info", term].sum(1).mean())
         if losses:
             s["loss/actor"] = sum(x["loss_actor"] for x in losses) / len(losses)
             s["loss/critic"] = sum(x["loss_critic"] for x in losses) / len(losses)
             s["perf/grad_steps_per_s"] = len(losses) / max(t_update, 1e-9)
         return s
 
-    # ------------------------------------------------------------------ logging
-    def _make_logger(self):
-        backend = self.cfg.logger.backend
-        if backend == "none":
-            return None
-        from torchrl.record.loggers import CSVLogger, TensorboardLogger
-
-        if backend == "tensorboard":
-            return TensorboardLogger(exp_name="tensorboard", log_dir=str(self.run_dir))
-        if backend == "csv":
-            return CSVLogger(exp_name="csv", log_dir=str(self.run_dir))
-        os.environ["WANDB_MODE"] = "offline"  # never touch the network
-        try:
-            from torchrl.record.loggers import WandbLogger
-
-            return WandbLogger(exp_name=self.run_dir.name, offline=True, save_dir=str(self.run_dir),
-                               project=self.cfg.logger.project)
-        except ImportError as e:
-            raise RuntimeError("logger=wandb needs the wandb package: pip install 'glider-torchrl[wandb]'") from e
-
-    def _log(self, scalars: dict) -> None:
-        step = self.counters["episodes"]
-        if self.logger is not None:
-            for k, v in scalars.items():
-                self.logger.log_scalar(k, v, step=step)
-        row = {"iteration": self.counters["iteration"], "episodes": step, "wall_time_s": self.counters["wall_time"],
-               **{k: v for k, v in scalars.items() if k.startswith(("train/", "eval/"))}}
-        path = self.run_dir / "progress.csv"
-        new = not path.exists()
-        if self._progress_fields is None:
-            self._progress_fields = PROGRESS_FIELDS
-            if not new:  # a run resumed from an earlier version keeps its own columns
-                with open(path, newline="") as f:
-                    self._progress_fields = next(csv.reader(f), None) or PROGRESS_FIELDS
-        with open(path, "a", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=self._progress_fields, extrasaction="ignore")
-            if new:
-                w.writeheader()
-            w.writerow(row)
-
     # ------------------------------------------------------------------ checkpoints
     def actors_payload(self) -> dict:
         return {"format": ACTORS_FORMAT, "actor": dict(self.actor_spec),
                 "state_dict": {k: v.detach().cpu() for k, v in self.actor.state_dict().items()},
-                "layout": [[name, size] for name, size in self.env.layout],
-                "layout_signature": layout_signature(self.env.layout),
-                "env": asdict(self.eval_env.cfg) | {"clusters": self.env.cfg.clusters},  # as flown in evaluation
+                "layout": self.env.base_env.layout.to_list(),
+                "layout_signature": self.env.base_env.layout.signature(),
+                "env": asdict(self.cfg.env),  # the scenario and the onboard layers it flies with
                 "wind": asdict(self.cfg.wind),
                 "reward": asdict(self.cfg.reward), "algo": self.cfg.algo.name,
                 "episodes": self.counters["episodes"], "seed": self.cfg.seed}
 
-    def selection_score(self, metrics: dict) -> float:
-        """Validation score of best_actors.pt (lower is better): km of mean miss, plus
-        checkpoint.best_safety_km per colliding pair or aircraft out of the area per round."""
-        unsafe = (metrics["collisions"] + metrics["out_of_area"]) / max(metrics["rounds"], 1)
-        return float(metrics["mean_miss_km"] + self.cfg.checkpoint.best_safety_km * unsafe)
-
-    def _keep_best(self, metrics: dict) -> None:
-        score = self.selection_score(metrics)
-        if score < self.counters.get("best_score", math.inf):
-            self.counters["best_score"], self.counters["best_episodes"] = score, self.counters["episodes"]
-            atomic_save(self.actors_payload() | {"selection": {"score": score, "eval": {
-                k: v for k, v in metrics.items() if isinstance(v, (int, float))}}}, self.run_dir / "best_actors.pt")
-
     def save(self) -> None:
         state = {"format": STATE_FORMAT, "loss": self.loss.state_dict(), "opt_actor": self.opt_actor.state_dict(),
                  "opt_critic": self.opt_critic.state_dict(), "noise": self.noise.state_dict(),
-                 "counters": dict(self.counters), "rng_torch": torch.get_rng_state(),
-                 "rng_env": self.env.rng.get_state()}
+                 "counters": dict(self.counters) | {"best_score": self.best.score, "best_episodes": self.best.episodes},
+                 "rng_torch": torch.get_rng_state(),
+                 "rng_env": self.env.base_env.rng.get_state()}
         if torch.cuda.is_available():
             state["rng_cuda"] = torch.cuda.get_rng_state_all()
         if self.cfg.checkpoint.save_buffer and len(self.buffer):
@@ -326,20 +270,12 @@ class Trainer:
         self.opt_critic.load_state_dict(state["opt_critic"])
         self.noise.load_state_dict(state["noise"])
         self.counters.update(state["counters"])
+        # the best actors so far (counters of earlier versions kept them as best_score / best_episodes)
+        self.best.score = self.counters.pop("best_score", math.inf)
+        self.best.episodes = self.counters.pop("best_episodes", None)
         if "rng_cuda" in state and torch.cuda.is_available():
             torch.cuda.set_rng_state_all(state["rng_cuda"])
         self._rng_states = {"torch": state["rng_torch"].cpu(), "env": state["rng_env"].cpu()}
         if "buffer" in state:
-            from tensordict import TensorDict
-
             self.buffer.extend(TensorDict(state["buffer"], batch_size=[state["buffer"][OBS[0]][OBS[1]].shape[0]]))
-        progress = self.run_dir / "progress.csv"  # drop rows logged after the checkpoint
-        if progress.exists():
-            with open(progress) as f:
-                rows = list(csv.DictReader(f))
-            keep = [r for r in rows if int(r["iteration"]) <= self.counters["iteration"]]
-            if rows:
-                with open(progress, "w", newline="") as f:
-                    w = csv.DictWriter(f, fieldnames=list(rows[0].keys()))
-                    w.writeheader()
-                    w.writerows(keep)
+        self.progress.truncate(self.counters["iteration"])  # drop rows logged after the checkpoint

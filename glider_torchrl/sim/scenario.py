@@ -13,14 +13,15 @@ import math
 
 import torch
 
-from .config import ConfigError, EnvConfig, WindConfig
+from ..checks import ConfigError
+from .config import ScenarioConfig, WindConfig
 from .dynamics import turn_then_straight_length
 
 CANDIDATES = 32  # candidate targets per aircraft and attempt
 MAX_ATTEMPTS = 200
 
 
-def path_window(env: EnvConfig, wind: WindConfig) -> tuple[float, float]:
+def path_window(env: ScenarioConfig, wind: WindConfig) -> tuple[float, float]:
     """m, allowed range of the shortest path length to a target."""
     total = env.v_xy * env.t_f
     hi = total - wind.max * env.t_f - env.reach_margin
@@ -48,7 +49,7 @@ def straight_track_clearance(x, y, phi, speed: float, horizon_s: float):
     return torch.hypot(rx + t * wx, ry + t * wy)
 
 
-def sample(env: EnvConfig, wind: WindConfig, batch: int, gen: torch.Generator, device, dtype=torch.float32):
+def sample(env: ScenarioConfig, wind: WindConfig, batch: int, gen: torch.Generator, device, dtype=torch.float32):
     """Returns a dict of [batch, N] tensors: x0, y0 (m), phi0 (rad), xf, yf (m).
 
     Sequential rejection, vectorised: each round redraws (launch, heading, target) only for the

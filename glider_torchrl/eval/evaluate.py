@@ -1,0 +1,157 @@
+"""Decentralised evaluation on the paper's test (Sec. 5): trained actors and/or the classical baseline.
+
+Only the actors are rebuilt, from `actors.pt`; each aircraft's action comes from its own actor on its own
+observation, through the flight stack (planner switch, then geofence) the checkpoint was trained to fly
+with. Every policy flies the same scenarios (same seed, one cluster per round).
+"""
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
+from torchrl.envs import TransformedEnv
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from ..env.cluster import GliderClusterEnv
+from ..env.metrics import summarize, terminal_info
+from ..guidance.policy import baseline_policy
+from ..rl.checkpoint import CheckpointError, migrate_actors, safe_load
+from ..rl.models import OBS, make_actor
+from ..safety.stack import OnboardConfig, flight_stack
+from ..sim.config import ScenarioConfig, WindConfig
+from .report import markdown_table, save_trajectories
+
+LATCH, ACTIVE, FENCE = ("agents", "switched"), ("agents", "switch_active"), ("agents", "geofence_override")
+
+
+def resolve_checkpoint(path) -> Path:
+    p = Path(path)
+    return p / "actors.pt" if p.is_dir() else p
+
+
+def load_actors(path, device="cpu") -> tuple[TensorDictModule, dict]:
+    """Rebuild the actors alone from actors.pt (no critic file is read), migrated to the current format."""
+    file = resolve_checkpoint(path)
+    payload = migrate_actors(safe_load(file, map_location=device), str(file))
+    try:
+        actor = make_actor(payload["actor"], device)
+        actor.load_state_dict(payload["state_dict"])
+    except (KeyError, RuntimeError) as e:
+        raise CheckpointError(f"corrupt actors in {file}: {e}") from e
+    return actor.eval(), payload
+
+
+def check_compatible(payload: dict, env: GliderClusterEnv, source: str) -> None:
+    n = payload["actor"]["n_agents"]
+    if n != env.n_agents:
+        raise CheckpointError(f"{source} was trained for agents={n}, but the evaluation has agents={env.n_agents}; "
+                              f"pass agents={n} or another checkpoint")
+    if payload.get("layout_signature") != env.layout.signature():
+        raise CheckpointError(
+            f"{source} was trained on another observation layout ({payload.get('layout')}) than this env's "
+            f"({env.layout.to_list()}); match env.neighbors/env.wind_cue/env.arc_features to the training config")
+
+
+@torch.no_grad()
+def decision_latency_ms(policy, env: TransformedEnv, repeats: int = 200) -> float:
+    """Median wall time (ms, CPU) of one decision for a whole cluster on random inputs: N observations in, N
+    actions out, through the policy and then the onboard layers of `env` (its transforms' inverse pass)."""
+    base = env.base_env
+    N = base.n_agents
+    td = TensorDict({OBS: torch.randn(1, N, base.obs_dim), LATCH: torch.zeros(1, N, 1, dtype=torch.bool)}, batch_size=[1])
+    if base.datalink is not None:
+        td.set(("agents", "datalink"), torch.randn(1, N, base.datalink.width))
+
+    def decide(x):
+        return env.transform._inv_call(policy(x))
+
+    for _ in range(10):
+        decide(td.clone())
+    times = []
+    for _ in range(repeats):
+        x = td.clone()
+        t0 = time.perf_counter()
+        decide(x)
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times) * 1000.0)
+
+
+@torch.no_grad()
+def fly(env: TransformedEnv, policy, seed: int) -> tuple[dict, dict]:
+    """One round per cluster from the scenarios drawn under `seed`; returns the metrics and trajectories."""
+    env.set_seed(seed)
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        td = env.rollout(env.base_env.max_steps, policy, break_when_any_done=False)
+    terminal = terminal_info(td)
+    traj = env.base_env.trajectory()
+    miss = terminal["miss_km"].cpu()
+    traj["miss_km"] = miss
+    metrics = summarize(**terminal, hit_km=env.base_env.reward_cfg.hit_km)
+    nxt = td["next", "agents"]
+    if FENCE in td["next"].keys(True):
+        metrics["geofence_override_share"] = float(nxt["geofence_override"].float().mean())
+    if LATCH in td["next"].keys(True):  # aircraft the planner switch flew at one decision or more
+        switched = nxt["switched"][:, -1].squeeze(-1).cpu()
+        traj["switched"] = switched
+        metrics["switched_aircraft"] = int(switched.sum())
+        metrics["switch_share"] = float(switched.float().mean())
+        metrics["switch_decision_share"] = float(nxt["switch_active"].float().mean())
+        metrics["switched_mean_miss_km"] = float(miss[switched].mean()) if bool(switched.any()) else None
+        metrics["unswitched_mean_miss_km"] = float(miss[~switched].mean()) if not bool(switched.all()) else None
+    return metrics, traj
+
+
+def evaluate(env_cfg, wind_cfg: WindConfig, reward_cfg, *, policy: str, checkpoint, rounds: int, seed: int,
+             out_dir: Path, report_path: Path | None = None, figures: bool = True, trajectories: bool = True,
+             device="cpu") -> dict:
+    """env_cfg: a glider_torchrl.config.EnvConfig (the scenario and the onboard layers)."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    scn: ScenarioConfig = replace(env_cfg.scenario(), clusters=int(rounds), record=True)
+    onboard: OnboardConfig = env_cfg.onboard()
+    policies = {}
+    if policy in ("learned", "both"):
+        env = flight_stack(GliderClusterEnv(scn, wind_cfg, reward_cfg, device=device, seed=seed,
+                                            datalink=onboard.switch), onboard)
+        actor, payload = load_actors(checkpoint, device)
+        check_compatible(payload, env.base_env, str(resolve_checkpoint(checkpoint)))
+        policies["learned"] = (env, actor, {"checkpoint": str(resolve_checkpoint(checkpoint)),
+                                            "algo": payload.get("algo"), "trained_episodes": payload.get("episodes"),
+                                            "onboard_shield": onboard.shield})
+    if policy in ("baseline", "both"):  # the classical law flies its own layers, not the learned policy's
+        env = TransformedEnv(GliderClusterEnv(scn, wind_cfg, reward_cfg, device=device, seed=seed))
+        policies["baseline"] = (env, baseline_policy(env), {"law": "range-excess guidance with wind-corrected aim",
+                                                            "onboard_shield": False})
+    scenario = {"env": {k: getattr(env_cfg, k) for k in env_cfg.__dataclass_fields__}, "wind": vars(wind_cfg),
+                "reward": vars(reward_cfg), "seed": seed, "t_f_s": scn.t_f, "decisions": scn.steps,
+                "yaw_rate_max_rad_s": scn.yaw_rate_max}
+    reports, trajs = {}, {}
+    for name, (env, pol, info) in policies.items():
+        metrics, traj = fly(env, pol, seed)
+        metrics["decision_latency_ms"] = decision_latency_ms(pol.to("cpu") if device == "cpu" else pol, env)
+        reports[name] = {**metrics, "policy": name, **info, "scenario": scenario}
+        trajs[name] = traj
+    first = reports[next(iter(reports))]
+    result = first if len(reports) == 1 else {"policies": reports, "rounds": first["rounds"], "agents": first["agents"]}
+    report_path = Path(report_path) if report_path else out_dir / "report.json"
+    report_path.parent.mkdir(parents=True, exist_ok=True)
+    report_path.write_text(json.dumps(result, indent=2))
+    md = markdown_table(reports)
+    (out_dir / "report.md").write_text(
+        f"# Evaluation: {rounds} rounds x {scn.agents} aircraft, wind {wind_cfg.mode} up to {wind_cfg.max} m/s, "
+        f"seed {seed}\n\n" + md)
+    print(md)
+    base = next(iter(policies.values()))[0].base_env
+    if trajectories:
+        save_trajectories(out_dir / "trajectories.npz", trajs, base)
+    if figures:
+        from . import plots
+
+        plots.make_all(out_dir, trajs, base)
+    return result

@@ -1,0 +1,63 @@
+"""The evaluation report: the paper's table beside ours (report.md) and the flown tracks (trajectories.npz)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+PAPER = {"mean_miss_km": 2.1, "min_miss_km": 0.06, "max_miss_km": 6.3, "hit_rate": 0.966}
+REPORT_ROWS = [("mean miss (km)", "mean_miss_km"), ("median miss (km)", "median_miss_km"),
+               ("p95 miss (km)", "p95_miss_km"), ("min miss (km)", "min_miss_km"), ("max miss (km)", "max_miss_km"),
+               ("hit rate (<= 5 km)", "hit_rate"), ("hit rate (<= 1 km)", "hit_rate_1km"),
+               ("collisions (pairs)", "collisions"), ("min separation (km)", "min_separation_km"),
+               ("out of area (aircraft)", "out_of_area"), ("decision latency (ms)", "decision_latency_ms"),
+               ("geofence overrides (share of decisions)", "geofence_override_share"),
+               ("aircraft the planner switch flew", "switched_aircraft"), ("  share of aircraft", "switch_share"),
+               ("  share of decisions", "switch_decision_share"),
+               ("  their mean miss (km)", "switched_mean_miss_km"), ("  the others' mean miss (km)", "unswitched_mean_miss_km")]
+
+
+def markdown_table(reports: dict[str, dict]) -> str:
+    names = list(reports)
+    lines = ["| metric | paper | " + " | ".join(names) + " |", "|---|---|" + "---|" * len(names)]
+    for label, key in REPORT_ROWS:
+        if all(key not in reports[n] for n in names):  # the switch's rows only where it flew
+            continue
+        paper = PAPER.get(key)
+        cells = []
+        for n in names:
+            v = reports[n].get(key)
+            cells.append("" if v is None else (f"{v:.3f}" if isinstance(v, float) else str(v)))
+        lines.append(f"| {label} | {'' if paper is None else paper} | " + " | ".join(cells) + " |")
+    for n in names:
+        r = reports[n]
+        lines.append(f"\n{n}: mean miss 95% CI [{r['mean_miss_km_ci95'][0]:.3f}, {r['mean_miss_km_ci95'][1]:.3f}] km, "
+                     f"hit rate 95% CI [{r['hit_rate_ci95'][0]:.4f}, {r['hit_rate_ci95'][1]:.4f}]")
+    return "\n".join(lines) + "\n"
+
+
+def save_trajectories(path: Path, trajs: dict[str, dict], env) -> None:
+    """trajectories.npz: for each policy P, arrays P/position [R, T+1, N, 3] (m), P/heading (rad),
+    P/yaw_rate (rad/s), P/action (normalised, [-1, 1]; entry t led to state t), P/wind [R, T+1, N, 2]
+    (m/s at each aircraft), P/miss_km [R, N], P/switched [R, N] (the planner switch flew it at one decision or
+    more; with env.shield_switch_m > 0); plus target [R, N, 2] (m), dt (s) and the scenario."""
+    out = {}
+    for name, tr in trajs.items():
+        for k in ("position", "heading", "yaw_rate", "action", "wind"):
+            out[f"{name}/{k}"] = tr[k].transpose(0, 1).numpy()  # [R, T+1, N, ...]
+        out[f"{name}/miss_km"] = tr["miss_km"].numpy()
+        if "switched" in tr:
+            out[f"{name}/switched"] = tr["switched"].numpy()
+    env = getattr(env, "base_env", env)
+    first = next(iter(trajs.values()))
+    out["target"] = first["target"].numpy()
+    out["dt"] = np.float64(env.cfg.dt)
+    out["time_s"] = np.arange(env.max_steps + 1) * env.cfg.dt
+    c = env.cfg
+    for k in ("v_xy", "v_z", "z0", "u_max", "space_x", "space_y", "space_z", "collision_radius"):
+        out[f"scenario/{k}"] = np.float64(getattr(c, k))
+    out["scenario/yaw_rate_max"] = np.float64(c.yaw_rate_max)
+    out["scenario/t_f"] = np.float64(c.t_f)
+    out["scenario/wind_max"] = np.float64(env.wind_cfg.max)
+    out["scenario/wind_mode"] = np.array(env.wind_cfg.mode)
+    np.savez_compressed(path, **out)

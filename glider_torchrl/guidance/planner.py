@@ -1,0 +1,211 @@
+"""The classical planner: a predictor-corrector over turn-ons, each plan flown to t_f.
+
+The plans "turn to the heading phi + delta, then follow the law" (guidance.law) for delta on a grid over
+[-max_turn_deg, max_turn_deg] (then a finer grid around the best) are simulated to t_f with the env's
+kinematics and the same control loop in the sensed (steady) wind, and the plan of least cost is flown:
+    predicted miss (km)
+    + w_boundary * intrusion of the predicted ground track into a `boundary_m` margin of the task space
+    + w_avoid * approach of a neighbour within `avoid_m` over `avoid_horizon_s` (neighbours on their observed
+      yaw rates, or with `intent` flying this law to their own targets, from the datalink)
+    + w_turn * |delta| + w_curv * (arc turn rate the plan relies on beyond `curv_soft` r_max).
+With `sense`, a plan that passes a neighbour on the other side than the nominal plan counts as a conflict.
+
+Inputs are the aircraft's own state (`Layout.own_state`) and its neighbour tracks (`Layout.tracks` of the
+observation or of the datalink) over any leading shape [...]; Python loops run over predicted time steps
+only, never over aircraft.
+"""
+from __future__ import annotations
+
+import math
+import warnings
+
+import torch
+
+from ..sim.config import ScenarioConfig
+from .gains import LawGains, PlannerGains
+from .law import Law, swept_closest
+
+
+class Planner:
+    def __init__(self, cfg: ScenarioConfig, gains: PlannerGains = PlannerGains(), law: LawGains = LawGains()):
+        self.cfg, self.g, self.law = cfg, gains.validate(), Law(cfg, law)
+        st = float(gains.turn_step_deg)
+        n = int(round(gains.max_turn_deg / st))
+        self.deltas = torch.arange(-n, n + 1, dtype=torch.float32) * math.radians(st)
+        fs = float(gains.fine_step_deg)
+        nf = int(round(0.5 * st / fs - 1e-9)) if fs > 0 else 0
+        self.fine = [i * math.radians(fs) for i in range(-nf, nf + 1) if i != 0]
+        self.compiled = False
+
+    def compile(self) -> "Planner":
+        """Fuse the predictor's per-decision step with torch.compile: ~100 small operations on a few hundred
+        plans, whose cost on a CPU is their overhead. Results equal the eager ones to float rounding (which can
+        flip a near-tie between plans); where a compile fails, a warning, and eager from then on."""
+        compiled = torch.compile(self._plan_step, dynamic=True)
+
+        def guarded(*args):
+            try:
+                return compiled(*args)
+            except Exception as e:  # noqa: BLE001  (any backend failure: missing compiler, unsupported op)
+                warnings.warn(f"the planner's compiled predictor failed ({type(e).__name__}: {e}); running it "
+                              f"eager", RuntimeWarning, stacklevel=3)
+                self.compiled = False
+                return self._plan_step(*args)
+
+        self._plan_step_compiled = guarded
+        self.compiled = True
+        return self
+
+    # ------------------------------------------------------------------ the plans
+    def select(self, st: dict, nb: dict | None) -> torch.Tensor:
+        """First action of the best plan per aircraft [...]: a coarse grid of turn-ons, then a finer one
+        around the best."""
+        d = self.deltas.to(st["x"].device, st["x"].dtype).expand(*st["x"].shape, -1)
+        a, best, _, _ = self.evaluate(st, nb, d, nominal_plan=int(self.deltas.abs().argmin()))
+        fine = torch.tensor(self.fine, dtype=d.dtype, device=d.device)
+        if fine.numel() == 0:
+            return a
+        lim = math.radians(self.g.max_turn_deg)
+        d2 = torch.cat([best.unsqueeze(-1), (best.unsqueeze(-1) + fine).clamp(-lim, lim)], -1)
+        # the fine grid's column 0 is the best coarse plan: with `sense` the pass sense is taken from it
+        return self.evaluate(st, nb, d2, nominal_plan=0)[0]
+
+    def with_first(self, st: dict, nb: dict, first: torch.Tensor) -> torch.Tensor:
+        """The cheapest of: `first` [...] (another policy's action) for one decision then the law, and every
+        coarse turn-on; its first action [...]."""
+        d = torch.cat([torch.zeros(1, dtype=self.deltas.dtype), self.deltas]).to(first.device, first.dtype)
+        return self.evaluate(st, nb, d.expand(*first.shape, -1), first=first)[0]
+
+    def conflict(self, st: dict, nb: dict, first: torch.Tensor) -> torch.Tensor:
+        """[...] bool: `first` for one decision, then the law to t_f, comes within avoid_m of a neighbour."""
+        zero = torch.zeros(*first.shape, 1, dtype=first.dtype, device=first.device)
+        return self.evaluate(st, nb, zero, first=first)[3][..., 0] > 0
+
+    def _plan_step(self, s, const, first, track_demand, near: bool, intent: bool, radius):
+        """One decision of the plans: the law's action (plan 0's replaced by `first` when given), the own
+        aircraft and (when `near`, within the avoidance horizon; `radius` m the conflict distance) its
+        neighbours advanced over dt, and the running margin to the edges, closeness and arc-rate demand.
+        A pure function of tensors (`s`, `const` are left unchanged), so that `compile` can fuse it."""
+        c, law = self.cfg, self.law
+        s = dict(s)
+        x, y, phi, r, t_go = s["x"], s["y"], s["phi"], s["r"], s["t_go"]
+        xf, yf, wx, wy = const["xf"], const["yf"], const["wx"], const["wy"]
+        live = t_go > 1e-6
+        a, err, ff = law.command(x, y, phi, r, t_go, xf, yf, wx, wy, s["head"], s["turning"])
+        demand = torch.maximum(s["demand"], torch.where(live, ff.abs(), torch.zeros_like(ff)))
+        s["demand"] = torch.where(track_demand, demand, s["demand"])
+        if first is not None:
+            a = torch.cat([first.unsqueeze(-1).to(a.dtype), a[..., 1:]], -1)
+        s["turning"] = s["turning"] & (err.abs() > math.radians(self.g.reach_deg))
+        px, py = x, y
+        x, y, phi, r = law.advance(x, y, phi, r, a, wx, wy, live)
+        s.update(x=x, y=y, phi=phi, r=r, t_go=(t_go - c.dt).clamp_min(0.0))
+        m = torch.minimum(torch.minimum(x, c.space_x - x), torch.minimum(y, c.space_y - y))
+        s["margin"] = torch.minimum(s["margin"], m)
+        if near:
+            nx, ny, n_psi, n_r = s["nx"], s["ny"], s["n_psi"], s["n_r"]
+            wxk, wyk = const["wxk"], const["wyk"]
+            # the neighbour over this step, then the closest approach over the step: relative motion on
+            # a straight line between instants
+            if intent:
+                n_tgo = s["n_tgo"]
+                na, _, _ = law.command(nx, ny, n_psi, n_r, n_tgo, const["nxf"], const["nyf"], wxk, wyk, n_psi,
+                                       const["no_turn"])
+                qx, qy, n_psi_next, n_r = law.advance(nx, ny, n_psi, n_r, na, wxk, wyk, n_tgo > 1e-6)
+                s["n_tgo"] = (n_tgo - c.dt).clamp_min(0.0)
+            else:  # a chord of its circle
+                psi_m = n_psi + 0.5 * n_r * c.dt
+                qx = nx + c.dt * (c.v_xy * torch.cos(psi_m) + wxk)
+                qy = ny + c.dt * (c.v_xy * torch.sin(psi_m) + wyk)
+                n_psi_next = n_psi + n_r * c.dt
+            r0x = px.unsqueeze(-1) - nx.unsqueeze(-2)  # [..., J, k]
+            r0y = py.unsqueeze(-1) - ny.unsqueeze(-2)
+            drx = x.unsqueeze(-1) - qx.unsqueeze(-2) - r0x
+            dry = y.unsqueeze(-1) - qy.unsqueeze(-2) - r0y
+            s.update(nx=qx, ny=qy, n_psi=n_psi_next, n_r=n_r)
+            cpx, cpy = swept_closest(r0x, r0y, drx, dry)
+            dist = torch.hypot(cpx, cpy)
+            if "sense" in s:  # per neighbour: nearest approach so far and the sense it passes in
+                turn = torch.sign(cpx * dry - cpy * drx)  # sign of r x dr
+                nearer = (dist < s["dmin_k"]) & live.unsqueeze(-1)
+                s["dmin_k"], s["sense"] = torch.where(nearer, dist, s["dmin_k"]), torch.where(nearer, turn, s["sense"])
+            dist = torch.where(const["ok"].unsqueeze(-2), dist, torch.full_like(dist, float("inf"))).amin(-1)
+            dist = torch.where(live, dist, torch.full_like(dist, float("inf")))
+            s["close"] = torch.maximum(s["close"], ((radius - dist) / radius).clamp_min(0.0))
+        return a, s
+
+    def _neighbours(self, st: dict, nb: dict):
+        """The neighbours in the world frame, ready for the prediction: state s and constants const."""
+        c0, s0 = torch.cos(st["phi"]).unsqueeze(-1), torch.sin(st["phi"]).unsqueeze(-1)
+        rel, relv, gv = nb["rel"], nb["relv"], nb["gv"]
+        nx = st["x"].unsqueeze(-1) + c0 * rel[..., 0] - s0 * rel[..., 1]  # [..., k]
+        ny = st["y"].unsqueeze(-1) + s0 * rel[..., 0] + c0 * rel[..., 1]
+        nvx = gv[..., 0:1] + c0 * relv[..., 0] - s0 * relv[..., 1]
+        nvy = gv[..., 1:2] + s0 * relv[..., 0] + c0 * relv[..., 1]
+        ok = torch.isfinite(nx) & torch.isfinite(nvx)
+        nx, ny = nx.nan_to_num(1e9, 1e9, 1e9), ny.nan_to_num(1e9, 1e9, 1e9)
+        nvx, nvy = torch.where(ok, nvx, torch.zeros_like(nvx)), torch.where(ok, nvy, torch.zeros_like(nvy))
+        # its air heading (ground velocity less the own wind estimate) turning at its observed yaw rate
+        wxk, wyk = st["wx"].unsqueeze(-1), st["wy"].unsqueeze(-1)
+        s = dict(nx=nx, ny=ny, n_psi=torch.atan2(nvy - wyk, nvx - wxk), n_r=nb["yaw_rate"].nan_to_num(0.0))
+        const = dict(wxk=wxk, wyk=wyk, ok=ok)
+        intent = self.g.intent and "target" in nb
+        if intent:  # the neighbour flies this law (no turn-on) to its own target: its path to t_f
+            tgt = nb["target"].nan_to_num(0.0)
+            const.update(nxf=tgt[..., 0], nyf=tgt[..., 1], no_turn=torch.zeros_like(nx, dtype=torch.bool))
+            s["n_tgo"] = st["t_go"].unsqueeze(-1).expand_as(nx)
+        return s, const, intent
+
+    def evaluate(self, st: dict, nb: dict | None, d: torch.Tensor, first=None, nominal_plan=0):
+        """Simulate the plans "turn on by d [..., J] (rad), then the law" to t_f; returns the first action of
+        the cheapest plan, its turn-on, its cost, and every plan's approach to the neighbours [..., J] (0 =
+        clear of avoid_m). With `first` [...], plan 0 flies that action for the first decision instead."""
+        c, g = self.cfg, self.g
+        J = d.shape[-1]
+        e = lambda t: t.unsqueeze(-1).expand(*t.shape, J)  # noqa: E731
+        x = e(st["x"])
+        s = dict(x=x, y=e(st["y"]), phi=e(st["phi"]), r=e(st["r"]), t_go=e(st["t_go"]), head=e(st["phi"]) + d,
+                 turning=d.abs() > math.radians(g.reach_deg), margin=torch.full_like(x, float("inf")),
+                 close=torch.zeros_like(x), demand=torch.zeros_like(x))
+        const = dict(xf=e(st["xf"]), yf=e(st["yf"]), wx=e(st["wx"]), wy=e(st["wy"]))
+        watch = nb is not None and nb["rel"].shape[-2] > 0 and g.avoid_m > 0
+        intent = False
+        if watch:
+            ns, nconst, intent = self._neighbours(st, nb)
+            s.update(ns)
+            const.update(nconst)
+            if g.sense:
+                s["dmin_k"] = torch.full(x.shape + (ns["nx"].shape[-1],), float("inf"), dtype=x.dtype, device=x.device)
+                s["sense"] = torch.zeros_like(s["dmin_k"])
+        steps = int(math.ceil(float(st["t_go"].max()) / c.dt - 1e-6)) if st["t_go"].numel() else 0
+        a0 = None
+        # tensors, not Python numbers, so that the compiled step is one graph for every later step
+        track_flags = (torch.tensor(False, device=x.device), torch.tensor(True, device=x.device))
+        radius = torch.tensor(g.avoid_m, dtype=x.dtype, device=x.device)
+        for k in range(steps):  # loop over predicted time steps, never over aircraft
+            near = watch and (k + 1) * c.dt <= g.avoid_horizon_s
+            # the first decision (which may fly `first`) eager, the rest compiled with `compile`: one graph
+            step = self._plan_step_compiled if (self.compiled and k > 0) else self._plan_step
+            a, s = step(s, const, first if k == 0 else None, track_flags[k >= 2], near, intent, radius)
+            if a0 is None:
+                a0 = a
+        close = s["close"]
+        if watch and g.sense:
+            dmin_k, sense = s["dmin_k"], s["sense"]
+            # the pair keeps the sense in which its nominal paths pass (the sign of r x dv is the same seen
+            # from either aircraft): a plan that passes the other way counts as a conflict as deep as its
+            # pass is wide, so both aircraft widen the gap on the same side
+            R = g.avoid_m
+            nominal = sense[..., nominal_plan : nominal_plan + 1, :]
+            rule = (dmin_k[..., nominal_plan : nominal_plan + 1, :] < 3 * R) & (nominal != 0)
+            d_eff = torch.where(rule & (sense != nominal), dmin_k - 2 * R, dmin_k)  # free beyond 3 R
+            d_eff = torch.where(const["ok"].unsqueeze(-2), d_eff, torch.full_like(d_eff, float("inf"))).amin(-1)
+            close = ((R - d_eff) / R).clamp_min(0.0)
+        miss = torch.sqrt((s["x"] - const["xf"]) ** 2 + (s["y"] - const["yf"]) ** 2)
+        cost = (miss / 1000.0 + g.w_boundary * (g.boundary_m - s["margin"]).clamp_min(0.0) / 1000.0
+                + g.w_avoid * close + g.w_turn * d.abs() + g.w_curv * (s["demand"] - g.curv_soft).clamp_min(0.0))
+        best = torch.argmin(cost, -1, keepdim=True)
+        if a0 is None:  # t_go = 0 everywhere
+            a0 = torch.zeros_like(x)
+        pick = lambda t: torch.gather(t, -1, best).squeeze(-1)  # noqa: E731
+        return pick(a0), pick(d), pick(cost), close

@@ -1,0 +1,96 @@
+"""Atomic, code-free checkpoints.
+
+Files are written to a temporary file in the same directory and renamed over the target, so a
+kill during a save leaves the previous good file. They hold plain data only (tensors, numbers,
+strings, lists, dicts) and are read with `torch.load(weights_only=True)`: a file that carries any
+other pickled object is refused, never executed.
+"""
+from __future__ import annotations
+
+import os
+import pickle
+import tempfile
+from pathlib import Path
+
+import torch
+
+ACTORS_FORMAT = "glider-torchrl/actors/v2"  # actors.pt: actor weights and how to rebuild them, no critic
+ACTORS_V1 = "glider-torchrl/actors/v1"  # before the datalink left the observation (migrated on load)
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint is missing, corrupt, unsafe or does not match the requested setup."""
+
+
+def atomic_save(obj, path) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(obj, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp, 0o644)  # mkstemp creates 0600
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def safe_load(path, map_location="cpu"):
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint not found: {path}")
+    try:
+        return torch.load(path, map_location=map_location, weights_only=True)
+    except pickle.UnpicklingError as e:
+        raise CheckpointError(
+            f"refused to load {path}: it holds objects other than plain tensors, numbers and strings "
+            f"(weights_only=True): {str(e).splitlines()[0]}") from e
+    except Exception as e:
+        raise CheckpointError(f"corrupt or unreadable checkpoint {path}: {type(e).__name__}: {e}") from e
+
+
+# ---------------------------------------------------------------------- versioned migration of actors.pt
+DATALINK_V1 = ("neighbor_target_xy", "neighbor_precedes")  # v1 kept the intent at the observation's end
+# v1 fields whose option was removed: the value they must hold for the actors to fly as trained (None: any)
+REMOVED_V1 = {
+    "env": {"substeps": 1, "conflict_features": False, "conflict_scale": None, "conflict_horizon_s": None,
+            "edge_features": False, "edge_scale": None, "shield_escape_m": 0.0, "shield_sep_m": 0.0,
+            "shield_dc_m": 0.0, "shield_dc_s": None, "shield_switch_train": None, "shield_switch_latch": None,
+            "shield_neighbors": None, "neighbor_intent": None},
+    "reward": {"w_conflict": 0.0, "conflict_m": None, "conflict_s": None, "w_edge": 0.0, "edge_m": None},
+    "actor": {"residual": None, "authority": 0.0},
+}
+
+
+def migrate_actors(payload: dict, source: str) -> dict:
+    """actors.pt of any earlier format, as the current one (v2). v1 -> v2: the datalink entries leave the
+    observation layout (the actors always read the features before them), and the fields of removed
+    options go, where they hold the value the current code flies; otherwise the file is refused."""
+    fmt = payload.get("format") if isinstance(payload, dict) else None
+    if fmt == ACTORS_FORMAT:
+        return payload
+    if fmt != ACTORS_V1:
+        raise CheckpointError(f"{source} is not an actors.pt of this project (format {fmt!r}; expected {ACTORS_FORMAT!r})")
+    from ..env.observation import layout_signature
+
+    out = dict(payload)
+    for part, removed in REMOVED_V1.items():
+        fields = dict(out.get(part) or {})
+        for name, needed in removed.items():
+            if name in fields:
+                value = fields.pop(name)
+                if needed is not None and value != needed and not (name == "residual" and value is None):
+                    raise CheckpointError(f"{source} was trained with {part}.{name}={value!r}, an option since "
+                                          f"removed (docs/results.md, 'What was tried'); check out the commit "
+                                          f"listed there to fly it")
+        out[part] = fields
+    layout = [list(e) for e in payload["layout"] if e[0] not in DATALINK_V1]
+    if sum(int(s) for _, s in layout) != int(out["actor"]["obs_dim"]):
+        raise CheckpointError(f"{source}: its layout {layout} does not match its actor's obs_dim "
+                              f"{out['actor']['obs_dim']}")
+    out.update(format=ACTORS_FORMAT, layout=layout, layout_signature=layout_signature(layout))
+    return out

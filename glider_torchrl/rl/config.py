@@ -1,0 +1,116 @@
+"""Typed configuration of the learner: MADDPG's constants, the run's evaluations, checkpoints and logger.
+
+The defaults are the project's recipe (`algo=maddpg`); `algo=maddpg_paper` and `algo=iddpg`
+(conf/algo/) hold only what they change. Each default carries its reason (docs/results.md has the evidence).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ..checks import check
+
+ACTIVATIONS = ("tanh", "relu", "elu", "silu")
+
+
+@dataclass
+class AlgoConfig:
+    name: str = "maddpg"
+    centralized_critic: bool = True  # Q_i(x, a_1..a_N), Eqs. 18-20; False = the IDDPG ablation
+    share_actor_params: bool = True  # identical aircraft: one actor network, run per aircraft on its own observation
+    share_critic_params: bool = True  # one centralised critic shared by the aircraft: 12x the data per weight
+    # what a centralised critic sees: "neighbors" = its own (o, a) and the actions of the k neighbours in its
+    # observation (learns in 1/3 of the episodes of the whole-cluster input); "cluster" = Eqs. 18-20 as printed
+    critic_scope: str = "neighbors"
+    gamma: float = 0.99  # Table 1
+    tau: float = 0.01  # Table 1, Eq. 14
+    lr_actor: float = 3e-4  # Table 1: 1e-3; at 1e-3 the shared tanh actor can saturate early and stall
+    lr_critic: float = 5e-4  # Table 1
+    lr_end_frac: float = 0.1  # both rates fall linearly to this fraction over the run (1: constant, Table 1)
+    buffer_size: int = 500000  # Table 1, transitions (one cluster step each)
+    batch_size: int = 256  # Table 1
+    updates_per_iter: int = 32  # gradient steps after each iteration (16 episodes, 800 transitions)
+    actor_hidden: int = 64
+    actor_depth: int = 2
+    critic_hidden: int = 128
+    critic_depth: int = 2
+    activation: str = "relu"
+    sigma_init: float = 0.3  # exploration std (normalised action), Eq. 13
+    sigma_end: float = 0.05
+    anneal_frac: float = 0.5  # share of the training frames over which sigma is annealed
+    grad_clip: float = 1.0  # max gradient norm, 0 disables
+    warmup_episodes: int = 0  # episodes collected before the first update
+    # weight of mean(pre-tanh action^2) in the actor loss: keeps the shared tanh actor out of saturation,
+    # where its gradient vanishes (DDPGLoss has no such term)
+    actor_preact_reg: float = 0.02
+
+    def validate(self) -> "AlgoConfig":
+        p = "algo."
+        check(0 < self.gamma <= 1, p + "gamma", self.gamma, "(0, 1]")
+        check(0 < self.tau <= 1, p + "tau", self.tau, "(0, 1]")
+        check(self.lr_actor > 0, p + "lr_actor", self.lr_actor, "> 0")
+        check(self.lr_critic > 0, p + "lr_critic", self.lr_critic, "> 0")
+        check(0 < self.lr_end_frac <= 1, p + "lr_end_frac", self.lr_end_frac, "(0, 1]")
+        check(self.buffer_size >= 1, p + "buffer_size", self.buffer_size, ">= 1")
+        check(1 <= self.batch_size, p + "batch_size", self.batch_size, ">= 1")
+        check(self.updates_per_iter >= 0, p + "updates_per_iter", self.updates_per_iter, ">= 0")
+        for n in ("actor_hidden", "actor_depth", "critic_hidden", "critic_depth"):
+            check(getattr(self, n) >= 1, p + n, getattr(self, n), ">= 1")
+        check(self.critic_scope in ("cluster", "neighbors"), p + "critic_scope", self.critic_scope,
+              "one of ['cluster', 'neighbors']")
+        check(self.activation in ACTIVATIONS, p + "activation", self.activation, f"one of {list(ACTIVATIONS)}")
+        check(self.sigma_init >= 0 and self.sigma_end >= 0, p + "sigma_init/sigma_end",
+              (self.sigma_init, self.sigma_end), ">= 0")
+        check(0 < self.anneal_frac <= 1, p + "anneal_frac", self.anneal_frac, "(0, 1]")
+        check(self.grad_clip >= 0, p + "grad_clip", self.grad_clip, ">= 0")
+        check(self.warmup_episodes >= 0, p + "warmup_episodes", self.warmup_episodes, ">= 0")
+        check(self.actor_preact_reg >= 0, p + "actor_preact_reg", self.actor_preact_reg, ">= 0")
+        return self
+
+
+@dataclass
+class LoggerConfig:
+    backend: str = "tensorboard"  # tensorboard | csv | wandb (always offline) | none
+    project: str = "glider-torchrl"
+
+    def validate(self) -> "LoggerConfig":
+        check(self.backend in ("tensorboard", "csv", "wandb", "none"), "logger.backend", self.backend,
+              "one of tensorboard, csv, wandb, none")
+        return self
+
+
+@dataclass
+class EvalConfig:
+    interval: int = 10  # iterations between deterministic evaluations (0: only at the end)
+    rounds: int = 20  # fixed scenarios (one cluster each) of the evaluation during training
+    seed: int = 10_000  # seed of those fixed scenarios, distinct from the training and test seeds
+
+    def validate(self) -> "EvalConfig":
+        check(self.interval >= 0, "eval.interval", self.interval, ">= 0")
+        check(self.rounds >= 1, "eval.rounds", self.rounds, ">= 1")
+        return self
+
+
+@dataclass
+class CheckpointConfig:
+    interval: int = 5  # iterations between checkpoints (train_state.pt, actors.pt)
+    save_buffer: bool = False  # also store the replay buffer in train_state.pt (large)
+    # best_actors.pt: the periodic evaluation's actors with the lowest mean miss (km) + best_safety_km x
+    # (colliding pairs + aircraft out of the area) per round
+    best_safety_km: float = 1.0
+
+    def validate(self) -> "CheckpointConfig":
+        check(self.interval >= 1, "checkpoint.interval", self.interval, ">= 1")
+        check(self.best_safety_km >= 0, "checkpoint.best_safety_km", self.best_safety_km, ">= 0 km")
+        return self
+
+
+def resolve_device(name: str):
+    import torch
+
+    from ..checks import ConfigError
+
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise ConfigError(f"device={name!r} is invalid: CUDA is not available here; allowed: auto or cpu")
+    return torch.device(name)

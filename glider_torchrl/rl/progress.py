@@ -1,0 +1,39 @@
+"""progress.csv: one row per iteration, the learning curve a person plots (`glider_torchrl.eval.plots`)."""
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+FIELDS = ["iteration", "episodes", "wall_time_s", "train/mean_miss_km", "train/hit_rate", "train/episode_return",
+          "eval/mean_miss_km", "eval/hit_rate", "eval/max_miss_km", "eval/collisions", "eval/out_of_area"]
+
+
+class ProgressFile:
+    """Appends rows of FIELDS; a run resumed from an earlier version of the project keeps its own columns."""
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+        self.fields = FIELDS
+        if self.path.exists():
+            with open(self.path, newline="") as f:
+                self.fields = next(csv.reader(f), None) or FIELDS
+
+    def append(self, row: dict) -> None:
+        new = not self.path.exists()
+        with open(self.path, "a", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=self.fields, extrasaction="ignore")
+            if new:
+                w.writeheader()
+            w.writerow(row)
+
+    def truncate(self, iteration: int) -> None:
+        """Drop the rows logged after `iteration` (a resume continues from the checkpoint of that iteration)."""
+        if not self.path.exists():
+            return
+        with open(self.path, newline="") as f:
+            rows = list(csv.DictReader(f))
+        if rows:
+            with open(self.path, "w", newline="") as f:
+                w = csv.DictWriter(f, fieldnames=list(rows[0].keys()))
+                w.writeheader()
+                w.writerows([r for r in rows if int(r["iteration"]) <= iteration])

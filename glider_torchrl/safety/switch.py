@@ -1,0 +1,73 @@
+"""The onboard planner switch: runtime assurance by the classical planner.
+
+The policy's action, followed by the range-excess law to t_f, is one more plan for the classical planner
+(guidance.planner). Where that plan comes within `switch_m` of a neighbour over `switch_s` (each neighbour,
+from the datalink, predicted flying the law to its own target), the planner's cheapest plan flies that
+decision instead (conflicts kept on the side the nominal paths pass), and, latched, every later decision of
+that aircraft to t_f. Each aircraft checks on its own observation and datalink.
+
+Keys: ("agents", "switched") [B, N, 1], the latch (the switch has flown this aircraft; False after a reset
+of its cluster), and ("agents", "switch_active") [B, N, 1], the switch flew this decision.
+"""
+from __future__ import annotations
+
+import torch
+
+from ..env.observation import Layout
+from ..guidance.gains import LawGains, PlannerGains
+from ..guidance.planner import Planner
+from ..guidance.policy import tracks
+from .layer import DATALINK, OBS, ActionLayer, reset_mask
+
+
+class PlannerSwitch(ActionLayer):
+    flag_keys = ("switch_active",)
+    LATCH = ("agents", "switched")
+
+    def __init__(self, layout: Layout, datalink: Layout, switch_m: float, switch_s: float, compile: bool = False):
+        super().__init__()
+        if datalink is None:
+            raise ValueError("PlannerSwitch needs the datalink: build the env with GliderClusterEnv(datalink=True)")
+        self.layout, self.datalink = layout, datalink
+        # neighbours flown to their own targets (intent) and each conflict kept on its nominal side (sense)
+        self.planner = Planner(layout.cfg, PlannerGains(avoid_m=switch_m, avoid_horizon_s=switch_s, intent=True,
+                                                        sense=True), LawGains())
+        if compile:
+            self.planner.compile()
+
+    def rewrite(self, td, a):
+        obs = td.get(OBS).to(a.dtype)
+        st = self.layout.own_state(obs)
+        nb = tracks(self.datalink, td.get(DATALINK).to(a.dtype), self.layout.ground_velocity(obs))
+        fly = td.get(self.LATCH).squeeze(-1)
+        if self.datalink.k > 0:
+            # two stages: the policy's plan alone for every aircraft, then the whole predictor only for the
+            # aircraft in conflict or latched (a few percent of decisions), gathered into one flat batch
+            fly = fly | self.planner.conflict(st, nb, a)
+        out = a
+        if bool(fly.any()):
+            out = a.clone()
+            out[fly] = self.planner.with_first({k: v[fly] for k, v in st.items()},
+                                               {k: v[fly] for k, v in nb.items()}, a[fly])
+        return out, {"switch_active": fly}
+
+    def _step(self, tensordict, next_tensordict):
+        next_tensordict = super()._step(tensordict, next_tensordict)
+        latch = tensordict.get(self.LATCH) | tensordict.get(("agents", "switch_active"))
+        next_tensordict.set(self.LATCH, latch)
+        return next_tensordict
+
+    def _reset(self, tensordict, tensordict_reset):
+        previous = None if tensordict is None else tensordict.get(self.LATCH, None)
+        tensordict_reset = super()._reset(tensordict, tensordict_reset)
+        latch = tensordict_reset.get(("agents", "switch_active")).clone()  # False
+        if previous is not None:
+            keep = ~reset_mask(tensordict, latch.shape[0], latch.device)
+            latch[keep] = previous[keep]
+        tensordict_reset.set(self.LATCH, latch)
+        return tensordict_reset
+
+    def transform_observation_spec(self, observation_spec):
+        observation_spec = super().transform_observation_spec(observation_spec)
+        observation_spec[self.LATCH] = observation_spec["agents", "switch_active"].clone()
+        return observation_spec
