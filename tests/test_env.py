@@ -1,36 +1,50 @@
 """Tests of `GliderClusterEnv` against independent truth: closed-form kinematics (Eq. 1), the
 terminal time t_f = z0/v_z (Eq. 3), hand-computed reward values (Eqs. 4-10 and r_a), TorchRL's
-spec checker, partial resets, seeding, batching and configuration errors.
+spec checker, the observation and datalink layouts, partial resets, seeding, batching and
+configuration errors.
 
-Every env here is small (a few aircraft, a few clusters) so the file runs in seconds on a CPU.
+Every env here is small (a few aircraft, a few clusters) so the file runs in seconds on a CPU. The state
+tensors x, y, z, phi, r, xf, yf, t, a_prev, d_prev of the env are public and are set or read directly
+where a test needs a hand-made geometry; nothing private is touched.
 """
 from __future__ import annotations
 
 import math
 import re
+import warnings
 
 import pytest
 import torch
 from tensordict import TensorDict
 from torchrl.envs.utils import check_env_specs, step_mdp
 
-from glider_torchrl import dynamics, reward
-from glider_torchrl.config import ConfigError, RewardConfig
-from glider_torchrl.env import GliderClusterEnv, layout_slices
+from glider_torchrl.checks import ConfigError
+from glider_torchrl.config import EnvConfig
+from glider_torchrl.env import GliderClusterEnv, datalink_layout, observation_layout
+from glider_torchrl.env import reward
+from glider_torchrl.env.cluster import GliderClusterEnv as ClusterEnv
+from glider_torchrl.env.reward import RewardConfig
+from glider_torchrl.safety import OnboardConfig
+from glider_torchrl.sim import dynamics
+from glider_torchrl.sim.config import ScenarioConfig
+from glider_torchrl.sim.scenario import path_window, straight_track_clearance
 
-V_XY, V_Z, Z0, DT = 680.0, 150.0, 15000.0, 2.0  # the defaults of EnvConfig, written out by hand
+V_XY, V_Z, Z0, DT = 680.0, 150.0, 15000.0, 2.0  # the defaults of ScenarioConfig, written out by hand
 T_STEPS = 50  # z0 / v_z / dt = 15000 / 150 / 2
 R_MAX = 3 * 9.80665 / 680  # rad/s, n g / v with n = 3
+# the paper's reward constants (conf/reward/paper.yaml); RewardConfig()'s defaults are the project's recipe
+PAPER_REWARD = {"M": -10.0, "d_gain": 0.1, "terminal_gain": 1.0, "shaping_inside_window": False, "w_override": 0.0}
 
 
 # ---------------------------------------------------------------------------------------- helpers
-def make_env(agents: int = 3, clusters: int = 2, wind=None, reward_cfg=None, seed: int = 0, **env_kw):
+def make_env(agents: int = 3, clusters: int = 2, wind=None, reward_cfg=None, seed: int = 0, datalink: bool = False,
+             **env_kw):
     """A small env; `neighbors` defaults to min(3, agents - 1) so any agent count is valid; no wind
     unless asked for."""
     env_kw.setdefault("neighbors", min(3, agents - 1))
     return GliderClusterEnv(env=dict(agents=agents, clusters=clusters, **env_kw),
                             wind=wind if wind is not None else {"mode": "none"},
-                            reward_cfg=reward_cfg, seed=seed)
+                            reward_cfg=reward_cfg, seed=seed, datalink=datalink)
 
 
 def act(env, td, action):
@@ -74,6 +88,33 @@ def info(nxt, name):
     return nxt["agents", "info", name].squeeze(-1)
 
 
+def wind_grid(env, cluster: int, t: float, nx: int, ny: int):
+    """Wind (m/s) of one cluster on a regular nx x ny grid over the task space at time t (s), evaluated
+    through the env's public wind field (the same call the dynamics make)."""
+    gx = torch.linspace(0, env.cfg.space_x, nx)
+    gy = torch.linspace(0, env.cfg.space_y, ny)
+    X, Y = torch.meshgrid(gx, gy, indexing="xy")
+    B = env.batch_size[0]
+    wx, wy = env.wind(X.reshape(1, -1).expand(B, -1).contiguous(), Y.reshape(1, -1).expand(B, -1).contiguous(), t)
+    return wx[cluster].reshape(ny, nx), wy[cluster].reshape(ny, nx)
+
+
+def with_start(env, x0, y0, phi0=None, xf=None, yf=None):
+    """A drawn scenario of env with the launch (and targets) of cluster 0 replaced by hand-made ones."""
+    scn = env.sample_scenario()
+    n = env.n_agents
+    scn["x0"][0] = torch.as_tensor(x0, dtype=torch.float32)
+    scn["y0"][0] = torch.as_tensor(y0, dtype=torch.float32).expand(n)
+    scn["phi0"][0] = 0.0 if phi0 is None else torch.as_tensor(phi0, dtype=torch.float32)
+    if xf is not None:
+        scn["xf"][0], scn["yf"][0] = torch.as_tensor(xf, dtype=torch.float32), torch.as_tensor(yf, dtype=torch.float32)
+    return scn
+
+
+def test_env_is_importable_from_both_paths():
+    assert GliderClusterEnv is ClusterEnv
+
+
 # ---------------------------------------------------------------------------------- 1. TorchRL specs
 @pytest.mark.parametrize("mode", ["constant", "gusty"])
 @pytest.mark.parametrize("agents,clusters", [(3, 1), (12, 4)])
@@ -83,6 +124,15 @@ def test_check_env_specs(mode, agents, clusters):
     assert env.batch_size == torch.Size([clusters])
     assert env.observation_spec["agents", "observation"].shape == (clusters, agents, env.obs_dim)
     assert env.action_spec["agents", "action"].shape == (clusters, agents, 1)
+    assert ("agents", "datalink") not in env.observation_spec.keys(True)  # only with datalink=True
+
+
+def test_check_env_specs_with_the_datalink():
+    env = make_env(agents=5, clusters=2, neighbors=2, wind={"mode": "gusty", "max": 30}, datalink=True)
+    check_env_specs(env, seed=3)
+    # every other aircraft: 2 + 2 + 1 + 1 + 2 + 1 = 9 features for each of the N - 1 = 4
+    assert env.datalink.width == 36 and env.datalink.k == 4
+    assert env.observation_spec["agents", "datalink"].shape == (2, 5, 36)
 
 
 # --------------------------------------------------------------------------- 2. straight flight, no wind
@@ -130,7 +180,6 @@ def test_turn_then_straight_length_by_hand():
 
 
 def test_sampled_scenarios_respect_the_boxes_and_are_reachable():
-    from glider_torchrl.scenario import path_window
     env = make_env(agents=12, clusters=8, wind={"mode": "gusty", "max": 30}, seed=3)
     c = env.cfg
     scn = env.sample_scenario()
@@ -172,7 +221,6 @@ def test_launch_tracks_keep_clear_for_launch_clear_s():
 
 
 def test_straight_track_clearance_by_hand():
-    from glider_torchrl.scenario import straight_track_clearance
     # A at (0, 0) heading +x, B at (10 km, 1 km) heading -x: closing at 1360 m/s, passes 1 km abeam
     # at t = 10000 / 1360 = 7.35 s; within 5 s the gap is hypot(10000 - 5 * 1360, 1000) m
     x, y = torch.tensor([[0.0, 10000.0]]), torch.tensor([[0.0, 1000.0]])
@@ -216,8 +264,9 @@ def test_constant_wind_drift_is_w_times_t():
 def test_constant_wind_is_uniform_in_space_and_time():
     env = make_env(agents=3, clusters=2, wind={"mode": "constant", "max": 30})
     env.reset()
+    assert env.wind.mean[1].norm() > 0
     for t in (0.0, 37.0, 100.0):
-        _, _, wx, wy = env.wind_grid(1, t, nx=5, ny=4)
+        wx, wy = wind_grid(env, 1, t, nx=5, ny=4)
         assert torch.all(wx == env.wind.mean[1, 0]) and torch.all(wy == env.wind.mean[1, 1])
 
 
@@ -227,7 +276,7 @@ def test_gusty_wind_is_bounded_and_varies():
     speeds = []
     for t in (0.0, 50.0, 100.0):
         for b in range(4):
-            _, _, wx, wy = env.wind_grid(b, t, nx=21, ny=15)
+            wx, wy = wind_grid(env, b, t, nx=21, ny=15)
             speeds.append(torch.hypot(wx, wy))
     s = torch.stack(speeds)
     assert s.max() <= 30.0 + 1e-4
@@ -240,7 +289,7 @@ def test_wind_speed_is_clipped_to_max():
     env.wind.mean[:] = torch.tensor([25.0, 0.0])
     env.wind.amp[:] = 0.0
     env.wind.amp[:, 0] = torch.tensor([20.0, 0.0])  # one mode of 20 m/s along x: up to 45 m/s unclipped
-    _, _, wx, wy = env.wind_grid(0, 0.0, nx=41, ny=31)
+    wx, wy = wind_grid(env, 0, 0.0, nx=41, ny=31)
     s = torch.hypot(wx, wy)
     assert s.max() <= 30.0 + 1e-4 and s.max() >= 30.0 - 1e-3  # clipped, and the clip is reached
     assert s.min() == pytest.approx(5.0, abs=0.5)  # 25 - 20 where the mode is at its trough
@@ -376,6 +425,13 @@ def test_yaw_at_closed_form_by_hand():
     torch.testing.assert_close(r, torch.tensor([[0.04, -0.04], [0.0, 0.02]]))
 
 
+def test_wrap_angle_by_hand():
+    a = torch.tensor([0.0, math.pi / 2, 3 * math.pi / 2, -3 * math.pi / 2, 5 * math.pi, 2 * math.pi + 0.1],
+                     dtype=torch.float64)
+    want = torch.tensor([0.0, math.pi / 2, -math.pi / 2, math.pi / 2, math.pi, 0.1], dtype=torch.float64)
+    torch.testing.assert_close(dynamics.wrap_angle(a), want)
+
+
 def test_extreme_actions_are_clamped():
     for sign in (1.0, -1.0):
         big, unit = make_env(agents=3, clusters=2), make_env(agents=3, clusters=2)
@@ -396,6 +452,7 @@ def test_yaw_rate_never_exceeds_r_max():
     env = make_env(agents=4, clusters=3, u_max=0.5)
     assert env.r_max == pytest.approx(R_MAX, rel=1e-12)
     assert env.r_max == pytest.approx(0.0432646323529, rel=1e-9)
+    assert env.cfg.turn_radius == pytest.approx(V_XY / R_MAX, rel=1e-12)
     td = env.reset()
     g = torch.Generator().manual_seed(7)
     for _ in range(env.max_steps):
@@ -439,7 +496,7 @@ def test_full_yaw_from_rest_matches_closed_form(u_max):
             torch.testing.assert_close(env.phi.double() - phi0,
                                        torch.full_like(expect, 0.1262628190958856), rtol=0, atol=2e-6)
         # the heading observation follows the state
-        assert torch.equal(nxt["agents", "observation"][..., 3], torch.cos(env.phi))
+        assert torch.equal(env.layout.get(nxt["agents", "observation"], "heading_cos_sin")[..., 0], torch.cos(env.phi))
 
 
 def test_turning_position_matches_quadrature():
@@ -480,7 +537,7 @@ def test_steady_turn_is_a_circle_of_radius_v_over_r_max():
 
 # -------------------------------------------------------------------------------------- 6. reward terms
 def test_reward_functions_by_hand():
-    cfg = RewardConfig()
+    cfg = RewardConfig(**PAPER_REWARD)
     f = lambda *v: torch.tensor(v)  # noqa: E731
     # Eq. 4: a 3-4-5 triangle in m gives 5 km
     torch.testing.assert_close(reward.horizontal_distance_km(f(1000.0), f(2000.0), f(4000.0), f(6000.0)), f(5.0))
@@ -491,7 +548,7 @@ def test_reward_functions_by_hand():
     r_d = reward.path_reward(f(0.5, 0.5, 1.5, 0.99, 1.0, 3.0), f(0.9, 1.2, 0.5, 0.98, 0.5, 3.5), cfg)
     torch.testing.assert_close(r_d, f(2.0, 0.07, -0.1, 2.0, -0.05, 0.05))
     # with the progress term paid inside the window too (gain 1 per km): 2 + (d' - d) there
-    cfg_in = RewardConfig(shaping_inside_window=True, d_gain=1.0)
+    cfg_in = RewardConfig(**(PAPER_REWARD | {"shaping_inside_window": True, "d_gain": 1.0}))
     r_in = reward.path_reward(f(0.5, 0.5, 1.5, 0.2), f(0.9, 1.2, 0.5, 0.1), cfg_in)
     torch.testing.assert_close(r_in, f(2.4, 0.7, -1.0, 1.9))
     # Eq. 7
@@ -506,7 +563,19 @@ def test_reward_functions_by_hand():
         reward.safety_penalty(f(True, False, True, False), f(False, False, True, True), cfg), f(-2.0, 0.0, -2.0, -2.0))
 
 
-REWARD_CFG = {"K1": 1.5, "K2": 0.2, "K": 10.0, "M": -10.0, "r_a": -2.0}
+def test_default_reward_is_the_recipe():
+    """RewardConfig()'s defaults are the project's recipe (reward=dense): Eq. 6 with a progress gain of 1
+    per km paid inside the window too, Eq. 10 with 5 per km of miss and M = -20."""
+    cfg = RewardConfig()
+    f = lambda *v: torch.tensor(v)  # noqa: E731
+    # 10 - 5 D_f for a hit; -20 beyond 5 km
+    torch.testing.assert_close(reward.terminal_reward(f(0.0, 1.0, 5.0, 5.5), cfg), f(10.0, 5.0, -15.0, -20.0))
+    # inside the window: 2 + (d' - d); outside: (d' - d)
+    torch.testing.assert_close(reward.path_reward(f(0.5, 3.0), f(0.9, 3.5), cfg), f(2.4, 0.5))
+    assert cfg.w_override == 2.0
+
+
+REWARD_CFG = {"K1": 1.5, "K2": 0.2, "K": 10.0, "r_a": -2.0, **PAPER_REWARD}
 
 
 def _reward_env():
@@ -564,6 +633,18 @@ def test_terminal_reward_terms_by_hand():
     # 1.5 r_d + 0.2 * 1 + r_f: 0.15+0.2+7; -0.15+0.2-10; 3+0.2+9.5; 0+0.2+5.8
     torch.testing.assert_close(nxt["agents", "reward"].squeeze(-1), torch.tensor([[7.35, -9.95, 12.7, 6.0]]),
                                rtol=0, atol=1e-4)
+
+
+def test_info_carries_exactly_the_documented_terms():
+    """The safety shaping r_s is gone: the info holds the four reward terms and the episode metrics, and
+    the reward is K1 r_d + K2 r_u + r_f + r_a exactly."""
+    env = make_env(agents=3, clusters=2, reward_cfg={"K1": 1.5, "K2": 0.2})
+    nxt, _ = act(env, env.reset(), torch.tensor([[0.5, -0.2, 1.0], [0.0, 0.3, -1.0]]))
+    keys = set(nxt["agents", "info"].keys())
+    assert keys == {"r_d", "r_u", "r_f", "r_a", "distance_km", "path_error_km", "min_separation_km", "collisions",
+                    "collided", "out_of_area"}
+    want = 1.5 * info(nxt, "r_d") + 0.2 * info(nxt, "r_u") + info(nxt, "r_f") + info(nxt, "r_a")
+    torch.testing.assert_close(nxt["agents", "reward"].squeeze(-1), want)
 
 
 # ------------------------------------------------------------------------- 7. collisions, leaving the area
@@ -625,8 +706,13 @@ def test_collision_between_decision_instants_is_caught():
 def test_no_collision_at_a_normal_launch():
     env = make_env(agents=12, clusters=2)
     td = env.reset()
-    # launch points are at least env.min_start_separation = 3 km apart
-    assert torch.all(td["agents", "info", "min_separation_km"] >= 3.0 - 1e-4)
+    # launch points are at least env.min_start_separation = 3 km apart: the running minimum at launch is
+    # each aircraft's distance to its nearest other one
+    x, y = env.x.double(), env.y.double()
+    d = torch.hypot(x[:, :, None] - x[:, None, :], y[:, :, None] - y[:, None, :])
+    nearest = d.masked_fill(torch.eye(12, dtype=torch.bool), float("inf")).amin(-1) / 1000.0
+    torch.testing.assert_close(info(td, "min_separation_km").double(), nearest, rtol=1e-5, atol=1e-4)
+    assert torch.all(nearest >= 3.0 - 1e-4)
     assert torch.all(td["agents", "info", "collided"] == 0) and torch.all(td["agents", "info", "r_a"] == 0)
 
 
@@ -657,64 +743,6 @@ def test_collision_and_leaving_together_is_one_penalty():
     assert torch.all(info(nxt, "out_of_area") == 1) and torch.all(info(nxt, "collided") == 1)
 
 
-def _head_on_pair_and_one_by_the_edge(env):
-    """One straight 2 s step into: aircraft 0 and 1 head-on 10 km apart along x, 300 m apart
-    laterally; aircraft 2 flying east 500 m from the southern edge. Returns act()'s pair."""
-    td = env.reset()
-    env.r.zero_()
-    env.x[0] = torch.tensor([20000.0 - 2 * V_XY, 30000.0 + 2 * V_XY, 20000.0])
-    env.y[0] = torch.tensor([30000.0, 30300.0, 500.0])
-    env.phi[0] = torch.tensor([0.0, math.pi, 0.0])
-    return act(env, td, 0.0)
-
-
-def test_safety_shaping_by_hand():
-    """r_s: after one straight 2 s step, aircraft 0 and 1 are head-on 10 km apart along x with a 300 m
-    lateral offset: closing at 1360 m/s, the straight-line closest approach is 300 m at 7.35 s (inside
-    the 10 s horizon), so both pay w_conflict (1 - 300 / 1000) = 0.7 w_conflict. Aircraft 2 flies
-    parallel to 0, 30 km away, 500 m from the southern edge: it pays w_edge (1 - 500 / 2000)."""
-    rc = {"w_conflict": 2.0, "conflict_m": 1000.0, "conflict_s": 10.0, "w_edge": 4.0, "edge_m": 2000.0}
-    env = make_env(agents=3, clusters=1, reward_cfg=rc)
-    nxt, td = _head_on_pair_and_one_by_the_edge(env)
-    torch.testing.assert_close(info(nxt, "r_s"), torch.tensor([[-1.4, -1.4, -3.0]]), rtol=0, atol=1e-3)
-    base = env.reward_cfg.K1 * info(nxt, "r_d") + env.reward_cfg.K2 * 1.0 + info(nxt, "r_f") + info(nxt, "r_a")
-    torch.testing.assert_close(nxt["agents", "reward"].squeeze(-1), base + info(nxt, "r_s"))
-    # beyond the horizon: 20 km apart, after 10 s still 6.4 km apart -> no conflict penalty
-    env.x[0, 1] = env.x[0, 0] + 20000.0 + 2 * 2 * V_XY
-    nxt, td = act(env, td, 0.0)
-    torch.testing.assert_close(info(nxt, "r_s")[0, :2], torch.zeros(2), rtol=0, atol=1e-6)
-    # the paper's reward has no shaping
-    env0 = make_env(agents=3, clusters=1)
-    nxt0, _ = act(env0, env0.reset(), 0.0)
-    assert torch.all(info(nxt0, "r_s") == 0)
-
-
-def test_conflict_and_edge_features_by_hand():
-    """env.conflict_features / edge_features on the head-on pair of test_safety_shaping_by_hand: each
-    sees the other's closest approach 300 m to its left (0.15 of the 2 km scale) at 7.35 s (0.3676 of
-    20 s); aircraft 2, 500 m from the southern edge and flying east, sees it at 0.05 of 10 km, on its
-    right (body frame (0, -1))."""
-    env = make_env(agents=3, clusters=1, neighbors=2, conflict_features=True, edge_features=True)
-    nxt, _ = _head_on_pair_and_one_by_the_edge(env)
-    sl, width = layout_slices(env.layout)
-    obs = nxt["agents", "observation"][0]
-    assert width == env.obs_dim == obs.shape[-1]
-    cpa, t_cpa = obs[:, sl["neighbor_cpa_body"]], obs[:, sl["neighbor_t_cpa"]]
-    for i in (0, 1):  # nearest neighbour (slot 0) of each is the other one
-        torch.testing.assert_close(cpa[i, :2], torch.tensor([0.0, 0.15]), rtol=0, atol=1e-4)
-        torch.testing.assert_close(t_cpa[i, 0], torch.tensor(10000.0 / 1360.0 / 20.0), rtol=0, atol=1e-4)
-    torch.testing.assert_close(obs[2, sl["edge_distance"]], torch.tensor([0.05]), rtol=0, atol=1e-5)
-    torch.testing.assert_close(obs[2, sl["edge_bearing_cos_sin"]], torch.tensor([0.0, -1.0]), rtol=0, atol=1e-5)
-    torch.testing.assert_close(obs[0, sl["edge_bearing_cos_sin"]], torch.tensor([-1.0, 0.0]), rtol=0, atol=1e-5)  # west edge behind
-
-
-@pytest.mark.parametrize("field,value", [("w_conflict", -1.0), ("conflict_m", 0.0), ("conflict_s", -2.0),
-                                         ("w_edge", -0.5), ("edge_m", 0.0)])
-def test_bad_safety_shaping_names_the_field(field, value):
-    with pytest.raises(ConfigError, match=rf"reward\.{field}="):
-        RewardConfig(**{field: value}).validate()
-
-
 # ------------------------------------------------------------------------------------ 8. partial reset
 STATE = ("x", "y", "z", "phi", "r", "xf", "yf", "t", "a_prev", "d_prev")
 
@@ -743,15 +771,14 @@ def test_partial_reset_touches_only_the_reset_clusters(nested):
     for k, v in env.wind.params().items():
         assert torch.equal(v[keep], wind_before[k][keep]), k
     assert torch.equal(out["agents", "observation"][keep], obs_before[keep])
-    # the env's own observation of the kept clusters is unchanged too
-    fresh = env._observation(reward.horizontal_distance_km(env.x, env.y, env.xf, env.yf))
-    assert torch.equal(fresh[keep], obs_before[keep])
-    assert torch.equal(fresh[~keep], out["agents", "observation"][~keep])
     # the reset clusters start afresh
     assert torch.all(env.t[~keep] == 0) and torch.all(env.t[keep] == 5)
     assert torch.all(env.z[~keep] == Z0) and torch.all(env.r[~keep] == 0) and torch.all(env.a_prev[~keep] == 0)
     assert not torch.equal(env.x[~keep], before["x"][~keep])
     assert not (out["agents", "observation"][~keep] == obs_before[~keep]).all()
+    # the reset observation of the reset clusters is their fresh launch: altitude feature z0 / z0 = 1
+    torch.testing.assert_close(env.layout.get(out["agents", "observation"][~keep], "position_xyz")[..., 2],
+                               torch.ones(2, 3))
     assert not out["done"].any()
     # and the kept clusters go on exactly as the never-reset reference
     for a in acts[5:]:
@@ -770,7 +797,7 @@ def test_auto_reset_in_rollout_restarts_done_clusters():
     assert ro["next", "done"][:, T_STEPS - 1].all()
     assert not ro["next", "done"][:, T_STEPS:].any()
     # the step after the reset starts from altitude z0: observation z/z0 feature is (z0 - 300)/z0
-    z_feat = ro["next", "agents", "observation"][:, T_STEPS, :, 2]
+    z_feat = env.layout.get(ro["next", "agents", "observation"][:, T_STEPS], "position_xyz")[..., 2]
     torch.testing.assert_close(z_feat, torch.full_like(z_feat, 14700.0 / 15000.0))
 
 
@@ -822,27 +849,42 @@ def test_batched_clusters_equal_clusters_one_by_one(mode):
 
 def test_compiled_step_equals_eager_step():
     """env.compile=true fuses the step with torch.compile: the same scenario and actions give the same
-    trajectory, rewards and observations as eager mode (to float32 rounding)."""
+    trajectory, rewards, observations and neighbour indices as eager mode (to float32 rounding), and it
+    really ran compiled: the env warns where it falls back to eager mode."""
     wind = {"mode": "gusty", "max": 30}
     B, N = 3, 4
     eager = make_env(agents=N, clusters=B, wind=wind, seed=6)
     fused = make_env(agents=N, clusters=B, wind=wind, seed=6, compile=True)
     acts = action_stream(T_STEPS, B, N, seed=8)
     scn = eager.sample_scenario()
-    o_e, r_e, x_e, y_e = run_episode(eager, eager.load_scenario(scn), acts)
-    o_c, r_c, x_c, y_c = run_episode(fused, fused.load_scenario(scn), acts)
-    torch.testing.assert_close(x_c, x_e, rtol=1e-6, atol=0.05)
-    torch.testing.assert_close(y_c, y_e, rtol=1e-6, atol=0.05)
-    torch.testing.assert_close(o_c, o_e, rtol=1e-4, atol=1e-4)
-    torch.testing.assert_close(r_c, r_e, rtol=1e-4, atol=1e-4)
-    assert torch.equal(fused._neighbor_index, eager._neighbor_index)  # set inside the compiled step too
-    assert fused._advance is not fused._advance_impl  # it really ran compiled, with no fallback
+    out = {}
+    for name, env in (("eager", eager), ("fused", fused)):
+        td = env.load_scenario(scn)
+        rows = {"obs": [], "rew": [], "x": [], "y": [], "idx": []}
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            for a in acts:
+                nxt, td = act(env, td, a)
+                rows["obs"].append(nxt["agents", "observation"])
+                rows["rew"].append(nxt["agents", "reward"])
+                rows["idx"].append(nxt["agents", "neighbor_index"])
+                rows["x"].append(env.x.clone())
+                rows["y"].append(env.y.clone())
+        assert not [w for w in caught if "torch.compile failed" in str(w.message)], name
+        out[name] = {k: torch.stack(v) for k, v in rows.items()}
+    e, c = out["eager"], out["fused"]
+    torch.testing.assert_close(c["x"], e["x"], rtol=1e-6, atol=0.05)
+    torch.testing.assert_close(c["y"], e["y"], rtol=1e-6, atol=0.05)
+    torch.testing.assert_close(c["obs"], e["obs"], rtol=1e-4, atol=1e-4)
+    torch.testing.assert_close(c["rew"], e["rew"], rtol=1e-4, atol=1e-4)
+    assert torch.equal(c["idx"], e["idx"])  # set inside the compiled step too
 
 
 # ----------------------------------------------------------------------------------- 11. bad configuration
 @pytest.mark.parametrize("kwargs,field", [
-    (dict(env={"agents": 0, "neighbors": 0}), "env.agents"),
-    (dict(env={"agents": -3, "neighbors": 0}), "env.agents"),
+    # the cluster size is the top-level `agents=` the user types
+    (dict(env={"agents": 0, "neighbors": 0}), "agents=0 is invalid"),
+    (dict(env={"agents": -3, "neighbors": 0}), "agents=-3 is invalid"),
     (dict(env={"v_z": 0.0}), "env.v_z"),
     (dict(env={"v_z": -150.0}), "env.v_z"),
     (dict(env={"dt": 3.0}), "env.dt"),  # 100 s is not a multiple of 3 s
@@ -851,11 +893,14 @@ def test_compiled_step_equals_eager_step():
     (dict(wind={"max": -1}), "wind.max"),
     (dict(wind={"mode": "hurricane"}), "wind.mode"),
     (dict(reward_cfg={"r_a": 1.0}), "reward.r_a"),
-    (dict(env={"shield_dc_m": -800.0}), "env.shield_dc_m"),
-    (dict(env={"shield_dc_s": 0.5}), "env.shield_dc_s"),
-    (dict(env={"shield_switch_m": -1.0}), "env.shield_switch_m"),
-    (dict(env={"shield_switch_s": 0.0}), "env.shield_switch_s"),
-    (dict(env={"shield_neighbors": -2}), "env.shield_neighbors"),
+    (dict(reward_cfg={"w_override": -1.0}), "reward.w_override"),
+    # removed options are refused by name, never silently ignored
+    (dict(env={"substeps": 4}), "substeps"),
+    (dict(env={"neighbor_intent": True}), "neighbor_intent"),
+    (dict(env={"shield_dc_m": 800.0}), "shield_dc_m"),
+    (dict(reward_cfg={"w_conflict": 2.0}), "w_conflict"),
+    # the onboard layers are no scenario fields: the env refuses them (they configure the safety stack)
+    (dict(env={"shield_switch_m": 1000.0}), "shield_switch_m"),
     # t_f = 2 s: 1.36 km of path, less than the wind drift plus margin
     (dict(env={"z0": 300.0}), "env.min_path_frac"),
     # 30 m/s * 100 s + margin leaves [40.8, 16] km: empty
@@ -867,9 +912,21 @@ def test_compiled_step_equals_eager_step():
 def test_bad_configuration_names_the_field(kwargs, field):
     kwargs.setdefault("env", {})
     kwargs["env"] = dict({"clusters": 1}, **kwargs["env"])
-    with pytest.raises(ConfigError, match=re.escape(field)):
+    with pytest.raises(ConfigError) as e:
         GliderClusterEnv(**kwargs)
+    assert re.search(re.escape(field), str(e.value)), str(e.value)
     assert issubclass(ConfigError, ValueError)
+
+
+@pytest.mark.parametrize("field,value", [("shield_switch_m", -1.0), ("shield_switch_s", 0.0),
+                                         ("shield_fence_m", -5.0), ("shield_fence_s", 0.5)])
+def test_bad_onboard_configuration_names_the_field(field, value):
+    """The switch and geofence ranges are checked by the env group's config (EnvConfig = ScenarioConfig +
+    OnboardConfig), with the field's env.* name."""
+    with pytest.raises(ConfigError, match=re.escape(f"env.{field}=")):
+        EnvConfig(**{field: value}).validate()
+    with pytest.raises(ConfigError, match=re.escape(f"env.{field}=")):
+        OnboardConfig(**{field: value}).validate()
 
 
 def test_unreachable_geometry_says_so():
@@ -893,7 +950,16 @@ def test_observation_dims_by_hand():
     assert make_env(agents=3, clusters=1).obs_dim == 41  # 2 neighbours
     assert make_env(agents=1, clusters=1, neighbors=0, wind_cue=False, arc_features=False).obs_dim == 19
     env = make_env(agents=4, clusters=1)
-    assert env.obs_dim == sum(s for _, s in env.layout)
+    assert env.obs_dim == sum(s for _, s in env.layout.entries) == env.layout.width
+    assert env.layout.k == 3
+    # the layout is a function of the scenario config alone, and its signature names it
+    assert observation_layout(env.cfg).entries == env.layout.entries
+    assert observation_layout(env.cfg).signature() == env.layout.signature()
+    assert make_env(agents=4, clusters=1, neighbors=2).layout.signature() != env.layout.signature()
+    # the datalink: 9 features for each of the N - 1 others, whatever env.neighbors
+    assert datalink_layout(ScenarioConfig(agents=12)).width == 99
+    assert datalink_layout(ScenarioConfig(agents=4, neighbors=1)).width == 27
+    assert make_env(agents=4, clusters=1).datalink is None
 
 
 @pytest.mark.parametrize("mode", ["none", "gusty"])
@@ -917,7 +983,7 @@ def test_single_aircraft_without_neighbours_runs():
     for _ in range(3):
         nxt, td = act(env, td, 0.5)
     assert torch.isfinite(nxt["agents", "observation"]).all()
-    assert torch.isinf(env.min_sep).all() and torch.all(info(nxt, "r_a") == 0)
+    assert torch.isinf(info(nxt, "min_separation_km")).all() and torch.all(info(nxt, "r_a") == 0)
 
 
 def test_observation_features_against_the_state():
@@ -926,10 +992,7 @@ def test_observation_features_against_the_state():
     for _ in range(3):
         nxt, td = act(env, td, 0.3)
     o = nxt["agents", "observation"]
-    off, sl = 0, {}
-    for name, size in env.layout:
-        sl[name] = slice(off, off + size)
-        off += size
+    sl = env.layout.slices
     torch.testing.assert_close(o[..., sl["position_xyz"]][..., 2], torch.full((2, 3), 14100.0 / 15000.0))
     torch.testing.assert_close(o[..., sl["time_to_go"]][..., 0], torch.full((2, 3), 94.0 / 100.0))
     torch.testing.assert_close(o[..., sl["heading_cos_sin"]], torch.stack([env.phi.cos(), env.phi.sin()], -1))
@@ -958,56 +1021,92 @@ def test_observation_features_against_the_state():
     # the neighbours' own yaw rates (shared over the cluster's datalink), over the yaw-rate bound
     torch.testing.assert_close(o[1, 0, sl["neighbor_yaw_rate"]], env.r[1, order] / env.r_max)
 
+    # the layout's decoders give the same quantities back in SI units
+    st = env.layout.own_state(o)
+    for k in ("x", "xf"):
+        torch.testing.assert_close(st[k], getattr(env, k), rtol=0, atol=0.05)
+    for k in ("y", "yf"):
+        torch.testing.assert_close(st[k], getattr(env, k), rtol=0, atol=0.05)
+    torch.testing.assert_close(st["phi"], env.phi, rtol=0, atol=1e-5)
+    torch.testing.assert_close(st["r"], env.r, rtol=0, atol=1e-7)
+    torch.testing.assert_close(st["t_go"], torch.full((2, 3), 94.0), rtol=0, atol=1e-4)
+    torch.testing.assert_close(torch.stack([st["wx"], st["wy"]], -1), env.wind.mean.unsqueeze(1).expand(2, 3, 2),
+                               rtol=0, atol=1e-3)
+    gv = torch.stack([V_XY * env.phi.cos(), V_XY * env.phi.sin()], -1) + env.wind.mean.unsqueeze(1)
+    torch.testing.assert_close(env.layout.ground_velocity(o), gv, rtol=0, atol=1e-2)
+    tr = env.layout.tracks(o)
+    assert set(tr) == {"rel", "relv", "yaw_rate"}  # the observation carries no intent
+    torch.testing.assert_close(tr["rel"][1, 0].double(), body, rtol=0, atol=0.05)
+    torch.testing.assert_close(tr["relv"][1, 0].double(), bv, rtol=0, atol=1e-2)
+    torch.testing.assert_close(tr["yaw_rate"][1, 0], env.r[1, order], rtol=0, atol=1e-7)
+
 
 def test_neighbor_yaw_rate_is_each_neighbours_own():
     env = make_env(agents=4, clusters=1)
     env.reset()
-    env.x[0] = torch.tensor([20000.0, 21000.0, 26000.0, 23000.0])  # from aircraft 0: 1, 3, 2 by distance
-    env.y[0] = 30000.0
+    # from aircraft 0: 1, 3, 2 by distance; from aircraft 2: 3, 1, 0 (1 km, 3 km and 6 km gaps along x)
+    td = env.load_scenario(with_start(env, [20000.0, 21000.0, 26000.0, 23000.0], 30000.0))
     env.r[0] = torch.tensor([0.01, -0.02, 0.03, -0.04])
-    env._separation()
-    o = env._observation(reward.horizontal_distance_km(env.x, env.y, env.xf, env.yf))
-    off = sum(size for name, size in env.layout[:[n for n, _ in env.layout].index("neighbor_yaw_rate")])
-    torch.testing.assert_close(o[0, 0, off:off + 3], torch.tensor([-0.02, -0.04, 0.03]) / env.r_max)
-    torch.testing.assert_close(o[0, 2, off:off + 3], torch.tensor([-0.04, -0.02, 0.01]) / env.r_max)
+    nxt, _ = act(env, td, 0.0)  # no yaw acceleration: every yaw rate is held over the step
+    torch.testing.assert_close(env.r[0], torch.tensor([0.01, -0.02, 0.03, -0.04]))
+    yr = env.layout.get(nxt["agents", "observation"], "neighbor_yaw_rate")
+    torch.testing.assert_close(yr[0, 0], torch.tensor([-0.02, -0.04, 0.03]) / env.r_max)
+    torch.testing.assert_close(yr[0, 2], torch.tensor([-0.04, -0.02, 0.01]) / env.r_max)
+    torch.testing.assert_close(nxt["agents", "neighbor_index"][0, 0], torch.tensor([1, 3, 2]))
+    torch.testing.assert_close(nxt["agents", "neighbor_index"][0, 2], torch.tensor([3, 1, 0]))
 
 
-def test_neighbor_intent_is_each_neighbours_target_and_callsign_order():
-    """env.neighbor_intent: per neighbour slot, that neighbour's own target (normalised like target_xy)
-    and whether its index comes before this aircraft's; appended last, after the same layout as without."""
-    env = make_env(agents=4, clusters=1, neighbor_intent=True)
+def test_datalink_carries_each_neighbours_target_and_callsign_order():
+    """("agents", "datalink"): for every other aircraft, nearest first, its track and its intent: its own
+    target (normalised like target_xy) and whether its index comes before this aircraft's. The observation
+    is the same with and without the datalink and carries no intent."""
+    env = make_env(agents=4, clusters=1, datalink=True)
     base = make_env(agents=4, clusters=1)
-    assert env.layout[:len(base.layout)] == base.layout
-    assert env.layout[len(base.layout):] == [("neighbor_target_xy", 6), ("neighbor_precedes", 3)]
+    assert env.layout.entries == base.layout.entries
+    assert "neighbor_target_xy" not in env.layout and "neighbor_precedes" not in env.layout
+    assert env.datalink.entries == (("neighbor_rel_pos", 6), ("neighbor_rel_vel", 6), ("neighbor_distance", 3),
+                                    ("neighbor_yaw_rate", 3), ("neighbor_target_xy", 6), ("neighbor_precedes", 3))
     env.reset()
-    env.x[0] = torch.tensor([20000.0, 21000.0, 26000.0, 23000.0])  # from aircraft 0: 1, 3, 2 by distance
-    env.y[0] = 30000.0
-    env.xf[0] = torch.tensor([60000.0, 70000.0, 80000.0, 90000.0])
-    env.yf[0] = torch.tensor([10000.0, 20000.0, 40000.0, 50000.0])
-    env._separation()
-    o = env._observation(reward.horizontal_distance_km(env.x, env.y, env.xf, env.yf))
-    sl, _ = layout_slices(env.layout)
+    xf, yf = [60000.0, 70000.0, 80000.0, 90000.0], [10000.0, 20000.0, 40000.0, 50000.0]
+    td = env.load_scenario(with_start(env, [20000.0, 21000.0, 26000.0, 23000.0], 30000.0, xf=xf, yf=yf))
+    dl = td["agents", "datalink"]
+    assert dl.shape == (1, 4, 27)
     c = env.cfg
-    for i, order in ((0, [1, 3, 2]), (2, [3, 1, 0])):
-        want = torch.stack([env.xf[0, order] / c.space_x * 2 - 1, env.yf[0, order] / c.space_y * 2 - 1], -1)
-        torch.testing.assert_close(o[0, i, sl["neighbor_target_xy"]], want.reshape(-1))
-        torch.testing.assert_close(o[0, i, sl["neighbor_precedes"]], (torch.tensor(order) < i).float())
+    xf, yf = torch.tensor(xf), torch.tensor(yf)
+    tr = env.datalink.tracks(dl)
+    for i, order, gaps in ((0, [1, 3, 2], [1000.0, 3000.0, 6000.0]), (2, [3, 1, 0], [3000.0, 5000.0, 6000.0])):
+        want = torch.stack([xf[order] / c.space_x * 2 - 1, yf[order] / c.space_y * 2 - 1], -1)
+        torch.testing.assert_close(env.datalink.get(dl, "neighbor_target_xy")[0, i], want.reshape(-1))
+        torch.testing.assert_close(env.datalink.get(dl, "neighbor_precedes")[0, i], (torch.tensor(order) < i).float())
+        torch.testing.assert_close(env.datalink.get(dl, "neighbor_distance")[0, i], torch.tensor(gaps) / 20000.0)
+        torch.testing.assert_close(tr["target"][0, i], torch.stack([xf[order], yf[order]], -1), rtol=0, atol=0.05)
+        torch.testing.assert_close(tr["precedes"][0, i], (torch.tensor(order) < i).float())
+    # and it goes on with every step
+    nxt, _ = act(env, td, 0.0)
+    assert nxt["agents", "datalink"].shape == (1, 4, 27)
+    assert torch.equal(env.datalink.get(nxt["agents", "datalink"], "neighbor_target_xy"),
+                       env.datalink.get(dl, "neighbor_target_xy"))
 
 
-def test_shield_datalink_shows_every_other_aircraft():
-    """env.shield_neighbors=-1 with the planner switch: the shield reads its own observation of the
-    same state with all N-1 neighbours (nearest first), whose first slots are the policy's."""
-    env = make_env(agents=5, clusters=2, neighbors=2, shield=True, shield_switch_m=800.0, neighbor_intent=True,
-                   shield_neighbors=-1)
-    assert env._shield.k == 4  # the shield's layout: 4 neighbour slots, the policy's 2
+def test_datalink_shows_every_other_aircraft():
+    """With datalink=True the env also emits every other aircraft's track (nearest first), whose first
+    slots are the ones of the policy's observation; the observation itself keeps its width."""
+    env = make_env(agents=5, clusters=2, neighbors=2, datalink=True)
+    assert env.datalink.k == 4 and env.layout.k == 2  # the datalink: 4 neighbour slots, the policy's 2
     td = env.reset()
-    obs, dl = td["agents", "observation"], env._shield_obs
-    sl, _ = layout_slices(env.layout)
-    sd, _ = layout_slices(env.shield_layout)
-    assert dl.shape == (2, 5, env._shield.obs_dim) and sd["neighbor_rel_pos"].stop - sd["neighbor_rel_pos"].start == 8
-    torch.testing.assert_close(dl[..., sd["neighbor_rel_pos"]][..., :4], obs[..., sl["neighbor_rel_pos"]])
-    torch.testing.assert_close(dl[..., sd["neighbor_distance"]][..., :2], obs[..., sl["neighbor_distance"]])
-    assert bool((dl[..., sd["neighbor_distance"]].diff(dim=-1) >= 0).all())  # nearest first
+    obs, dl = td["agents", "observation"], td["agents", "datalink"]
+    lo, dlo = env.layout, env.datalink
+    assert dl.shape == (2, 5, dlo.width) and dlo.get(dl, "neighbor_rel_pos").shape[-1] == 8
+    torch.testing.assert_close(dlo.get(dl, "neighbor_rel_pos")[..., :4], lo.get(obs, "neighbor_rel_pos"))
+    torch.testing.assert_close(dlo.get(dl, "neighbor_rel_vel")[..., :4], lo.get(obs, "neighbor_rel_vel"))
+    torch.testing.assert_close(dlo.get(dl, "neighbor_distance")[..., :2], lo.get(obs, "neighbor_distance"))
+    torch.testing.assert_close(dlo.get(dl, "neighbor_yaw_rate")[..., :2], lo.get(obs, "neighbor_yaw_rate"))
+    # the distances to all four others, sorted, from the positions
+    x, y = env.x.double(), env.y.double()
+    d = torch.hypot(x[:, :, None] - x[:, None, :], y[:, :, None] - y[:, None, :])
+    d = d.masked_fill(torch.eye(5, dtype=torch.bool), float("inf")).sort(-1).values[..., :4]
+    torch.testing.assert_close(dlo.get(dl, "neighbor_distance").double() * env.cfg.neighbor_scale, d,
+                               rtol=1e-5, atol=0.5)
     td["agents", "action"] = torch.zeros(2, 5, 1)
     nxt = env.step(td)["next"]
     assert nxt["agents", "observation"].shape[-1] == env.obs_dim  # the policy's observation is unchanged
@@ -1022,9 +1121,8 @@ def test_arc_features_encode_the_excess_burning_arcs():
     for _ in range(4):
         nxt, td = act(env, td, torch.tensor([[0.5, -0.3, 0.0], [1.0, -1.0, 0.2]]))
     o = nxt["agents", "observation"].double()
-    names = [n for n, _ in env.layout]
-    off = sum(size for _, size in env.layout[:names.index("arc_heading_error")])
-    e_left, e_right, rate = o[..., off] * math.pi, o[..., off + 1] * math.pi, o[..., off + 2]
+    err, rate = env.layout.get(o, "arc_heading_error"), env.layout.get(o, "arc_turn_rate")[..., 0]
+    e_left, e_right = err[..., 0] * math.pi, err[..., 1] * math.pi
     x, y, phi = env.x.double(), env.y.double(), env.phi.double()
     D = torch.hypot(env.xf.double() - x, env.yf.double() - y)
     L = V_XY * (Z0 - 4 * 2.0 * 150.0) / 150.0
@@ -1036,22 +1134,32 @@ def test_arc_features_encode_the_excess_burning_arcs():
     torch.testing.assert_close(rate * env.r_max, 2 * V_XY * torch.sin(theta) / D, rtol=1e-4, atol=1e-6)
 
 
+def test_arc_half_angle_by_hand():
+    """theta / sin(theta) = q: q = pi / 2 at theta = pi / 2 (a half circle), q = 1 (no excess) at 0."""
+    th = torch.tensor([math.pi / 2, math.pi / 3, 0.2], dtype=torch.float64)
+    q = th / torch.sin(th)
+    torch.testing.assert_close(dynamics.arc_half_angle(q), th, rtol=0, atol=1e-6)
+    torch.testing.assert_close(dynamics.arc_half_angle(torch.tensor([1.0, 0.5], dtype=torch.float64)),
+                               torch.zeros(2, dtype=torch.float64))
+
+
 def test_arc_features_alone_steer_onto_the_target():
     """A two-gain loop on the arc features (fly the arc nearer the nose: yaw-rate demand 4.6 e + its
     turn rate, clockwise for the left-leaving arc, tracked by the yaw acceleration) is what the
     arc_command features give; flown, it brings every aircraft within 1 km in calm air, while
     flying straight on misses by kilometres."""
     env = make_env(agents=4, clusters=8, seed=5)
-    names = [n for n, _ in env.layout]
-    off = sum(size for _, size in env.layout[:names.index("arc_heading_error")])
-    yaw = sum(size for _, size in env.layout[:names.index("yaw_rate")])
+    lo = env.layout
 
     def by_hand(obs):
-        e_l, e_r, rate = obs[..., off] * math.pi, obs[..., off + 1] * math.pi, obs[..., off + 2]
-        cmd_l = ((4.6 * e_l - rate).clamp(-1, 1) - obs[..., yaw]).clamp(-1, 1)
-        cmd_r = ((4.6 * e_r + rate).clamp(-1, 1) - obs[..., yaw]).clamp(-1, 1)
-        torch.testing.assert_close(obs[..., off + 3], cmd_l, rtol=0, atol=1e-5)  # the features are these
-        torch.testing.assert_close(obs[..., off + 4], cmd_r, rtol=0, atol=1e-5)
+        err, rate = lo.get(obs, "arc_heading_error"), lo.get(obs, "arc_turn_rate")[..., 0]
+        e_l, e_r = err[..., 0] * math.pi, err[..., 1] * math.pi
+        r_n = lo.get(obs, "yaw_rate")[..., 0]
+        cmd_l = ((4.6 * e_l - rate).clamp(-1, 1) - r_n).clamp(-1, 1)
+        cmd_r = ((4.6 * e_r + rate).clamp(-1, 1) - r_n).clamp(-1, 1)
+        cmd = lo.get(obs, "arc_command")
+        torch.testing.assert_close(cmd[..., 0], cmd_l, rtol=0, atol=1e-5)  # the features are these
+        torch.testing.assert_close(cmd[..., 1], cmd_r, rtol=0, atol=1e-5)
         return torch.where(e_l.abs() < e_r.abs(), cmd_l, cmd_r).unsqueeze(-1)
 
     misses = {}
@@ -1075,10 +1183,8 @@ def test_wind_enters_the_observation_only_through_the_sensed_features():
     scn["wind_mean"] = torch.tensor([[20.0, -10.0], [-5.0, 25.0]])
     o_w = windy.load_scenario(scn)["agents", "observation"]
     o_c = calm.load_scenario(dict(scn, wind_mean=torch.zeros(2, 2)))["agents", "observation"]
-    off = 0
-    for name, size in windy.layout:
-        a, b = o_w[..., off:off + size], o_c[..., off:off + size]
-        off += size
+    for name, _ in windy.layout.entries:
+        a, b = windy.layout.get(o_w, name), windy.layout.get(o_c, name)
         if name in ("ground_velocity", "wind_cue", "aim_body", "aim_excess", "arc_heading_error", "arc_turn_rate",
                     "arc_command"):
             assert not torch.allclose(a, b), name
@@ -1087,7 +1193,8 @@ def test_wind_enters_the_observation_only_through_the_sensed_features():
         else:
             assert torch.equal(a, b), name
     # the cue is the wind over 30 m/s: (20, -10)/30 and (-5, 25)/30
-    cue = o_w[..., 19:21]  # after the 19 own-state features
+    cue = windy.layout.get(o_w, "wind_cue")
+    assert windy.layout.slices["wind_cue"] == slice(19, 21)  # after the 19 own-state features
     torch.testing.assert_close(cue, torch.tensor([[2 / 3, -1 / 3], [-1 / 6, 5 / 6]]).unsqueeze(1).expand(2, 3, 2),
                                rtol=0, atol=1e-5)
 
@@ -1113,6 +1220,9 @@ def test_trajectory_recording():
     torch.testing.assert_close(tr["action"][1:], acts.clamp(-1, 1))
     assert tr["yaw_rate"].abs().max() <= env.r_max * (1 + 1e-6)
     assert tr["wind"].norm(dim=-1).max() <= 30.0 + 1e-4
+    # the wind recorded at the end is the field at the final positions and time
+    wx, wy = env.wind(env.x, env.y, torch.full((2, 1), T * DT))
+    torch.testing.assert_close(tr["wind"][-1], torch.stack([wx, wy], -1))
     assert torch.equal(tr["target"], torch.stack([env.xf, env.yf], -1))
     # a new episode starts a new record
     env.reset()
@@ -1134,9 +1244,9 @@ def test_neighbor_index_names_the_observed_neighbours():
     nxt, _ = act(env, td, 0.3)
     idx = nxt["agents", "neighbor_index"]
     assert idx.shape == (3, 6, 3) and idx.dtype == torch.long
-    sl, _ = layout_slices(env.layout)
-    observed = nxt["agents", "observation"][..., sl["neighbor_distance"]] * env.cfg.neighbor_scale  # m
-    xj, yj = torch.gather(env.x.unsqueeze(1).expand(-1, 6, -1), -1, idx), torch.gather(env.y.unsqueeze(1).expand(-1, 6, -1), -1, idx)
+    observed = env.layout.get(nxt["agents", "observation"], "neighbor_distance") * env.cfg.neighbor_scale  # m
+    xj = torch.gather(env.x.unsqueeze(1).expand(-1, 6, -1), -1, idx)
+    yj = torch.gather(env.y.unsqueeze(1).expand(-1, 6, -1), -1, idx)
     true = torch.hypot(xj - env.x.unsqueeze(-1), yj - env.y.unsqueeze(-1))
     torch.testing.assert_close(observed, true, rtol=1e-5, atol=0.5)
     assert torch.all(idx != torch.arange(6).view(1, 6, 1))  # never itself

@@ -1,11 +1,15 @@
-"""Evaluation: checkpoint loading, decentralised execution, metrics, report keys, refused checkpoints."""
+"""Evaluation: checkpoint loading and migration, decentralised execution, metrics against the flown tracks,
+report keys, refused checkpoints, the planner switch's figures."""
 from __future__ import annotations
 
 import json
 import os
 import pickle
+import shlex
+import statistics
 import subprocess
 import sys
+from dataclasses import fields
 from pathlib import Path
 
 import numpy as np
@@ -13,17 +17,29 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from glider_torchrl.checkpoint import CheckpointError, atomic_save
-from glider_torchrl.config import EnvConfig
-from glider_torchrl.evaluate import check_compatible, load_actors
-from glider_torchrl.env import GliderClusterEnv, layout_signature, observation_layout
-from glider_torchrl.metrics import summarize, wilson_interval
-from glider_torchrl.models import ACTION, OBS
+from glider_torchrl.config import EnvConfig, compose, to_object
+from glider_torchrl.env import GliderClusterEnv, observation_layout
+from glider_torchrl.env.metrics import rollout_metrics, summarize, terminal_info, wilson_interval
+from glider_torchrl.env.observation import layout_signature
+from glider_torchrl.env.reward import RewardConfig
+from glider_torchrl.eval.evaluate import check_compatible, fly, load_actors
+from glider_torchrl.eval.report import PAPER, REPORT_ROWS
+from glider_torchrl.guidance import ClassicalPolicy, PlannerGains, ReflexGains
+from glider_torchrl.rl.checkpoint import (ACTORS_FORMAT, ACTORS_V1, CheckpointError, atomic_save, migrate_actors,
+                                          safe_load)
+from glider_torchrl.rl.models import ACTION, OBS
+from glider_torchrl.rl.trainer import Trainer
+from glider_torchrl.safety import OnboardConfig, flight_stack
+from glider_torchrl.sim.config import ScenarioConfig
 
 ROOT = Path(__file__).resolve().parents[1]
+REFERENCE = ROOT / "models" / "reference" / "actors.pt"
 REPORT_KEYS = ["rounds", "agents", "mean_miss_km", "median_miss_km", "p95_miss_km", "min_miss_km", "max_miss_km",
                "hit_rate", "hit_rate_1km", "collisions", "min_separation_km", "out_of_area", "decision_latency_ms",
                "mean_miss_km_ci95", "hit_rate_ci95", "policy", "scenario"]
+SWITCH_KEYS = ["switched_aircraft", "switch_share", "switch_decision_share", "switched_mean_miss_km",
+               "unswitched_mean_miss_km"]
+NO_COMPILE = OnboardConfig(shield_compile=False)  # the recipe's layers, without the switch's one-off compile
 
 
 def run(script, *args, timeout=300):
@@ -34,10 +50,29 @@ def run(script, *args, timeout=300):
 
 @pytest.fixture(scope="module")
 def tiny_ckpt(tmp_path_factory):
+    """A run directory of experiment=tiny (3 aircraft, dt = 10 s, the recipe's onboard layers), 8 episodes."""
     run_dir = tmp_path_factory.mktemp("tiny_for_eval")
-    r = run("train.py", "experiment=tiny", "episodes=8", "logger=none", "progress=false", f"hydra.run.dir={run_dir}")
-    assert r.returncode == 0, r.stderr[-3000:]
+    cfg = to_object(compose("train", ["experiment=tiny", "episodes=8", "logger=none", "progress=false"]))
+    Trainer(cfg, run_dir).train()
+    for name in ("actors.pt", "best_actors.pt", "final.json", "progress.csv", "train_state.pt"):
+        assert (run_dir / name).is_file(), name
     return run_dir
+
+
+def _pair_geometry(pos, radius_m):
+    """From recorded positions [R, T+1, N, 2] (m): the colliding pairs of each round and each aircraft's
+    closest approach to any other (km), both over the straight relative motion between the recorded
+    instants, as the env counts them."""
+    rel = pos[:, :, None, :, :] - pos[:, :, :, None, :]  # [R, T+1, i, j, 2]
+    a, b = rel[:, :-1], rel[:, 1:]
+    d = b - a
+    s = np.clip(-(a * d).sum(-1) / np.maximum((d * d).sum(-1), 1e-6), 0.0, 1.0)
+    closest = np.linalg.norm(a + s[..., None] * d, axis=-1)  # [R, T, i, j]
+    n = pos.shape[2]
+    closest[..., np.arange(n), np.arange(n)] = np.inf
+    closest = closest.min(1)  # [R, i, j], over the flight
+    pairs = int((np.triu(closest < radius_m, 1)).sum())
+    return pairs, closest.min(-1) / 1000.0
 
 
 def test_tiny_checkpoint_evaluates_and_writes_everything(tiny_ckpt, tmp_path):
@@ -45,29 +80,57 @@ def test_tiny_checkpoint_evaluates_and_writes_everything(tiny_ckpt, tmp_path):
     r = run("evaluate.py", f"checkpoint={tiny_ckpt}", "rounds=6", "policy=both", f"hydra.run.dir={out}")
     assert r.returncode == 0, r.stderr[-3000:]
     report = json.loads((out / "report.json").read_text())
-    for name in ("learned", "baseline"):
-        rep = report["policies"][name]
-        for k in REPORT_KEYS:
-            assert k in rep, k
-        assert rep["rounds"] == 6 and rep["agents"] == 3
-        assert 0 <= rep["hit_rate"] <= 1 and rep["min_miss_km"] <= rep["mean_miss_km"] <= rep["max_miss_km"]
-    assert (out / "report.md").read_text().count("| mean miss (km) | 2.1 |") == 1
-    for png in ("learned_trajectories_3d.png", "learned_ground_tracks.png", "learned_wind_speed.png",
-                "baseline_ground_tracks.png", "miss_distribution.png", "overlay_ground_tracks.png"):
-        assert (out / png).stat().st_size > 10_000, png
+    assert report["rounds"] == 6 and report["agents"] == 3
     z = np.load(out / "trajectories.npz")
     steps = 10  # tiny: t_f = 100 s, dt = 10 s
     assert z["learned/position"].shape == (6, steps + 1, 3, 3)
     assert z["baseline/wind"].shape == (6, steps + 1, 3, 2)
     assert z["target"].shape == (6, 3, 2) and float(z["dt"]) == 10.0
-    # the miss recorded equals the distance of the last position to the target
-    pos = z["learned/position"][:, -1, :, :2]
-    assert np.allclose(np.linalg.norm(pos - z["target"], axis=-1) / 1000, z["learned/miss_km"], atol=1e-3)
     # both policies flew the same scenarios
     assert np.array_equal(z["learned/position"][:, 0], z["baseline/position"][:, 0])
-    # the checkpoint carries the recipe's geofence (env.shield): the actors fly with it, the law without
-    assert report["policies"]["learned"]["onboard_shield"] is True
-    assert report["policies"]["baseline"]["onboard_shield"] is False
+    for name in ("learned", "baseline"):
+        rep = report["policies"][name]
+        for k in REPORT_KEYS:
+            assert k in rep, k
+        assert rep["rounds"] == 6 and rep["agents"] == 3 and rep["policy"] == name
+        # the miss recorded equals the distance of the last position to the target
+        pos = z[f"{name}/position"]
+        miss = z[f"{name}/miss_km"]
+        assert np.allclose(np.linalg.norm(pos[:, -1, :, :2] - z["target"], axis=-1) / 1000, miss, atol=1e-3)
+        # and the report's figures are those of the recorded misses
+        m = np.sort(miss.reshape(-1).astype(np.float64))
+        assert rep["mean_miss_km"] == pytest.approx(m.mean(), rel=1e-6)
+        assert rep["median_miss_km"] == pytest.approx(m[(m.size - 1) // 2], rel=1e-6)  # the lower middle value
+        assert rep["p95_miss_km"] == pytest.approx(np.quantile(m, 0.95), rel=1e-6)
+        assert (rep["min_miss_km"], rep["max_miss_km"]) == pytest.approx((m[0], m[-1]), rel=1e-6)
+        assert rep["hit_rate"] == pytest.approx(float((m <= 5.0).mean()))
+        assert rep["hit_rate_1km"] == pytest.approx(float((m <= 1.0).mean()))
+        # collisions, separation and exits from the recorded tracks
+        pairs, closest_km = _pair_geometry(pos[..., :2].astype(np.float64), 500.0)
+        assert rep["collisions"] == pairs
+        assert rep["min_separation_km"] == pytest.approx(float(closest_km.min()), abs=2e-3)
+        outside = (pos[..., 0] < 0) | (pos[..., 0] > 105000.0) | (pos[..., 1] < 0) | (pos[..., 1] > 75000.0)
+        assert rep["out_of_area"] == int(outside.any(1).sum())
+        assert rep["scenario"]["decisions"] == steps and rep["scenario"]["env"]["dt"] == 10.0
+    learned, baseline = report["policies"]["learned"], report["policies"]["baseline"]
+    # the checkpoint carries the recipe's onboard layers: the actors fly with them, the law without
+    assert learned["onboard_shield"] is True and baseline["onboard_shield"] is False
+    assert learned["scenario"]["env"]["shield_switch_m"] == 1000.0
+    assert "geofence_override_share" in learned and "geofence_override_share" not in baseline
+    assert all(k not in baseline for k in SWITCH_KEYS)
+    switched = z["learned/switched"]
+    assert switched.shape == (6, 3) and "baseline/switched" not in z.files
+    assert learned["switched_aircraft"] == int(switched.sum())
+    assert learned["switch_share"] == pytest.approx(switched.mean())
+    # report.md: the paper's column once, the switch's rows only for the policy that flew it
+    md = (out / "report.md").read_text()
+    assert md.count(f"| mean miss (km) | {PAPER['mean_miss_km']} |") == 1
+    assert f"| aircraft the planner switch flew |  | {learned['switched_aircraft']} |  |" in md
+    table = [line for line in md.splitlines() if line.startswith("|")]
+    assert len(table) == 2 + len(REPORT_ROWS)  # the header, the rule and every row (the learned policy flies all)
+    for png in ("learned_trajectories_3d.png", "learned_ground_tracks.png", "learned_wind_speed.png",
+                "baseline_ground_tracks.png", "miss_distribution.png", "overlay_ground_tracks.png"):
+        assert (out / png).stat().st_size > 10_000, png
 
 
 def test_report_path_override(tiny_ckpt, tmp_path):
@@ -76,23 +139,8 @@ def test_report_path_override(tiny_ckpt, tmp_path):
             f"report={rep}", f"hydra.run.dir={out}")
     assert r.returncode == 0, r.stderr[-3000:]
     assert json.loads(rep.read_text())["rounds"] == 2
-
-
-def test_checkpoint_older_than_a_field_keeps_the_behaviour_it_was_trained_with(tiny_ckpt, tmp_path):
-    """An actors.pt written before env.shield_escape_m / shield_sep_m existed (its shield ran every
-    layer) is evaluated with EnvConfig's defaults for them (600 m, 800 m), not with conf/env/paper.yaml's
-    recipe values (0: geofence only)."""
-    payload = torch.load(tiny_ckpt / "actors.pt", weights_only=True)
-    for k in ("shield_escape_m", "shield_sep_m"):
-        del payload["env"][k]
-    payload["env"]["shield"] = True
-    old = tmp_path / "old_actors.pt"
-    atomic_save(payload, old)
-    out = tmp_path / "eval"
-    r = run("evaluate.py", f"checkpoint={old}", "rounds=2", "figures=false", "trajectories=false", f"hydra.run.dir={out}")
-    assert r.returncode == 0, r.stderr[-3000:]
-    env = json.loads((out / "report.json").read_text())["scenario"]["env"]
-    assert env["shield"] is True and env["shield_escape_m"] == 600.0 and env["shield_sep_m"] == 800.0
+    assert not (out / "report.json").exists() and not (out / "trajectories.npz").exists()
+    assert not list(out.glob("*.png"))
 
 
 def test_actions_depend_on_own_observation_only(tiny_ckpt):
@@ -100,6 +148,7 @@ def test_actions_depend_on_own_observation_only(tiny_ckpt):
     n, d = payload["actor"]["n_agents"], payload["actor"]["obs_dim"]
     obs = torch.randn(5, n, d)
     a0 = actor(TensorDict({OBS: obs.clone()}, [5]))[ACTION]
+    assert a0.shape == (5, n, 1) and bool((a0.abs() <= 1).all())
     for j in range(n):
         pert = obs.clone()
         pert[:, j] += torch.randn(5, d)
@@ -118,13 +167,44 @@ def test_metrics_on_hand_made_values():
     assert m["rounds"] == 2 and m["agents"] == 3
     assert m["mean_miss_km"] == pytest.approx(14.2 / 6)
     assert m["median_miss_km"] == pytest.approx(1.5)  # torch.median: lower of the two middle values
+    assert m["p95_miss_km"] == pytest.approx(4.0 + 0.75 * (6.0 - 4.0))  # sorted 0.2 .. 6: at 0.95 * 5 = 4.75
     assert m["min_miss_km"] == pytest.approx(0.2) and m["max_miss_km"] == pytest.approx(6.0)
     assert m["hit_rate"] == pytest.approx(5 / 6) and m["hit_rate_1km"] == pytest.approx(2 / 6)
     assert m["collisions"] == 1 and m["out_of_area"] == 1 and m["min_separation_km"] == pytest.approx(0.4)
-    lo, hi = m["mean_miss_km_ci95"]
-    assert lo < m["mean_miss_km"] < hi
+    half = 1.96 * statistics.stdev([0.5, 1.5, 6.0, 2.0, 0.2, 4.0]) / 6 ** 0.5
+    assert m["mean_miss_km_ci95"] == pytest.approx([14.2 / 6 - half, 14.2 / 6 + half])
     lo, hi = wilson_interval(5, 6)
     assert lo == pytest.approx(0.4365, abs=1e-3) and hi == pytest.approx(0.9699, abs=1e-3)
+    assert m["hit_rate_ci95"] == pytest.approx([lo, hi])
+    # a tighter hit threshold moves the hits
+    assert summarize(miss, coll, out, sep, hit_km=1.0)["hit_rate"] == pytest.approx(2 / 6)
+
+
+def _rollout(done_last: bool) -> TensorDict:
+    """A hand-made rollout [B=2, T=3] of N=2 aircraft: the terminal values are the last step's."""
+    B, T, N = 2, 3, 2
+    info = {k: torch.zeros(B, T, N, 1) for k in ("distance_km", "collisions", "out_of_area", "min_separation_km")}
+    info["distance_km"][:, -1] = torch.tensor([[[0.5], [7.0]], [[2.0], [1.0]]])
+    info["distance_km"][:, 0] = 100.0  # earlier steps must not count
+    info["collisions"][:, -1, 0] = 1.0
+    info["collisions"][:, -1, 1] = 1.0
+    info["min_separation_km"][:] = 9.0
+    info["min_separation_km"][1, -1, 1] = 0.3
+    done = torch.zeros(B, T, N, 1, dtype=torch.bool)
+    done[:, -1] = done_last
+    return TensorDict({"next": {"agents": TensorDict({"info": TensorDict(info, [B, T, N]), "done": done}, [B, T, N])}},
+                      [B, T])
+
+
+def test_terminal_info_reads_the_last_step_and_needs_full_episodes():
+    ro = _rollout(done_last=True)
+    t = terminal_info(ro)
+    torch.testing.assert_close(t["miss_km"], torch.tensor([[0.5, 7.0], [2.0, 1.0]]))
+    m = rollout_metrics(ro)
+    assert m["mean_miss_km"] == pytest.approx(10.5 / 4) and m["hit_rate"] == pytest.approx(3 / 4)
+    assert m["collisions"] == 2 and m["min_separation_km"] == pytest.approx(0.3)
+    with pytest.raises(ValueError, match="t_f"):
+        terminal_info(_rollout(done_last=False))
 
 
 def test_missing_and_corrupt_checkpoints_fail_clearly(tmp_path):
@@ -138,30 +218,40 @@ def test_missing_and_corrupt_checkpoints_fail_clearly(tmp_path):
     atomic_save({"format": "something else"}, other)
     with pytest.raises(CheckpointError, match="not an actors.pt"):
         load_actors(other)
+    # a run directory stands for its actors.pt
+    with pytest.raises(CheckpointError, match="not found"):
+        load_actors(tmp_path)
 
 
 class Payload:  # any non-plain object; unpickling it would run code
+    def __init__(self, marker: Path):
+        self.marker = marker
+
     def __reduce__(self):
-        return (os.system, ("touch /tmp/glider_torchrl_pwned",))
+        return (os.system, (f"touch {shlex.quote(str(self.marker))}",))
 
 
 def test_pickled_objects_are_refused_not_executed(tmp_path):
-    marker = Path("/tmp/glider_torchrl_pwned")
-    marker.unlink(missing_ok=True)
+    marker = tmp_path / "pwned"
     evil = tmp_path / "actors.pt"
-    torch.save({"format": "glider-torchrl/actors/v1", "x": Payload()}, evil, pickle_protocol=2)
+    torch.save({"format": ACTORS_V1, "x": Payload(marker)}, evil, pickle_protocol=2)
     with pytest.raises(CheckpointError, match="refused"):
         load_actors(evil)
     assert not marker.exists()
     with open(tmp_path / "plain_pickle.pt", "wb") as f:
-        pickle.dump(Payload(), f)
+        pickle.dump(Payload(marker), f)
     with pytest.raises(CheckpointError):
         load_actors(tmp_path / "plain_pickle.pt")
     assert not marker.exists()
+    # the marker mechanism works: unpickled without the guard, the payload does run
+    pickle.loads(pickle.dumps(Payload(marker)))
+    assert marker.exists()
 
 
 def test_mismatched_checkpoint_fails_clearly(tiny_ckpt, tmp_path):
     _, payload = load_actors(tiny_ckpt)
+    env3 = GliderClusterEnv({"agents": 3, "clusters": 1, "neighbors": 2, "dt": 10.0})
+    check_compatible(payload, env3, "ckpt")  # the scenario it was trained on fits
     env4 = GliderClusterEnv({"agents": 4, "clusters": 1, "neighbors": 2, "dt": 10.0})
     with pytest.raises(CheckpointError, match="agents=3"):
         check_compatible(payload, env4, "ckpt")
@@ -169,43 +259,158 @@ def test_mismatched_checkpoint_fails_clearly(tiny_ckpt, tmp_path):
     with pytest.raises(CheckpointError, match="observation layout"):
         check_compatible(payload, env_layout, "ckpt")
     r = run("evaluate.py", f"checkpoint={tiny_ckpt}", "agents=5", "rounds=2", f"hydra.run.dir={tmp_path / 'e'}")
-    assert r.returncode == 2 and "agents=3" in r.stderr
+    assert r.returncode == 2 and "error:" in r.stderr and "agents=3" in r.stderr, r.stderr[-2000:]
     r = run("evaluate.py", f"checkpoint={tmp_path / 'missing'}", f"hydra.run.dir={tmp_path / 'e2'}")
-    assert r.returncode == 2 and "not found" in r.stderr
+    assert r.returncode == 2 and "error:" in r.stderr and "not found" in r.stderr, r.stderr[-2000:]
 
 
-def test_actors_trained_without_intent_fly_an_env_with_it(tiny_ckpt, tmp_path):
-    """The datalink-only intent features come after the policy's observation: a checkpoint trained
-    without them passes the layout check of an env with them (its actors read the same prefix), and
-    one trained with them does not fit an env without them."""
-    _, payload = load_actors(tiny_ckpt)
-    cfg = dict(payload["env"]) | {"clusters": 1}
-    without = dict(payload, layout_signature=layout_signature(
-        observation_layout(EnvConfig(**(cfg | {"neighbor_intent": False})))))
-    check_compatible(without, GliderClusterEnv(cfg | {"neighbor_intent": True}), "ckpt")
-    with pytest.raises(CheckpointError, match="observation layout"):
-        check_compatible(dict(payload, layout_signature=layout_signature(
-            observation_layout(EnvConfig(**(cfg | {"neighbor_intent": True}))))),
-            GliderClusterEnv(cfg | {"neighbor_intent": False}), "ckpt")
+# ---------------------------------------------------------------------- actors.pt v1 -> v2
+V1_ENV = {"substeps": 1, "conflict_features": False, "conflict_scale": 2000.0, "conflict_horizon_s": 20.0,
+          "edge_features": False, "edge_scale": 10000.0, "neighbor_intent": True, "shield_escape_m": 0.0,
+          "shield_sep_m": 0.0, "shield_dc_m": 0.0, "shield_dc_s": 20.0, "shield_switch_train": False,
+          "shield_switch_latch": True, "shield_neighbors": -1}
+V1_REWARD = {"w_conflict": 0.0, "conflict_m": 1000.0, "conflict_s": 10.0, "w_edge": 0.0, "edge_m": 2000.0}
+
+
+def as_v1(payload: dict) -> dict:
+    """The actors.pt that the code before the datalink wrote for the same actors: the intent blocks at the
+    end of the layout (after what the actor reads), and the fields of the options removed since."""
+    k = int(payload["env"]["neighbors"])
+    layout = [list(e) for e in payload["layout"]] + [["neighbor_target_xy", 2 * k], ["neighbor_precedes", k]]
+    return dict(payload, format=ACTORS_V1, layout=layout, layout_signature=layout_signature(layout),
+                env=dict(payload["env"]) | V1_ENV, reward=dict(payload["reward"]) | V1_REWARD,
+                actor=dict(payload["actor"]) | {"residual": None, "authority": 0.0})
+
+
+def _flight(payload: dict, rounds: int = 2, seed: int = 0):
+    env_cfg = EnvConfig(**(dict(payload["env"]) | {"clusters": rounds, "record": True, "shield_compile": False}))
+    onboard = env_cfg.onboard()
+    env = GliderClusterEnv(env_cfg.scenario(), payload["wind"], RewardConfig(), seed=seed, datalink=onboard.switch)
+    return flight_stack(env, onboard)
+
+
+def test_v1_actors_are_migrated_and_fly_as_the_v2_file(tiny_ckpt, tmp_path):
+    actor2, v2 = load_actors(tiny_ckpt)
+    v1 = as_v1(v2)
+    assert sum(s for _, s in v1["layout"]) == v2["actor"]["obs_dim"] + 3 * int(v2["env"]["neighbors"])
+    m = migrate_actors(v1, "v1")
+    assert m["format"] == ACTORS_FORMAT
+    assert m["layout"] == v2["layout"] and m["layout_signature"] == v2["layout_signature"]
+    # only the current fields are left: they build the current configs
+    assert set(m["env"]) == {f.name for f in fields(EnvConfig)}
+    assert set(m["reward"]) == {f.name for f in fields(RewardConfig)}
+    assert m["actor"] == v2["actor"]
+    EnvConfig(**m["env"]).validate()
+    # the file loads, fits the env it was trained on, and flies exactly as the v2 file of the same actors
+    path = tmp_path / "v1" / "actors.pt"
+    atomic_save(v1, path)
+    assert safe_load(path)["format"] == ACTORS_V1
+    actor1, m1 = load_actors(path.parent)
+    assert m1["format"] == ACTORS_FORMAT
+    env = _flight(m1)
+    check_compatible(m1, env.base_env, str(path))
+    metrics1, traj1 = fly(env, actor1, seed=3)
+    metrics2, traj2 = fly(_flight(v2), actor2, seed=3)
+    assert torch.equal(traj1["position"], traj2["position"])
+    assert metrics1 == metrics2
+    # v2 is passed through as it is
+    assert migrate_actors(v2, "v2") is v2
+
+
+@pytest.mark.parametrize("part,name,value", [("env", "shield_escape_m", 600.0), ("env", "substeps", 4),
+                                             ("env", "conflict_features", True), ("reward", "w_conflict", 2.0),
+                                             ("actor", "authority", 0.5)])
+def test_v1_actors_trained_with_a_removed_option_are_refused(tiny_ckpt, part, name, value):
+    _, v2 = load_actors(tiny_ckpt)
+    v1 = as_v1(v2)
+    v1[part] = dict(v1[part]) | {name: value}
+    with pytest.raises(CheckpointError, match=rf"{part}\.{name}={value!r}"):
+        migrate_actors(v1, "v1")
+
+
+def test_v1_with_a_layout_that_does_not_fit_its_actor_is_refused(tiny_ckpt):
+    _, v2 = load_actors(tiny_ckpt)
+    v1 = as_v1(v2)
+    v1["layout"] = v1["layout"][:-3] + v1["layout"][-2:]  # one neighbour block lost
+    with pytest.raises(CheckpointError, match="obs_dim"):
+        migrate_actors(v1, "v1")
+
+
+def test_cli_refuses_a_v1_checkpoint_of_a_removed_option(tiny_ckpt, tmp_path):
+    _, v2 = load_actors(tiny_ckpt)
+    v1 = as_v1(v2)
+    v1["env"] = v1["env"] | {"shield_escape_m": 600.0}  # the reactive layer it flew with is gone
+    path = tmp_path / "old_actors.pt"
+    atomic_save(v1, path)
+    r = run("evaluate.py", f"checkpoint={path}", "rounds=2", "figures=false", "trajectories=false",
+            f"hydra.run.dir={tmp_path / 'e'}")
+    assert r.returncode == 2 and "error:" in r.stderr and "env.shield_escape_m=600.0" in r.stderr, r.stderr[-2000:]
+
+
+def test_reference_actors_are_v1_and_fly_after_migration():
+    """models/reference/actors.pt was written in format v1 (the intent at the layout's end): it migrates to the
+    current layout of the paper's scenario, and flying one round of it lands every aircraft near its target,
+    where flying straight on misses by kilometres."""
+    raw = safe_load(REFERENCE)
+    assert raw["format"] == ACTORS_V1
+    assert [e[0] for e in raw["layout"][-2:]] == ["neighbor_target_xy", "neighbor_precedes"]
+    actor, payload = load_actors(REFERENCE)
+    assert payload["format"] == ACTORS_FORMAT
+    assert payload["layout"] == observation_layout(ScenarioConfig()).to_list()
+    env = _flight(payload, rounds=1, seed=2024)
+    check_compatible(payload, env.base_env, str(REFERENCE))
+    metrics, _ = fly(env, actor, seed=2024)
+    def fly_straight(td):
+        td.set(ACTION, torch.zeros(*td.get(OBS).shape[:-1], 1))
+        return td
+
+    plain = GliderClusterEnv(env.base_env.cfg, env.base_env.wind_cfg, RewardConfig(), seed=2024)
+    plain.set_seed(2024)
+    ro = plain.rollout(plain.max_steps, fly_straight, break_when_any_done=False)
+    straight_miss = rollout_metrics(ro)["mean_miss_km"]
+    assert straight_miss > 3.0
+    assert metrics["max_miss_km"] < 5.0 and metrics["mean_miss_km"] < 1.0
+
+
+# ---------------------------------------------------------------------- the planner switch's figures
+def _switch_env(fence_m: float, switch_m: float, datalink: bool):
+    env = GliderClusterEnv({"agents": 6, "clusters": 4, "record": True}, {"mode": "none"}, seed=0, datalink=datalink)
+    return flight_stack(env, OnboardConfig(shield=True, shield_fence_m=fence_m, shield_switch_m=switch_m,
+                                           shield_compile=False))
 
 
 def test_fly_reports_the_aircraft_the_planner_switch_flew():
-    """With env.shield_switch_m > 0, fly() counts the aircraft the switch flew at one decision or more, and
+    """With the planner switch on, fly() counts the aircraft the switch flew at one decision or more, and
     splits the mean miss between them and the others; the split recombines to the mean."""
-    from glider_torchrl.baseline import make_baseline_policy
-    from glider_torchrl.evaluate import fly
-
-    env = GliderClusterEnv({"agents": 6, "clusters": 4, "shield": True, "shield_fence_m": 0.0, "shield_switch_m": 2000.0,
-                            "neighbor_intent": True, "shield_switch_latch": True, "record": True}, {"mode": "none"}, seed=0)
+    env = _switch_env(fence_m=0.0, switch_m=2000.0, datalink=True)
+    assert [type(t).__name__ for t in env.transform] == ["PlannerSwitch"]
     # the law without avoidance as the "actor": the switch has conflicts to resolve on a 2 km radius
-    actor = make_baseline_policy(env, avoid_m=0.0, escape_m=0.0, sep_m=0.0)
+    actor = ClassicalPolicy(env.base_env.layout, PlannerGains(avoid_m=0.0), ReflexGains(escape_m=0.0, sep_m=0.0))
     metrics, traj = fly(env, actor, seed=5)
     n = metrics["switched_aircraft"]
     assert n == int(traj["switched"].sum()) and 0 < n < 24
+    assert metrics["switch_share"] == pytest.approx(n / 24)
+    # the switch flies only aircraft it counts as switched: its share of decisions is at most theirs
+    assert 0 < metrics["switch_decision_share"] <= metrics["switch_share"] + 1e-6
+    miss = traj["miss_km"]
+    sw = traj["switched"]
+    assert metrics["switched_mean_miss_km"] == pytest.approx(float(miss[sw].mean()))
+    assert metrics["unswitched_mean_miss_km"] == pytest.approx(float(miss[~sw].mean()))
     total = 24 * metrics["mean_miss_km"]
     recombined = n * metrics["switched_mean_miss_km"] + (24 - n) * metrics["unswitched_mean_miss_km"]
     assert abs(total - recombined) < 1e-4
-    no_switch = GliderClusterEnv({"agents": 6, "clusters": 4, "shield": True, "shield_fence_m": 0.0, "record": True,
-                                  "neighbor_intent": True},
-                                 {"mode": "none"}, seed=0)
-    assert "switched_aircraft" not in fly(no_switch, actor, seed=5)[0]
+    assert "geofence_override_share" not in metrics  # the geofence is off (shield_fence_m = 0)
+    # without the switch: no switch figures, the geofence's share where the geofence flies
+    no_switch = _switch_env(fence_m=500.0, switch_m=0.0, datalink=False)
+    assert [type(t).__name__ for t in no_switch.transform] == ["Geofence"]
+    m0, traj0 = fly(no_switch, actor, seed=5)
+    assert all(k not in m0 for k in SWITCH_KEYS) and "switched" not in traj0
+    assert "geofence_override_share" in m0
+    # the two stacks flew the same scenarios
+    assert torch.equal(traj0["position"][0], traj["position"][0])
+
+
+def test_the_switch_needs_the_datalink():
+    env = GliderClusterEnv({"agents": 3, "clusters": 1, "neighbors": 2, "dt": 10.0})
+    with pytest.raises(ValueError, match="datalink"):
+        flight_stack(env, NO_COMPILE)

@@ -13,12 +13,12 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from glider_torchrl.checkpoint import safe_load
-from glider_torchrl.env import GliderClusterEnv
-from glider_torchrl.evaluate import load_actors
-from glider_torchrl.models import ACTION, OBS, Q_VALUE, make_critic
-from glider_torchrl.schema import compose, to_train_config
-from glider_torchrl.train import Trainer
+from glider_torchrl.config import compose, to_object
+from glider_torchrl.eval.evaluate import load_actors
+from glider_torchrl.rl.checkpoint import safe_load
+from glider_torchrl.rl.models import ACTION, OBS, Q_VALUE, make_critic
+from glider_torchrl.rl.trainer import NonFiniteLossError, Trainer
+from glider_torchrl.safety import Geofence, OverrideCost, PlannerSwitch
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ["experiment=tiny", "logger=none", "progress=false", "device=cpu"]
@@ -31,7 +31,7 @@ def run_cli(*args, cwd=ROOT, timeout=300):
 
 
 def tiny_config(*extra):
-    return to_train_config(compose("train", TINY + list(extra)))
+    return to_object(compose("train", TINY + list(extra)))
 
 
 @pytest.fixture(scope="module")
@@ -69,8 +69,8 @@ def test_best_actors_are_the_lowest_validation_score(tiny_run):
     assert best["episodes"] == int(rows[i]["episodes"])
     final = json.loads((tiny_run / "final.json").read_text())
     assert final["best_episodes"] == best["episodes"] and final["best_score"] == pytest.approx(min(scores))
-    actor, _ = load_actors(tiny_run / "best_actors.pt")  # evaluate.py loads it like actors.pt
-    assert sum(p.numel() for p in actor.parameters()) > 0
+    actor, payload = load_actors(tiny_run / "best_actors.pt")  # evaluate.py loads it like actors.pt
+    assert payload["actor"]["n_agents"] == 3 and actor.in_keys == [OBS]
 
 
 def test_tensorboard_scalars_read_back(tiny_run):
@@ -82,7 +82,7 @@ def test_tensorboard_scalars_read_back(tiny_run):
     acc.Reload()
     tags = set(acc.Tags()["scalars"])
     for tag in ("train/episode_return", "train/return_r_d", "train/return_r_u", "train/return_r_f",
-                "train/return_r_a", "train/mean_miss_km", "train/min_miss_km", "train/max_miss_km",
+                "train/return_r_a", "train/return_r_override", "train/mean_miss_km", "train/min_miss_km", "train/max_miss_km",
                 "train/hit_rate", "train/collisions", "train/out_of_area", "loss/actor", "loss/critic",
                 "train/exploration_sigma", "perf/env_frames_per_s", "perf/grad_steps_per_s",
                 "eval/mean_miss_km", "eval/hit_rate"):
@@ -93,9 +93,9 @@ def test_tensorboard_scalars_read_back(tiny_run):
     assert sig[0] > sig[-1]  # annealed
 
 
-def test_soft_update_arithmetic():
+def test_soft_update_arithmetic(tmp_path):
     cfg = tiny_config()
-    tr = Trainer(cfg, Path(os.environ.get("TMPDIR", "/tmp")) / "soft_update_test")
+    tr = Trainer(cfg, tmp_path)
     tau = cfg.algo.tau
     loss = tr.loss
     with torch.no_grad():
@@ -133,10 +133,10 @@ def test_critic_loss_falls_on_a_fixed_batch():
 
 
 @pytest.mark.parametrize("centralized", [True, False])
-def test_critic_centralisation_and_actor_decentralisation(centralized):
+def test_critic_centralisation_and_actor_decentralisation(centralized, tmp_path):
     cfg = tiny_config("algo.critic_scope=cluster") if centralized else tiny_config("algo=iddpg")
-    tr = Trainer(cfg, Path(os.environ.get("TMPDIR", "/tmp")) / "perturb_test")
-    n, d = tr.env.n_agents, tr.env.obs_dim
+    tr = Trainer(cfg, tmp_path)
+    n, d = tr.env.base_env.n_agents, tr.env.base_env.obs_dim
     td = _batch(n, d, b=8)
     q0 = tr.critic(td.clone())[Q_VALUE]
     a0 = tr.actor(td.clone())[ACTION]
@@ -208,22 +208,32 @@ def test_multirun_writes_summary(tmp_path):
         rows = list(csv.DictReader(f))
     assert len(rows) == 2
     assert {row["overrides"].split()[-1] for row in rows} == {"reward.K1=0.5", "reward.K1=1.0"}
-    assert all(float(row["mean_miss_km"]) >= 0 for row in rows)
+    for row in rows:  # each row is its run's final evaluation
+        final = json.loads((sweep / row["run"] / "final.json").read_text())
+        assert float(row["mean_miss_km"]) == pytest.approx(final["mean_miss_km"])
     assert "| run |" in (sweep / "summary.md").read_text()
 
 
-@pytest.mark.parametrize("override,field", [("agents=0", "agents"), ("algo.gamma=1.5", "algo.gamma"),
-                                            ("wind.max=-3", "wind.max"), ("algo.gama=0.9", "gama"),
-                                            ("env.v_z=0", "env.v_z"), ("algo.lr_end_frac=0", "algo.lr_end_frac")])
-def test_bad_override_fails_with_a_clear_message(override, field, tmp_path):
+@pytest.mark.parametrize("override,field", [("agents=0", "agents=0"), ("algo.gamma=1.5", "algo.gamma=1.5"),
+                                            ("wind.max=-3", "wind.max=-3.0"), ("env.v_z=0", "env.v_z=0.0"),
+                                            ("algo.lr_end_frac=0", "algo.lr_end_frac=0.0"),
+                                            ("env.shield_fence_s=0", "env.shield_fence_s=0.0")])
+def test_bad_value_fails_with_status_2_naming_the_field_and_range(override, field, tmp_path):
     r = run_cli(override, f"hydra.run.dir={tmp_path}", timeout=120)
-    assert r.returncode != 0
-    assert field in (r.stderr + r.stdout)
+    assert r.returncode == 2, r.stderr[-2000:]
+    assert f"error: {field} is invalid: allowed range is" in r.stderr
+
+
+def test_removed_option_and_misspelt_key_fail_saying_so(tmp_path):
+    r = run_cli("env.conflict_features=true", f"hydra.run.dir={tmp_path}", timeout=120)
+    assert r.returncode == 2
+    assert "error: env.conflict_features was removed" in r.stderr and "docs/results.md" in r.stderr
+    r = run_cli("algo.gama=0.9", f"hydra.run.dir={tmp_path}", timeout=120)
+    assert r.returncode == 1  # Hydra's own error for a key its schema does not have
+    assert "Could not override 'algo.gama'" in r.stderr and "Key 'gama' not in 'AlgoConfig'" in r.stderr
 
 
 def test_non_finite_loss_stops_and_keeps_the_last_checkpoint(tmp_path):
-    from glider_torchrl.train import NonFiniteLossError
-
     tr = Trainer(tiny_config("eval.interval=0", "episodes=4"), tmp_path)
     tr.train()
     before = (tmp_path / "train_state.pt").read_bytes()
@@ -237,7 +247,7 @@ def test_non_finite_loss_stops_and_keeps_the_last_checkpoint(tmp_path):
 
 def test_learning_curves_from_progress_csv(tiny_run, tmp_path):
     """The docs' learning-curve figure: progress.csv read back (eval rows only), one PNG written."""
-    from glider_torchrl.plots import learning_curves, main, read_progress
+    from glider_torchrl.eval.plots import learning_curves, main, read_progress
 
     p = read_progress(tiny_run)
     assert p["episodes"][-1] == 16 and np.isfinite(p["wall_time_s"]).all()
@@ -249,44 +259,21 @@ def test_learning_curves_from_progress_csv(tiny_run, tmp_path):
     assert main(["curves"]) == 2  # usage error, nothing written
 
 
-def test_untrained_residual_actor_flies_the_arc_flight_director():
-    """algo.actor_residual=true: with its MLP's output layer zeroed the actor is tanh(atanh(0.995 c)),
-    c the arc command nearer the nose, so it already steers every aircraft within 1 km in calm air;
-    the plain actor with the same zeroed MLP flies straight (a = 0) and misses by kilometres."""
-    from glider_torchrl.models import actor_spec_dict, make_actor, residual_indices, zero_correction
-
-    env = GliderClusterEnv({"agents": 4, "clusters": 8}, {"mode": "none"}, seed=5)
-    misses = {}
-    for residual in (True, False):
-        spec = actor_spec_dict(env.obs_dim, 4, 16, 2, True, "relu", residual_indices(env.layout) if residual else None)
-        actor = zero_correction(make_actor(spec))
-        obs = env.reset()["agents", "observation"]
-        assert torch.all(actor.module.correction(obs) == 0)
-        env.set_seed(3)
-        with torch.no_grad():
-            ro = env.rollout(env.max_steps, actor)
-        misses[residual] = ro["next", "agents", "info", "distance_km"][:, -1]
-    assert misses[True].max() < 1.0
-    assert misses[False].mean() > 3.0
-    with pytest.raises(ValueError, match="arc_features"):
-        residual_indices(GliderClusterEnv({"agents": 2, "clusters": 1, "neighbors": 1, "arc_features": False}).layout)
-
-
 def test_neighbor_action_critic_input_by_hand():
-    from glider_torchrl.models import NeighborActionInput
+    from glider_torchrl.rl.models import NeighborActionInput
     obs = torch.arange(2 * 4 * 2, dtype=torch.float32).view(2, 4, 2)  # [B=2, N=4, obs_dim=2]
     action = torch.tensor([[0.1, 0.2, 0.3, 0.4], [-0.1, -0.2, -0.3, -0.4]]).unsqueeze(-1)
     idx = torch.tensor([[[1, 2], [0, 3], [3, 1], [2, 0]]] * 2)  # [B, N, k=2]
-    z = NeighborActionInput(obs.shape[-1])(obs, action, idx)
+    z = NeighborActionInput()(obs, action, idx)
     assert z.shape == (2, 4, 2 + 1 + 2)
     torch.testing.assert_close(z[0, 2], torch.tensor([4.0, 5.0, 0.3, 0.4, 0.2]))  # o_2, a_2, a_3, a_1
     torch.testing.assert_close(z[1, 3], torch.tensor([14.0, 15.0, -0.4, -0.3, -0.1]))
 
 
 def test_neighbor_scope_critic_sees_its_neighbours_actions_only(tmp_path):
-    from glider_torchrl.models import NEIGHBOR_INDEX
+    from glider_torchrl.rl.models import NEIGHBOR_INDEX
     tr = Trainer(tiny_config("algo.critic_scope=neighbors", "env.neighbors=1"), tmp_path / "nb")
-    n, d = tr.env.n_agents, tr.env.obs_dim
+    n, d = tr.env.base_env.n_agents, tr.env.base_env.obs_dim
     td = _batch(n, d, b=8)
     td.set(NEIGHBOR_INDEX, torch.tensor([[1], [0], [1]]).expand(8, n, 1).clone())  # 0 <-> 1, 2 -> 1
     q0 = tr.critic(td.clone())[Q_VALUE]
@@ -300,29 +287,30 @@ def test_neighbor_scope_critic_sees_its_neighbours_actions_only(tmp_path):
     assert json.loads((tmp_path / "nb" / "final.json").read_text())["episodes"] == 16
 
 
-def test_planner_switch_flies_in_evaluation_not_in_training(tmp_path):
-    """env.shield_switch_m acts in the periodic evaluations and is saved with the actors (so evaluate.py
-    flies it), but not in the training episodes unless env.shield_switch_train=true; the actors and
-    critics read the observation before the datalink-only intent features."""
-    tr = Trainer(tiny_config("env.shield=true", "env.shield_switch_m=800", "env.neighbor_intent=true"), tmp_path / "a")
-    assert tr.env.cfg.shield_switch_m == 0.0 and tr.eval_env.cfg.shield_switch_m == 800.0
-    assert tr.actors_payload()["env"]["shield_switch_m"] == 800.0
-    assert tr.actors_payload()["env"]["clusters"] == tr.env.cfg.clusters
-    both = Trainer(tiny_config("env.shield=true", "env.shield_switch_m=800", "env.shield_switch_train=true"),
-                   tmp_path / "b")
-    assert both.env.cfg.shield_switch_m == 800.0
-    assert tr.env.policy_obs_dim == tr.env.obs_dim - 3 * tr.env.cfg.neighbors < tr.env.obs_dim
-    td = tr.env.reset()
-    a0 = tr.actor(td.clone())[ACTION]
-    td[OBS][..., tr.env.policy_obs_dim:] += 5.0  # the datalink-only features
-    torch.testing.assert_close(tr.actor(td.clone())[ACTION], a0)
+def test_training_and_flight_get_their_stacks_by_composition(tmp_path):
+    """The training episodes fly the geofence and pay its override cost; the periodic evaluations fly the
+    planner switch, then the geofence, as saved with the actors (so evaluate.py flies the same); actors
+    and critics read the observation, never the datalink."""
+    tr = Trainer(tiny_config("env.shield_switch_m=800"), tmp_path / "a")
+    assert [type(t) for t in tr.env.transform] == [Geofence, OverrideCost]
+    assert [type(t) for t in tr.eval_env.transform] == [Geofence, PlannerSwitch]
+    assert tr.env.base_env.datalink is None and tr.eval_env.base_env.datalink is not None
+    env = tr.actors_payload()["env"]
+    assert env["shield_switch_m"] == 800.0 and env["clusters"] == 4 and env["agents"] == 3
+    assert tr.actor.in_keys == [OBS]
+    assert ("agents", "datalink") not in tr.critic.in_keys
+    bare = Trainer(tiny_config("env.shield=false"), tmp_path / "b")
+    assert len(bare.env.transform) == 0 and len(bare.eval_env.transform) == 0
 
 
 def test_learning_rates_fall_linearly_to_lr_end_frac(tmp_path):
-    tr = Trainer(tiny_config("algo.lr_end_frac=0.25", "episodes=20"), tmp_path)  # 5 iterations
-    a = tr.cfg.algo
-    for it, frac in ((1, 1.0), (3, 0.625), (5, 0.25)):
-        tr.counters["iteration"] = it
-        tr._set_learning_rates()
-        assert tr.opt_actor.param_groups[0]["lr"] == pytest.approx(a.lr_actor * frac)
-        assert tr.opt_critic.param_groups[0]["lr"] == pytest.approx(a.lr_critic * frac)
+    """Both rates at the last of 5 iterations are lr_end_frac of their start; a run with updates starts
+    at iteration 1 with the full rate (read back from the optimisers after each run)."""
+    cfg = tiny_config("algo.lr_end_frac=0.25", "episodes=20", "eval.interval=0")
+    tr = Trainer(cfg, tmp_path / "a")
+    tr.train()
+    assert tr.opt_actor.param_groups[0]["lr"] == pytest.approx(cfg.algo.lr_actor * 0.25)
+    assert tr.opt_critic.param_groups[0]["lr"] == pytest.approx(cfg.algo.lr_critic * 0.25)
+    one = Trainer(tiny_config("algo.lr_end_frac=0.25", "episodes=4", "eval.interval=0"), tmp_path / "b")
+    one.train()
+    assert one.opt_actor.param_groups[0]["lr"] == pytest.approx(cfg.algo.lr_actor)

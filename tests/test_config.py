@@ -1,0 +1,62 @@
+"""One source of truth for every default: the schema's dataclasses; the yaml of a choice holds only what it changes."""
+import subprocess
+import sys
+from dataclasses import MISSING, fields
+from pathlib import Path
+
+import pytest
+import yaml
+
+from glider_torchrl.checks import ConfigError
+from glider_torchrl.config import REMOVED, EnvConfig, check_overrides, compose, to_object
+from glider_torchrl.env.reward import RewardConfig
+from glider_torchrl.rl.config import AlgoConfig, LoggerConfig
+from glider_torchrl.sim.config import WindConfig
+
+ROOT = Path(__file__).resolve().parents[1]
+SCHEMAS = {"env": EnvConfig, "wind": WindConfig, "reward": RewardConfig, "algo": AlgoConfig, "logger": LoggerConfig}
+
+
+def _default(f):
+    return f.default_factory() if f.default_factory is not MISSING else f.default
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "conf").glob("*/*.yaml")), ids=lambda p: f"{p.parent.name}/{p.name}")
+def test_a_group_yaml_writes_no_default_again(path):
+    group = path.parent.name
+    if group not in SCHEMAS:
+        return
+    values = {k: v for k, v in (yaml.safe_load(path.read_text()) or {}).items() if k != "defaults"}
+    defaults = {f.name: _default(f) for f in fields(SCHEMAS[group])}
+    unknown = set(values) - set(defaults)
+    assert not unknown, f"{path}: {unknown} are not fields of {SCHEMAS[group].__name__}"
+    again = [k for k, v in values.items() if v == defaults[k] and "defaults" in yaml.safe_load(path.read_text())
+             and yaml.safe_load(path.read_text())["defaults"][0].endswith("_schema")]
+    assert again == [], f"{path} writes the schema's own default for {again}"
+
+
+def test_the_composed_default_is_the_schema_and_agents_is_written_once():
+    cfg = to_object(compose("train", []))
+    assert cfg.env == EnvConfig(agents=12) and cfg.algo == AlgoConfig() and cfg.reward == RewardConfig()
+    small = to_object(compose("train", ["agents=6"]))
+    assert small.env.agents == 6 and small.agents == 6
+    paper = to_object(compose("train", ["algo=maddpg_paper", "reward=paper"]))
+    assert (paper.algo.lr_actor, paper.algo.share_actor_params, paper.algo.critic_scope) == (1e-3, False, "cluster")
+    assert (paper.reward.d_gain, paper.reward.M, paper.reward.terminal_gain) == (0.1, -10.0, 1.0)
+
+
+def test_cfg_job_shows_what_the_code_runs_with():
+    r = subprocess.run([sys.executable, "train.py", "--cfg", "job", "--resolve", "agents=6", "wind.max=40"], cwd=ROOT,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    shown = yaml.safe_load(r.stdout)
+    assert shown["env"]["agents"] == 6 and shown["wind"]["max"] == 40.0 and shown["episodes"] == 12000
+    assert shown["env"]["shield_switch_m"] == 1000.0 and shown["algo"]["lr_actor"] == 3e-4
+
+
+def test_removed_options_fail_naming_why():
+    assert "env.shield_switch_latch" in REMOVED and "algo.actor_residual" in REMOVED
+    for key in REMOVED:
+        with pytest.raises(ConfigError, match=f"{key} was removed"):
+            check_overrides([f"{key}=1"])
+    check_overrides(["env.shield=false", "env.shield_switch_m=0", "agents=6", "wind.max=40", "wind=constant"])
