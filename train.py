@@ -15,7 +15,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
 from glider_torchrl.checks import ConfigError
-from glider_torchrl.config import check_argv, register, to_object
+from glider_torchrl.config import REMOVED, check_argv, register, to_object
 
 register()
 
@@ -28,6 +28,11 @@ def _resume_config(cfg: DictConfig) -> DictConfig:
     if not saved.is_file():
         raise ConfigError(f"resume={cfg.resume!r} is invalid: {saved} does not exist (expected a run directory)")
     old = OmegaConf.load(saved)
+    stale = sorted(f"{part}.{k}" for part in ("env", "reward", "algo") for k in old.get(part, {})
+                   if f"{part}.{k}" in REMOVED)
+    if stale:
+        raise ConfigError(f"resume={cfg.resume!r}: the run was started before its options {stale} were removed; "
+                          f"resume it at commit fcbd66f (docs/results.md, 'What was tried')")
     overrides = {o.split("=", 1)[0].lstrip("+~") for o in HydraConfig.get().overrides.task}
     for key in ("episodes", "device", "threads", "progress"):
         if key in overrides:

@@ -199,6 +199,17 @@ def test_cli_resume_continues_a_run(tiny_run, tmp_path):
     assert its == [1, 2, 3, 4]
 
 
+def test_resume_of_a_run_with_a_removed_option_is_refused(tiny_run, tmp_path):
+    import yaml
+
+    cfg = yaml.safe_load((tiny_run / "config.yaml").read_text())
+    cfg["env"]["substeps"] = 1  # written by the code before the option was removed
+    (tmp_path / "config.yaml").write_text(yaml.safe_dump(cfg))
+    r = run_cli(f"resume={tmp_path}", timeout=120)
+    assert r.returncode == 2
+    assert "['env.substeps'] were removed" in r.stderr and "fcbd66f" in r.stderr
+
+
 def test_multirun_writes_summary(tmp_path):
     sweep = tmp_path / "sweep"
     r = run_cli("-m", "experiment=tiny", "episodes=4", "logger=none", "progress=false", "reward.K1=0.5,1.0",

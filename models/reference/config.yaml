@@ -1,11 +1,16 @@
 env:
+  shield: true
+  shield_fence_m: 500.0
+  shield_fence_s: 60.0
+  shield_switch_m: 1000.0
+  shield_switch_s: 100.0
+  shield_compile: true
   agents: 12
   clusters: 16
   v_xy: 680.0
   v_z: 150.0
   z0: 15000.0
   dt: 2.0
-  substeps: 1
   u_max: 0.02
   load_factor_max: 3.0
   space_x: 105000.0
@@ -37,25 +42,6 @@ env:
   neighbor_scale: 20000.0
   wind_cue: true
   arc_features: true
-  conflict_features: false
-  conflict_scale: 2000.0
-  conflict_horizon_s: 20.0
-  edge_features: false
-  edge_scale: 10000.0
-  neighbor_intent: true
-  shield: true
-  shield_fence_m: 500.0
-  shield_fence_s: 60.0
-  shield_escape_m: 0.0
-  shield_sep_m: 0.0
-  shield_dc_m: 0.0
-  shield_dc_s: 20.0
-  shield_switch_m: 1000.0
-  shield_switch_s: 100.0
-  shield_switch_train: false
-  shield_switch_latch: true
-  shield_compile: true
-  shield_neighbors: -1
   record: false
   compile: false
 wind:
@@ -81,11 +67,6 @@ reward:
   hit_km: 5.0
   terminal_gain: 5.0
   shaping_inside_window: true
-  w_conflict: 0.0
-  conflict_m: 1000.0
-  conflict_s: 10.0
-  w_edge: 0.0
-  edge_m: 2000.0
   w_override: 2.0
 algo:
   name: maddpg
@@ -111,11 +92,7 @@ algo:
   anneal_frac: 0.5
   grad_clip: 1.0
   warmup_episodes: 0
-  actor_warmup_updates: 0
-  actor_update_every: 1
   actor_preact_reg: 0.02
-  actor_residual: false
-  actor_authority: 0.0
 logger:
   backend: tensorboard
   project: glider-torchrl
