@@ -2,7 +2,8 @@
 
     python evaluate.py                                  # the reference actors, models/reference/actors.pt
     python evaluate.py checkpoint=outputs/train/<run>   # a run directory or an actors.pt
-    python evaluate.py policy=baseline                  # the range-excess guidance law
+    python evaluate.py policy=baseline                  # the classical planner with shared intent
+    python evaluate.py policy=baseline baseline=law     # the range-excess law without intent
     python evaluate.py policy=both wind.max=40 rounds=200 seed=7
 """
 from __future__ import annotations
@@ -55,7 +56,7 @@ def main(cfg: DictConfig) -> None:
         ec = to_object(cfg)
         evaluate(ec.env, ec.wind, ec.reward, policy=ec.policy, checkpoint=checkpoint, rounds=ec.rounds,
                  seed=ec.seed, out_dir=out_dir, report_path=ec.report, figures=ec.figures,
-                 trajectories=ec.trajectories, device=ec.device)
+                 trajectories=ec.trajectories, device=ec.device, baseline=ec.baseline)
     except (ConfigError, CheckpointError) as e:
         print(f"error: {e}", file=sys.stderr)
         sys.exit(2)

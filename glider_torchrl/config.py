@@ -77,6 +77,9 @@ class EvaluateConfig:
     rounds: int = 100  # paper Sec. 5: 100 test rounds
     seed: int = 2024  # scenarios of the test, distinct from the training and in-training evaluation seeds
     policy: str = "learned"  # learned | baseline | both
+    # the classical baseline: "planner", the strongest (shared intent on the datalink, the pass sense, 1 km);
+    # "law", the range-excess law on the observation alone (no intent)
+    baseline: str = "planner"
     checkpoint: Optional[str] = None  # run dir or actors.pt; None: the shipped reference actors
     report: Optional[str] = None  # JSON report path; default <output dir>/report.json
     figures: bool = True
@@ -86,6 +89,7 @@ class EvaluateConfig:
     def validate(self) -> "EvaluateConfig":
         check(self.rounds >= 1, "rounds", self.rounds, "integer >= 1")
         check(self.policy in ("learned", "baseline", "both"), "policy", self.policy, "learned, baseline or both")
+        check(self.baseline in ("planner", "law"), "baseline", self.baseline, "planner or law")
         self.env.validate(), self.wind.validate(), self.reward.validate()
         return self
 

@@ -192,3 +192,18 @@ def test_the_baseline_policy_is_a_tensordict_module_with_its_keys():
     td = env.reset()
     out = planner(TensorDict({"agents": td["agents"].select("observation", "datalink")}, [2]))
     assert out[ACTION].shape == (2, 3, 1)
+
+
+def test_named_baselines_and_their_inputs():
+    """policy=baseline's names: "planner" reads the datalink (intent), "law" the observation alone; a wrong
+    name is refused naming the field and the allowed names."""
+    from glider_torchrl.guidance.policy import BASELINES
+
+    env = GliderClusterEnv({"agents": 3, "clusters": 2, "neighbors": 2}, {"mode": "none"}, seed=0, datalink=True)
+    planner, law = baseline_policy(env, "planner"), baseline_policy(env, "law")
+    assert ("agents", "datalink") in planner.in_keys and law.in_keys == [OBS]
+    assert BASELINES["planner"].intent and BASELINES["planner"].sense and BASELINES["planner"].avoid_m == 1000.0
+    with pytest.raises(ValueError, match="baseline='nope' is invalid: allowed range is one of"):
+        baseline_policy(env, "nope")
+    with pytest.raises(ValueError, match="datalink"):
+        baseline_policy(GliderClusterEnv({"agents": 3, "clusters": 2, "neighbors": 2}, seed=0), "planner")

@@ -73,6 +73,32 @@ def test_best_actors_are_the_lowest_validation_score(tiny_run):
     assert payload["actor"]["n_agents"] == 3 and actor.in_keys == [OBS]
 
 
+def test_progress_and_final_carry_the_actors_alone_and_the_switch_share(tiny_run):
+    """Where the planner switch flies, the periodic evaluations also log the share of aircraft it flew and
+    the actors' own figures behind the geofence alone; final.json's equal those of the final actors flown
+    independently on the same evaluation scenarios (eval.seed 10000, 4 rounds) without the switch."""
+    from dataclasses import replace
+
+    from glider_torchrl.config import EnvConfig
+    from glider_torchrl.env import GliderClusterEnv
+    from glider_torchrl.eval.evaluate import fly
+    from glider_torchrl.safety import flight_stack
+
+    with open(tiny_run / "progress.csv", newline="") as f:
+        rows = [r for r in csv.DictReader(f) if r["eval/mean_miss_km"]]
+    assert rows and all(r["eval/switch_share"] and r["eval/collisions_no_switch"] for r in rows)
+    final = json.loads((tiny_run / "final.json").read_text())
+    actor, payload = load_actors(tiny_run / "actors.pt")
+    cfg = tiny_config()
+    env_cfg = EnvConfig(**payload["env"])
+    env = flight_stack(GliderClusterEnv(replace(env_cfg.scenario(), clusters=4, record=True), cfg.wind, cfg.reward,
+                                        seed=10000), replace(env_cfg.onboard(), shield_switch_m=0.0))
+    alone, _ = fly(env, actor, 10000)
+    assert final["mean_miss_km_no_switch"] == pytest.approx(alone["mean_miss_km"], rel=1e-6)
+    assert final["collisions_no_switch"] == alone["collisions"]
+    assert 0.0 <= final["switch_share"] <= 1.0 and "switch_share" not in alone
+
+
 def test_tensorboard_scalars_read_back(tiny_run):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 

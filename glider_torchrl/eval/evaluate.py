@@ -107,10 +107,15 @@ def fly(env: TransformedEnv, policy, seed: int) -> tuple[dict, dict]:
     return metrics, traj
 
 
+BASELINE_LABELS = {"planner": "classical planner: range-excess law, shared intent to t_f, pass sense, 1 km",
+                   "law": "range-excess law on the observation (3 nearest neighbours), no intent"}
+
+
 def evaluate(env_cfg, wind_cfg: WindConfig, reward_cfg, *, policy: str, checkpoint, rounds: int, seed: int,
              out_dir: Path, report_path: Path | None = None, figures: bool = True, trajectories: bool = True,
-             device="cpu") -> dict:
-    """env_cfg: a glider_torchrl.config.EnvConfig (the scenario and the onboard layers)."""
+             device="cpu", baseline: str = "planner") -> dict:
+    """env_cfg: a glider_torchrl.config.EnvConfig (the scenario and the onboard layers); baseline: the name of
+    the classical baseline (guidance.policy.BASELINES)."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     scn: ScenarioConfig = replace(env_cfg.scenario(), clusters=int(rounds), record=True)
@@ -125,9 +130,10 @@ def evaluate(env_cfg, wind_cfg: WindConfig, reward_cfg, *, policy: str, checkpoi
                                             "algo": payload.get("algo"), "trained_episodes": payload.get("episodes"),
                                             "onboard_shield": onboard.shield})
     if policy in ("baseline", "both"):  # the classical law flies its own layers, not the learned policy's
-        env = TransformedEnv(GliderClusterEnv(scn, wind_cfg, reward_cfg, device=device, seed=seed))
-        policies["baseline"] = (env, baseline_policy(env), {"law": "range-excess guidance with wind-corrected aim",
-                                                            "onboard_shield": False})
+        env = TransformedEnv(GliderClusterEnv(scn, wind_cfg, reward_cfg, device=device, seed=seed,
+                                              datalink=baseline == "planner"))
+        policies["baseline"] = (env, baseline_policy(env, baseline), {"baseline": baseline, "law": BASELINE_LABELS[baseline],
+                                                                      "onboard_shield": False})
     scenario = {"env": {k: getattr(env_cfg, k) for k in env_cfg.__dataclass_fields__}, "wind": vars(wind_cfg),
                 "reward": vars(reward_cfg), "seed": seed, "t_f_s": scn.t_f, "decisions": scn.steps,
                 "yaw_rate_max_rad_s": scn.yaw_rate_max}

@@ -136,6 +136,9 @@ def learning_curves(path: Path, runs: dict[str, Path], hit_km: float = 5.0, pape
             if safety and "eval/collisions" in p:
                 axes[2, col].plot(x, p["eval/collisions"][ok], label=f"{name}: colliding pairs", color=color)
                 axes[2, col].plot(x, p["eval/out_of_area"][ok], ls=":", label=f"{name}: out of area", color=color)
+                if "eval/collisions_no_switch" in p and np.isfinite(p["eval/collisions_no_switch"][ok]).any():
+                    axes[2, col].plot(x, p["eval/collisions_no_switch"][ok], ls="--", color=color,
+                                      label=f"{name}: colliding pairs, planner switch off")
             axes[-1, col].set_xlabel(xlabel)
     for col in (0, 1):
         if paper:

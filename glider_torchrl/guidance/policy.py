@@ -55,7 +55,20 @@ class ClassicalPolicy(TensorDictModuleBase):
         return td
 
 
-def baseline_policy(env, **planner_gains) -> ClassicalPolicy:
-    """The classical baseline for `env` (a GliderClusterEnv, or a TransformedEnv around one)."""
+# the named classical baselines of `python evaluate.py policy=baseline baseline=<name>`
+BASELINES = {
+    # the strongest: each neighbour, from the datalink, predicted flying the law to its own target (its
+    # intent) to t_f, a 1 km check, and each conflict passed on the side the nominal paths pass
+    "planner": PlannerGains(avoid_m=1000.0, avoid_horizon_s=100.0, intent=True, sense=True),
+    # the range-excess law on the observation alone: its 3 nearest neighbours on their yaw rates, 20 s ahead
+    "law": PlannerGains(),
+}
+
+
+def baseline_policy(env, name: str = "law") -> ClassicalPolicy:
+    """A named classical baseline (BASELINES) for `env` (a GliderClusterEnv or a TransformedEnv around one;
+    "planner" needs the env built with datalink=True). Both fly the law's reflex layers."""
+    if name not in BASELINES:
+        raise ValueError(f"baseline={name!r} is invalid: allowed range is one of {sorted(BASELINES)}")
     base = getattr(env, "base_env", env)
-    return ClassicalPolicy(base.layout, PlannerGains(**planner_gains), datalink=base.datalink)
+    return ClassicalPolicy(base.layout, BASELINES[name], datalink=base.datalink)

@@ -5,7 +5,9 @@ import csv
 from pathlib import Path
 
 FIELDS = ["iteration", "episodes", "wall_time_s", "train/mean_miss_km", "train/hit_rate", "train/episode_return",
-          "eval/mean_miss_km", "eval/hit_rate", "eval/max_miss_km", "eval/collisions", "eval/out_of_area"]
+          "eval/mean_miss_km", "eval/hit_rate", "eval/max_miss_km", "eval/collisions", "eval/out_of_area",
+          # where the planner switch flies: the share of aircraft it flew, and the actors alone behind the geofence
+          "eval/switch_share", "eval/collisions_no_switch", "eval/mean_miss_km_no_switch", "eval/hit_rate_no_switch"]
 
 
 class ProgressFile:

@@ -44,15 +44,20 @@ class NonFiniteLossError(RuntimeError):
 
 
 def make_envs(cfg, device):
-    """The training env (the geofence and its override cost around the world) and the evaluation env (the
-    flight stack: planner switch, then geofence), on fixed scenarios of their own seed."""
+    """The training env (the geofence and its override cost around the world), the evaluation env (the flight
+    stack: planner switch, then geofence) on fixed scenarios of their own seed, and, where the switch flies,
+    the same scenarios with the actors alone behind the geofence (what the actors keep apart themselves)."""
     scn = cfg.env.scenario()
     onboard = cfg.env.onboard()
     train_scn = replace(scn, clusters=min(scn.clusters, cfg.episodes))  # no more clusters than episodes asked for
     train = training_stack(GliderClusterEnv(train_scn, cfg.wind, cfg.reward, device=device, seed=cfg.seed), onboard)
     evaluation = flight_stack(GliderClusterEnv(replace(scn, clusters=cfg.eval.rounds), cfg.wind, cfg.reward, device=device,
                                                seed=cfg.eval.seed, datalink=onboard.switch), onboard)
-    return train, evaluation
+    alone = None
+    if onboard.switch:
+        alone = flight_stack(GliderClusterEnv(replace(scn, clusters=cfg.eval.rounds), cfg.wind, cfg.reward,
+                                              device=device, seed=cfg.eval.seed), replace(onboard, shield_switch_m=0.0))
+    return train, evaluation, alone
 
 
 class Trainer:
@@ -65,7 +70,7 @@ class Trainer:
         self.device = resolve_device(cfg.device)
         torch.manual_seed(cfg.seed)
         a = cfg.algo
-        self.env, self.eval_env = make_envs(cfg, self.device)
+        self.env, self.eval_env, self.alone_env = make_envs(cfg, self.device)
         world = self.env.base_env
         n, obs_dim = world.n_agents, world.obs_dim
         self.steps = world.max_steps
@@ -161,10 +166,23 @@ class Trainer:
     # ------------------------------------------------------------------ deterministic evaluation
     @torch.no_grad()
     def evaluate(self) -> dict:
-        self.eval_env.set_seed(self.cfg.eval.seed)  # the same fixed scenarios every time
-        with set_exploration_type(ExplorationType.DETERMINISTIC):
-            td = self.eval_env.rollout(self.steps, self.actor, break_when_any_done=False)
-        return rollout_metrics(td, self.cfg.reward.hit_km)
+        """The deterministic actors on the fixed evaluation scenarios, in the default flight; where the planner
+        switch flies, also the share of aircraft it flew and the actors' own figures with the geofence alone."""
+        out = {}
+        for suffix, env in (("", self.eval_env), ("_no_switch", self.alone_env)):
+            if env is None:
+                continue
+            env.set_seed(self.cfg.eval.seed)  # the same fixed scenarios every time
+            with set_exploration_type(ExplorationType.DETERMINISTIC):
+                td = env.rollout(self.steps, self.actor, break_when_any_done=False)
+            m = rollout_metrics(td, self.cfg.reward.hit_km)
+            if not suffix:
+                out.update(m)
+                if ("next", "agents", "switched") in td.keys(True):
+                    out["switch_share"] = float(td["next", "agents", "switched"][:, -1].float().mean())
+            else:
+                out.update({f"{k}{suffix}": m[k] for k in ("mean_miss_km", "hit_rate", "collisions", "out_of_area")})
+        return out
 
     # ------------------------------------------------------------------ the loop
     def train(self) -> dict:
