@@ -226,3 +226,23 @@ def test_stacks_have_valid_specs_and_bad_layers_say_why():
         OverrideCost(-1.0)
     with pytest.raises(ValueError, match="fence_m"):
         Geofence(base.layout, 0.0, 60.0)
+
+
+def test_the_latch_is_reset_per_cluster():
+    """A partial reset (the collector's, at the end of one cluster's episode) clears the latch of the reset
+    clusters only; the others keep theirs."""
+    base = GliderClusterEnv({"agents": 8, "clusters": 2, "neighbors": 3}, {"mode": "gusty", "max": 30}, seed=3,
+                            datalink=True)
+    env = flight_stack(base, OnboardConfig(shield_fence_m=0.0, shield_switch_m=800.0, shield_compile=False))
+    g = torch.Generator().manual_seed(4)
+    td = env.reset()
+    with torch.no_grad():
+        for _ in range(4):  # random actions in a crowded cluster: the switch latches aircraft in both clusters
+            td[ACTION] = (torch.rand(2, 8, generator=g) * 2 - 1).unsqueeze(-1)
+            td = env.step(td)["next"]
+    latch = td["agents", "switched"].squeeze(-1).clone()
+    assert bool(latch[0].any()) and bool(latch[1].any())
+    td.set("_reset", torch.tensor([[True], [False]]))
+    after = env.reset(td)["agents", "switched"].squeeze(-1)
+    assert not bool(after[0].any())
+    assert torch.equal(after[1], latch[1])
