@@ -207,3 +207,37 @@ def test_named_baselines_and_their_inputs():
         baseline_policy(env, "nope")
     with pytest.raises(ValueError, match="datalink"):
         baseline_policy(GliderClusterEnv({"agents": 3, "clusters": 2, "neighbors": 2}, seed=0), "planner")
+
+
+def test_conflict_map_sees_a_crossing_on_the_straight_plan_and_a_way_out():
+    """The 45 deg crossing 40 s ahead: the straight-on plan of both aircraft is in conflict, some other
+    turn-on is clear; with aircraft 1 4 km behind, the straight-on plans are clear (and most others: only
+    hard turns toward the other aircraft meet it). As a transform it writes
+    ("agents", "conflict_map") after the reset and every step."""
+    import math
+
+    from glider_torchrl.guidance.conflict_map import ConflictMap
+
+    c45 = math.cos(math.pi / 4)
+    gains = PlannerGains(avoid_m=1000.0, avoid_horizon_s=100.0, intent=True, sense=True)
+    for lag, conflict in ((0.0, True), (4000.0, False)):
+        base = GliderClusterEnv({"agents": 2, "clusters": 1, "neighbors": 1}, {"mode": "none"}, seed=0, datalink=True)
+        x1, y1 = 50000.0 - (27200.0 + lag) * c45, 40000.0 - (27200.0 + lag) * c45
+        scn = base.sample_scenario()
+        t = lambda v: torch.tensor([v])  # noqa: E731
+        scn.update(x0=t([22800.0, x1]), y0=t([40000.0, y1]), phi0=t([0.0, math.pi / 4]),
+                   xf=t([90800.0, x1 + 68000.0 * c45]), yf=t([40000.0, y1 + 68000.0 * c45]))
+        td = base.load_scenario(scn)
+        cmap = ConflictMap(base.layout, base.datalink, gains)
+        m = cmap.conflict_map(td[OBS], td["agents", "datalink"])[0]  # [2 aircraft, plans]
+        assert m.shape == (2, cmap.plans) and bool((m >= 0).all()) and bool((m <= 3).all())
+        straight = int(cmap.planner.deltas.abs().argmin())
+        if conflict:
+            assert bool((m[:, straight] > 0).all()) and bool((m == 0).any(-1).all())
+        else:
+            assert bool((m[:, straight] == 0).all()) and bool((m > 0).float().mean() < 0.5)
+    env = TransformedEnv(GliderClusterEnv({"agents": 3, "clusters": 2, "neighbors": 2}, seed=0, datalink=True),
+                         ConflictMap(base.layout, base.datalink, gains))
+    out = env.rollout(2, lambda td: td.set(ACTION, torch.zeros(2, 3, 1)))
+    assert out["agents", "conflict_map"].shape == (2, 2, 3, 35)
+    assert out["next", "agents", "conflict_map"].shape == (2, 2, 3, 35)
