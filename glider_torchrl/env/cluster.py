@@ -286,9 +286,10 @@ class GliderClusterEnv(EnvBase):
         info.update(distance_km=dist_km, path_error_km=d, min_separation_km=self.min_sep / 1000.0,
                     collisions=collisions, collided=(collisions > 0).to(d.dtype),
                     out_of_area=self.out.to(d.dtype))
-        gvx, gvy, _, _ = self._ground_velocity(wind)
+        wx, wy = self._wind_now() if wind is None else wind
+        cphi, sphi = torch.cos(self.phi), torch.sin(self.phi)  # once per step, for every feature
         s = dict(x=self.x, y=self.y, z=self.z, phi=self.phi, r=self.r, xf=self.xf, yf=self.yf, a_prev=self.a_prev,
-                 gvx=gvx, gvy=gvy, dist_km=dist_km)
+                 cphi=cphi, sphi=sphi, gvx=self.cfg.v_xy * cphi + wx, gvy=self.cfg.v_xy * sphi + wy, dist_km=dist_km)
         pairs = dict(rx=self._rx, ry=self._ry, pd=self._pd, slot=self._slot)
         obs, self._neighbor_index = observation.encode(self.cfg, s, pairs, self.r_max)
         out = {"info": {k: v.unsqueeze(-1) for k, v in info.items()}, "observation": obs, "done": done.unsqueeze(-1)}

@@ -141,7 +141,7 @@ def _track_blocks(cfg, s: dict, pairs: dict, k: int, r_max: float, intent: bool)
     """Feature blocks [F, B, N] of the k nearest neighbours (and their intent); their indices [k, B, N]."""
     v = cfg.v_xy
     B, N = s["x"].shape
-    cphi, sphi = torch.cos(s["phi"]), torch.sin(s["phi"])
+    cphi, sphi = s["cphi"], s["sphi"]
     gvx, gvy = s["gvx"], s["gvy"]
     nd, idx = nearest(pairs["pd"], pairs["slot"], k)
     take = lambda t: torch.gather(t, 0, idx)  # noqa: E731  pair matrix [N, B, N] -> [k, B, N]
@@ -165,11 +165,11 @@ def _track_blocks(cfg, s: dict, pairs: dict, k: int, r_max: float, intent: bool)
 def encode(cfg: ScenarioConfig, s: dict, pairs: dict, r_max: float):
     """Each aircraft's observation [B, N, width] in the order of `observation_layout`, and the indices of
     the neighbours it shows [B, N, k] (None without neighbours). s: the cluster's state [B, N] (x, y, z,
-    xf, yf in m; phi rad; r rad/s; a_prev; gvx, gvy ground velocity m/s; dist_km); pairs: the [j, b, i]
+    xf, yf in m; phi rad, cphi, sphi its cosine and sine; r rad/s; a_prev; gvx, gvy ground velocity m/s; dist_km); pairs: the [j, b, i]
     offsets rx, ry and distances pd (m) and the slot index."""
     v = cfg.v_xy
     x, y, z, phi, r = s["x"], s["y"], s["z"], s["phi"], s["r"]
-    cphi, sphi = torch.cos(phi), torch.sin(phi)
+    cphi, sphi = s["cphi"], s["sphi"]
     gvx, gvy = s["gvx"], s["gvy"]
     t_go = z / cfg.v_z  # s, Eq. 3
     path_left = t_go * v  # m
