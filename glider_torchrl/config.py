@@ -7,7 +7,7 @@ of the wrong type fails at start, and `validate()` rejects values out of range, 
 from __future__ import annotations
 
 import sys
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Optional
 
@@ -16,7 +16,7 @@ from omegaconf import II, MISSING, DictConfig, OmegaConf
 
 from .checks import ConfigError, check
 from .env.reward import RewardConfig
-from .rl.config import AlgoConfig, CheckpointConfig, EvalConfig, LoggerConfig, resolve_device  # noqa: F401
+from .rl.config import AlgoConfig, CheckpointConfig, EvalConfig, LoggerConfig
 from .safety.stack import OnboardConfig
 from .sim.config import PAPER_AGENTS, ScenarioConfig, WindConfig
 
@@ -167,4 +167,4 @@ def check_argv() -> None:
         sys.exit(2)
 
 
-__all__ = ["EnvConfig", "TrainConfig", "EvaluateConfig", "register", "compose", "to_object", "asdict"]
+__all__ = ["EnvConfig", "TrainConfig", "EvaluateConfig", "register", "compose", "to_object"]

@@ -30,8 +30,13 @@ from ..sim.wind import WindField
 from . import observation, reward
 from .reward import RewardConfig
 
+# the env's agent-grouped keys (B clusters, N aircraft)
+OBS, DATALINK, ACTION = ("agents", "observation"), ("agents", "datalink"), ("agents", "action")
+NEIGHBOR_INDEX = ("agents", "neighbor_index")
 INFO_KEYS = ("r_d", "r_u", "r_f", "r_a", "distance_km", "path_error_km", "min_separation_km", "collisions",
              "collided", "out_of_area")
+
+
 def closest_pairs(x, y, diag_inf, radius: float, x0=None, y0=None):
     """Pair geometry of every cluster, laid out [other j, cluster b, aircraft i]: the offsets rx, ry = p_j - p_i
     and distances pd (m, inf for an aircraft and itself) at (x, y), the distance of each aircraft to its nearest
@@ -194,7 +199,7 @@ class GliderClusterEnv(EnvBase):
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         B, N = self.batch_size[0], self.n_agents
-        a = tensordict.get(("agents", "action"))
+        a = tensordict.get(ACTION)
         if a.shape != (B, N, 1):
             raise ValueError(f"('agents', 'action') has shape {tuple(a.shape)}; expected {(B, N, 1)} "
                              f"(clusters, agents, 1) with values in [-1, 1]")

@@ -69,7 +69,7 @@ def decision_latency_ms(policy, env: TransformedEnv, repeats: int = 200) -> floa
         td.set(("agents", "datalink"), torch.randn(1, N, base.datalink.width))
 
     def decide(x):
-        return env.transform._inv_call(policy(x))
+        return env.transform.inv(policy(x))
 
     for _ in range(10):
         decide(td.clone())

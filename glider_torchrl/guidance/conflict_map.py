@@ -18,12 +18,13 @@ import torch
 from torchrl.data import Unbounded
 from torchrl.envs.transforms import Transform
 
+from ..env.cluster import DATALINK, OBS
 from ..env.observation import Layout
 from .gains import PlannerGains
 from .planner import Planner
 from .policy import tracks
 
-OBS, DATALINK, MAP = ("agents", "observation"), ("agents", "datalink"), ("agents", "conflict_map")
+MAP = ("agents", "conflict_map")
 
 
 class ConflictMap(Transform):

@@ -11,12 +11,12 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
+from ..env.cluster import ACTION, DATALINK, OBS
 from ..env.observation import Layout
 from .gains import LawGains, PlannerGains, ReflexGains
 from .planner import Planner
 from .reflexes import Reflexes
 
-OBS, DATALINK, ACTION = ("agents", "observation"), ("agents", "datalink"), ("agents", "action")
 
 
 def tracks(layout: Layout, x: torch.Tensor, gv: torch.Tensor) -> dict:

@@ -12,8 +12,8 @@ from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 from torchrl.modules import MultiAgentMLP, ValueOperator
 
-OBS = ("agents", "observation")
-ACTION = ("agents", "action")
+from ..env.cluster import ACTION, NEIGHBOR_INDEX, OBS
+
 OBS_ACTION = ("agents", "obs_action")
 Q_VALUE = ("agents", "state_action_value")
 
@@ -72,7 +72,6 @@ class EgoJointInput(nn.Module):
         return z[..., self.idx.to(z.device), :].flatten(-2)  # [..., N, N * D]
 
 
-NEIGHBOR_INDEX = ("agents", "neighbor_index")
 
 
 class NeighborActionInput(nn.Module):

@@ -51,12 +51,13 @@ def make_envs(cfg, device):
     onboard = cfg.env.onboard()
     train_scn = replace(scn, clusters=min(scn.clusters, cfg.episodes))  # no more clusters than episodes asked for
     train = training_stack(GliderClusterEnv(train_scn, cfg.wind, cfg.reward, device=device, seed=cfg.seed), onboard)
-    evaluation = flight_stack(GliderClusterEnv(replace(scn, clusters=cfg.eval.rounds), cfg.wind, cfg.reward, device=device,
-                                               seed=cfg.eval.seed, datalink=onboard.switch), onboard)
-    alone = None
-    if onboard.switch:
-        alone = flight_stack(GliderClusterEnv(replace(scn, clusters=cfg.eval.rounds), cfg.wind, cfg.reward,
-                                              device=device, seed=cfg.eval.seed), replace(onboard, shield_switch_m=0.0))
+
+    def fixed_scenarios(datalink: bool) -> GliderClusterEnv:
+        return GliderClusterEnv(replace(scn, clusters=cfg.eval.rounds), cfg.wind, cfg.reward, device=device,
+                                seed=cfg.eval.seed, datalink=datalink)
+
+    evaluation = flight_stack(fixed_scenarios(onboard.switch), onboard)
+    alone = flight_stack(fixed_scenarios(False), replace(onboard, shield_switch_m=0.0)) if onboard.switch else None
     return train, evaluation, alone
 
 

@@ -7,6 +7,8 @@ import torch
 from torchrl.data import Unbounded
 from torchrl.envs.transforms import Transform
 
+from ..env.cluster import OBS
+
 REWARD, TERM = ("agents", "reward"), ("agents", "info", "r_override")
 
 
@@ -25,11 +27,11 @@ class OverrideCost(Transform):
         return next_tensordict
 
     def _reset(self, tensordict, tensordict_reset):
-        shape = tensordict_reset.get(("agents", "observation")).shape[:-1] + (1,)
+        shape = tensordict_reset.get(OBS).shape[:-1] + (1,)
         tensordict_reset.set(TERM, torch.zeros(shape, device=tensordict_reset.device))
         return tensordict_reset
 
     def transform_observation_spec(self, observation_spec):
-        obs = observation_spec["agents", "observation"]
+        obs = observation_spec[OBS]
         observation_spec[TERM] = Unbounded(shape=obs.shape[:-1] + (1,), device=obs.device)
         return observation_spec

@@ -13,9 +13,10 @@ import math
 
 import torch
 
+from ..env.cluster import OBS
 from ..env.observation import Layout
 from ..sim.dynamics import yaw_at
-from .layer import OBS, ActionLayer
+from .layer import ActionLayer
 
 
 class Geofence(ActionLayer):

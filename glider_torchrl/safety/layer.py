@@ -9,9 +9,7 @@ from tensordict import TensorDictBase
 from torchrl.data import Categorical, Composite
 from torchrl.envs.transforms import Transform
 
-from ..env.cluster import reset_mask  # noqa: F401  (re-exported for the layers)
-
-OBS, DATALINK, ACTION = ("agents", "observation"), ("agents", "datalink"), ("agents", "action")
+from ..env.cluster import ACTION, OBS
 
 
 class ActionLayer(Transform):
@@ -47,7 +45,7 @@ class ActionLayer(Transform):
         return tensordict_reset
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
-        obs = observation_spec["agents", "observation"]
+        obs = observation_spec[OBS]
         for k in self.flag_keys:
             observation_spec["agents", k] = Categorical(2, shape=obs.shape[:-1] + (1,), dtype=torch.bool,
                                                         device=obs.device)

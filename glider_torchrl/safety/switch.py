@@ -11,13 +11,12 @@ of its cluster), and ("agents", "switch_active") [B, N, 1], the switch flew this
 """
 from __future__ import annotations
 
-import torch
-
+from ..env.cluster import DATALINK, OBS, reset_mask
 from ..env.observation import Layout
 from ..guidance.gains import LawGains, PlannerGains
 from ..guidance.planner import Planner
 from ..guidance.policy import tracks
-from .layer import DATALINK, OBS, ActionLayer, reset_mask
+from .layer import ActionLayer
 
 
 class PlannerSwitch(ActionLayer):
