@@ -1,13 +1,15 @@
 """Latency of one cluster decision on one CPU thread: the actor network alone, each onboard layer, and the
-whole onboard stack (the actor, then the planner switch, then the geofence), for the reference actors in
-the default flight, on the observations and datalink of real states of the paper's test (not random ones).
+whole onboard stack (the conflict map where the actors read one, the actor, then the planner switch, then the
+geofence), for a checkpoint's actors in the default flight, on the observations and datalink of real states of
+the paper's test (not random ones).
 
-    python benchmarks/onboard_latency.py [--states 50] [--repeats 20]
+    python benchmarks/onboard_latency.py [--checkpoint RUN_DIR|actors.pt] [--states 50] [--repeats 20]
 
 The states are those the flight visits (the first --states decisions of round 0..); each part is timed
 over them (median of --repeats passes, each over all states, time.perf_counter). The reference is the
 actor alone, in the same run. Last line, JSON: {"ms_per_cluster_decision": {"actor": .., "geofence": ..,
-"switch_eager": .., "switch_compiled": .., "stack_compiled": ..}, "stack_over_actor": ..}
+"switch_eager": .., "switch_compiled": .., ["conflict_map_compiled": ..,] "stack_compiled": ..},
+"stack_over_actor": ..}
 """
 from __future__ import annotations
 
@@ -24,6 +26,8 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from glider_torchrl.config import EnvConfig
 from glider_torchrl.env import GliderClusterEnv
 from glider_torchrl.eval.evaluate import load_actors
+from glider_torchrl.guidance.conflict_map import ConflictMap
+from glider_torchrl.guidance.policy import BASELINES
 from glider_torchrl.safety import Geofence, PlannerSwitch, flight_stack
 
 REFERENCE = Path(__file__).resolve().parents[1] / "models" / "reference" / "actors.pt"
@@ -33,12 +37,14 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--states", type=int, default=50)
     p.add_argument("--repeats", type=int, default=20)
+    p.add_argument("--checkpoint", default=str(REFERENCE))
     args = p.parse_args()
     torch.set_num_threads(1)
-    actor, payload = load_actors(REFERENCE)
+    actor, payload = load_actors(args.checkpoint)
     cfg = EnvConfig(**payload["env"])
+    reads_map = int(payload["actor"].get("map_plans", 0)) > 0
     env = flight_stack(GliderClusterEnv(replace(cfg.scenario(), clusters=1), seed=2024, datalink=True),
-                       replace(cfg.onboard(), shield_compile=False))
+                       replace(cfg.onboard(), shield_compile=False, conflict_map=reads_map))
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         states = env.rollout(args.states, actor, break_when_any_done=False)  # [1, T]: the visited states
     tds = [states[:, t].select("agents").clone() for t in range(states.shape[1])]
@@ -46,12 +52,15 @@ def main() -> None:
     fence = Geofence(base.layout, cfg.shield_fence_m, cfg.shield_fence_s)
     eager = PlannerSwitch(base.layout, base.datalink, cfg.shield_switch_m, cfg.shield_switch_s)
     fused = PlannerSwitch(base.layout, base.datalink, cfg.shield_switch_m, cfg.shield_switch_s, compile=True)
+    cmap = ConflictMap(base.layout, base.datalink, BASELINES["planner"], compile=True) if reads_map else None
+    features = (lambda td: cmap._call(td)) if reads_map else (lambda td: td)  # noqa: E731
     parts = {
         "actor": lambda td: actor(td),
         "geofence": lambda td: fence(actor(td)),
         "switch_eager": lambda td: eager(actor(td)),
         "switch_compiled": lambda td: fused(actor(td)),
-        "stack_compiled": lambda td: fence(fused(actor(td))),
+        **({"conflict_map_compiled": lambda td: cmap._call(td)} if reads_map else {}),
+        "stack_compiled": lambda td: fence(fused(actor(features(td)))),
     }
     ms = {}
     with torch.no_grad():

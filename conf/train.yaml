@@ -7,6 +7,7 @@ defaults:
   - reward: dense   # reward=paper: Eq. 6 and Eq. 10 as printed
   - algo: maddpg
   - logger: tensorboard
+  - teacher: dagger  # teacher=none: MADDPG from scratch, the actors on their observation alone
   - _self_
   - experiment: null  # a preset that overrides the above, e.g. experiment=tiny
   - override hydra/job_logging: disabled  # keep stdout for the progress bar; TensorBoard holds the metrics

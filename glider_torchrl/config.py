@@ -16,7 +16,7 @@ from omegaconf import II, MISSING, DictConfig, OmegaConf
 
 from .checks import ConfigError, check
 from .env.reward import RewardConfig
-from .rl.config import AlgoConfig, CheckpointConfig, EvalConfig, LoggerConfig
+from .rl.config import AlgoConfig, CheckpointConfig, EvalConfig, LoggerConfig, TeacherConfig
 from .safety.stack import OnboardConfig
 from .sim.config import PAPER_AGENTS, ScenarioConfig, WindConfig
 
@@ -46,9 +46,10 @@ class TrainConfig:
     reward: RewardConfig = MISSING
     algo: AlgoConfig = MISSING
     logger: LoggerConfig = MISSING
+    teacher: TeacherConfig = MISSING
     agents: int = PAPER_AGENTS  # aircraft per cluster; env.agents follows it
-    # one episode = one cluster flown from launch to t_f. Table 1 says 3000; 12000 lifts the hit rate of seed
-    # 0 from 99.42% (6000) to 99.75%, every seed >= 99.5% (docs/results.md)
+    # MADDPG episodes (one cluster flown from launch to t_f each), after the teacher's rounds where it teaches
+    # (teacher=dagger sets 0). Table 1 says 3000; 12000 lifts the hit rate of seed 0 from 99.42% (6000) to 99.75%
     episodes: int = 12000
     seed: int = 0
     device: str = "auto"  # auto | cpu | cuda | cuda:N
@@ -59,11 +60,12 @@ class TrainConfig:
     checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
 
     def validate(self) -> "TrainConfig":
-        check(self.episodes >= 1, "episodes", self.episodes, "integer >= 1")
+        check(self.episodes >= (0 if self.teacher.active else 1), "episodes", self.episodes,
+              "integer >= 0 with a teacher, >= 1 with teacher=none")
         check(self.threads >= 0, "threads", self.threads, ">= 0")
         check(self.device == "auto" or self.device == "cpu" or self.device.startswith("cuda"), "device",
               self.device, "auto, cpu, cuda or cuda:N")
-        for part in (self.env, self.wind, self.reward, self.algo, self.logger, self.eval, self.checkpoint):
+        for part in (self.env, self.wind, self.reward, self.algo, self.logger, self.teacher, self.eval, self.checkpoint):
             part.validate()
         return self
 
@@ -104,6 +106,7 @@ def register() -> None:
     cs.store(group="reward", name="reward_schema", node=RewardConfig)
     cs.store(group="algo", name="algo_schema", node=AlgoConfig)
     cs.store(group="logger", name="logger_schema", node=LoggerConfig)
+    cs.store(group="teacher", name="teacher_schema", node=TeacherConfig)
 
 
 def to_object(cfg: DictConfig):

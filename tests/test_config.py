@@ -10,7 +10,7 @@ import yaml
 from glider_torchrl.checks import ConfigError
 from glider_torchrl.config import REMOVED, EnvConfig, check_overrides, compose, to_object
 from glider_torchrl.env.reward import RewardConfig
-from glider_torchrl.rl.config import AlgoConfig, LoggerConfig
+from glider_torchrl.rl.config import AlgoConfig, LoggerConfig, TeacherConfig
 from glider_torchrl.sim.config import WindConfig
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -36,8 +36,14 @@ def test_a_group_yaml_writes_no_default_again(path):
 
 
 def test_the_composed_default_is_the_schema_and_agents_is_written_once():
-    cfg = to_object(compose("train", []))
+    # teacher=none is the schema's MADDPG; the default teacher=dagger changes what its yaml writes, nothing else
+    cfg = to_object(compose("train", ["teacher=none"]))
     assert cfg.env == EnvConfig(agents=12) and cfg.algo == AlgoConfig() and cfg.reward == RewardConfig()
+    assert cfg.teacher == TeacherConfig(name="none") and cfg.episodes == 12000
+    dagger = to_object(compose("train", []))
+    assert dagger.teacher == TeacherConfig() and dagger.episodes == 0
+    assert dagger.env == EnvConfig(agents=12, conflict_map=True)
+    assert dagger.algo == AlgoConfig(actor_hidden=256, actor_depth=3)
     small = to_object(compose("train", ["agents=6"]))
     assert small.env.agents == 6 and small.agents == 6
     paper = to_object(compose("train", ["algo=maddpg_paper", "reward=paper"]))
@@ -50,8 +56,10 @@ def test_cfg_job_shows_what_the_code_runs_with():
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr[-2000:]
     shown = yaml.safe_load(r.stdout)
-    assert shown["env"]["agents"] == 6 and shown["wind"]["max"] == 40.0 and shown["episodes"] == 12000
+    assert shown["env"]["agents"] == 6 and shown["wind"]["max"] == 40.0 and shown["episodes"] == 0
     assert shown["env"]["shield_switch_m"] == 1000.0 and shown["algo"]["lr_actor"] == 3e-4
+    assert shown["teacher"]["name"] == "dagger" and shown["env"]["conflict_map"] is True
+    assert shown["algo"]["actor_hidden"] == 256
 
 
 def test_removed_options_fail_naming_why():

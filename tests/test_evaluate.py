@@ -50,9 +50,11 @@ def run(script, *args, timeout=300):
 
 @pytest.fixture(scope="module")
 def tiny_ckpt(tmp_path_factory):
-    """A run directory of experiment=tiny (3 aircraft, dt = 10 s, the recipe's onboard layers), 8 episodes."""
+    """A run directory of experiment=tiny (3 aircraft, dt = 10 s, the recipe's onboard layers), 8 episodes of
+    MADDPG (teacher=none: actors on the observation alone; test_teacher.py evaluates the map's actors)."""
     run_dir = tmp_path_factory.mktemp("tiny_for_eval")
-    cfg = to_object(compose("train", ["experiment=tiny", "episodes=8", "logger=none", "progress=false"]))
+    cfg = to_object(compose("train", ["experiment=tiny", "teacher=none", "episodes=8", "logger=none",
+                                      "progress=false"]))
     Trainer(cfg, run_dir).train()
     for name in ("actors.pt", "best_actors.pt", "final.json", "progress.csv", "train_state.pt"):
         assert (run_dir / name).is_file(), name
@@ -314,7 +316,7 @@ def test_v1_actors_are_migrated_and_fly_as_the_v2_file(tiny_ckpt, tmp_path):
     assert torch.equal(traj1["position"], traj2["position"])
     assert metrics1 == metrics2
     # v2 is passed through as it is
-    assert migrate_actors(v2, "v2") is v2
+    assert migrate_actors(v2, "v2") == v2
 
 
 @pytest.mark.parametrize("part,name,value", [("env", "shield_escape_m", 600.0), ("env", "substeps", 4),

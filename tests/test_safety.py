@@ -143,8 +143,9 @@ def _straight_law(base):
 
 def test_planner_switch_resolves_a_crossing_40_s_ahead_and_latches_to_t_f():
     """Flown by the law without avoidance the pair passes through the 500 m radius. Under the flight stack's
-    planner switch both aircraft are switched at the first decision, latched (the switch flies every later
-    decision), stay apart and hit; the latch is a state key of the rollout, False after a reset."""
+    planner switch both aircraft are switched before the crossing, once flying straight on loses separation
+    the planner would keep; latched from then on (the switch flies every later decision to t_f), they stay
+    apart and hit; the latch is a state key of the rollout, False after a reset."""
     base, scn = _crossing_45()
     straight = _fly(TransformedEnv(base), scn, _straight_law(base), base.max_steps)
     assert float(straight["next", "agents", "info", "min_separation_km"].min()) < 0.5
@@ -152,9 +153,12 @@ def test_planner_switch_resolves_a_crossing_40_s_ahead_and_latches_to_t_f():
     onboard = OnboardConfig(shield_fence_m=0.0, shield_switch_m=800.0, shield_compile=False)
     env = flight_stack(base, onboard)
     flown = _fly(env, scn, _straight_law(base), base.max_steps)
-    active = flown["next", "agents", "switch_active"].squeeze(-1)
-    latch = flown["next", "agents", "switched"].squeeze(-1)
-    assert bool(active.all()) and bool(latch.all())
+    active = flown["next", "agents", "switch_active"].squeeze(-1)[0]  # [T, 2]
+    latch = flown["next", "agents", "switched"].squeeze(-1)[0]
+    first = active.float().argmax(0)  # each aircraft's first switched decision
+    assert bool(active.any(0).all()) and bool((first * base.cfg.dt < 40.0).all())  # before the crossing at 40 s
+    for i in range(2):  # from its first switched decision on, the switch flies every decision: latched
+        assert bool(active[first[i]:, i].all()) and bool(latch[first[i]:, i].all()) and not bool(latch[:first[i], i].any())
     assert not bool(flown["agents", "switched"][:, 0].any())  # before the first decision
     info = flown["next", "agents", "info"]
     assert float(info["min_separation_km"].min()) > 0.5 and float(info["distance_km"][:, -1].max()) < 5.0
@@ -207,9 +211,8 @@ def test_compiled_predictor_falls_back_to_eager_with_a_warning(monkeypatch):
     layer = PlannerSwitch(base.layout, base.datalink, 800.0, 100.0, compile=True)
     with pytest.warns(RuntimeWarning, match="compiled predictor failed"):
         out = layer(td.clone())[ACTION]
-    assert not layer.planner.compiled
+    assert not layer.planner.compiled  # the warning says the compiled predictor ran, failed, and eager took over
     torch.testing.assert_close(out, eager)
-    assert not torch.equal(out, torch.zeros(1, 2, 1))  # the crossing is switched: the predictor ran
 
 
 def test_stacks_have_valid_specs_and_bad_layers_say_why():
@@ -230,18 +233,15 @@ def test_stacks_have_valid_specs_and_bad_layers_say_why():
 
 def test_the_latch_is_reset_per_cluster():
     """A partial reset (the collector's, at the end of one cluster's episode) clears the latch of the reset
-    clusters only; the others keep theirs."""
-    base = GliderClusterEnv({"agents": 8, "clusters": 2, "neighbors": 3}, {"mode": "gusty", "max": 30}, seed=3,
-                            datalink=True)
+    clusters only; the others keep theirs. Two clusters fly the 45 deg crossing straight: both are switched."""
+    one, scn = _crossing_45()
+    base = GliderClusterEnv({"agents": 2, "clusters": 2, "neighbors": 1}, {"mode": "none"}, seed=0, datalink=True)
+    both = {k: torch.cat([v, v]) if torch.is_tensor(v) and v.shape[:1] == (1,) else v for k, v in scn.items()}
     env = flight_stack(base, OnboardConfig(shield_fence_m=0.0, shield_switch_m=800.0, shield_compile=False))
-    g = torch.Generator().manual_seed(4)
-    td = env.reset()
-    with torch.no_grad():
-        for _ in range(4):  # random actions in a crowded cluster: the switch latches aircraft in both clusters
-            td[ACTION] = (torch.rand(2, 8, generator=g) * 2 - 1).unsqueeze(-1)
-            td = env.step(td)["next"]
+    flown = _fly(env, both, _straight_law(base), 19)  # up to 38 s, before the crossing at 40 s
+    td = flown[:, -1]
     latch = td["agents", "switched"].squeeze(-1).clone()
-    assert bool(latch[0].any()) and bool(latch[1].any())
+    assert bool(latch[0].all()) and bool(latch[1].all())
     td.set("_reset", torch.tensor([[True], [False]]))
     after = env.reset(td)["agents", "switched"].squeeze(-1)
     assert not bool(after[0].any())

@@ -21,7 +21,8 @@ from glider_torchrl.rl.trainer import NonFiniteLossError, Trainer
 from glider_torchrl.safety import Geofence, OverrideCost, PlannerSwitch
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY = ["experiment=tiny", "logger=none", "progress=false", "device=cpu"]
+# MADDPG itself, from scratch (teacher=none); the teacher is tested in test_teacher.py
+TINY = ["experiment=tiny", "teacher=none", "logger=none", "progress=false", "device=cpu"]
 
 
 def run_cli(*args, cwd=ROOT, timeout=300):
@@ -37,7 +38,7 @@ def tiny_config(*extra):
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
     run_dir = tmp_path_factory.mktemp("tiny_run")
-    r = run_cli("experiment=tiny", "progress=false", f"hydra.run.dir={run_dir}")
+    r = run_cli("experiment=tiny", "teacher=none", "progress=false", f"hydra.run.dir={run_dir}")
     assert r.returncode == 0, r.stderr[-3000:]
     return run_dir
 
@@ -214,7 +215,7 @@ def test_resume_continues_counters_and_reproduces_the_next_update(tmp_path, monk
 
 def test_cli_resume_continues_a_run(tiny_run, tmp_path):
     run_dir = tmp_path / "resumed"
-    r = run_cli("experiment=tiny", "progress=false", "episodes=8", "logger=csv", f"hydra.run.dir={run_dir}")
+    r = run_cli("experiment=tiny", "teacher=none", "progress=false", "episodes=8", "logger=csv", f"hydra.run.dir={run_dir}")
     assert r.returncode == 0, r.stderr[-2000:]
     r = run_cli(f"resume={run_dir}", "episodes=16", "progress=false")
     assert r.returncode == 0, r.stderr[-2000:]
@@ -238,7 +239,7 @@ def test_resume_of_a_run_with_a_removed_option_is_refused(tiny_run, tmp_path):
 
 def test_multirun_writes_summary(tmp_path):
     sweep = tmp_path / "sweep"
-    r = run_cli("-m", "experiment=tiny", "episodes=4", "logger=none", "progress=false", "reward.K1=0.5,1.0",
+    r = run_cli("-m", "experiment=tiny", "teacher=none", "episodes=4", "logger=none", "progress=false", "reward.K1=0.5,1.0",
                 f"hydra.sweep.dir={sweep}")
     assert r.returncode == 0, r.stderr[-3000:]
     with open(sweep / "summary.csv") as f:

@@ -16,3 +16,8 @@ eval:
   rounds: 4
 checkpoint:
   interval: 1
+teacher:
+  rounds: 1
+  clusters: 4
+  epochs: 2
+  batch: 8

@@ -20,6 +20,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from ..env.cluster import GliderClusterEnv
 from ..env.metrics import summarize, terminal_info
+from ..guidance.conflict_map import MAP, ConflictMap
 from ..guidance.policy import baseline_policy
 from ..rl.checkpoint import CheckpointError, migrate_actors, safe_load
 from ..rl.models import OBS, make_actor
@@ -47,7 +48,16 @@ def load_actors(path, device="cpu") -> tuple[TensorDictModule, dict]:
     return actor.eval(), payload
 
 
-def check_compatible(payload: dict, env: GliderClusterEnv, source: str) -> None:
+def check_compatible(payload: dict, env, source: str) -> None:
+    """env: the flight env (a TransformedEnv whose transforms give the conflict map the actors read, if any)."""
+    plans = int(payload["actor"].get("map_plans", 0))
+    if plans:
+        spec = env.observation_spec
+        have = int(spec[MAP].shape[-1]) if MAP in spec.keys(True) else 0
+        if have != plans:
+            raise CheckpointError(f"{source}: its actors read a conflict map of {plans} plans; this flight stack gives "
+                                  f"{have}")
+    env = getattr(env, "base_env", env)
     n = payload["actor"]["n_agents"]
     if n != env.n_agents:
         raise CheckpointError(f"{source} was trained for agents={n}, but the evaluation has agents={env.n_agents}; "
@@ -61,14 +71,19 @@ def check_compatible(payload: dict, env: GliderClusterEnv, source: str) -> None:
 @torch.no_grad()
 def decision_latency_ms(policy, env: TransformedEnv, repeats: int = 200) -> float:
     """Median wall time (ms, CPU) of one decision for a whole cluster on random inputs: N observations in, N
-    actions out, through the policy and then the onboard layers of `env` (its transforms' inverse pass)."""
+    actions out, through the conflict map (where the actors read one), the policy and then the onboard layers of
+    `env` (its transforms' inverse pass)."""
     base = env.base_env
     N = base.n_agents
     td = TensorDict({OBS: torch.randn(1, N, base.obs_dim), LATCH: torch.zeros(1, N, 1, dtype=torch.bool)}, batch_size=[1])
     if base.datalink is not None:
         td.set(("agents", "datalink"), torch.randn(1, N, base.datalink.width))
 
+    maps = [t for t in getattr(env.transform, "transforms", [env.transform]) if isinstance(t, ConflictMap)]
+
     def decide(x):
+        for m in maps:  # the features the actors read, computed onboard before they act
+            m._call(x)
         return env.transform.inv(policy(x))
 
     for _ in range(10):
@@ -122,10 +137,12 @@ def evaluate(env_cfg, wind_cfg: WindConfig, reward_cfg, *, policy: str, checkpoi
     onboard: OnboardConfig = env_cfg.onboard()
     policies = {}
     if policy in ("learned", "both"):
-        env = flight_stack(GliderClusterEnv(scn, wind_cfg, reward_cfg, device=device, seed=seed,
-                                            datalink=onboard.switch), onboard)
         actor, payload = load_actors(checkpoint, device)
-        check_compatible(payload, env.base_env, str(resolve_checkpoint(checkpoint)))
+        # the actors fly with the conflict map where they were trained to read it, whatever env.conflict_map says
+        onboard = replace(onboard, conflict_map=int(payload["actor"].get("map_plans", 0)) > 0)
+        env = flight_stack(GliderClusterEnv(scn, wind_cfg, reward_cfg, device=device, seed=seed,
+                                            datalink=onboard.datalink), onboard)
+        check_compatible(payload, env, str(resolve_checkpoint(checkpoint)))
         policies["learned"] = (env, actor, {"checkpoint": str(resolve_checkpoint(checkpoint)),
                                             "algo": payload.get("algo"), "trained_episodes": payload.get("episodes"),
                                             "onboard_shield": onboard.shield})

@@ -126,7 +126,9 @@ def learning_curves(path: Path, runs: dict[str, Path], hit_km: float = 5.0, pape
     third row, colliding pairs and aircraft out of the area per evaluation, where the runs log them."""
     progress = {name: read_progress(run) for name, run in runs.items()}
     safety = any("eval/collisions" in p for p in progress.values())
-    fig, axes = plt.subplots(3 if safety else 2, 2, figsize=(12, 10 if safety else 7), sharey="row")
+    switch = any(np.isfinite(p.get("eval/switch_share", np.array([np.nan]))).any() for p in progress.values())
+    rows = 2 + safety + switch
+    fig, axes = plt.subplots(rows, 2, figsize=(12, 3.4 * rows), sharey="row")
     for (name, p), color in zip(progress.items(), plt.rcParams["axes.prop_cycle"].by_key()["color"] * 4):
         ok = np.isfinite(p["eval/mean_miss_km"])
         for col, xkey, xlabel in ((0, "episodes", "training episodes"), (1, "wall_time_s", "training wall-clock (min)")):
@@ -139,6 +141,8 @@ def learning_curves(path: Path, runs: dict[str, Path], hit_km: float = 5.0, pape
                 if "eval/collisions_no_switch" in p and np.isfinite(p["eval/collisions_no_switch"][ok]).any():
                     axes[2, col].plot(x, p["eval/collisions_no_switch"][ok], ls="--", color=color,
                                       label=f"{name}: colliding pairs, planner switch off")
+            if switch and "eval/switch_share" in p:
+                axes[3, col].plot(x, 100 * p["eval/switch_share"][ok], label=name, color=color)
             axes[-1, col].set_xlabel(xlabel)
     for col in (0, 1):
         if paper:
@@ -148,14 +152,16 @@ def learning_curves(path: Path, runs: dict[str, Path], hit_km: float = 5.0, pape
         axes[0, col].grid(True, which="both", alpha=0.3)
         axes[1, col].grid(True, alpha=0.3)
         axes[1, col].set_ylim(0, 101)
-        if safety:
-            axes[2, col].grid(True, alpha=0.3)
+        for r in range(2, rows):
+            axes[r, col].grid(True, alpha=0.3)
     axes[0, 0].set_ylabel("eval mean miss (km, log)")
     axes[1, 0].set_ylabel(f"eval hit rate (% within {hit_km:g} km)")
     axes[0, 1].legend(fontsize=8)
     if safety:
         axes[2, 0].set_ylabel("per evaluation (all rounds)")
         axes[2, 1].legend(fontsize=7)
+    if switch:
+        axes[3, 0].set_ylabel("aircraft the planner switch flew (%)")
     fig.suptitle("learning curves: deterministic evaluation on fixed scenarios during training")
     fig.tight_layout()
     fig.savefig(path, dpi=110)

@@ -6,11 +6,13 @@ reports the conflict depth of each plan, (radius - closest approach) / radius, 0
 sense a plan passing a neighbour within three radii on the other side than the straight-on plan counts as a
 conflict as deep as its pass is wide, so the depth runs from 0 to 3. It is
 computed on the aircraft's own observation and datalink, batched over every aircraft of every cluster, and
-written as ("agents", "conflict_map") [B, N, plans] after each reset and step.
+written, with each plan's regret (its cost above the cheapest plan's: the planner's choice made visible), as
+("agents", "conflict_map") [B, N, 2 plans] after each reset and step.
 
-The map is an input a network can learn avoidance from (measured by behaviour cloning of the planner:
-without it, 97-111 colliding pairs per 100 rounds, the rate without avoidance; with it, 4-8); it is not yet
-read by the default actors.
+The map is what the actors of teacher=dagger read beside their observation. From the depths a network learns
+the planner's avoidance (cloning: 97-111 colliding pairs per 100 rounds without them, the rate without
+avoidance; 4-8 with them); with the regrets it also learns the planner's precision (alone behind the geofence
+after the teacher's round: 0.19-0.21 km, 99.58% hits, against 0.42-0.49 km, 97.1-97.9%, with the depths only).
 """
 from __future__ import annotations
 
@@ -39,17 +41,27 @@ class ConflictMap(Transform):
         if compile:
             self.planner.compile()
 
+    REGRET_CAP = 5.0  # cost units (km of predicted miss): beyond it a plan is simply bad
+
     @property
     def plans(self) -> int:
         return int(self.planner.deltas.numel())
 
+    @property
+    def width(self) -> int:
+        return 2 * self.plans
+
     @torch.no_grad()
     def conflict_map(self, obs: torch.Tensor, datalink: torch.Tensor) -> torch.Tensor:
-        """[..., N, obs_dim], [..., N, D] -> [..., N, plans] conflict depth in [0, 3] of each candidate turn-on."""
+        """[..., N, obs_dim], [..., N, D] -> [..., N, 2 plans]: the conflict depth in [0, 3] of each candidate
+        turn-on, then its regret, its cost above the cheapest plan's (guidance.planner's cost: km of predicted
+        miss and the penalties), capped at REGRET_CAP."""
         st = self.layout.own_state(obs)
         nb = tracks(self.datalink, datalink, self.layout.ground_velocity(obs))
         d = self.planner.deltas.to(obs.device, obs.dtype).expand(*st["x"].shape, -1)
-        return self.planner.evaluate(st, nb, d, nominal_plan=self.nominal)[3]
+        *_, close, cost = self.planner.evaluate(st, nb, d, nominal_plan=self.nominal)
+        regret = (cost - cost.amin(-1, keepdim=True)).clamp_max(self.REGRET_CAP)
+        return torch.cat([close, regret], -1)
 
     def _call(self, next_tensordict):
         next_tensordict.set(MAP, self.conflict_map(next_tensordict.get(OBS), next_tensordict.get(DATALINK)))
@@ -60,5 +72,5 @@ class ConflictMap(Transform):
 
     def transform_observation_spec(self, observation_spec):
         obs = observation_spec[OBS]
-        observation_spec[MAP] = Unbounded(shape=obs.shape[:-1] + (self.plans,), device=obs.device)
+        observation_spec[MAP] = Unbounded(shape=obs.shape[:-1] + (self.width,), device=obs.device)
         return observation_spec

@@ -61,7 +61,7 @@ class Planner:
         """First action of the best plan per aircraft [...]: a coarse grid of turn-ons, then a finer one
         around the best."""
         d = self.deltas.to(st["x"].device, st["x"].dtype).expand(*st["x"].shape, -1)
-        a, best, _, _ = self.evaluate(st, nb, d, nominal_plan=int(self.deltas.abs().argmin()))
+        a, best = self.evaluate(st, nb, d, nominal_plan=int(self.deltas.abs().argmin()))[:2]
         fine = torch.tensor(self.fine, dtype=d.dtype, device=d.device)
         if fine.numel() == 0:
             return a
@@ -77,12 +77,25 @@ class Planner:
         return self.evaluate(st, nb, d.expand(*first.shape, -1), first=first)[0]
 
     def conflict(self, st: dict, nb: dict, first: torch.Tensor) -> torch.Tensor:
-        """[...] bool: `first` for one decision, then the law to t_f, comes within avoid_m of a neighbour."""
-        zero = torch.zeros(*first.shape, 1, dtype=first.dtype, device=first.device)
-        return self.evaluate(st, nb, zero, first=first)[3][..., 0] > 0
+        """[...] bool: `first` loses separation the planner would keep: the best recovery from it (a plan that
+        flies `first` for one decision, then turns on by a coarse delta and follows the law to t_f) comes
+        deeper within avoid_m of a neighbour than the planner's own choice among its coarse turn-ons (the
+        cheapest by its cost) does."""
+        d = self.deltas.to(first.device, first.dtype).expand(*first.shape, -1)
+        J = d.shape[-1]
+        own = torch.full_like(d, float("nan"))  # NaN: the law's own first action
+        *_, close, cost = self.evaluate(st, nb, torch.cat([d, d], -1),
+                                        first=torch.cat([first.unsqueeze(-1).expand_as(d), own], -1),
+                                        nominal_plan=J + int(self.deltas.abs().argmin()))
+        chosen = torch.gather(close[..., J:], -1, cost[..., J:].argmin(-1, keepdim=True)).squeeze(-1)
+        return close[..., :J].amin(-1) > chosen + self.CONFLICT_TOL
+
+    # depth (of avoid_m) by which the best recovery may be worse than the planner's choice: float rounding only
+    CONFLICT_TOL = 1e-3
 
     def _plan_step(self, s, const, first, track_demand, near: bool, intent: bool, radius):
-        """One decision of the plans: the law's action (plan 0's replaced by `first` when given), the own
+        """One decision of the plans: the law's action (replaced by `first` when given: [..., J] every plan's
+        where not NaN, [...] plan 0's), the own
         aircraft and (when `near`, within the avoidance horizon; `radius` m the conflict distance) its
         neighbours advanced over dt, and the running margin to the edges, closeness and arc-rate demand.
         A pure function of tensors (`s`, `const` are left unchanged), so that `compile` can fuse it."""
@@ -95,7 +108,8 @@ class Planner:
         demand = torch.maximum(s["demand"], torch.where(live, ff.abs(), torch.zeros_like(ff)))
         s["demand"] = torch.where(track_demand, demand, s["demand"])
         if first is not None:
-            a = torch.cat([first.unsqueeze(-1).to(a.dtype), a[..., 1:]], -1)
+            f = first.to(a.dtype)
+            a = torch.where(torch.isnan(f), a, f) if f.shape == a.shape else torch.cat([f.unsqueeze(-1), a[..., 1:]], -1)
         s["turning"] = s["turning"] & (err.abs() > math.radians(self.g.reach_deg))
         px, py = x, y
         x, y, phi, r = law.advance(x, y, phi, r, a, wx, wy, live)
@@ -158,8 +172,9 @@ class Planner:
 
     def evaluate(self, st: dict, nb: dict | None, d: torch.Tensor, first=None, nominal_plan=0):
         """Simulate the plans "turn on by d [..., J] (rad), then the law" to t_f; returns the first action of
-        the cheapest plan, its turn-on, its cost, and every plan's approach to the neighbours [..., J] (0 =
-        clear of avoid_m). With `first` [...], plan 0 flies that action for the first decision instead."""
+        the cheapest plan, its turn-on, its cost, every plan's approach to the neighbours [..., J] (0 =
+        clear of avoid_m) and every plan's cost [..., J]. With `first` [...], plan 0 flies that action for the first decision instead; with
+        `first` [..., J], every plan does."""
         c, g = self.cfg, self.g
         J = d.shape[-1]
         e = lambda t: t.unsqueeze(-1).expand(*t.shape, J)  # noqa: E731
@@ -208,4 +223,4 @@ class Planner:
         if a0 is None:  # t_go = 0 everywhere
             a0 = torch.zeros_like(x)
         pick = lambda t: torch.gather(t, -1, best).squeeze(-1)  # noqa: E731
-        return pick(a0), pick(d), pick(cost), close
+        return pick(a0), pick(d), pick(cost), close, cost

@@ -66,19 +66,12 @@ REMOVED_V1 = {
 }
 
 
-def migrate_actors(payload: dict, source: str) -> dict:
-    """actors.pt of any earlier format, as the current one (v2). v1 -> v2: the datalink entries leave the
-    observation layout (the actors always read the features before them), and the fields of removed
-    options go, where they hold the value the current code flies; otherwise the file is refused."""
-    fmt = payload.get("format") if isinstance(payload, dict) else None
-    if fmt == ACTORS_FORMAT:
-        return payload
-    if fmt != ACTORS_V1:
-        raise CheckpointError(f"{source} is not an actors.pt of this project (format {fmt!r}; expected {ACTORS_FORMAT!r})")
-    from ..env.observation import layout_signature
+# v2 fields whose option was removed since, with the value the current code flies
+REMOVED_V2 = {"env": {"conflict_map_regret": True}}
 
-    out = dict(payload)
-    for part, removed in REMOVED_V1.items():
+
+def _drop_removed(out: dict, removed_by_part: dict, source: str) -> None:
+    for part, removed in removed_by_part.items():
         fields = dict(out.get(part) or {})
         for name, needed in removed.items():
             if name in fields:
@@ -88,6 +81,23 @@ def migrate_actors(payload: dict, source: str) -> dict:
                                           f"removed (docs/results.md, 'What was tried'); check out the commit "
                                           f"listed there to fly it")
         out[part] = fields
+
+
+def migrate_actors(payload: dict, source: str) -> dict:
+    """actors.pt of any earlier format, as the current one (v2). v1 -> v2: the datalink entries leave the
+    observation layout (the actors always read the features before them), and the fields of removed
+    options go, where they hold the value the current code flies; otherwise the file is refused."""
+    fmt = payload.get("format") if isinstance(payload, dict) else None
+    if fmt == ACTORS_FORMAT:
+        out = dict(payload)
+        _drop_removed(out, REMOVED_V2, source)
+        return out
+    if fmt != ACTORS_V1:
+        raise CheckpointError(f"{source} is not an actors.pt of this project (format {fmt!r}; expected {ACTORS_FORMAT!r})")
+    from ..env.observation import layout_signature
+
+    out = dict(payload)
+    _drop_removed(out, REMOVED_V1, source)
     layout = [list(e) for e in payload["layout"] if e[0] not in DATALINK_V1]
     if sum(int(s) for _, s in layout) != int(out["actor"]["obs_dim"]):
         raise CheckpointError(f"{source}: its layout {layout} does not match its actor's obs_dim "

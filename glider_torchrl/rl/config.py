@@ -29,7 +29,7 @@ class AlgoConfig:
     buffer_size: int = 500000  # Table 1, transitions (one cluster step each)
     batch_size: int = 256  # Table 1
     updates_per_iter: int = 32  # gradient steps after each iteration (16 episodes, 800 transitions)
-    actor_hidden: int = 64
+    actor_hidden: int = 64  # teacher=dagger: 3 x 256 (conf/teacher/dagger.yaml)
     actor_depth: int = 2
     critic_hidden: int = 128
     critic_depth: int = 2
@@ -65,6 +65,43 @@ class AlgoConfig:
         check(self.warmup_episodes >= 0, p + "warmup_episodes", self.warmup_episodes, ">= 0")
         check(self.actor_preact_reg >= 0, p + "actor_preact_reg", self.actor_preact_reg, ">= 0")
         return self
+
+
+@dataclass
+class TeacherConfig:
+    """The `teacher` group: `teacher=dagger` (the recipe) or `teacher=none` (MADDPG from scratch)."""
+    name: str = "dagger"  # dagger | none
+    baseline: str = "planner"  # the teacher: the strongest classical planner (guidance.policy.BASELINES)
+    rounds: int = 4  # DAgger rounds on the actors' own states after the teacher's round
+    clusters: int = 128  # clusters flown per round: 6400 labelled decisions of 12 aircraft
+    epochs: int = 20  # passes over the aggregate after each round
+    lr: float = 1e-3  # Adam, cloning; x lr_decay after each round (the aggregate grows, the fit settles)
+    lr_decay: float = 0.6
+    batch: int = 128  # cluster decisions per cloning step (1536 aircraft samples at 12 aircraft)
+    # weight of the Q-filtered cloning term in the fine-tuning actor loss, beside the Q term divided by its mean
+    # magnitude (TD3+BC's normalisation); 0: no cloning term
+    bc_weight: float = 1.0
+    q_filter: bool = True  # the term only where Q(teacher's action) > Q(actor's action)
+    # MADDPG episodes whose updates fit the critics only: a young critic's gradient would undo the clone
+    critic_warmup_episodes: int = 160
+
+    def validate(self) -> "TeacherConfig":
+        p = "teacher."
+        check(self.name in ("dagger", "none"), p + "name", self.name, "dagger or none")
+        check(self.baseline in ("planner", "law"), p + "baseline", self.baseline, "planner or law")
+        check(self.rounds >= 0, p + "rounds", self.rounds, ">= 0")
+        check(self.clusters >= 1, p + "clusters", self.clusters, ">= 1")
+        check(self.epochs >= 1, p + "epochs", self.epochs, ">= 1")
+        check(self.lr > 0, p + "lr", self.lr, "> 0")
+        check(0 < self.lr_decay <= 1, p + "lr_decay", self.lr_decay, "(0, 1]")
+        check(self.batch >= 1, p + "batch", self.batch, ">= 1")
+        check(self.bc_weight >= 0, p + "bc_weight", self.bc_weight, ">= 0")
+        check(self.critic_warmup_episodes >= 0, p + "critic_warmup_episodes", self.critic_warmup_episodes, ">= 0")
+        return self
+
+    @property
+    def active(self) -> bool:
+        return self.name != "none"
 
 
 @dataclass

@@ -13,6 +13,7 @@ from torch import nn
 from torchrl.modules import MultiAgentMLP, ValueOperator
 
 from ..env.cluster import ACTION, NEIGHBOR_INDEX, OBS
+from ..guidance.conflict_map import MAP
 
 OBS_ACTION = ("agents", "obs_action")
 Q_VALUE = ("agents", "state_action_value")
@@ -21,31 +22,55 @@ ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU, "silu": nn.SiLU}
 
 
 def actor_spec_dict(obs_dim: int, n_agents: int, hidden: int, depth: int, share_params: bool,
-                    activation: str) -> dict:
-    """Everything needed to rebuild an actor (stored beside its weights in actors.pt): plain data only."""
+                    activation: str, map_plans: int = 0, input_norm: bool = False) -> dict:
+    """Everything needed to rebuild an actor (stored beside its weights in actors.pt): plain data only.
+    map_plans: the width of the conflict map the actor reads beside its observation (0: none); input_norm: its
+    inputs are standardised by a location and scale held in its state (set from the teacher's demonstrations)."""
     return {"obs_dim": int(obs_dim), "n_agents": int(n_agents), "hidden": int(hidden), "depth": int(depth),
-            "share_params": bool(share_params), "activation": str(activation)}
+            "share_params": bool(share_params), "activation": str(activation), "map_plans": int(map_plans),
+            "input_norm": bool(input_norm)}
 
 
 class Actor(nn.Module):
     """mu_i(o_i) = tanh(MLP(o_i)), bounded to [a_min, a_max] = [-1, 1] (Eq. 13), the MultiAgentMLP run on
-    each aircraft's own observation only."""
+    each aircraft's own observation only (with its conflict map, where it reads one: onboard, from its own
+    observation and datalink)."""
 
-    def __init__(self, mlp: MultiAgentMLP):
+    def __init__(self, mlp: MultiAgentMLP, width: int = 0):
+        """width > 0: standardise the `width` inputs by the buffers `loc` and `scale` (set by `set_norm`)."""
         super().__init__()
         self.mlp = mlp
+        self.norm = width > 0
+        if self.norm:
+            self.register_buffer("loc", torch.zeros(width))
+            self.register_buffer("scale", torch.ones(width))
 
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return torch.tanh(self.mlp(obs))
+    def forward(self, obs: torch.Tensor, conflict_map: torch.Tensor | None = None) -> torch.Tensor:
+        return torch.tanh(self.mlp(self.inputs(obs, conflict_map)))
+
+    def inputs(self, obs: torch.Tensor, conflict_map: torch.Tensor | None = None) -> torch.Tensor:
+        x = obs if conflict_map is None else torch.cat([obs, conflict_map.to(obs.dtype)], -1)
+        return (x - self.loc) / self.scale if self.norm else x
+
+    @torch.no_grad()
+    def set_norm(self, x: torch.Tensor) -> None:
+        """Standardise by the mean and standard deviation (floored at 1e-3) of the inputs x [..., width]."""
+        x = x.reshape(-1, x.shape[-1])
+        self.loc.copy_(x.mean(0))
+        self.scale.copy_(x.std(0).clamp_min(1e-3))
 
 
 def make_actor(spec: dict, device="cpu") -> TensorDictModule:
-    """Deterministic actor: ("agents","observation") [.., N, obs_dim] -> ("agents","action") [.., N, 1]."""
+    """Deterministic actor: ("agents","observation") [.., N, obs_dim] (and ("agents","conflict_map")
+    [.., N, map_plans]) -> ("agents","action") [.., N, 1]."""
+    plans = int(spec.get("map_plans", 0))
+    width = spec["obs_dim"] + plans
     mlp = MultiAgentMLP(
-        n_agent_inputs=spec["obs_dim"], n_agent_outputs=1, n_agents=spec["n_agents"],
+        n_agent_inputs=width, n_agent_outputs=1, n_agents=spec["n_agents"],
         centralized=False, share_params=spec["share_params"], device=device,
         depth=spec["depth"], num_cells=spec["hidden"], activation_class=ACTIVATIONS[spec["activation"]])
-    return TensorDictModule(Actor(mlp), in_keys=[OBS], out_keys=[ACTION])
+    actor = Actor(mlp, width if spec.get("input_norm", False) else 0).to(device)
+    return TensorDictModule(actor, in_keys=[OBS, MAP] if plans else [OBS], out_keys=[ACTION])
 
 
 class ObsActionInput(nn.Module):

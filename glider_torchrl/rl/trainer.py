@@ -3,13 +3,16 @@
 One iteration = one episode of every cluster, collected by `Collector` with the exploring actors
 (Eq. 13), stored in a `TensorDictReplayBuffer`, followed by `updates_per_iter` gradient steps of
 `DDPGLoss` (TD(0) targets from target actors and target critics, Eqs. 15-20) and `SoftUpdate`
-(Eq. 14). Read top to bottom: build -> (resume) -> loop { collect, update, log, evaluate, save }.
+(Eq. 14). With a teacher (rl.teacher, `teacher=dagger`), the first iterations are DAgger rounds of the
+classical planner instead, and the actor loss gains its Q-filtered cloning term. Read top to bottom:
+build -> (resume) -> loop { DAgger round | collect, update; log, evaluate, save }.
 """
 from __future__ import annotations
 
 import json
 import math
 import time
+import warnings
 from dataclasses import asdict, replace
 from pathlib import Path
 
@@ -25,18 +28,19 @@ from tqdm import tqdm
 
 from ..env.cluster import GliderClusterEnv
 from ..env.metrics import rollout_metrics
+from ..guidance.conflict_map import MAP
 from ..safety.stack import flight_stack, training_stack
 from .best import BestActors, selection_score
 from .checkpoint import ACTORS_FORMAT, atomic_save, safe_load
 from .config import resolve_device
-from .logging import log_scalars, make_logger
+from .logging import log_scalars, make_logger, train_scalars
 from .models import ACTION, NEIGHBOR_INDEX, OBS, Q_VALUE, actor_spec_dict, make_actor, make_critic
+from .teacher import Teacher
 from .progress import ProgressFile
 
 STATE_FORMAT = "glider-torchrl/train_state/v1"
 BUFFER_KEYS = [OBS, ACTION, ("next",) + OBS, ("next", "agents", "reward"), ("next", "agents", "done"),
                ("next", "agents", "terminated")]
-TERMS = ("r_d", "r_u", "r_f", "r_a", "r_override")
 
 
 class NonFiniteLossError(RuntimeError):
@@ -49,16 +53,47 @@ def make_envs(cfg, device):
     the same scenarios with the actors alone behind the geofence (what the actors keep apart themselves)."""
     scn = cfg.env.scenario()
     onboard = cfg.env.onboard()
-    train_scn = replace(scn, clusters=min(scn.clusters, cfg.episodes))  # no more clusters than episodes asked for
-    train = training_stack(GliderClusterEnv(train_scn, cfg.wind, cfg.reward, device=device, seed=cfg.seed), onboard)
+    train_scn = replace(scn, clusters=max(1, min(scn.clusters, cfg.episodes)))  # no more clusters than episodes asked for
+    train = training_stack(GliderClusterEnv(train_scn, cfg.wind, cfg.reward, device=device, seed=cfg.seed,
+                                            datalink=onboard.conflict_map), onboard)
 
     def fixed_scenarios(datalink: bool) -> GliderClusterEnv:
         return GliderClusterEnv(replace(scn, clusters=cfg.eval.rounds), cfg.wind, cfg.reward, device=device,
                                 seed=cfg.eval.seed, datalink=datalink)
 
-    evaluation = flight_stack(fixed_scenarios(onboard.switch), onboard)
-    alone = flight_stack(fixed_scenarios(False), replace(onboard, shield_switch_m=0.0)) if onboard.switch else None
+    evaluation = flight_stack(fixed_scenarios(onboard.datalink), onboard)
+    alone_onboard = replace(onboard, shield_switch_m=0.0)
+    alone = flight_stack(fixed_scenarios(alone_onboard.datalink), alone_onboard) if onboard.switch else None
     return train, evaluation, alone
+
+
+@torch.no_grad()
+def evaluate_actors(actor, eval_env, alone_env, steps: int, seed: int, hit_km: float) -> dict:
+    """The deterministic actors on the fixed evaluation scenarios of `seed`, in the default flight; where the
+    planner switch flies, also the share of aircraft it flew and the actors' own figures with the geofence alone
+    (alone_env)."""
+    out = {}
+    for suffix, env in (("", eval_env), ("_no_switch", alone_env)):
+        if env is None:
+            continue
+        env.set_seed(seed)  # the same fixed scenarios every time
+        with set_exploration_type(ExplorationType.DETERMINISTIC):
+            td = env.rollout(steps, actor, break_when_any_done=False)
+        m = rollout_metrics(td, hit_km)
+        if not suffix:
+            out.update(m)
+            if ("next", "agents", "switched") in td.keys(True):
+                out["switch_share"] = float(td["next", "agents", "switched"][:, -1].float().mean())
+        else:
+            out.update({f"{k}{suffix}": m[k] for k in ("mean_miss_km", "hit_rate", "collisions", "out_of_area")})
+    return out
+
+
+def hard_update(updater: SoftUpdate) -> None:
+    """Copy the live parameters into the targets (TorchRL warns "already initialized": the copy is the point)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        updater.init_()
 
 
 class Trainer:
@@ -76,11 +111,17 @@ class Trainer:
         n, obs_dim = world.n_agents, world.obs_dim
         self.steps = world.max_steps
         self.clusters = world.batch_size[0]
-        self.iterations = math.ceil(cfg.episodes / self.clusters)
+        # the teacher's DAgger rounds are the first iterations, then one MADDPG iteration per `clusters` episodes
+        self.teacher_iters = cfg.teacher.rounds + 1 if cfg.teacher.active else 0
+        self.rl_iterations = math.ceil(cfg.episodes / self.clusters)
+        self.iterations = self.teacher_iters + self.rl_iterations
         frames_per_batch = self.clusters * self.steps
+        self.map_keys = [MAP, ("next",) + MAP] if MAP in self.env.observation_spec.keys(True) else []
+        plans = int(self.env.observation_spec[MAP].shape[-1]) if self.map_keys else 0
 
-        # actors mu_i(o_i) and critics Q_i(x, a_1..a_N)
-        self.actor_spec = actor_spec_dict(obs_dim, n, a.actor_hidden, a.actor_depth, a.share_actor_params, a.activation)
+        # actors mu_i(o_i) (with the conflict map, where the aircraft compute it) and critics Q_i(x, a_1..a_N)
+        self.actor_spec = actor_spec_dict(obs_dim, n, a.actor_hidden, a.actor_depth, a.share_actor_params, a.activation,
+                                          map_plans=plans, input_norm=cfg.teacher.active)
         self.actor = make_actor(self.actor_spec, self.device)
         self.critic = make_critic(obs_dim, n, a.critic_hidden, a.critic_depth, a.centralized_critic,
                                   a.share_critic_params, a.activation, self.device, scope=a.critic_scope,
@@ -88,7 +129,7 @@ class Trainer:
         # Eq. 13: Gaussian noise on the action, clipped to the action bounds, sigma annealed
         self.noise = AdditiveGaussianModule(
             spec=self.env.full_action_spec_unbatched[ACTION], sigma_init=a.sigma_init, sigma_end=a.sigma_end,
-            annealing_num_steps=max(1, int(a.anneal_frac * self.iterations * frames_per_batch)),
+            annealing_num_steps=max(1, int(a.anneal_frac * self.rl_iterations * frames_per_batch)),
             action_key=ACTION, device=self.device)
         self.explore = TensorDictSequential(self.actor, self.noise)
 
@@ -105,8 +146,9 @@ class Trainer:
         self.opt_critic = torch.optim.Adam(self.critic_params, lr=a.lr_critic)
 
         # the neighbour-action critic also reads which aircraft fill each neighbour slot, now and next
-        self.buffer_keys = BUFFER_KEYS + ([NEIGHBOR_INDEX, ("next",) + NEIGHBOR_INDEX]
-                                          if a.centralized_critic and a.critic_scope == "neighbors" else [])
+        self.buffer_keys = BUFFER_KEYS + self.map_keys + (
+            [NEIGHBOR_INDEX, ("next",) + NEIGHBOR_INDEX] if a.centralized_critic and a.critic_scope == "neighbors" else [])
+        self.teacher = Teacher(cfg.teacher, cfg, self.device, a.batch_size) if cfg.teacher.active else None
         self.buffer = TensorDictReplayBuffer(
             storage=LazyTensorStorage(a.buffer_size, device=self.device), sampler=RandomSampler(),
             batch_size=a.batch_size)
@@ -135,8 +177,11 @@ class Trainer:
             # keep the actor's pre-tanh output of order one: where tanh saturates its gradient vanishes
             # and a DDPG actor pushed there by a young critic can stay stuck (written here because
             # DDPGLoss has no such term)
-            pre = self.actor.module.mlp(batch.get(OBS))
+            pre = self.actor.module.mlp(self.actor.module.inputs(batch.get(OBS), batch.get(MAP, None)))
             actor_loss = actor_loss + self.cfg.algo.actor_preact_reg * pre.pow(2).mean()
+        extra = {}
+        if self.teacher is not None and self.cfg.teacher.bc_weight > 0:
+            actor_loss, extra["loss_bc"] = self.teacher.actor_loss(actor_loss, losses, self.actor, self.critic, Q_VALUE)
         if not (torch.isfinite(actor_loss) and torch.isfinite(critic_loss)):
             raise NonFiniteLossError(
                 f"non-finite loss at update {self.counters['updates']} (actor {float(actor_loss)}, critic "
@@ -147,43 +192,33 @@ class Trainer:
         if self.cfg.algo.grad_clip > 0:
             torch.nn.utils.clip_grad_norm_(self.actor_params, self.cfg.algo.grad_clip)
             torch.nn.utils.clip_grad_norm_(self.critic_params, self.cfg.algo.grad_clip)
-        self.opt_actor.step()
+        if not self._critic_only():
+            self.opt_actor.step()
         self.opt_critic.step()
         self.opt_actor.zero_grad(set_to_none=True)
         self.opt_critic.zero_grad(set_to_none=True)
         self.target_updater.step()
         self.counters["updates"] += 1
-        return {"loss_actor": float(actor_loss.detach()), "loss_critic": float(critic_loss.detach())}
+        return {"loss_actor": float(actor_loss.detach()), "loss_critic": float(critic_loss.detach()), **extra}
+
+    def _critic_only(self) -> bool:
+        """Within the teacher's critic warm-up: the MADDPG episodes so far fit the critics only."""
+        rl_episodes = (self.counters["iteration"] - self.teacher_iters) * self.clusters
+        return self.teacher is not None and rl_episodes <= self.cfg.teacher.critic_warmup_episodes
 
     def _set_learning_rates(self) -> None:
         """Linear decay from lr to lr_end_frac * lr over the iterations; computed from the iteration
         counter alone, so a resumed run continues on the same schedule."""
         a = self.cfg.algo
-        frac = 1.0 - (1.0 - a.lr_end_frac) * (self.counters["iteration"] - 1) / max(self.iterations - 1, 1)
+        k = self.counters["iteration"] - self.teacher_iters  # the MADDPG iteration, from 1
+        frac = 1.0 - (1.0 - a.lr_end_frac) * (k - 1) / max(self.rl_iterations - 1, 1)
         for opt, lr in ((self.opt_actor, a.lr_actor), (self.opt_critic, a.lr_critic)):
             for group in opt.param_groups:
                 group["lr"] = lr * frac
 
-    # ------------------------------------------------------------------ deterministic evaluation
-    @torch.no_grad()
     def evaluate(self) -> dict:
-        """The deterministic actors on the fixed evaluation scenarios, in the default flight; where the planner
-        switch flies, also the share of aircraft it flew and the actors' own figures with the geofence alone."""
-        out = {}
-        for suffix, env in (("", self.eval_env), ("_no_switch", self.alone_env)):
-            if env is None:
-                continue
-            env.set_seed(self.cfg.eval.seed)  # the same fixed scenarios every time
-            with set_exploration_type(ExplorationType.DETERMINISTIC):
-                td = env.rollout(self.steps, self.actor, break_when_any_done=False)
-            m = rollout_metrics(td, self.cfg.reward.hit_km)
-            if not suffix:
-                out.update(m)
-                if ("next", "agents", "switched") in td.keys(True):
-                    out["switch_share"] = float(td["next", "agents", "switched"][:, -1].float().mean())
-            else:
-                out.update({f"{k}{suffix}": m[k] for k in ("mean_miss_km", "hit_rate", "collisions", "out_of_area")})
-        return out
+        return evaluate_actors(self.actor, self.eval_env, self.alone_env, self.steps, self.cfg.eval.seed,
+                               self.cfg.reward.hit_km)
 
     # ------------------------------------------------------------------ the loop
     def train(self) -> dict:
@@ -194,6 +229,9 @@ class Trainer:
         data_iter = iter(self.collector)
         try:
             while c["iteration"] < self.iterations:
+                if c["iteration"] < self.teacher_iters:
+                    self.dagger_round(bar)
+                    continue
                 t0 = time.perf_counter()
                 data = next(data_iter)  # [clusters, steps]: one full episode per cluster
                 t_collect = time.perf_counter() - t0
@@ -210,20 +248,12 @@ class Trainer:
                 self.collector.update_policy_weights_()
                 t_update = time.perf_counter() - t1
                 c["wall_time"] += time.perf_counter() - t0
-                scalars = self._train_scalars(data, losses, t_collect, t_update)
+                scalars = train_scalars(data, losses, t_collect, t_update, cfg.reward.hit_km, float(self.noise.sigma), c)
                 if cfg.eval.interval and c["iteration"] % cfg.eval.interval == 0:
                     self.last_eval = self.evaluate()
                     scalars.update({f"eval/{k}": v for k, v in self.last_eval.items() if isinstance(v, (int, float))})
                     self.best.offer(self.last_eval, self.actors_payload(), c["episodes"])
-                log_scalars(self.logger, scalars, c["episodes"])
-                self.progress.append({"iteration": c["iteration"], "episodes": c["episodes"],
-                                      "wall_time_s": c["wall_time"], **scalars})
-                bar.set_postfix(miss_km=f"{scalars['train/mean_miss_km']:.2f}",
-                                hit=f"{scalars['train/hit_rate']:.3f}",
-                                eval_miss=f"{self.last_eval['mean_miss_km']:.2f}" if self.last_eval else "-")
-                bar.update(1)
-                if c["iteration"] % cfg.checkpoint.interval == 0 or c["iteration"] == self.iterations:
-                    self.save()
+                self._log(scalars, bar)
         finally:
             bar.close()
             self.collector.shutdown()
@@ -236,25 +266,35 @@ class Trainer:
         log_scalars(self.logger, {f"final/{k}": v for k, v in final.items()}, c["episodes"])
         return final
 
-    def _train_scalars(self, data, losses, t_collect, t_update) -> dict:
-        nxt = data["next", "agents"]
-        m = rollout_metrics(data, self.cfg.reward.hit_km)
-        s = {"train/episode_return": float(nxt["reward"].sum(1).mean()),
-             "train/mean_miss_km": m["mean_miss_km"], "train/min_miss_km": m["min_miss_km"],
-             "train/max_miss_km": m["max_miss_km"], "train/hit_rate": m["hit_rate"],
-             "train/collisions": m["collisions"], "train/out_of_area": m["out_of_area"],
-             "train/exploration_sigma": float(self.noise.sigma),
-             "perf/env_frames_per_s": data.numel() / max(t_collect, 1e-9),
-             "perf/agent_steps_per_s": data.numel() * self.env.base_env.n_agents / max(t_collect, 1e-9),
-             "time/wall_s": self.counters["wall_time"], "time/updates": self.counters["updates"]}
-        for term in TERMS:
-            if ("info", term) in nxt.keys(True):
-                s[f"train/return_{term}"] = float(nxt["info", term].sum(1).mean())
-        if losses:
-            s["loss/actor"] = sum(x["loss_actor"] for x in losses) / len(losses)
-            s["loss/critic"] = sum(x["loss_critic"] for x in losses) / len(losses)
-            s["perf/grad_steps_per_s"] = len(losses) / max(t_update, 1e-9)
-        return s
+    def dagger_round(self, bar) -> None:
+        """One DAgger round (rl.teacher): the teacher (round 0) or the actors fly, the teacher labels, the actors
+        are fitted to the aggregate; then the periodic evaluation, every round."""
+        c, t0, k = self.counters, time.perf_counter(), self.counters["iteration"]
+        data, mse, t_collect = self.teacher.round(k, self.actor, self.actor_params)
+        hard_update(self.target_updater)  # MADDPG's target actors start from the clone, not its initialisation
+        self.collector.update_policy_weights_()
+        c["episodes"] += data.shape[0]
+        c["iteration"] += 1
+        c["wall_time"] += time.perf_counter() - t0
+        scalars = train_scalars(data, [], t_collect, time.perf_counter() - t0 - t_collect, self.cfg.reward.hit_km,
+                                float(self.noise.sigma), c)
+        scalars.update({"loss/bc_mse": mse, "train/teacher_flies": float(k == 0), **self.teacher.timing})
+        self.last_eval = self.evaluate()
+        scalars.update({f"eval/{key}": v for key, v in self.last_eval.items() if isinstance(v, (int, float))})
+        if k > 0:  # round 0's actors have not flown yet
+            self.best.offer(self.last_eval, self.actors_payload(), c["episodes"])
+        self._log(scalars, bar, save=True)
+
+    def _log(self, scalars: dict, bar, save: bool = False) -> None:
+        c = self.counters
+        log_scalars(self.logger, scalars, c["episodes"])
+        self.progress.append({"iteration": c["iteration"], "episodes": c["episodes"],
+                              "wall_time_s": c["wall_time"], **scalars})
+        bar.set_postfix(miss_km=f"{scalars['train/mean_miss_km']:.2f}", hit=f"{scalars['train/hit_rate']:.3f}",
+                        eval_miss=f"{self.last_eval['mean_miss_km']:.2f}" if self.last_eval else "-")
+        bar.update(1)
+        if save or c["iteration"] % self.cfg.checkpoint.interval == 0 or c["iteration"] == self.iterations:
+            self.save()
 
     # ------------------------------------------------------------------ checkpoints
     def actors_payload(self) -> dict:
@@ -273,10 +313,14 @@ class Trainer:
                  "counters": dict(self.counters) | {"best_score": self.best.score, "best_episodes": self.best.episodes},
                  "rng_torch": torch.get_rng_state(),
                  "rng_env": self.env.base_env.rng.get_state()}
+        if self.teacher is not None:  # the DAgger rounds' scenarios continue where they stopped
+            state["rng_teacher_env"] = self.teacher.env.base_env.rng.get_state()
         if torch.cuda.is_available():
             state["rng_cuda"] = torch.cuda.get_rng_state_all()
         if self.cfg.checkpoint.save_buffer and len(self.buffer):
             state["buffer"] = self.buffer[:].to("cpu").to_dict()
+        if self.teacher is not None and len(self.teacher.demos):  # the aggregate: the cloning term reads it
+            state["demos"] = self.teacher.demos[:].to("cpu").to_dict()
         atomic_save(state, self.run_dir / "train_state.pt")
         atomic_save(self.actors_payload(), self.run_dir / "actors.pt")
 
@@ -295,6 +339,9 @@ class Trainer:
         if "rng_cuda" in state and torch.cuda.is_available():
             torch.cuda.set_rng_state_all(state["rng_cuda"])
         self._rng_states = {"torch": state["rng_torch"].cpu(), "env": state["rng_env"].cpu()}
-        if "buffer" in state:
-            self.buffer.extend(TensorDict(state["buffer"], batch_size=[state["buffer"][OBS[0]][OBS[1]].shape[0]]))
+        if self.teacher is not None and "rng_teacher_env" in state:
+            self.teacher.env.base_env.rng.set_state(state["rng_teacher_env"].cpu())
+        for key, buffer in (("buffer", self.buffer), ("demos", self.teacher.demos if self.teacher else None)):
+            if key in state and buffer is not None:
+                buffer.extend(TensorDict(state[key], batch_size=[state[key][OBS[0]][OBS[1]].shape[0]]).to(self.device))
         self.progress.truncate(self.counters["iteration"])  # drop rows logged after the checkpoint

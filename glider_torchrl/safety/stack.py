@@ -2,7 +2,9 @@
 
     training:            policy -> Geofence -> env, and OverrideCost on the reward
     flight / evaluation: policy -> PlannerSwitch -> Geofence -> env
-`env.shield=false` flies the bare env (the paper's setting); `env.shield_switch_m=0` flies no switch.
+and, with `env.conflict_map`, the ConflictMap after each reset and step, which the actors read beside their
+observation. `env.shield=false` flies the bare env (the paper's setting); `env.shield_switch_m=0` flies no
+switch.
 """
 from __future__ import annotations
 
@@ -12,6 +14,8 @@ from torchrl.envs import Compose, TransformedEnv
 
 from ..checks import check
 from ..env.cluster import GliderClusterEnv
+from ..guidance.conflict_map import ConflictMap
+from ..guidance.policy import BASELINES
 from .cost import OverrideCost
 from .geofence import Geofence
 from .switch import PlannerSwitch
@@ -28,7 +32,11 @@ class OnboardConfig:
     # m, planner switch (0 = off), flight only: 1000 m left 0 colliding pairs on the paper's test, 800 m 1-2
     shield_switch_m: float = 1000.0
     shield_switch_s: float = 100.0  # s, the switch's look-ahead: to t_f
-    shield_compile: bool = True  # torch.compile the switch's predictor step: 3.5x faster decisions on CPU
+    shield_compile: bool = True  # torch.compile the switch's and the map's predictor step: 3.5x faster on CPU
+    # the planner's conflict map beside each actor's observation (guidance.conflict_map): from it a network
+    # learns the planner's avoidance (cloning: 4-8 colliding pairs per 100 rounds; without it 97-111); on with
+    # teacher=dagger (conf/teacher/dagger.yaml)
+    conflict_map: bool = False
 
     def validate(self) -> "OnboardConfig":
         for f in ("shield_fence_m", "shield_switch_m"):
@@ -41,20 +49,31 @@ class OnboardConfig:
     def switch(self) -> bool:
         return self.shield and self.shield_switch_m > 0
 
+    @property
+    def datalink(self) -> bool:
+        """The env must emit the datalink: the switch and the conflict map read it."""
+        return self.switch or self.conflict_map
+
+
+def conflict_map(env: GliderClusterEnv, onboard: OnboardConfig) -> list:
+    """The conflict map in the planner's terms: the strongest classical planner's gains (its teacher's)."""
+    return [ConflictMap(env.layout, env.datalink, BASELINES["planner"], compile=onboard.shield_compile)] \
+        if onboard.conflict_map else []
+
 
 def training_stack(env: GliderClusterEnv, onboard: OnboardConfig) -> TransformedEnv:
     """The env of the training episodes: the geofence on every action, and its override cost."""
-    layers = []
+    layers = conflict_map(env, onboard)
     if onboard.shield and onboard.shield_fence_m > 0:
-        layers = [Geofence(env.layout, onboard.shield_fence_m, onboard.shield_fence_s),
-                  OverrideCost(env.reward_cfg.w_override)]
+        layers += [Geofence(env.layout, onboard.shield_fence_m, onboard.shield_fence_s),
+                   OverrideCost(env.reward_cfg.w_override)]
     return TransformedEnv(env, Compose(*layers))
 
 
 def flight_stack(env: GliderClusterEnv, onboard: OnboardConfig) -> TransformedEnv:
     """The env of flight and evaluation: the planner switch, then the geofence (the inverse pass runs the
-    last transform first). The switch needs the env built with `datalink=onboard.switch`."""
-    layers = []
+    last transform first). The switch and the map need the env built with `datalink=onboard.datalink`."""
+    layers = conflict_map(env, onboard)
     if onboard.shield and onboard.shield_fence_m > 0:
         layers.append(Geofence(env.layout, onboard.shield_fence_m, onboard.shield_fence_s))
     if onboard.switch:

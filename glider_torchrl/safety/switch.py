@@ -1,10 +1,14 @@
 """The onboard planner switch: runtime assurance by the classical planner.
 
-The policy's action, followed by the range-excess law to t_f, is one more plan for the classical planner
-(guidance.planner). Where that plan comes within `switch_m` of a neighbour over `switch_s` (each neighbour,
-from the datalink, predicted flying the law to its own target), the planner's cheapest plan flies that
-decision instead (conflicts kept on the side the nominal paths pass), and, latched, every later decision of
-that aircraft to t_f. Each aircraft checks on its own observation and datalink.
+The policy's action is checked for a recovery: the classical planner's plans (guidance.planner) that fly it
+for one decision, then turn on by each coarse delta and follow the range-excess law to t_f. Where the best of
+them comes deeper within `switch_m` of a neighbour over `switch_s` than the planner's own choice does
+(each neighbour, from the datalink, predicted flying the law to its own target; conflicts kept on the side the
+nominal paths pass), the planner's cheapest plan flies that decision instead, and, latched, every later
+decision of that aircraft to t_f. Each aircraft checks on its own observation and datalink. (Checking only
+"the action, then the law" switched 35% of the aircraft even with the planner itself as pilot, since any
+avoidance in progress failed it; "a recovery as clear as the planner's clearest plan" 5.4%, where the
+planner trades some depth for miss.)
 
 Keys: ("agents", "switched") [B, N, 1], the latch (the switch has flown this aircraft; False after a reset
 of its cluster), and ("agents", "switch_active") [B, N, 1], the switch flew this decision.
@@ -40,8 +44,8 @@ class PlannerSwitch(ActionLayer):
         nb = tracks(self.datalink, td.get(DATALINK).to(a.dtype), self.layout.ground_velocity(obs))
         fly = td.get(self.LATCH).squeeze(-1)
         if self.datalink.k > 0:
-            # two stages: the policy's plan alone for every aircraft, then the whole predictor only for the
-            # aircraft in conflict or latched (a few percent of decisions), gathered into one flat batch
+            # two stages: the recoveries from the policy's action for every aircraft, then the whole predictor
+            # only for the aircraft without one or latched (a few percent of decisions), in one flat batch
             fly = fly | self.planner.conflict(st, nb, a)
         out = a
         if bool(fly.any()):

@@ -1,0 +1,56 @@
+"""The learned actors' table of docs/results.md ("Actors that separate themselves"): each run's actors on the
+paper's test (100 rounds x 12 aircraft, gusty wind <= 30 m/s) under several evaluation seeds, in the default
+flight and alone behind the geofence (env.shield_switch_m=0), beside the strongest classical planner on the
+same scenarios; one JSON line each. It does in one process (one compile of the planner) what these do:
+
+    python evaluate.py checkpoint=RUN seed=T                        # default flight
+    python evaluate.py checkpoint=RUN seed=T env.shield_switch_m=0  # the actors alone
+    python evaluate.py policy=baseline seed=T                       # the classical planner
+
+usage: python docs/scripts/teacher_tests.py --seeds 2024 7 11 --runs outputs/issue16/seed0 ... [--baseline]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from glider_torchrl.config import EnvConfig, compose, to_object
+from glider_torchrl.eval.evaluate import evaluate, load_actors
+
+KEYS = ("mean_miss_km", "hit_rate", "collisions", "out_of_area", "switch_share", "switch_decision_share",
+        "geofence_override_share", "decision_latency_ms")
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--seeds", type=int, nargs="+", default=[2024, 7, 11])
+    p.add_argument("--runs", nargs="*", default=[])
+    p.add_argument("--baseline", action="store_true", help="also the classical planner (policy=baseline)")
+    args = p.parse_args()
+    ec = to_object(compose("evaluate", []))
+    out = Path(tempfile.mkdtemp())
+    for seed in args.seeds:
+        jobs = [(run, flight) for run in args.runs for flight in ("default", "alone")]
+        jobs += [("baseline", "baseline")] if args.baseline else []
+        for run, flight in jobs:
+            if run == "baseline":
+                env_cfg, policy, ckpt = ec.env, "baseline", None
+            else:
+                _, payload = load_actors(run)
+                env_cfg = EnvConfig(**{k: v for k, v in payload["env"].items() if k in EnvConfig.__dataclass_fields__})
+                env_cfg = replace(env_cfg, record=False, **({"shield_switch_m": 0.0} if flight == "alone" else {}))
+                policy, ckpt = "learned", run
+            t0 = time.perf_counter()
+            rep = evaluate(env_cfg, ec.wind, ec.reward, policy=policy, checkpoint=ckpt, rounds=ec.rounds, seed=seed,
+                           out_dir=out, figures=False, trajectories=False, baseline="planner")
+            row = {"run": run, "flight": flight, "seed": seed, **{k: rep.get(k) for k in KEYS},
+                   "eval_s": round(time.perf_counter() - t0, 1)}
+            print(json.dumps(row), flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,121 @@
+"""The classical planner as teacher: DAgger before MADDPG, then a Q-filtered cloning term beside it.
+
+1. DAgger (Ross et al. 2011). Round 0 flies the teacher itself; every later round flies the current actors
+   (deterministic, through the training stack) and the teacher labels each state they visited. The actors are
+   fitted by mean-squared error to the teacher's actions on every labelled state so far (the aggregate).
+2. MADDPG fine-tuning (the trainer's loop). The aggregate stays as a demonstration buffer (DDPGfD, Vecerik et
+   al. 2017); on a batch of it the actor loss gains a cloning term that counts only where the critic rates the
+   teacher's action higher than the actor's (the Q-filter of Nair et al. 2018), weighted as TD3+BC does
+   (the Q term divided by its mean magnitude).
+
+The teacher reads what the aircraft read (its observation and the datalink); the wind is never read. Its
+planner runs batched over every cluster of a round, one decision slice at a time.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+import torch
+from tensordict import TensorDict
+from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from ..env.cluster import ACTION, DATALINK, NEIGHBOR_INDEX, OBS, GliderClusterEnv
+from ..guidance.conflict_map import MAP
+from ..guidance.policy import baseline_policy
+from ..safety.stack import training_stack
+from .config import TeacherConfig
+
+TEACHER = ("agents", "teacher_action")
+
+
+class Teacher:
+    def __init__(self, cfg: TeacherConfig, train_cfg, device, batch_size: int):
+        """train_cfg: the run's TrainConfig (its scenario, wind, reward and onboard layers)."""
+        self.cfg, self.device = cfg, device
+        scn = replace(train_cfg.env.scenario(), clusters=cfg.clusters)
+        # its own scenarios: a seed apart from the MADDPG episodes' and the evaluations'
+        self.env = training_stack(GliderClusterEnv(scn, train_cfg.wind, train_cfg.reward, device=device,
+                                                   seed=train_cfg.seed + 7919, datalink=True), train_cfg.env.onboard())
+        self.policy = baseline_policy(self.env, cfg.baseline)
+        if train_cfg.env.shield_compile:
+            self.policy.planner.compile()
+        self.keys = [OBS, NEIGHBOR_INDEX, TEACHER] + ([MAP] if MAP in self.env.observation_spec.keys(True) else [])
+        self.demos = TensorDictReplayBuffer(
+            storage=LazyTensorStorage((cfg.rounds + 1) * cfg.clusters * self.env.base_env.max_steps, device=device),
+            sampler=RandomSampler(), batch_size=batch_size)
+
+    @torch.no_grad()
+    def label(self, td: TensorDict) -> torch.Tensor:
+        """The teacher's action [B, T, N, 1] at each visited state, one decision slice at a time."""
+        out = torch.empty_like(td.get(ACTION))
+        for t in range(td.shape[1]):
+            out[:, t] = self.policy(td[:, t].select(OBS, DATALINK).clone()).get(ACTION)
+        return out
+
+    @torch.no_grad()
+    def fly(self, k: int, actor) -> TensorDict:
+        """Round k: the teacher (k = 0) or the actors fly one episode per cluster; their states, labelled, join
+        the aggregate. Returns the rollout [B, T]."""
+        t0 = time.perf_counter()
+        with set_exploration_type(ExplorationType.DETERMINISTIC):
+            td = self.env.rollout(self.env.base_env.max_steps, self.policy if k == 0 else actor,
+                                  break_when_any_done=False)
+        t1 = time.perf_counter()
+        td.set(TEACHER, td.get(ACTION) if k == 0 else self.label(td))
+        # s: the round's flight (with the conflict map and the geofence) and the teacher's labels, all clusters
+        self.timing = {"perf/round_flight_s": t1 - t0, "perf/teacher_label_s": time.perf_counter() - t1}
+        self.demos.extend(td.select(*self.keys).reshape(-1))
+        if k == 0 and getattr(actor.module, "norm", False):  # the actors' inputs standardised on the teacher's states
+            actor.module.set_norm(torch.cat([td.get(OBS)] + ([td.get(MAP)] if MAP in self.keys else []), -1))
+        return td
+
+    def round(self, k: int, actor, params) -> tuple[TensorDict, float, float]:
+        """DAgger round k: fly and label, then fit; the rollout, the fit's last-pass loss and the flight's time
+        (s, flight and labels)."""
+        data = self.fly(k, actor)
+        return data, self.fit(k, actor, params), sum(self.timing.values())
+
+    def fit(self, k: int, actor, params) -> float:
+        """Mean-squared error of the actors to the teacher over the aggregate, `epochs` passes; the last pass's
+        mean loss."""
+        c = self.cfg
+        opt = torch.optim.Adam(params, lr=c.lr * c.lr_decay ** k)
+        data = self.demos[:]
+        n = len(data)
+        for _ in range(c.epochs):
+            perm = torch.randperm(n, device=data.device)
+            total = 0.0
+            for i in range(0, n, c.batch):
+                b = data[perm[i:i + c.batch]]
+                loss = (actor(b.select(*[key for key in self.keys if key != TEACHER])).get(ACTION)
+                        - b.get(TEACHER)).pow(2).mean()
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                opt.step()
+                total += float(loss.detach()) * len(b)
+        return total / n
+
+    def bc_term(self, actor, critic, q_key) -> torch.Tensor:
+        """The Q-filtered cloning term on a batch of demonstrations: mean over aircraft of
+        1[Q(o, a_teacher) > Q(o, mu(o))] (mu(o) - a_teacher)^2, each critic given its neighbours' actions of the
+        same kind (the teacher's with the teacher's, the actors' with the actors')."""
+        b = self.demos.sample()
+        a_pi = actor(b.select(*[key for key in self.keys if key != TEACHER])).get(ACTION)
+        a_t = b.get(TEACHER)
+        err = (a_pi - a_t).pow(2)
+        if not self.cfg.q_filter:
+            return err.mean()
+        with torch.no_grad():
+            q_t = critic(b.select(OBS, NEIGHBOR_INDEX).set(ACTION, a_t)).get(q_key)
+            q_pi = critic(b.select(OBS, NEIGHBOR_INDEX).set(ACTION, a_pi.detach())).get(q_key)
+        return ((q_t > q_pi).to(err.dtype) * err).mean()
+
+    def actor_loss(self, actor_loss: torch.Tensor, losses, actor, critic, q_key) -> tuple[torch.Tensor, float]:
+        """TD3+BC: DDPGLoss's Q term (losses["loss_actor"], within actor_loss) divided by the critic's mean
+        magnitude, plus bc_weight x the Q-filtered cloning term; the new actor loss and the term's value."""
+        q_scale = losses["pred_value"].detach().abs().mean().clamp_min(1e-3)
+        bc = self.bc_term(actor, critic, q_key)
+        q = losses["loss_actor"]
+        return actor_loss - q + q / q_scale + self.cfg.bc_weight * bc, float(bc.detach())

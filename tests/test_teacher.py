@@ -1,0 +1,182 @@
+"""The teacher (rl.teacher): DAgger labels, cloning, the Q-filter, and the actors reading the conflict map."""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
+
+from glider_torchrl.config import compose, to_object
+from glider_torchrl.eval.evaluate import evaluate, load_actors
+from glider_torchrl.guidance.conflict_map import MAP, ConflictMap
+from glider_torchrl.guidance.policy import BASELINES
+from glider_torchrl.rl.models import ACTION, OBS, Q_VALUE
+from glider_torchrl.rl.teacher import TEACHER
+from glider_torchrl.rl.trainer import Trainer
+
+TINY = ["experiment=tiny", "logger=none", "progress=false", "device=cpu"]
+
+
+def tiny_config(*extra):
+    return to_object(compose("train", TINY + list(extra)))
+
+
+@pytest.fixture(scope="module")
+def trainer(tmp_path_factory):
+    return Trainer(tiny_config("eval.interval=0"), tmp_path_factory.mktemp("teacher"))
+
+
+def test_teacher_none_is_maddpg_from_scratch_on_the_observation(tmp_path):
+    tr = Trainer(tiny_config("teacher=none"), tmp_path)
+    assert tr.teacher is None and tr.teacher_iters == 0
+    assert tr.actor.in_keys == [OBS] and tr.actor_spec["map_plans"] == 0 and not tr.actor_spec["input_norm"]
+    assert MAP not in tr.env.observation_spec.keys(True) and tr.env.base_env.datalink is None
+
+
+def test_the_actors_read_the_conflict_map_by_key(trainer):
+    assert trainer.actor.in_keys == [OBS, MAP]
+    assert [type(t) for t in trainer.env.transform][0] is ConflictMap
+    assert trainer.actor_spec["map_plans"] == trainer.env.observation_spec[MAP].shape[-1] == 35
+    assert MAP in trainer.buffer_keys and ("next",) + MAP in trainer.buffer_keys
+
+
+def test_round_zero_demonstrates_and_later_rounds_label_the_actors_states(trainer):
+    """Round 0 stores the teacher's own flown actions; a later round flies the actors and stores, for every
+    visited state, the teacher's action recomputed from that state alone (checked on a slice by hand)."""
+    t = trainer.teacher
+    t.demos.empty()
+    demo = t.fly(0, trainer.actor)
+    assert torch.equal(demo.get(TEACHER), demo.get(ACTION))
+    rollout = t.fly(1, trainer.actor)
+    k = rollout.shape[1] // 2
+    by_hand = t.policy(rollout[:, k].select(OBS, ("agents", "datalink")).clone()).get(ACTION)
+    assert torch.equal(rollout.get(TEACHER)[:, k], by_hand)
+    with torch.no_grad():
+        flown = trainer.actor(rollout[:, k].select(OBS, MAP).clone()).get(ACTION)
+    assert torch.allclose(rollout.get(ACTION)[:, k], flown, atol=1e-6)  # the actors flew
+    assert not torch.allclose(by_hand, flown, atol=1e-3)
+    assert len(t.demos) == 2 * rollout.numel()
+
+
+def test_cloning_brings_the_actors_to_the_teacher(trainer):
+    t = trainer.teacher
+    data = t.demos[:]
+
+    def mse():
+        with torch.no_grad():
+            return float((trainer.actor(data.select(OBS, MAP).clone()).get(ACTION) - data.get(TEACHER)).pow(2).mean())
+
+    before = mse()
+    t.cfg = replace(t.cfg, epochs=40)
+    last_pass = t.fit(0, trainer.actor, trainer.actor_params)
+    assert mse() < 0.5 * before and last_pass < before
+
+
+class _Critic(torch.nn.Module):
+    """Q = the action: the critic prefers the larger action."""
+
+    def forward(self, obs, action):
+        return action
+
+
+def test_q_filter_clones_only_where_the_critic_prefers_the_teacher(trainer):
+    t = trainer.teacher
+    critic = TensorDictModule(_Critic(), in_keys=[OBS, ACTION], out_keys=[Q_VALUE])
+    torch.manual_seed(0)
+    b = t.demos.sample()
+    torch.manual_seed(0)
+    got = t.bc_term(trainer.actor, critic, Q_VALUE)
+    with torch.no_grad():
+        a_pi = trainer.actor(b.select(OBS, MAP).clone()).get(ACTION)
+    a_t = b.get(TEACHER)
+    expected = ((a_t > a_pi).float() * (a_pi - a_t).pow(2)).mean()
+    assert torch.allclose(got, expected, atol=1e-6)
+    assert 0 < float(got) < float((a_pi - a_t).pow(2).mean())  # some, not all, samples filtered out
+
+
+def test_actors_stay_decentralised_with_the_map(trainer):
+    """Aircraft 0's action depends on its own observation and map row only."""
+    n = trainer.env.base_env.n_agents
+    td = TensorDict({OBS: torch.randn(4, n, trainer.env.base_env.obs_dim), MAP: torch.rand(4, n, 35)}, [4])
+    a0 = trainer.actor(td.clone()).get(ACTION)
+    other = td.clone()
+    other[MAP][:, 1] += 1.0
+    other[OBS][:, 2] += 1.0
+    a1 = trainer.actor(other.clone()).get(ACTION)
+    assert torch.equal(a0[:, 0], a1[:, 0]) and not torch.allclose(a0[:, 1:], a1[:, 1:])
+
+
+def test_a_teacher_run_flies_its_map_in_evaluation(tmp_path):
+    """Trained with the teacher, the actors are saved with the width of the map and their input scaling, and
+    evaluate.py flies them with the map whatever env.conflict_map says."""
+    cfg = tiny_config("eval.interval=0", "episodes=4")
+    tr = Trainer(cfg, tmp_path / "run")
+    tr.train()
+    actor, payload = load_actors(tmp_path / "run")
+    assert payload["actor"]["map_plans"] == 35 and payload["actor"]["input_norm"]
+    assert not torch.equal(actor.module.scale, torch.ones_like(actor.module.scale))  # set from the teacher's states
+    env = cfg.env
+    env.conflict_map = False
+    rep = evaluate(env, cfg.wind, cfg.reward, policy="learned", checkpoint=tmp_path / "run", rounds=3, seed=5,
+                   out_dir=tmp_path / "eval", figures=False, trajectories=False)
+    assert rep["rounds"] == 3 and rep["decision_latency_ms"] > 0
+
+
+def test_conflict_map_gains_are_the_teachers():
+    env_cfg = tiny_config().env
+    from glider_torchrl.env.cluster import GliderClusterEnv
+    from glider_torchrl.safety.stack import training_stack
+
+    env = training_stack(GliderClusterEnv(env_cfg.scenario(), seed=0, datalink=True), env_cfg.onboard())
+    cmap = env.transform[0]
+    assert isinstance(cmap, ConflictMap) and cmap.planner.g == BASELINES["planner"]
+
+
+def test_resume_mid_dagger_continues_where_it_stopped(tmp_path, monkeypatch):
+    """A run stopped after the teacher's round and resumed gives the actors of the run never stopped: the
+    aggregate, the DAgger scenarios and the MADDPG phase after them continue (2 rounds, then 2 iterations)."""
+    extra = ["eval.interval=0", "episodes=8"]
+    a_dir, b_dir = tmp_path / "a", tmp_path / "b"
+    b_dir.mkdir()
+    save = Trainer.save
+
+    def save_and_keep(self):  # keep the checkpoint written after iteration 1 (the teacher's round)
+        save(self)
+        if self.counters["iteration"] == 1:
+            (b_dir / "train_state.pt").write_bytes((self.run_dir / "train_state.pt").read_bytes())
+
+    monkeypatch.setattr(Trainer, "save", save_and_keep)
+    uninterrupted = Trainer(tiny_config(*extra), a_dir)
+    uninterrupted.train()
+    monkeypatch.setattr(Trainer, "save", save)
+    resumed = Trainer(tiny_config(*extra, f"resume={b_dir}"), b_dir)
+    assert resumed.counters["iteration"] == 1 and len(resumed.teacher.demos) == len(uninterrupted.teacher.demos) // 2
+    resumed.train()
+    assert resumed.counters == uninterrupted.counters | {"wall_time": resumed.counters["wall_time"]}
+    for k, v in uninterrupted.actor.state_dict().items():
+        assert torch.allclose(v, resumed.actor.state_dict()[k], atol=1e-6), k
+
+
+def test_cli_trains_the_clone_and_evaluate_flies_it(tmp_path):
+    """The default command's path end to end (tiny): DAgger only (episodes=0), then evaluate.py on the run."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, PYTHONWARNINGS="ignore")
+    r = subprocess.run([sys.executable, "train.py", "experiment=tiny", "episodes=0", "progress=false", "logger=none",
+                        f"hydra.run.dir={tmp_path / 'run'}"], cwd=root, capture_output=True, text=True, env=env,
+                       timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    r = subprocess.run([sys.executable, "evaluate.py", f"checkpoint={tmp_path / 'run'}", "agents=3", "env=tiny",
+                        "rounds=2", "figures=false", f"hydra.run.dir={tmp_path / 'eval'}"], cwd=root,
+                       capture_output=True, text=True, env=env, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    import json
+
+    rep = json.loads((tmp_path / "eval" / "report.json").read_text())
+    assert rep["rounds"] == 2 and "switch_share" in rep and "geofence_override_share" in rep
