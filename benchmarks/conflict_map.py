@@ -53,8 +53,8 @@ def main() -> None:
     ref = torch.stack(out["full_eager"])
     diff = float((torch.stack(out["full_compiled"]) - ref).abs().max())
     # the coarse map's plans are a subset of headings: compare each aircraft's "some plan clear / all clear"
-    coarse = torch.stack(out["coarse_eager"])
-    agree = float(((coarse > 0).all(-1) == (ref > 0).all(-1)).float().mean())
+    coarse = torch.stack(out["coarse_eager"])[..., :maps["coarse_eager"].plans]  # the depths (then the regrets)
+    agree = float(((coarse > 0).all(-1) == (ref[..., :maps["full_eager"].plans] > 0).all(-1)).float().mean())
     print(f"{'map':16s} {'ms per cluster decision':>24s}")
     for name, v in ms.items():
         print(f"{name:16s} {v:24.2f}")

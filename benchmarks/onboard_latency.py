@@ -29,6 +29,7 @@ from glider_torchrl.eval.evaluate import load_actors
 from glider_torchrl.guidance.conflict_map import ConflictMap
 from glider_torchrl.guidance.policy import BASELINES
 from glider_torchrl.safety import Geofence, PlannerSwitch, flight_stack
+from glider_torchrl.safety.stack import same_gains
 
 REFERENCE = Path(__file__).resolve().parents[1] / "models" / "reference" / "actors.pt"
 
@@ -53,6 +54,9 @@ def main() -> None:
     eager = PlannerSwitch(base.layout, base.datalink, cfg.shield_switch_m, cfg.shield_switch_s)
     fused = PlannerSwitch(base.layout, base.datalink, cfg.shield_switch_m, cfg.shield_switch_s, compile=True)
     cmap = ConflictMap(base.layout, base.datalink, BASELINES["planner"], compile=True) if reads_map else None
+    # in the stack the switch takes the planner's choice from the map the actors read (safety.stack.flight_stack)
+    stacked = PlannerSwitch(base.layout, base.datalink, cfg.shield_switch_m, cfg.shield_switch_s, compile=True,
+                            read_map=reads_map and same_gains(cfg.onboard()))
     features = (lambda td: cmap._call(td)) if reads_map else (lambda td: td)  # noqa: E731
     parts = {
         "actor": lambda td: actor(td),
@@ -60,7 +64,7 @@ def main() -> None:
         "switch_eager": lambda td: eager(actor(td)),
         "switch_compiled": lambda td: fused(actor(td)),
         **({"conflict_map_compiled": lambda td: cmap._call(td)} if reads_map else {}),
-        "stack_compiled": lambda td: fence(fused(actor(features(td)))),
+        "stack_compiled": lambda td: fence(stacked(actor(features(td)))),
     }
     ms = {}
     with torch.no_grad():

@@ -229,8 +229,13 @@ def test_conflict_map_sees_a_crossing_on_the_straight_plan_and_a_way_out():
                    xf=t([90800.0, x1 + 68000.0 * c45]), yf=t([40000.0, y1 + 68000.0 * c45]))
         td = base.load_scenario(scn)
         cmap = ConflictMap(base.layout, base.datalink, gains)
-        m = cmap.conflict_map(td[OBS], td["agents", "datalink"])[0]  # [2 aircraft, plans]
-        assert m.shape == (2, cmap.plans) and bool((m >= 0).all()) and bool((m <= 3).all())
+        both = cmap.conflict_map(td[OBS], td["agents", "datalink"])[0]  # [2 aircraft, 2 plans]
+        assert both.shape == (2, 2 * cmap.plans) and cmap.width == 2 * cmap.plans
+        m, regret = both[:, :cmap.plans], both[:, cmap.plans:]  # the depths, then the regrets
+        assert bool((m >= 0).all()) and bool((m <= 3).all())
+        # each plan's cost above the cheapest: 0 for the chosen plan, capped for the bad ones
+        assert torch.equal(regret.amin(-1), torch.zeros(2)) and bool((regret <= cmap.REGRET_CAP).all())
+        assert bool((regret > 0).any(-1).all())
         straight = int(cmap.planner.deltas.abs().argmin())
         if conflict:
             assert bool((m[:, straight] > 0).all()) and bool((m == 0).any(-1).all())
@@ -239,5 +244,5 @@ def test_conflict_map_sees_a_crossing_on_the_straight_plan_and_a_way_out():
     env = TransformedEnv(GliderClusterEnv({"agents": 3, "clusters": 2, "neighbors": 2}, seed=0, datalink=True),
                          ConflictMap(base.layout, base.datalink, gains))
     out = env.rollout(2, lambda td: td.set(ACTION, torch.zeros(2, 3, 1)))
-    assert out["agents", "conflict_map"].shape == (2, 2, 3, 35)
-    assert out["next", "agents", "conflict_map"].shape == (2, 2, 3, 35)
+    assert out["agents", "conflict_map"].shape == (2, 2, 3, 70)
+    assert out["next", "agents", "conflict_map"].shape == (2, 2, 3, 70)

@@ -246,3 +246,34 @@ def test_the_latch_is_reset_per_cluster():
     after = env.reset(td)["agents", "switched"].squeeze(-1)
     assert not bool(after[0].any())
     assert torch.equal(after[1], latch[1])
+
+
+def test_switch_reading_the_map_decides_as_predicting_it_again():
+    """With the conflict map of the same gains in the stack, the switch takes the planner's choice from it and
+    flies only the recoveries: the same flags and the same actions, over random actions in a crowded cluster."""
+    from glider_torchrl.guidance.conflict_map import ConflictMap
+    from glider_torchrl.guidance.policy import BASELINES
+
+    base = GliderClusterEnv({"agents": 8, "clusters": 3, "neighbors": 3}, {"mode": "gusty", "max": 30}, seed=3,
+                            datalink=True)
+    cmap = ConflictMap(base.layout, base.datalink, BASELINES["planner"])
+    full = PlannerSwitch(base.layout, base.datalink, 1000.0, 100.0)
+    reads = PlannerSwitch(base.layout, base.datalink, 1000.0, 100.0, read_map=True)
+    g = torch.Generator().manual_seed(5)
+    td = base.reset()
+    switched = 0
+    with torch.no_grad():
+        for _ in range(8):
+            td.set(("agents", "switched"), torch.zeros(3, 8, 1, dtype=torch.bool))
+            td = cmap._call(td)
+            td[ACTION] = torch.sign(torch.rand(3, 8, generator=g) * 2 - 1).unsqueeze(-1)
+            a, b = full(td.clone()), reads(td.clone())
+            assert torch.equal(a["agents", "switch_active"], b["agents", "switch_active"])
+            torch.testing.assert_close(a[ACTION], b[ACTION], rtol=0, atol=1e-6)
+            switched += int(a["agents", "switch_active"].sum())
+            _, td = base.step_and_maybe_reset(td)
+    assert switched > 0
+    stack = flight_stack(base, OnboardConfig(conflict_map=True))
+    assert [t.read_map for t in stack.transform if isinstance(t, PlannerSwitch)] == [True]
+    other = flight_stack(base, OnboardConfig(conflict_map=True, shield_switch_m=800.0))
+    assert [t.read_map for t in other.transform if isinstance(t, PlannerSwitch)] == [False]

@@ -38,7 +38,7 @@ def test_teacher_none_is_maddpg_from_scratch_on_the_observation(tmp_path):
 def test_the_actors_read_the_conflict_map_by_key(trainer):
     assert trainer.actor.in_keys == [OBS, MAP]
     assert [type(t) for t in trainer.env.transform][0] is ConflictMap
-    assert trainer.actor_spec["map_plans"] == trainer.env.observation_spec[MAP].shape[-1] == 35
+    assert trainer.actor_spec["map_plans"] == trainer.env.observation_spec[MAP].shape[-1] == 70  # depth, regret
     assert MAP in trainer.buffer_keys and ("next",) + MAP in trainer.buffer_keys
 
 
@@ -99,7 +99,7 @@ def test_q_filter_clones_only_where_the_critic_prefers_the_teacher(trainer):
 def test_actors_stay_decentralised_with_the_map(trainer):
     """Aircraft 0's action depends on its own observation and map row only."""
     n = trainer.env.base_env.n_agents
-    td = TensorDict({OBS: torch.randn(4, n, trainer.env.base_env.obs_dim), MAP: torch.rand(4, n, 35)}, [4])
+    td = TensorDict({OBS: torch.randn(4, n, trainer.env.base_env.obs_dim), MAP: torch.rand(4, n, 70)}, [4])
     a0 = trainer.actor(td.clone()).get(ACTION)
     other = td.clone()
     other[MAP][:, 1] += 1.0
@@ -115,7 +115,7 @@ def test_a_teacher_run_flies_its_map_in_evaluation(tmp_path):
     tr = Trainer(cfg, tmp_path / "run")
     tr.train()
     actor, payload = load_actors(tmp_path / "run")
-    assert payload["actor"]["map_plans"] == 35 and payload["actor"]["input_norm"]
+    assert payload["actor"]["map_plans"] == 70 and payload["actor"]["input_norm"]
     assert not torch.equal(actor.module.scale, torch.ones_like(actor.module.scale))  # set from the teacher's states
     env = cfg.env
     env.conflict_map = False

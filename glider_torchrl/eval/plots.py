@@ -134,6 +134,9 @@ def learning_curves(path: Path, runs: dict[str, Path], hit_km: float = 5.0, pape
         for col, xkey, xlabel in ((0, "episodes", "training episodes"), (1, "wall_time_s", "training wall-clock (min)")):
             x = p[xkey][ok] / (60.0 if xkey == "wall_time_s" else 1.0)
             axes[0, col].plot(x, p["eval/mean_miss_km"][ok], label=name, color=color)
+            if "eval/mean_miss_km_no_switch" in p and np.isfinite(p["eval/mean_miss_km_no_switch"][ok]).any():
+                axes[0, col].plot(x, p["eval/mean_miss_km_no_switch"][ok], ls="--", color=color,
+                                  label=f"{name}: planner switch off")
             axes[1, col].plot(x, 100 * p["eval/hit_rate"][ok], label=name, color=color)
             if safety and "eval/collisions" in p:
                 axes[2, col].plot(x, p["eval/collisions"][ok], label=f"{name}: colliding pairs", color=color)

@@ -76,18 +76,25 @@ class Planner:
         d = torch.cat([torch.zeros(1, dtype=self.deltas.dtype), self.deltas]).to(first.device, first.dtype)
         return self.evaluate(st, nb, d.expand(*first.shape, -1), first=first)[0]
 
-    def conflict(self, st: dict, nb: dict, first: torch.Tensor) -> torch.Tensor:
+    def conflict(self, st: dict, nb: dict, first: torch.Tensor, chosen: torch.Tensor | None = None) -> torch.Tensor:
         """[...] bool: `first` loses separation the planner would keep: the best recovery from it (a plan that
         flies `first` for one decision, then turns on by a coarse delta and follows the law to t_f) comes
         deeper within avoid_m of a neighbour than the planner's own choice among its coarse turn-ons (the
-        cheapest by its cost) does."""
+        cheapest by its cost) does. `chosen` [...]: that choice's depth, where known (the conflict map's, of
+        the same gains): only the recoveries, and the planner's straight plan for the pass sense, are flown."""
         d = self.deltas.to(first.device, first.dtype).expand(*first.shape, -1)
         J = d.shape[-1]
-        own = torch.full_like(d, float("nan"))  # NaN: the law's own first action
-        *_, close, cost = self.evaluate(st, nb, torch.cat([d, d], -1),
-                                        first=torch.cat([first.unsqueeze(-1).expand_as(d), own], -1),
-                                        nominal_plan=J + int(self.deltas.abs().argmin()))
-        chosen = torch.gather(close[..., J:], -1, cost[..., J:].argmin(-1, keepdim=True)).squeeze(-1)
+        straight = int(self.deltas.abs().argmin())
+        rec = first.unsqueeze(-1).expand_as(d)
+        if chosen is None:
+            own = torch.full_like(d, float("nan"))  # NaN: the law's own first action
+            *_, close, cost = self.evaluate(st, nb, torch.cat([d, d], -1), first=torch.cat([rec, own], -1),
+                                            nominal_plan=J + straight)
+            chosen = torch.gather(close[..., J:], -1, cost[..., J:].argmin(-1, keepdim=True)).squeeze(-1)
+        else:
+            own = torch.full_like(d[..., :1], float("nan"))
+            close = self.evaluate(st, nb, torch.cat([d, d[..., straight:straight + 1]], -1),
+                                  first=torch.cat([rec, own], -1), nominal_plan=J)[3]
         return close[..., :J].amin(-1) > chosen + self.CONFLICT_TOL
 
     # depth (of avoid_m) by which the best recovery may be worse than the planner's choice: float rounding only

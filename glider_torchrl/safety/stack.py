@@ -15,6 +15,7 @@ from torchrl.envs import Compose, TransformedEnv
 from ..checks import check
 from ..env.cluster import GliderClusterEnv
 from ..guidance.conflict_map import ConflictMap
+from ..guidance.gains import PlannerGains
 from ..guidance.policy import BASELINES
 from .cost import OverrideCost
 from .geofence import Geofence
@@ -55,6 +56,12 @@ class OnboardConfig:
         return self.switch or self.conflict_map
 
 
+def same_gains(onboard: OnboardConfig) -> bool:
+    """The switch's planner is the map's (BASELINES["planner"]): the switch can read its choice from the map."""
+    return PlannerGains(avoid_m=onboard.shield_switch_m, avoid_horizon_s=onboard.shield_switch_s, intent=True,
+                        sense=True) == BASELINES["planner"]
+
+
 def conflict_map(env: GliderClusterEnv, onboard: OnboardConfig) -> list:
     """The conflict map in the planner's terms: the strongest classical planner's gains (its teacher's)."""
     return [ConflictMap(env.layout, env.datalink, BASELINES["planner"], compile=onboard.shield_compile)] \
@@ -78,5 +85,5 @@ def flight_stack(env: GliderClusterEnv, onboard: OnboardConfig) -> TransformedEn
         layers.append(Geofence(env.layout, onboard.shield_fence_m, onboard.shield_fence_s))
     if onboard.switch:
         layers.append(PlannerSwitch(env.layout, env.datalink, onboard.shield_switch_m, onboard.shield_switch_s,
-                                    compile=onboard.shield_compile))
+                                    compile=onboard.shield_compile, read_map=onboard.conflict_map and same_gains(onboard)))
     return TransformedEnv(env, Compose(*layers))

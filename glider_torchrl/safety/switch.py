@@ -15,9 +15,12 @@ of its cluster), and ("agents", "switch_active") [B, N, 1], the switch flew this
 """
 from __future__ import annotations
 
+import torch
+
 from ..env.cluster import DATALINK, OBS, reset_mask
 from ..env.observation import Layout
 from ..guidance.gains import LawGains, PlannerGains
+from ..guidance.conflict_map import MAP
 from ..guidance.planner import Planner
 from ..guidance.policy import tracks
 from .layer import ActionLayer
@@ -27,8 +30,12 @@ class PlannerSwitch(ActionLayer):
     flag_keys = ("switch_active",)
     LATCH = ("agents", "switched")
 
-    def __init__(self, layout: Layout, datalink: Layout, switch_m: float, switch_s: float, compile: bool = False):
+    def __init__(self, layout: Layout, datalink: Layout, switch_m: float, switch_s: float, compile: bool = False,
+                 read_map: bool = False):
+        """read_map: take the planner's own choice from ("agents", "conflict_map") (a ConflictMap of the same
+        gains in the stack) instead of predicting it again: the same decisions, half the plans."""
         super().__init__()
+        self.read_map = read_map
         if datalink is None:
             raise ValueError("PlannerSwitch needs the datalink: build the env with GliderClusterEnv(datalink=True)")
         self.layout, self.datalink = layout, datalink
@@ -46,7 +53,12 @@ class PlannerSwitch(ActionLayer):
         if self.datalink.k > 0:
             # two stages: the recoveries from the policy's action for every aircraft, then the whole predictor
             # only for the aircraft without one or latched (a few percent of decisions), in one flat batch
-            fly = fly | self.planner.conflict(st, nb, a)
+            chosen = None
+            if self.read_map:  # depths, then regrets: the chosen plan is the one of zero regret
+                cmap = td.get(MAP).to(a.dtype)
+                depth, regret = cmap.chunk(2, -1)
+                chosen = torch.gather(depth, -1, regret.argmin(-1, keepdim=True)).squeeze(-1)
+            fly = fly | self.planner.conflict(st, nb, a, chosen)
         out = a
         if bool(fly.any()):
             out = a.clone()
