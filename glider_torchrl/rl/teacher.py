@@ -6,7 +6,8 @@
 2. MADDPG fine-tuning (the trainer's loop). The aggregate stays as a demonstration buffer (DDPGfD, Vecerik et
    al. 2017); on a batch of it the actor loss gains a cloning term that counts only where the critic rates the
    teacher's action higher than the actor's (the Q-filter of Nair et al. 2018), weighted as TD3+BC does
-   (the Q term divided by its mean magnitude).
+   (the Q term divided by its mean magnitude). `teacher=dagger` stops after DAgger (`episodes=0`): every
+   fine-tuning measured either undid the clone or stayed at it (docs/results.md).
 
 The teacher reads what the aircraft read (its observation and the datalink); the wind is never read. Its
 planner runs batched over every cluster of a round, one decision slice at a time.
