@@ -175,24 +175,39 @@ def test_planner_switch_leaves_clear_traffic_alone():
     assert not bool(flown["next", "agents", "switch_active"].any())
 
 
+def _crowded_env() -> GliderClusterEnv:
+    """3 clusters of 8 aircraft in gusty wind, with the datalink: the switch has work to do."""
+    return GliderClusterEnv({"agents": 8, "clusters": 3, "neighbors": 3}, {"mode": "gusty", "max": 30}, seed=3,
+                            datalink=True)
+
+
+def _random_decisions(base, decisions: int, seed: int, full_rate: bool, before=None):
+    """Yields each decision's state of `base` flown on random actions (full-rate turns or uniform), latch
+    cleared and `before(td)` applied, with its action set."""
+    g = torch.Generator().manual_seed(seed)
+    td = base.reset()
+    for _ in range(decisions):
+        td.set(("agents", "switched"), torch.zeros(3, 8, 1, dtype=torch.bool))
+        if before is not None:
+            td = before(td)
+        u = torch.rand(3, 8, generator=g) * 2 - 1
+        td[ACTION] = (torch.sign(u) if full_rate else u).unsqueeze(-1)
+        yield td
+        _, td = base.step_and_maybe_reset(td)
+
+
 def test_compiled_switch_predictor_equals_eager():
     """PlannerSwitch(compile=True) fuses the predictor's per-decision step with torch.compile: over random
     actions in a crowded cluster, where the switch flies many aircraft, the same actions as eager."""
-    base = GliderClusterEnv({"agents": 8, "clusters": 3, "neighbors": 3}, {"mode": "gusty", "max": 30}, seed=3,
-                            datalink=True)
+    base = _crowded_env()
     eager = PlannerSwitch(base.layout, base.datalink, 800.0, 100.0)
     fused = PlannerSwitch(base.layout, base.datalink, 800.0, 100.0, compile=True)
-    g = torch.Generator().manual_seed(4)
-    td = base.reset()
     switched = 0
     with torch.no_grad():
-        for _ in range(6):
-            td.set(("agents", "switched"), torch.zeros(3, 8, 1, dtype=torch.bool))
-            td[ACTION] = (torch.rand(3, 8, generator=g) * 2 - 1).unsqueeze(-1)
+        for td in _random_decisions(base, 6, seed=4, full_rate=False):
             out = eager(td.clone())
             switched += int(out["agents", "switch_active"].sum())
             torch.testing.assert_close(fused(td.clone())[ACTION], out[ACTION], rtol=0, atol=1e-5)
-            _, td = base.step_and_maybe_reset(td)
     assert switched > 0 and fused.planner.compiled
 
 
@@ -254,24 +269,17 @@ def test_switch_reading_the_map_decides_as_predicting_it_again():
     from glider_torchrl.guidance.conflict_map import ConflictMap
     from glider_torchrl.guidance.policy import BASELINES
 
-    base = GliderClusterEnv({"agents": 8, "clusters": 3, "neighbors": 3}, {"mode": "gusty", "max": 30}, seed=3,
-                            datalink=True)
+    base = _crowded_env()
     cmap = ConflictMap(base.layout, base.datalink, BASELINES["planner"])
     full = PlannerSwitch(base.layout, base.datalink, 1000.0, 100.0)
     reads = PlannerSwitch(base.layout, base.datalink, 1000.0, 100.0, read_map=True)
-    g = torch.Generator().manual_seed(5)
-    td = base.reset()
     switched = 0
     with torch.no_grad():
-        for _ in range(8):
-            td.set(("agents", "switched"), torch.zeros(3, 8, 1, dtype=torch.bool))
-            td = cmap._call(td)
-            td[ACTION] = torch.sign(torch.rand(3, 8, generator=g) * 2 - 1).unsqueeze(-1)
+        for td in _random_decisions(base, 8, seed=5, full_rate=True, before=cmap._call):
             a, b = full(td.clone()), reads(td.clone())
             assert torch.equal(a["agents", "switch_active"], b["agents", "switch_active"])
             torch.testing.assert_close(a[ACTION], b[ACTION], rtol=0, atol=1e-6)
             switched += int(a["agents", "switch_active"].sum())
-            _, td = base.step_and_maybe_reset(td)
     assert switched > 0
     stack = flight_stack(base, OnboardConfig(conflict_map=True))
     assert [t.read_map for t in stack.transform if isinstance(t, PlannerSwitch)] == [True]

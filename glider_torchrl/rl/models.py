@@ -48,8 +48,13 @@ class Actor(nn.Module):
     def forward(self, obs: torch.Tensor, conflict_map: torch.Tensor | None = None) -> torch.Tensor:
         return torch.tanh(self.mlp(self.inputs(obs, conflict_map)))
 
+    @staticmethod
+    def features(obs: torch.Tensor, conflict_map: torch.Tensor | None = None) -> torch.Tensor:
+        """What the network reads, before its standardisation: the observation, then the map where it has one."""
+        return obs if conflict_map is None else torch.cat([obs, conflict_map.to(obs.dtype)], -1)
+
     def inputs(self, obs: torch.Tensor, conflict_map: torch.Tensor | None = None) -> torch.Tensor:
-        x = obs if conflict_map is None else torch.cat([obs, conflict_map.to(obs.dtype)], -1)
+        x = self.features(obs, conflict_map)
         return (x - self.loc) / self.scale if self.norm else x
 
     @torch.no_grad()

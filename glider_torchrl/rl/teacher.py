@@ -42,7 +42,8 @@ class Teacher:
         self.policy = baseline_policy(self.env, cfg.baseline)
         if train_cfg.env.shield_compile:
             self.policy.planner.compile()
-        self.keys = [OBS, NEIGHBOR_INDEX, TEACHER] + ([MAP] if MAP in self.env.observation_spec.keys(True) else [])
+        self.inputs = [OBS, NEIGHBOR_INDEX] + ([MAP] if MAP in self.env.observation_spec.keys(True) else [])
+        self.keys = self.inputs + [TEACHER]  # what a demonstration holds: the actors' (and critic's) inputs, the label
         self.demos = TensorDictReplayBuffer(
             storage=LazyTensorStorage((cfg.rounds + 1) * cfg.clusters * self.env.base_env.max_steps, device=device),
             sampler=RandomSampler(), batch_size=batch_size)
@@ -69,7 +70,7 @@ class Teacher:
         self.timing = {"perf/round_flight_s": t1 - t0, "perf/teacher_label_s": time.perf_counter() - t1}
         self.demos.extend(td.select(*self.keys).reshape(-1))
         if k == 0 and getattr(actor.module, "norm", False):  # the actors' inputs standardised on the teacher's states
-            actor.module.set_norm(torch.cat([td.get(OBS)] + ([td.get(MAP)] if MAP in self.keys else []), -1))
+            actor.module.set_norm(actor.module.features(td.get(OBS), td.get(MAP, None)))
         return td
 
     def round(self, k: int, actor, params) -> tuple[TensorDict, float, float]:
@@ -90,7 +91,7 @@ class Teacher:
             total = 0.0
             for i in range(0, n, c.batch):
                 b = data[perm[i:i + c.batch]]
-                loss = (actor(b.select(*[key for key in self.keys if key != TEACHER])).get(ACTION)
+                loss = (actor(b.select(*self.inputs)).get(ACTION)
                         - b.get(TEACHER)).pow(2).mean()
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
@@ -103,7 +104,7 @@ class Teacher:
         1[Q(o, a_teacher) > Q(o, mu(o))] (mu(o) - a_teacher)^2, each critic given its neighbours' actions of the
         same kind (the teacher's with the teacher's, the actors' with the actors')."""
         b = self.demos.sample()
-        a_pi = actor(b.select(*[key for key in self.keys if key != TEACHER])).get(ACTION)
+        a_pi = actor(b.select(*self.inputs)).get(ACTION)
         a_t = b.get(TEACHER)
         err = (a_pi - a_t).pow(2)
         if not self.cfg.q_filter:
