@@ -55,7 +55,7 @@ def check_compatible(payload: dict, env, source: str) -> None:
         spec = env.observation_spec
         have = int(spec[MAP].shape[-1]) if MAP in spec.keys(True) else 0
         if have != plans:
-            raise CheckpointError(f"{source}: its actors read a conflict map of {plans} plans; this flight stack gives "
+            raise CheckpointError(f"{source}: its actors read a conflict map {plans} wide; this flight stack gives "
                                   f"{have}")
     env = getattr(env, "base_env", env)
     n = payload["actor"]["n_agents"]

@@ -8,7 +8,7 @@ nominal paths pass), the planner's cheapest plan flies that decision instead, an
 decision of that aircraft to t_f. Each aircraft checks on its own observation and datalink. (Checking only
 "the action, then the law" switched 35% of the aircraft even with the planner itself as pilot, since any
 avoidance in progress failed it; "a recovery as clear as the planner's clearest plan" 5.4%, where the
-planner trades some depth for miss.)
+planner trades some depth for miss; against the planner's choice, 1.7%.)
 
 Keys: ("agents", "switched") [B, N, 1], the latch (the switch has flown this aircraft; False after a reset
 of its cluster), and ("agents", "switch_active") [B, N, 1], the switch flew this decision.
