@@ -53,7 +53,7 @@ def main(cfg: DictConfig) -> None:
         if cfg.policy in ("learned", "both"):
             checkpoint = Path(cfg.checkpoint) if cfg.checkpoint else REFERENCE
             cfg = _with_checkpoint_scenario(cfg, checkpoint)
-        ec = to_object(cfg)
+        ec = to_object(cfg, fit_neighbors=checkpoint is None)  # actors keep the k they were trained with
         evaluate(ec.env, ec.wind, ec.reward, policy=ec.policy, checkpoint=checkpoint, rounds=ec.rounds,
                  seed=ec.seed, out_dir=out_dir, report_path=ec.report, figures=ec.figures,
                  trajectories=ec.trajectories, device=ec.device, baseline=ec.baseline)

@@ -96,10 +96,22 @@ class EvaluateConfig:
         return self
 
 
+@dataclass
+class ExportConfig:
+    checkpoint: Optional[str] = None  # run dir or actors.pt; None: the shipped reference actors
+    format: str = "onnx"  # onnx (torch.onnx.export, dynamo=True) | pt2 (torch.export + AOTInductor package)
+    out: Optional[str] = None  # file to write; default actor.onnx / actor.pt2 beside the checkpoint
+
+    def validate(self) -> "ExportConfig":
+        check(self.format in ("onnx", "pt2"), "format", self.format, "onnx or pt2")
+        return self
+
+
 def register() -> None:
     cs = ConfigStore.instance()
     cs.store(name="train_schema", node=TrainConfig)
     cs.store(name="evaluate_schema", node=EvaluateConfig)
+    cs.store(name="export_schema", node=ExportConfig)
     # env.agents follows the top-level `agents` (the user's `agents=`): one value, shown by --cfg job
     cs.store(group="env", name="env_schema", node=EnvConfig(agents=II("agents")))
     cs.store(group="wind", name="wind_schema", node=WindConfig)
@@ -109,14 +121,17 @@ def register() -> None:
     cs.store(group="teacher", name="teacher_schema", node=TeacherConfig)
 
 
-def to_object(cfg: DictConfig):
-    """Resolve a Hydra config into its schema's dataclasses, validated; errors name the field."""
+def to_object(cfg: DictConfig, fit_neighbors: bool = True):
+    """Resolve a Hydra config into its schema's dataclasses, validated; errors name the field.
+    fit_neighbors: a cluster with fewer others than env.neighbors observes all of them (training, the
+    baseline); False keeps k (actors flown at another cluster size than they were trained at)."""
     try:
         obj = OmegaConf.to_object(cfg)
     except Exception as e:  # omegaconf's validation errors already name the key
         raise ConfigError(str(e)) from e
-    # a small cluster has fewer neighbours than the default k: that is the cluster size's, not an error
-    obj.env.neighbors = min(int(obj.env.neighbors), max(int(obj.env.agents) - 1, 0))
+    if fit_neighbors or int(obj.env.agents) < 2:
+        # a small cluster has fewer neighbours than the default k: that is the cluster size's, not an error
+        obj.env.neighbors = min(int(obj.env.neighbors), max(int(obj.env.agents) - 1, 0))
     return obj.validate()
 
 
@@ -170,4 +185,4 @@ def check_argv() -> None:
         sys.exit(2)
 
 
-__all__ = ["EnvConfig", "TrainConfig", "EvaluateConfig", "register", "compose", "to_object"]
+__all__ = ["EnvConfig", "TrainConfig", "EvaluateConfig", "ExportConfig", "register", "compose", "to_object"]

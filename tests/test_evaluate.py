@@ -260,10 +260,71 @@ def test_mismatched_checkpoint_fails_clearly(tiny_ckpt, tmp_path):
     env_layout = GliderClusterEnv({"agents": 3, "clusters": 1, "neighbors": 1, "dt": 10.0})
     with pytest.raises(CheckpointError, match="observation layout"):
         check_compatible(payload, env_layout, "ckpt")
-    r = run("evaluate.py", f"checkpoint={tiny_ckpt}", "agents=5", "rounds=2", f"hydra.run.dir={tmp_path / 'e'}")
-    assert r.returncode == 2 and "error:" in r.stderr and "agents=3" in r.stderr, r.stderr[-2000:]
     r = run("evaluate.py", f"checkpoint={tmp_path / 'missing'}", f"hydra.run.dir={tmp_path / 'e2'}")
     assert r.returncode == 2 and "error:" in r.stderr and "not found" in r.stderr, r.stderr[-2000:]
+
+
+# ---------------------------------------------------------------------- any cluster size
+def test_missing_neighbour_slots_repeat_the_farthest_other():
+    """3 aircraft observed with k = 3 slots: the first two slots are what k = 2 observes, the third repeats the
+    second (the farthest other); the rest of the observation is unchanged."""
+    cfg = {"agents": 3, "clusters": 4, "dt": 10.0}
+    env2 = GliderClusterEnv(cfg | {"neighbors": 2}, seed=3)
+    env3 = GliderClusterEnv(cfg | {"neighbors": 3}, seed=3)
+    o2, o3 = env2.reset()[OBS], env3.reset()[OBS]
+    L2, L3 = env2.layout, env3.layout
+    assert (L2.k, L3.k) == (2, 3) and o3.shape[-1] - o2.shape[-1] == 6  # one more slot of 6 features
+    own = L2.slices["neighbor_rel_pos"].start
+    assert torch.equal(o3[..., :own], o2[..., :own])
+    for name, per in (("neighbor_rel_pos", 2), ("neighbor_rel_vel", 2), ("neighbor_distance", 1), ("neighbor_yaw_rate", 1)):
+        b2 = L2.get(o2, name).unflatten(-1, (2, per))
+        b3 = L3.get(o3, name).unflatten(-1, (3, per))
+        assert torch.equal(b3[..., :2, :], b2), name
+        assert torch.equal(b3[..., 2, :], b2[..., 1, :]), name
+    with pytest.raises(Exception, match="neighbors"):
+        GliderClusterEnv({"agents": 1, "clusters": 1, "neighbors": 1})
+
+
+def test_shared_actors_fly_any_cluster_size_with_the_same_policy(tiny_ckpt):
+    """Rebuilt for 5 or 2 aircraft, the shared actor gives each aircraft the action the trained 3-aircraft actor
+    gives it on the same observation."""
+    actor3, payload = load_actors(tiny_ckpt)
+    d = payload["actor"]["obs_dim"]
+    for n in (5, 2):
+        actor_n, p_n = load_actors(tiny_ckpt, agents=n)
+        assert p_n["actor"]["n_agents"] == n and p_n["trained_agents"] == 3
+        obs = torch.randn(4, n, d, generator=torch.Generator().manual_seed(n))
+        a_n = actor_n(TensorDict({OBS: obs}, [4]))[ACTION]
+        for i in range(n):
+            rows = torch.stack([obs[:, i]] * 3, 1)  # aircraft i's observation in each of the 3 trained slots
+            a3 = actor3(TensorDict({OBS: rows}, [4]))[ACTION]
+            assert torch.allclose(a_n[:, i], a3[:, 0], atol=1e-6) and torch.allclose(a3[:, 0], a3[:, 2], atol=1e-6)
+
+
+def test_cli_flies_shared_actors_at_another_cluster_size(tiny_ckpt, tmp_path):
+    for n in (5, 2):
+        out = tmp_path / f"n{n}"
+        r = run("evaluate.py", f"checkpoint={tiny_ckpt}", f"agents={n}", "rounds=2", "figures=false",
+                "trajectories=false", f"hydra.run.dir={out}")
+        assert r.returncode == 0, r.stderr[-2000:]
+        rep = json.loads((out / "report.json").read_text())
+        assert rep["agents"] == n and rep["trained_agents"] == 3 and rep["rounds"] == 2
+        assert rep["scenario"]["env"]["neighbors"] == 2  # the k it was trained with, padded where n - 1 < k
+
+
+def test_unshared_actors_are_refused_at_another_cluster_size(tiny_ckpt, tmp_path):
+    from glider_torchrl.rl.models import make_actor
+
+    _, payload = load_actors(tiny_ckpt)
+    spec = dict(payload["actor"], share_params=False)
+    torch.manual_seed(0)
+    unshared = dict(payload, actor=spec, state_dict=make_actor(spec).state_dict())
+    atomic_save(unshared, tmp_path / "actors.pt")
+    load_actors(tmp_path, agents=3)  # the trained size flies
+    with pytest.raises(CheckpointError, match=r"one actor network per aircraft .*agents=3.*agents=5"):
+        load_actors(tmp_path, agents=5)
+    r = run("evaluate.py", f"checkpoint={tmp_path}", "agents=5", "rounds=2", f"hydra.run.dir={tmp_path / 'e'}")
+    assert r.returncode == 2 and "one actor network per aircraft" in r.stderr, r.stderr[-2000:]
 
 
 # ---------------------------------------------------------------------- actors.pt v1 -> v2

@@ -124,16 +124,25 @@ def _track_entries(k: int) -> list:
 def nearest(pd: torch.Tensor, slot: torch.Tensor, k: int):
     """The k nearest others of each aircraft, by k rounds of min over the leading (other-aircraft) axis of
     the [j, b, i] distance matrix pd (m, inf on the diagonal); ties go to the lowest index j. Returns their
-    distances [k, B, N] (m) and indices [k, B, N]."""
+    distances [k, B, N] (m) and indices [k, B, N].
+
+    A cluster with fewer than k others (N - 1 < k: a parameter-shared actor flown on a smaller cluster than
+    it was trained on) fills the slots past N - 1 with the farthest other again: the actor then reads a
+    neighbour it already sees, never an invented one."""
     N = pd.shape[0]
+    real = min(k, N - 1)
+    if real < 1 <= k:
+        raise ValueError(f"{k} neighbour slot(s) need a cluster of 2 aircraft or more (it has {N})")
     nd, idx = [], []
-    for s_ in range(k):  # over neighbour slots (k is small), not over aircraft
+    for s_ in range(real):  # over neighbour slots (k is small), not over aircraft
         val = pd.amin(0)
         j = torch.where(pd == val, slot, float(N)).amin(0)
         nd.append(val)
         idx.append(j)
-        if s_ + 1 < k:
+        if s_ + 1 < real:
             pd = torch.where(slot == j, float("inf"), pd)
+    nd += nd[-1:] * (k - real)
+    idx += idx[-1:] * (k - real)
     return torch.stack(nd, 0), torch.stack(idx, 0).long()
 
 

@@ -14,7 +14,6 @@ from pathlib import Path
 import numpy as np
 import torch
 from tensordict import TensorDict
-from tensordict.nn import TensorDictModule
 from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
@@ -22,30 +21,13 @@ from ..env.cluster import GliderClusterEnv
 from ..env.metrics import summarize, terminal_info
 from ..guidance.conflict_map import MAP, ConflictMap
 from ..guidance.policy import baseline_policy
-from ..rl.checkpoint import CheckpointError, migrate_actors, safe_load
-from ..rl.models import OBS, make_actor
+from ..rl.checkpoint import CheckpointError, load_actors, resolve_checkpoint
+from ..rl.models import OBS
 from ..safety.stack import OnboardConfig, flight_stack
 from ..sim.config import ScenarioConfig, WindConfig
 from .report import markdown_table, save_trajectories
 
 LATCH, ACTIVE, FENCE = ("agents", "switched"), ("agents", "switch_active"), ("agents", "geofence_override")
-
-
-def resolve_checkpoint(path) -> Path:
-    p = Path(path)
-    return p / "actors.pt" if p.is_dir() else p
-
-
-def load_actors(path, device="cpu") -> tuple[TensorDictModule, dict]:
-    """Rebuild the actors alone from actors.pt (no critic file is read), migrated to the current format."""
-    file = resolve_checkpoint(path)
-    payload = migrate_actors(safe_load(file, map_location=device), str(file))
-    try:
-        actor = make_actor(payload["actor"], device)
-        actor.load_state_dict(payload["state_dict"])
-    except (KeyError, RuntimeError) as e:
-        raise CheckpointError(f"corrupt actors in {file}: {e}") from e
-    return actor.eval(), payload
 
 
 def check_compatible(payload: dict, env, source: str) -> None:
@@ -59,9 +41,9 @@ def check_compatible(payload: dict, env, source: str) -> None:
                                   f"{have}")
     env = getattr(env, "base_env", env)
     n = payload["actor"]["n_agents"]
-    if n != env.n_agents:
-        raise CheckpointError(f"{source} was trained for agents={n}, but the evaluation has agents={env.n_agents}; "
-                              f"pass agents={n} or another checkpoint")
+    if n != env.n_agents:  # load_actors(agents=...) rebuilds shared actors at the env's size
+        raise CheckpointError(f"{source}: its actors were built for agents={n}, but the evaluation has "
+                              f"agents={env.n_agents}; load them with load_actors(..., agents={env.n_agents})")
     if payload.get("layout_signature") != env.layout.signature():
         raise CheckpointError(
             f"{source} was trained on another observation layout ({payload.get('layout')}) than this env's "
@@ -137,7 +119,7 @@ def evaluate(env_cfg, wind_cfg: WindConfig, reward_cfg, *, policy: str, checkpoi
     onboard: OnboardConfig = env_cfg.onboard()
     policies = {}
     if policy in ("learned", "both"):
-        actor, payload = load_actors(checkpoint, device)
+        actor, payload = load_actors(checkpoint, device, agents=scn.agents)
         # the actors fly with the conflict map where they were trained to read it, whatever env.conflict_map says
         onboard = replace(onboard, conflict_map=int(payload["actor"].get("map_plans", 0)) > 0)
         env = flight_stack(GliderClusterEnv(scn, wind_cfg, reward_cfg, device=device, seed=seed,
@@ -145,6 +127,7 @@ def evaluate(env_cfg, wind_cfg: WindConfig, reward_cfg, *, policy: str, checkpoi
         check_compatible(payload, env, str(resolve_checkpoint(checkpoint)))
         policies["learned"] = (env, actor, {"checkpoint": str(resolve_checkpoint(checkpoint)),
                                             "algo": payload.get("algo"), "trained_episodes": payload.get("episodes"),
+                                            "trained_agents": payload.get("trained_agents", scn.agents),
                                             "onboard_shield": onboard.shield})
     if policy in ("baseline", "both"):  # the classical law flies its own layers, not the learned policy's
         env = TransformedEnv(GliderClusterEnv(scn, wind_cfg, reward_cfg, device=device, seed=seed,

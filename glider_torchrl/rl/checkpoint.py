@@ -13,6 +13,9 @@ import tempfile
 from pathlib import Path
 
 import torch
+from tensordict.nn import TensorDictModule
+
+from .models import make_actor
 
 ACTORS_FORMAT = "glider-torchrl/actors/v2"  # actors.pt: actor weights and how to rebuild them, no critic
 ACTORS_V1 = "glider-torchrl/actors/v1"  # before the datalink left the observation (migrated on load)
@@ -104,3 +107,32 @@ def migrate_actors(payload: dict, source: str) -> dict:
                               f"{out['actor']['obs_dim']}")
     out.update(format=ACTORS_FORMAT, layout=layout, layout_signature=layout_signature(layout))
     return out
+
+
+# ---------------------------------------------------------------------- the actors alone, rebuilt
+def resolve_checkpoint(path) -> Path:
+    p = Path(path)
+    return p / "actors.pt" if p.is_dir() else p
+
+
+def load_actors(path, device="cpu", agents: int | None = None) -> tuple[TensorDictModule, dict]:
+    """Rebuild the actors alone from actors.pt (no critic file is read), migrated to the current format.
+    agents: the cluster size to fly them at (default: the one they were trained at). One parameter-shared
+    network flies any size, since each aircraft acts on its own observation; one network per aircraft flies
+    only the size it was trained at."""
+    file = resolve_checkpoint(path)
+    payload = migrate_actors(safe_load(file, map_location=device), str(file))
+    trained = int(payload["actor"]["n_agents"])
+    if agents is not None and int(agents) != trained:
+        if not payload["actor"]["share_params"]:
+            raise CheckpointError(
+                f"{file} holds one actor network per aircraft (share_params=false), trained for agents={trained}: "
+                f"it flies only that size, not agents={int(agents)}; pass agents={trained}, or train with "
+                f"shared actors (algo.share_actor_params=true) to fly any cluster size")
+        payload = {**payload, "actor": {**payload["actor"], "n_agents": int(agents)}, "trained_agents": trained}
+    try:
+        actor = make_actor(payload["actor"], device)
+        actor.load_state_dict(payload["state_dict"])
+    except (KeyError, RuntimeError) as e:
+        raise CheckpointError(f"corrupt actors in {file}: {e}") from e
+    return actor.eval(), payload

@@ -92,8 +92,10 @@ class ScenarioConfig:
                   "collision_radius"):
             check(getattr(self, n) >= 0, p + n, getattr(self, n), ">= 0 m")
         check(self.launch_clear_s >= 0, p + "launch_clear_s", self.launch_clear_s, ">= 0 s")
-        check(0 <= int(self.neighbors) <= int(self.agents) - 1, p + "neighbors", self.neighbors,
-              f"[0, agents-1={int(self.agents) - 1}]")
+        # past agents-1, the slots repeat the farthest other aircraft (env.observation.nearest): a shared
+        # actor trained with k neighbours flies a smaller cluster with the layout it was trained on
+        check(int(self.neighbors) >= 0 and (int(self.agents) >= 2 or int(self.neighbors) == 0),
+              p + "neighbors", self.neighbors, "integer >= 0, and 0 for a single aircraft")
         check(self.neighbor_scale > 0, p + "neighbor_scale", self.neighbor_scale, "> 0 m")
         return self
 

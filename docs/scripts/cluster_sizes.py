@@ -1,0 +1,69 @@
+"""The cluster-size table of docs/results.md ("One shared actor, any cluster size"): parameter-shared actors
+trained at one cluster size, flown at others on the paper's test (100 rounds, gusty wind <= 30 m/s, seed
+2024), in the default flight and alone behind the geofence, beside the classical planner on the same
+scenarios; one JSON line each. It does in one process (one compile of the planner) what these do:
+
+    python evaluate.py checkpoint=RUN agents=N                        # default flight
+    python evaluate.py checkpoint=RUN agents=N env.shield_switch_m=0  # the actors alone
+    python evaluate.py policy=baseline agents=N                       # the classical planner
+
+usage: python docs/scripts/cluster_sizes.py --sizes 3 6 12 24 48 --runs models/reference [--baseline] [--out F]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import torch
+
+from glider_torchrl.config import EnvConfig, compose, to_object
+from glider_torchrl.eval.evaluate import evaluate, load_actors
+
+KEYS = ("mean_miss_km", "hit_rate", "collisions", "out_of_area", "switch_share", "min_separation_km")
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--sizes", type=int, nargs="+", default=[3, 6, 12, 24, 48])
+    p.add_argument("--runs", nargs="*", default=[])
+    p.add_argument("--flights", nargs="+", default=["default", "alone"], choices=["default", "alone"])
+    p.add_argument("--baseline", action="store_true", help="also the classical planner (policy=baseline)")
+    p.add_argument("--rounds", type=int, default=100)
+    p.add_argument("--seed", type=int, default=2024)
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--out", type=Path, help="also append the JSON lines to this file")
+    args = p.parse_args()
+    torch.set_num_threads(args.threads)
+    ec = to_object(compose("evaluate", []))
+    tmp = Path(tempfile.mkdtemp())
+    for n in args.sizes:
+        jobs = [(run, flight) for run in args.runs for flight in args.flights]
+        jobs += [("baseline", "baseline")] if args.baseline else []
+        for run, flight in jobs:
+            if run == "baseline":
+                env_cfg = replace(to_object(compose("evaluate", [f"agents={n}"])).env, record=False)
+                policy, ckpt = "baseline", None
+            else:
+                _, payload = load_actors(run)
+                saved = {k: v for k, v in payload["env"].items() if k in EnvConfig.__dataclass_fields__}
+                env_cfg = EnvConfig(**(saved | {"agents": n, "record": False}))  # the k neighbours it was trained with
+                env_cfg = replace(env_cfg, **({"shield_switch_m": 0.0} if flight == "alone" else {}))
+                policy, ckpt = "learned", run
+            t0 = time.perf_counter()
+            rep = evaluate(env_cfg.validate(), ec.wind, ec.reward, policy=policy, checkpoint=ckpt, rounds=args.rounds,
+                           seed=args.seed, out_dir=tmp, figures=False, trajectories=False, baseline="planner")
+            row = {"agents": n, "run": run, "flight": flight, **{k: rep.get(k) for k in KEYS},
+                   "eval_s": round(time.perf_counter() - t0, 1)}
+            line = json.dumps(row)
+            print(line, flush=True)
+            if args.out:
+                with open(args.out, "a") as f:
+                    f.write(line + "\n")
+
+
+if __name__ == "__main__":
+    main()

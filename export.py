@@ -1,0 +1,47 @@
+"""Export trained actors for onboard use: the deterministic actor of one aircraft as an ONNX graph or an
+AOTInductor package, with the observation layout it expects in the file's metadata.
+
+    python export.py                                              # models/reference -> models/reference/actor.onnx
+    python export.py checkpoint=outputs/train/<run> format=pt2    # a run directory or an actors.pt
+    python export.py checkpoint=models/dagger out=/tmp/actor.onnx
+ONNX needs the export extra (pip install -e ".[export]": onnx, onnxscript, onnxruntime); pt2 needs torch and a
+C++ compiler.
+"""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import hydra
+from omegaconf import DictConfig, OmegaConf
+
+from glider_torchrl.checks import ConfigError
+from glider_torchrl.config import check_argv, register
+from glider_torchrl.rl.checkpoint import CheckpointError
+
+register()
+REFERENCE = Path(__file__).resolve().parent / "models" / "reference" / "actors.pt"
+
+
+@hydra.main(version_base=None, config_path="conf", config_name="export")
+def main(cfg: DictConfig) -> None:
+    try:
+        ec = OmegaConf.to_object(cfg).validate()
+        from glider_torchrl.rl.export import export_actor, read_metadata
+
+        if ec.format == "onnx":
+            try:
+                import onnx, onnxscript  # noqa: E401, F401
+            except ImportError as e:
+                raise ConfigError(f"format=onnx needs the export extra ({e.name} is missing): "
+                                  f"pip install -e \".[export]\"") from e
+        out = export_actor(Path(ec.checkpoint) if ec.checkpoint else REFERENCE, ec.format, ec.out)
+    except (ConfigError, CheckpointError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        sys.exit(2)
+    print(f"exported the actor ({read_metadata(out)['rows']}): {out}")
+
+
+if __name__ == "__main__":
+    check_argv()
+    main()
