@@ -62,6 +62,11 @@ class TrainConfig:
     def validate(self) -> "TrainConfig":
         check(self.episodes >= (0 if self.teacher.active else 1), "episodes", self.episodes,
               "integer >= 0 with a teacher, >= 1 with teacher=none")
+        if self.teacher.active and list(self.teacher.agents):
+            # mixed sizes keep per-aircraft demonstrations: the fine-tuning's critic reads whole clusters of `agents`
+            check(self.episodes == 0, "episodes", self.episodes, "0 with teacher.agents (mixed cluster sizes)")
+            check(self.algo.share_actor_params, "algo.share_actor_params", self.algo.share_actor_params,
+                  "true with teacher.agents (one shared actor flies every size)")
         check(self.threads >= 0, "threads", self.threads, ">= 0")
         check(self.device == "auto" or self.device == "cpu" or self.device.startswith("cuda"), "device",
               self.device, "auto, cpu, cuda or cuda:N")

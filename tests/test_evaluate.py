@@ -27,7 +27,7 @@ from glider_torchrl.eval.report import PAPER, REPORT_ROWS
 from glider_torchrl.guidance import ClassicalPolicy, PlannerGains, ReflexGains
 from glider_torchrl.rl.checkpoint import (ACTORS_FORMAT, ACTORS_V1, CheckpointError, atomic_save, migrate_actors,
                                           safe_load)
-from glider_torchrl.rl.models import ACTION, OBS
+from glider_torchrl.rl.models import ACTION, OBS, AnySize
 from glider_torchrl.rl.trainer import Trainer
 from glider_torchrl.safety import OnboardConfig, flight_stack
 from glider_torchrl.sim.config import ScenarioConfig
@@ -299,6 +299,9 @@ def test_shared_actors_fly_any_cluster_size_with_the_same_policy(tiny_ckpt):
             rows = torch.stack([obs[:, i]] * 3, 1)  # aircraft i's observation in each of the 3 trained slots
             a3 = actor3(TensorDict({OBS: rows}, [4]))[ACTION]
             assert torch.allclose(a_n[:, i], a3[:, 0], atol=1e-6) and torch.allclose(a3[:, 0], a3[:, 2], atol=1e-6)
+        # the trained actor regrouping any n aircraft into clusters of 3 (the teacher's mixed sizes) agrees
+        with torch.no_grad():
+            assert torch.allclose(AnySize(actor3.module, 3)(obs), a_n, atol=1e-6)
 
 
 def test_cli_flies_shared_actors_at_another_cluster_size(tiny_ckpt, tmp_path):

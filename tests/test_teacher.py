@@ -159,6 +159,44 @@ def test_resume_mid_dagger_continues_where_it_stopped(tmp_path, monkeypatch):
         assert torch.allclose(v, resumed.actor.state_dict()[k], atol=1e-6), k
 
 
+def test_mixed_sizes_fly_each_size_and_fit_per_aircraft(tmp_path):
+    """teacher.agents=[2,4] (a 3-aircraft run): each size is flown once per two rounds in a seeded order, with
+    clusters scaled to keep the aircraft per round; the aggregate holds one row per aircraft decision, and the
+    fit brings the one shared actor to the teacher's labels on them."""
+    cfg = tiny_config("eval.interval=0", "teacher.rounds=3", "episodes=0", "teacher.agents=[2,4]", "teacher.epochs=20")
+    tr = Trainer(cfg, tmp_path)
+    t = tr.teacher
+    sizes = [t.size(k) for k in range(4)]
+    assert sorted(sizes[:2]) == [2, 4] and sorted(sizes[2:]) == [2, 4] and sizes == [t.size(k) for k in range(4)]
+    rows = 0
+    for k in range(2):
+        data = t.fly(k, tr.actor)
+        n = sizes[k]
+        assert data.get(OBS).shape[-2] == n and data.shape[0] == max(1, round(cfg.teacher.clusters * 3 / n))
+        rows += data.get(OBS).shape[:-1].numel()
+        assert len(t.demos) == rows and t.demos[:].get(OBS).shape == (rows, tr.actor_spec["obs_dim"])
+    demos = t.demos[:]
+    from glider_torchrl.rl.models import AnySize
+
+    pred = lambda: AnySize(tr.actor.module, 3)(demos.get(OBS), demos.get(MAP))  # noqa: E731
+    with torch.no_grad():
+        before = float((pred() - demos.get(TEACHER)).pow(2).mean())
+    after = t.fit(1, tr.actor, tr.actor_params)
+    with torch.no_grad():
+        assert float((pred() - demos.get(TEACHER)).pow(2).mean()) < 0.5 * before and after < before
+
+
+def test_mixed_sizes_need_shared_actors_and_no_fine_tuning():
+    from glider_torchrl.checks import ConfigError
+
+    with pytest.raises(ConfigError, match="episodes=8 is invalid.*teacher.agents"):
+        tiny_config("teacher.agents=[2,4]", "episodes=8")
+    with pytest.raises(ConfigError, match="algo.share_actor_params"):
+        tiny_config("teacher.agents=[2,4]", "episodes=0", "algo.share_actor_params=false")
+    with pytest.raises(ConfigError, match="teacher.agents"):
+        tiny_config("teacher.agents=[1,4]", "episodes=0")
+
+
 def test_cli_trains_the_clone_and_evaluate_flies_it(tmp_path):
     """The default command's path end to end (tiny): DAgger only (episodes=0), then evaluate.py on the run."""
     import os

@@ -252,6 +252,30 @@ def test_multirun_writes_summary(tmp_path):
     assert "| run |" in (sweep / "summary.md").read_text()
 
 
+def test_ray_sweep_runs_two_jobs_and_writes_summary(tmp_path):
+    """The ray extra (pip install -e ".[ray]"): a local Ray instance runs the two jobs of the sweep."""
+    pytest.importorskip("ray", reason="the ray extra is not installed")
+    pytest.importorskip("hydra_plugins.hydra_ray_launcher", reason="the ray extra is not installed")
+    sweep = tmp_path / "ray"
+    r = run_cli("-m", "hydra/launcher=ray_local", "experiment=tiny", "teacher=none", "episodes=4", "threads=1",
+                "logger=none", "progress=false", "seed=0,1", f"hydra.sweep.dir={sweep}", timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "Ray Launcher is launching 2 jobs" in r.stdout + r.stderr
+    with open(sweep / "summary.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert sorted(o for row in rows for o in row["overrides"].split() if o.startswith("seed=")) == ["seed=0", "seed=1"]
+    assert all(json.loads((sweep / row["run"] / "final.json").read_text())["episodes"] == 4 for row in rows)
+
+
+def test_slurm_launcher_config_composes():
+    """The slurm extra (pip install -e ".[slurm]"): no Slurm here, so the launcher's config is composed and shown."""
+    pytest.importorskip("hydra_plugins.hydra_submitit_launcher", reason="the slurm extra is not installed")
+    r = run_cli("hydra/launcher=slurm", "--cfg", "hydra", timeout=120)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "hydra_plugins.hydra_submitit_launcher.submitit_launcher.SlurmLauncher" in r.stdout
+    assert "cpus_per_task: 4" in r.stdout and "timeout_min: 120" in r.stdout
+
+
 @pytest.mark.parametrize("override,field", [("agents=0", "agents=0"), ("algo.gamma=1.5", "algo.gamma=1.5"),
                                             ("wind.max=-3", "wind.max=-3.0"), ("env.v_z=0", "env.v_z=0.0"),
                                             ("algo.lr_end_frac=0", "algo.lr_end_frac=0.0"),

@@ -5,7 +5,7 @@ The defaults are the project's recipe (`algo=maddpg`); `algo=maddpg_paper` and `
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from ..checks import check
 
@@ -84,6 +84,9 @@ class TeacherConfig:
     q_filter: bool = True  # the term only where Q(teacher's action) > Q(actor's action)
     # MADDPG episodes whose updates fit the critics only: a young critic's gradient would undo the clone
     critic_warmup_episodes: int = 160
+    # cluster sizes a DAgger round is flown at, one drawn per round (seeded); [] flies the run's `agents`. The
+    # clusters per round scale by agents / N, so each round labels as many aircraft decisions
+    agents: list = field(default_factory=list)
 
     def validate(self) -> "TeacherConfig":
         p = "teacher."
@@ -97,6 +100,8 @@ class TeacherConfig:
         check(self.batch >= 1, p + "batch", self.batch, ">= 1")
         check(self.bc_weight >= 0, p + "bc_weight", self.bc_weight, ">= 0")
         check(self.critic_warmup_episodes >= 0, p + "critic_warmup_episodes", self.critic_warmup_episodes, ">= 0")
+        check(all(int(n) >= 2 for n in self.agents), p + "agents", list(self.agents),
+              "a list of cluster sizes >= 2 (empty: the run's agents)")
         return self
 
     @property

@@ -65,6 +65,25 @@ class Actor(nn.Module):
         self.scale.copy_(x.std(0).clamp_min(1e-3))
 
 
+class AnySize(nn.Module):
+    """A parameter-shared Actor built for n_agents, applied to any number of aircraft: the rows [..., n, W] are
+    regrouped in clusters of n_agents (padded by repeating the last row), which changes no action since each
+    aircraft's action depends on its own row only. Gradients flow to the actor's parameters."""
+
+    def __init__(self, actor: Actor, n_agents: int):
+        super().__init__()
+        self.actor, self.n = actor, int(n_agents)
+
+    def forward(self, obs: torch.Tensor, conflict_map: torch.Tensor | None = None) -> torch.Tensor:
+        xs = [obs] + ([] if conflict_map is None else [conflict_map])
+        lead, rows = obs.shape[:-1], obs.shape[:-1].numel()
+        pad = -rows % self.n
+        flat = [x.reshape(rows, x.shape[-1]) for x in xs]
+        flat = [torch.cat([x, x[-1:].expand(pad, -1)]) if pad else x for x in flat]
+        out = self.actor(*[x.reshape(-1, self.n, x.shape[-1]) for x in flat])
+        return out.reshape(rows + pad, -1)[:rows].reshape(*lead, -1)
+
+
 def make_actor(spec: dict, device="cpu") -> TensorDictModule:
     """Deterministic actor: ("agents","observation") [.., N, obs_dim] (and ("agents","conflict_map")
     [.., N, map_plans]) -> ("agents","action") [.., N, 1]."""

@@ -20,6 +20,7 @@ from dataclasses import replace
 import torch
 from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
+from tensordict.nn import TensorDictModule
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from ..env.cluster import ACTION, DATALINK, NEIGHBOR_INDEX, OBS, GliderClusterEnv
@@ -27,6 +28,7 @@ from ..guidance.conflict_map import MAP
 from ..guidance.policy import baseline_policy
 from ..safety.stack import training_stack
 from .config import TeacherConfig
+from .models import AnySize
 
 TEACHER = ("agents", "teacher_action")
 
@@ -34,41 +36,72 @@ TEACHER = ("agents", "teacher_action")
 class Teacher:
     def __init__(self, cfg: TeacherConfig, train_cfg, device, batch_size: int):
         """train_cfg: the run's TrainConfig (its scenario, wind, reward and onboard layers)."""
-        self.cfg, self.device = cfg, device
-        scn = replace(train_cfg.env.scenario(), clusters=cfg.clusters)
-        # its own scenarios: a seed apart from the MADDPG episodes' and the evaluations'
-        self.env = training_stack(GliderClusterEnv(scn, train_cfg.wind, train_cfg.reward, device=device,
-                                                   seed=train_cfg.seed + 7919, datalink=True), train_cfg.env.onboard())
-        self.policy = baseline_policy(self.env, cfg.baseline)
-        if train_cfg.env.shield_compile:
-            self.policy.planner.compile()
+        self.cfg, self.train_cfg, self.device = cfg, train_cfg, device
+        self.n_train = int(train_cfg.env.agents)
+        self.sizes = [int(n) for n in cfg.agents] or [self.n_train]
+        self.mixed = bool(cfg.agents)  # per-aircraft demonstrations, from clusters of several sizes
+        self.envs, self.policies = {}, {}
+        self.env = self._env(self.n_train)
+        self.policy = self.policies[self.n_train]
         self.inputs = [OBS, NEIGHBOR_INDEX] + ([MAP] if MAP in self.env.observation_spec.keys(True) else [])
         self.keys = self.inputs + [TEACHER]  # what a demonstration holds: the actors' (and critic's) inputs, the label
-        self.demos = TensorDictReplayBuffer(
-            storage=LazyTensorStorage((cfg.rounds + 1) * cfg.clusters * self.env.base_env.max_steps, device=device),
-            sampler=RandomSampler(), batch_size=batch_size)
+        rows = (cfg.rounds + 1) * cfg.clusters * self.env.base_env.max_steps
+        if self.mixed:  # one row per aircraft decision; the critic's neighbour indices mean nothing across sizes
+            self.keys = [k for k in self.keys if k != NEIGHBOR_INDEX]
+            rows = rows * self.n_train + self.env.base_env.max_steps * max(self.sizes)
+        self.demos = TensorDictReplayBuffer(storage=LazyTensorStorage(rows, device=device),
+                                            sampler=RandomSampler(), batch_size=batch_size)
+
+    def _env(self, n: int):
+        """The teacher's env at cluster size n (built once), with its own planner; clusters scaled by n_train / n."""
+        if n not in self.envs:
+            c, tc = self.cfg, self.train_cfg
+            clusters = max(1, round(c.clusters * self.n_train / n))
+            scn = replace(tc.env.scenario(), clusters=clusters, agents=n)  # the k neighbours trained with
+            # its own scenarios: a seed apart from the MADDPG episodes' and the evaluations'
+            env = training_stack(GliderClusterEnv(scn, tc.wind, tc.reward, device=self.device, seed=tc.seed + 7919 + n
+                                                  - self.n_train, datalink=True), tc.env.onboard())
+            self.envs[n], self.policies[n] = env, baseline_policy(env, c.baseline)
+            if tc.env.shield_compile:
+                self.policies[n].planner.compile()
+        return self.envs[n]
+
+    def size(self, k: int) -> int:
+        """The cluster size of round k: the sizes in a seeded random order, every size once per len(sizes) rounds."""
+        m = len(self.sizes)
+        order = torch.randperm(m, generator=torch.Generator().manual_seed(self.train_cfg.seed + 7919 + k // m))
+        return self.sizes[int(order[k % m])]
 
     @torch.no_grad()
-    def label(self, td: TensorDict) -> torch.Tensor:
+    def label(self, td: TensorDict, policy=None) -> torch.Tensor:
         """The teacher's action [B, T, N, 1] at each visited state, one decision slice at a time."""
+        policy = policy or self.policy
         out = torch.empty_like(td.get(ACTION))
         for t in range(td.shape[1]):
-            out[:, t] = self.policy(td[:, t].select(OBS, DATALINK).clone()).get(ACTION)
+            out[:, t] = policy(td[:, t].select(OBS, DATALINK).clone()).get(ACTION)
         return out
 
     @torch.no_grad()
     def fly(self, k: int, actor) -> TensorDict:
         """Round k: the teacher (k = 0) or the actors fly one episode per cluster; their states, labelled, join
         the aggregate. Returns the rollout [B, T]."""
+        n = self.size(k)
+        env, teacher = self._env(n), self.policies[n]
+        pilot = teacher if k == 0 else actor if n == self.n_train else TensorDictModule(
+            AnySize(actor.module, self.n_train), in_keys=actor.in_keys, out_keys=actor.out_keys)
         t0 = time.perf_counter()
         with set_exploration_type(ExplorationType.DETERMINISTIC):
-            td = self.env.rollout(self.env.base_env.max_steps, self.policy if k == 0 else actor,
-                                  break_when_any_done=False)
+            td = env.rollout(env.base_env.max_steps, pilot, break_when_any_done=False)
         t1 = time.perf_counter()
-        td.set(TEACHER, td.get(ACTION) if k == 0 else self.label(td))
+        td.set(TEACHER, td.get(ACTION) if k == 0 else self.label(td, teacher))
         # s: the round's flight (with the conflict map and the geofence) and the teacher's labels, all clusters
-        self.timing = {"perf/round_flight_s": t1 - t0, "perf/teacher_label_s": time.perf_counter() - t1}
-        self.demos.extend(td.select(*self.keys).reshape(-1))
+        self.timing = {"perf/round_flight_s": t1 - t0, "perf/teacher_label_s": time.perf_counter() - t1,
+                       "train/teacher_agents": float(n)}
+        demos = td.select(*self.keys).reshape(-1)
+        if self.mixed:
+            rows = demos.get("agents").reshape(-1)
+            demos = TensorDict({"agents": rows}, batch_size=rows.batch_size)
+        self.demos.extend(demos)
         if k == 0 and getattr(actor.module, "norm", False):  # the actors' inputs standardised on the teacher's states
             actor.module.set_norm(actor.module.features(td.get(OBS), td.get(MAP, None)))
         return td
@@ -77,7 +110,14 @@ class Teacher:
         """DAgger round k: fly and label, then fit; the rollout, the fit's last-pass loss and the flight's time
         (s, flight and labels)."""
         data = self.fly(k, actor)
-        return data, self.fit(k, actor, params), sum(self.timing.values())
+        return data, self.fit(k, actor, params), self.timing["perf/round_flight_s"] + self.timing["perf/teacher_label_s"]
+
+    def rng_states(self) -> dict:
+        return {str(n): env.base_env.rng.get_state() for n, env in self.envs.items()}
+
+    def set_rng_states(self, states: dict) -> None:
+        for n, state in states.items():
+            self._env(int(n)).base_env.rng.set_state(state.cpu())
 
     def fit(self, k: int, actor, params) -> float:
         """Mean-squared error of the actors to the teacher over the aggregate, `epochs` passes; the last pass's
@@ -86,13 +126,15 @@ class Teacher:
         opt = torch.optim.Adam(params, lr=c.lr * c.lr_decay ** k)
         data = self.demos[:]
         n = len(data)
+        batch = c.batch * self.n_train if self.mixed else c.batch  # rows: aircraft decisions, else cluster decisions
+        rows = AnySize(actor.module, self.n_train)
         for _ in range(c.epochs):
             perm = torch.randperm(n, device=data.device)
             total = 0.0
-            for i in range(0, n, c.batch):
-                b = data[perm[i:i + c.batch]]
-                loss = (actor(b.select(*self.inputs)).get(ACTION)
-                        - b.get(TEACHER)).pow(2).mean()
+            for i in range(0, n, batch):
+                b = data[perm[i:i + batch]]
+                pred = rows(b.get(OBS), b.get(MAP, None)) if self.mixed else actor(b.select(*self.inputs)).get(ACTION)
+                loss = (pred - b.get(TEACHER)).pow(2).mean()
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 opt.step()

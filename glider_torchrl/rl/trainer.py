@@ -314,7 +314,7 @@ class Trainer:
                  "rng_torch": torch.get_rng_state(),
                  "rng_env": self.env.base_env.rng.get_state()}
         if self.teacher is not None:  # the DAgger rounds' scenarios continue where they stopped
-            state["rng_teacher_env"] = self.teacher.env.base_env.rng.get_state()
+            state["rng_teacher_env"] = self.teacher.rng_states()
         if torch.cuda.is_available():
             state["rng_cuda"] = torch.cuda.get_rng_state_all()
         if self.cfg.checkpoint.save_buffer and len(self.buffer):
@@ -339,8 +339,9 @@ class Trainer:
         if "rng_cuda" in state and torch.cuda.is_available():
             torch.cuda.set_rng_state_all(state["rng_cuda"])
         self._rng_states = {"torch": state["rng_torch"].cpu(), "env": state["rng_env"].cpu()}
-        if self.teacher is not None and "rng_teacher_env" in state:
-            self.teacher.env.base_env.rng.set_state(state["rng_teacher_env"].cpu())
+        if self.teacher is not None and "rng_teacher_env" in state:  # a tensor: the run's size only (earlier files)
+            rng = state["rng_teacher_env"]
+            self.teacher.set_rng_states(rng if isinstance(rng, dict) else {str(self.teacher.n_train): rng})
         for key, buffer in (("buffer", self.buffer), ("demos", self.teacher.demos if self.teacher else None)):
             if key in state and buffer is not None:
                 buffer.extend(TensorDict(state[key], batch_size=[state[key][OBS[0]][OBS[1]].shape[0]]).to(self.device))
