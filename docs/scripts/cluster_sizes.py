@@ -8,6 +8,7 @@ scenarios; one JSON line each. It does in one process (one compile of the planne
     python evaluate.py policy=baseline agents=N                       # the classical planner
 
 usage: python docs/scripts/cluster_sizes.py --sizes 3 6 12 24 48 --runs models/reference [--baseline] [--out F]
+       python docs/scripts/cluster_sizes.py --table F [F ...]     # the markdown table of such JSON lines
 """
 from __future__ import annotations
 
@@ -36,7 +37,11 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=2024)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--out", type=Path, help="also append the JSON lines to this file")
+    p.add_argument("--table", type=Path, nargs="+", help="print the markdown table of these JSON-line files, and stop")
     args = p.parse_args()
+    if args.table:
+        print(table([json.loads(line) for f in args.table for line in f.read_text().splitlines() if line.strip()]))
+        return
     torch.set_num_threads(args.threads)
     ec = to_object(compose("evaluate", []))
     tmp = Path(tempfile.mkdtemp())
@@ -63,6 +68,25 @@ def main() -> None:
             if args.out:
                 with open(args.out, "a") as f:
                     f.write(line + "\n")
+
+
+def table(rows: list[dict]) -> str:
+    """One line per (policy, flight), one column group per cluster size: miss km / hit % / pairs / out / switch %."""
+    sizes = sorted({r["agents"] for r in rows})
+    head = "| policy | flight | " + " | ".join(f"N'={n}" for n in sizes) + " |"
+    lines = [head, "|---|---|" + "---|" * len(sizes)]
+    for key in dict.fromkeys((r["run"], r["flight"]) for r in rows):
+        cells = []
+        for n in sizes:
+            r = next((r for r in rows if (r["run"], r["flight"]) == key and r["agents"] == n), None)
+            if r is None:
+                cells.append("")
+                continue
+            sw = "" if r["switch_share"] is None else f" / sw {100 * r['switch_share']:.1f}%"
+            cells.append(f"{r['mean_miss_km']:.3f} km / {100 * r['hit_rate']:.2f}% / {r['collisions']} pairs / "
+                         f"{r['out_of_area']} out{sw}")
+        lines.append(f"| {key[0]} | {key[1]} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":
