@@ -888,7 +888,8 @@ def test_compiled_step_equals_eager_step():
     (dict(env={"v_z": 0.0}), "env.v_z"),
     (dict(env={"v_z": -150.0}), "env.v_z"),
     (dict(env={"dt": 3.0}), "env.dt"),  # 100 s is not a multiple of 3 s
-    (dict(env={"agents": 3, "neighbors": 3}), "env.neighbors"),
+    (dict(env={"agents": 1, "neighbors": 1}), "env.neighbors"),  # no other aircraft to fill a slot with
+    (dict(env={"neighbors": -1}), "env.neighbors"),
     (dict(env={"agentz": 3}), "agentz"),
     (dict(wind={"max": -1}), "wind.max"),
     (dict(wind={"mode": "hurricane"}), "wind.mode"),
