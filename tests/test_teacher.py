@@ -134,10 +134,12 @@ def test_conflict_map_gains_are_the_teachers():
     assert isinstance(cmap, ConflictMap) and cmap.planner.g == BASELINES["planner"]
 
 
-def test_resume_mid_dagger_continues_where_it_stopped(tmp_path, monkeypatch):
+@pytest.mark.parametrize("extra", [["eval.interval=0", "episodes=8"],
+                                   ["eval.interval=0", "episodes=0", "teacher.agents=[2,4]"]], ids=["maddpg", "mixed"])
+def test_resume_mid_dagger_continues_where_it_stopped(tmp_path, monkeypatch, extra):
     """A run stopped after the teacher's round and resumed gives the actors of the run never stopped: the
-    aggregate, the DAgger scenarios and the MADDPG phase after them continue (2 rounds, then 2 iterations)."""
-    extra = ["eval.interval=0", "episodes=8"]
+    aggregate, the DAgger scenarios and the MADDPG phase after them continue (2 rounds, then 2 iterations; or,
+    with mixed cluster sizes, the second round at the other size)."""
     a_dir, b_dir = tmp_path / "a", tmp_path / "b"
     b_dir.mkdir()
     save = Trainer.save
@@ -169,7 +171,7 @@ def test_mixed_sizes_fly_each_size_and_fit_per_aircraft(tmp_path):
     sizes = [t.size(k) for k in range(4)]
     assert sorted(sizes[:2]) == [2, 4] and sorted(sizes[2:]) == [2, 4] and sizes == [t.size(k) for k in range(4)]
     rows = 0
-    for k in range(2):
+    for k in range(4):  # every round: the aggregate keeps them all (none overwritten)
         data = t.fly(k, tr.actor)
         n = sizes[k]
         assert data.get(OBS).shape[-2] == n and data.shape[0] == max(1, round(cfg.teacher.clusters * 3 / n))

@@ -48,7 +48,7 @@ class Teacher:
         rows = (cfg.rounds + 1) * cfg.clusters * self.env.base_env.max_steps
         if self.mixed:  # one row per aircraft decision; the critic's neighbour indices mean nothing across sizes
             self.keys = [k for k in self.keys if k != NEIGHBOR_INDEX]
-            rows = rows * self.n_train + self.env.base_env.max_steps * max(self.sizes)
+            rows = self.env.base_env.max_steps * sum(self._clusters(n) * n for n in map(self.size, range(cfg.rounds + 1)))
         self.demos = TensorDictReplayBuffer(storage=LazyTensorStorage(rows, device=device),
                                             sampler=RandomSampler(), batch_size=batch_size)
 
@@ -56,8 +56,7 @@ class Teacher:
         """The teacher's env at cluster size n (built once), with its own planner; clusters scaled by n_train / n."""
         if n not in self.envs:
             c, tc = self.cfg, self.train_cfg
-            clusters = max(1, round(c.clusters * self.n_train / n))
-            scn = replace(tc.env.scenario(), clusters=clusters, agents=n)  # the k neighbours trained with
+            scn = replace(tc.env.scenario(), clusters=self._clusters(n), agents=n)  # the k neighbours trained with
             # its own scenarios: a seed apart from the MADDPG episodes' and the evaluations'
             env = training_stack(GliderClusterEnv(scn, tc.wind, tc.reward, device=self.device, seed=tc.seed + 7919 + n
                                                   - self.n_train, datalink=True), tc.env.onboard())
@@ -65,6 +64,10 @@ class Teacher:
             if tc.env.shield_compile:
                 self.policies[n].planner.compile()
         return self.envs[n]
+
+    def _clusters(self, n: int) -> int:
+        """Clusters per round at size n: as many aircraft decisions as `clusters` clusters of the run's size."""
+        return max(1, round(self.cfg.clusters * self.n_train / n))
 
     def size(self, k: int) -> int:
         """The cluster size of round k: the sizes in a seeded random order, every size once per len(sizes) rounds."""
