@@ -27,15 +27,18 @@ REFERENCE = Path(__file__).resolve().parent / "models" / "reference" / "actors.p
 def main(cfg: DictConfig) -> None:
     try:
         ec = OmegaConf.to_object(cfg).validate()
+        from glider_torchrl.rl.checkpoint import load_actors
         from glider_torchrl.rl.export import export_actor, read_metadata
 
+        source = Path(ec.checkpoint) if ec.checkpoint else REFERENCE
+        load_actors(source)  # a missing, corrupt or foreign checkpoint is named before the format's needs
         if ec.format == "onnx":
             try:
                 import onnx, onnxscript  # noqa: E401, F401
             except ImportError as e:
                 raise ConfigError(f"format=onnx needs the export extra ({e.name} is missing): "
                                   f"pip install -e \".[export]\"") from e
-        out = export_actor(Path(ec.checkpoint) if ec.checkpoint else REFERENCE, ec.format, ec.out)
+        out = export_actor(source, ec.format, ec.out)
     except (ConfigError, CheckpointError) as e:
         print(f"error: {e}", file=sys.stderr)
         sys.exit(2)

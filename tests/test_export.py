@@ -110,8 +110,14 @@ def test_export_cli(tmp_path):
     r = subprocess.run([sys.executable, "export.py", f"checkpoint={tmp_path / 'none'}"], cwd=ROOT,
                        capture_output=True, text=True)
     assert r.returncode == 2 and "not found" in r.stderr, r.stderr[-2000:]
-    _onnx()
     out = tmp_path / "a.onnx"
+    try:
+        import onnx, onnxscript  # noqa: E401, F401  (what the ONNX export needs)
+    except ImportError:  # without the extra, ONNX is refused with the install command
+        r = subprocess.run([sys.executable, "export.py", f"checkpoint={DAGGER}", f"out={out}"], cwd=ROOT,
+                           capture_output=True, text=True)
+        assert r.returncode == 2 and 'pip install -e ".[export]"' in r.stderr and not out.exists(), r.stderr[-2000:]
+        pytest.skip("the export extra is not installed: pip install -e \".[export]\"")
     r = subprocess.run([sys.executable, "export.py", f"checkpoint={DAGGER}", f"out={out}"], cwd=ROOT,
                        capture_output=True, text=True)
     assert r.returncode == 0 and out.is_file(), r.stderr[-2000:]
