@@ -130,7 +130,9 @@ def evaluate(env_cfg, wind_cfg: WindConfig, reward_cfg, *, policy: str, checkpoi
                                             "trained_agents": payload.get("trained_agents", scn.agents),
                                             "onboard_shield": onboard.shield})
     if policy in ("baseline", "both"):  # the classical law flies its own layers, not the learned policy's
-        env = TransformedEnv(GliderClusterEnv(scn, wind_cfg, reward_cfg, device=device, seed=seed,
+        # it observes every other aircraft of a cluster smaller than the actors' k, never a repeated one
+        base_scn = replace(scn, neighbors=min(int(scn.neighbors), max(int(scn.agents) - 1, 0)))
+        env = TransformedEnv(GliderClusterEnv(base_scn, wind_cfg, reward_cfg, device=device, seed=seed,
                                               datalink=baseline == "planner"))
         policies["baseline"] = (env, baseline_policy(env, baseline), {"baseline": baseline, "law": BASELINE_LABELS[baseline],
                                                                       "onboard_shield": False})
