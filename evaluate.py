@@ -5,6 +5,8 @@
     python evaluate.py policy=baseline                  # the classical planner with shared intent
     python evaluate.py policy=baseline baseline=law     # the range-excess law without intent
     python evaluate.py policy=both wind.max=40 rounds=200 seed=7
+    python evaluate.py env.assignment=launch            # the cluster allocates a target set at launch
+    python evaluate.py env.assignment=dynamic eval.lose_aircraft=1@30   # and in flight, one aircraft lost at 30 s
 """
 from __future__ import annotations
 
@@ -56,7 +58,8 @@ def main(cfg: DictConfig) -> None:
         ec = to_object(cfg, fit_neighbors=checkpoint is None)  # actors keep the k they were trained with
         evaluate(ec.env, ec.wind, ec.reward, policy=ec.policy, checkpoint=checkpoint, rounds=ec.rounds,
                  seed=ec.seed, out_dir=out_dir, report_path=ec.report, figures=ec.figures,
-                 trajectories=ec.trajectories, device=ec.device, baseline=ec.baseline)
+                 trajectories=ec.trajectories, device=ec.device, baseline=ec.baseline,
+                 lose=ec.eval.loss(int(ec.env.agents), ec.env.t_f))
     except (ConfigError, CheckpointError) as e:
         print(f"error: {e}", file=sys.stderr)
         sys.exit(2)

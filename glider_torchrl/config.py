@@ -76,6 +76,27 @@ class TrainConfig:
 
 
 @dataclass
+class FlightEvents:
+    """What happens to the cluster during the evaluation's flights (`eval.*` of evaluate.py)."""
+    # "k@t_s": k aircraft of each cluster (drawn per round, the same for every policy) are lost at t_s seconds;
+    # None: none. Under env.assignment=dynamic the survivors reallocate; under launch the lost targets stay uncovered
+    lose_aircraft: Optional[str] = None
+
+    def loss(self, agents: int, t_f: float):
+        """(k, t_s) or None; an unreadable or out-of-range value names the field and its range."""
+        if self.lose_aircraft in (None, ""):
+            return None
+        allowed = f"k@t_s with 1 <= k < agents={agents} aircraft and 0 <= t_s < t_f={t_f:g} s, e.g. 1@30"
+        k, sep, t = str(self.lose_aircraft).partition("@")
+        try:
+            k, t = int(k), float(t)
+        except ValueError:
+            raise ConfigError(f"eval.lose_aircraft={self.lose_aircraft!r} is invalid: allowed range is {allowed}")
+        check(sep == "@" and 1 <= k < agents and 0 <= t < t_f, "eval.lose_aircraft", self.lose_aircraft, allowed)
+        return k, t
+
+
+@dataclass
 class EvaluateConfig:
     env: EnvConfig = MISSING
     wind: WindConfig = MISSING
@@ -92,12 +113,14 @@ class EvaluateConfig:
     figures: bool = True
     trajectories: bool = True
     device: str = "cpu"
+    eval: FlightEvents = field(default_factory=FlightEvents)
 
     def validate(self) -> "EvaluateConfig":
         check(self.rounds >= 1, "rounds", self.rounds, "integer >= 1")
         check(self.policy in ("learned", "baseline", "both"), "policy", self.policy, "learned, baseline or both")
         check(self.baseline in ("planner", "law"), "baseline", self.baseline, "planner or law")
         self.env.validate(), self.wind.validate(), self.reward.validate()
+        self.eval.loss(int(self.env.agents), self.env.t_f)
         return self
 
 

@@ -7,7 +7,7 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 PKG = ROOT / "glider_torchrl"
 # each layer may import only the layers before it (and the leaf helper `checks`)
-LAYERS = ["checks", "sim", "env", "guidance", "safety", "rl", "eval", "config", "sweep"]
+LAYERS = ["checks", "sim", "env", "mission", "guidance", "safety", "rl", "eval", "config", "sweep"]
 
 
 def _modules():

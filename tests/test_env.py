@@ -642,7 +642,7 @@ def test_info_carries_exactly_the_documented_terms():
     nxt, _ = act(env, env.reset(), torch.tensor([[0.5, -0.2, 1.0], [0.0, 0.3, -1.0]]))
     keys = set(nxt["agents", "info"].keys())
     assert keys == {"r_d", "r_u", "r_f", "r_a", "distance_km", "path_error_km", "min_separation_km", "collisions",
-                    "collided", "out_of_area"}
+                    "collided", "out_of_area", "lost"}
     want = 1.5 * info(nxt, "r_d") + 0.2 * info(nxt, "r_u") + info(nxt, "r_f") + info(nxt, "r_a")
     torch.testing.assert_close(nxt["agents", "reward"].squeeze(-1), want)
 

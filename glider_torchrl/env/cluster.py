@@ -4,6 +4,8 @@ Keys (B = clusters, N = aircraft):
     ("agents", "observation")  [B, N, obs_dim]  each aircraft's own onboard observation (env.observation)
     ("agents", "datalink")     [B, N, D]        every other aircraft's track and intent (with datalink=True)
     ("agents", "neighbor_index") [B, N, k]      which aircraft fill the observation's neighbour slots (critics)
+    ("agents", "mission")      [B, N, M]        the cluster's broadcast state and target set (env.assignment
+                                                != preassigned; read by the onboard allocation)
     ("agents", "action")       [B, N, 1]        normalised yaw acceleration in [-1, 1] (u = a u_max)
     ("agents", "reward")       [B, N, 1]        K1 r_d + K2 r_u + r_f + r_a (Eqs. 8, 10 and r_a)
     ("agents", "done"/"terminated") [B, N, 1]   True at t = t_f for every aircraft
@@ -11,16 +13,17 @@ Keys (B = clusters, N = aircraft):
     "done"/"terminated"        [B, 1]
 
 The env is the world: physics, reward and what each aircraft senses. The onboard layers that rewrite an
-action before it is flown (geofence, planner switch) are TorchRL transforms around it (`glider_torchrl.safety`).
+action before it is flown (geofence, planner switch) are TorchRL transforms around it (`glider_torchrl.safety`),
+as is the onboard target allocation (`glider_torchrl.mission`), which sets each aircraft's target through
+`retarget`. With `lose=(k, t_s)` the world removes k aircraft of each cluster at t_s: from then on they are out
+of every pair (no separation, no collision), parked out of range in every neighbour's observation and datalink,
+and flagged lost in the broadcast.
 Everything is tensor arithmetic over [B, N]: no Python loop over clusters or aircraft.
 """
 from __future__ import annotations
 
-import warnings
-
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from ..checks import ConfigError, from_mapping
@@ -28,66 +31,12 @@ from ..sim import dynamics, scenario
 from ..sim.config import ScenarioConfig, WindConfig
 from ..sim.wind import WindField
 from . import observation, reward
+from .parts import (ACTION, DATALINK, INFO_KEYS, LOST_OFFSET_M, MISSION, NEIGHBOR_INDEX, OBS,  # noqa: F401
+                    closest_pairs, compile_step, loss_event, make_specs, pack, reset_mask, wind_key)
+from .recorder import Recorder
 from .reward import RewardConfig
 
-# the env's agent-grouped keys (B clusters, N aircraft)
-OBS, DATALINK, ACTION = ("agents", "observation"), ("agents", "datalink"), ("agents", "action")
-NEIGHBOR_INDEX = ("agents", "neighbor_index")
-INFO_KEYS = ("r_d", "r_u", "r_f", "r_a", "distance_km", "path_error_km", "min_separation_km", "collisions",
-             "collided", "out_of_area")
-
-
-def closest_pairs(x, y, diag_inf, radius: float, x0=None, y0=None):
-    """Pair geometry of every cluster, laid out [other j, cluster b, aircraft i]: the offsets rx, ry = p_j - p_i
-    and distances pd (m, inf for an aircraft and itself) at (x, y), the distance of each aircraft to its nearest
-    other one [B, N] and the pairs closer than `radius` [N, B, N]. With the positions x0, y0 at the start of
-    the step, the last two are taken over the whole step: the closest approach of the relative motion on a
-    straight line between the decision instants (at Mach 2 a pair closes up to 2.7 km in a 2 s step, so a
-    check at the instants alone could miss a pass through the radius; the true paths bend off that line by
-    under 20 m)."""
-    rx = x.t().unsqueeze(-1) - x.unsqueeze(0)  # [j, b, i]: x_j - x_i
-    ry = y.t().unsqueeze(-1) - y.unsqueeze(0)
-    pd = torch.hypot(rx, ry) + diag_inf
-    if x0 is None:
-        return rx, ry, pd, pd.amin(0), pd < radius
-    rx0 = x0.t().unsqueeze(-1) - x0.unsqueeze(0)
-    ry0 = y0.t().unsqueeze(-1) - y0.unsqueeze(0)
-    drx, dry = rx - rx0, ry - ry0
-    s = (-(rx0 * drx + ry0 * dry) / (drx * drx + dry * dry).clamp_min(1e-6)).clamp(0.0, 1.0)
-    closest = torch.hypot(rx0 + s * drx, ry0 + s * dry) + diag_inf
-    return rx, ry, pd, closest.amin(0), closest < radius
-
-
-def make_specs(B: int, N: int, obs_dim: int, k: int, datalink, dev):
-    """Observation, action, reward and done specs of B clusters of N aircraft, agent-grouped."""
-    info = Composite({key: Unbounded(shape=(B, N, 1), device=dev) for key in INFO_KEYS}, shape=(B, N), device=dev)
-    agents = dict(observation=Unbounded(shape=(B, N, obs_dim), device=dev), info=info)
-    if k > 0:  # which aircraft fill the neighbour slots (for critics, not actors)
-        agents["neighbor_index"] = Unbounded(shape=(B, N, k), dtype=torch.long, device=dev)
-    if datalink is not None:
-        agents["datalink"] = Unbounded(shape=(B, N, datalink.width), device=dev)
-    group = lambda **v: Composite(agents=Composite(**v, shape=(B, N), device=dev), shape=(B,), device=dev)  # noqa: E731
-    flag = lambda *s: Categorical(2, shape=s, dtype=torch.bool, device=dev)  # noqa: E731
-    done = Composite(done=flag(B, 1), terminated=flag(B, 1),
-                     agents=Composite(done=flag(B, N, 1), terminated=flag(B, N, 1), shape=(B, N), device=dev),
-                     shape=(B,), device=dev)
-    return (group(**agents), group(action=Bounded(-1.0, 1.0, shape=(B, N, 1), device=dev)),
-            group(reward=Unbounded(shape=(B, N, 1), device=dev)), done)
-
-
-def reset_mask(tensordict: TensorDictBase | None, batch: int, device) -> torch.Tensor:
-    """[B] bool: the clusters a reset call resets (all where it names none), from "_reset" or
-    ("agents", "_reset")."""
-    mask = None
-    if tensordict is not None:
-        for key in ("_reset", ("agents", "_reset")):
-            m = tensordict.get(key, None)
-            if m is not None:
-                m = m.reshape(batch, -1).any(-1)
-                mask = m if mask is None else mask | m
-    return torch.ones(batch, dtype=torch.bool, device=device) if mask is None else mask
-
-
+LOSS_SEED = 7_000_003  # offset of the lost aircraft's generator from the scenario seed
 SUBSTEPS = 1  # RK4 substeps per decision: the heading turns <= 0.09 rad per step, one RK4 step is mm-accurate
 
 
@@ -96,9 +45,10 @@ class GliderClusterEnv(EnvBase):
 
     def __init__(self, env: ScenarioConfig | dict | None = None, wind: WindConfig | dict | None = None,
                  reward_cfg: RewardConfig | dict | None = None, device="cpu", seed: int | None = None,
-                 datalink: bool = False):
-        """datalink: also emit ("agents", "datalink"), every other aircraft's track and intent (what the
-        onboard planner switch reads; `glider_torchrl.safety.flight_env` asks for it)."""
+                 datalink: bool = False, lose: tuple[int, float] | None = None):
+        """datalink: also emit ("agents", "datalink") (what the planner switch reads). lose: (k, t_s), k aircraft
+        of each cluster, drawn per round from a generator of their own (the scenarios stay the seed's), are lost
+        over the step that ends at or after t_s seconds."""
         self.cfg = from_mapping(ScenarioConfig, env or {}).validate()
         self.wind_cfg = from_mapping(WindConfig, wind or {}).validate()
         self.reward_cfg = from_mapping(RewardConfig, reward_cfg or {}).validate()
@@ -109,18 +59,20 @@ class GliderClusterEnv(EnvBase):
         self.layout = observation.observation_layout(c)
         self.obs_dim = self.layout.width
         self.datalink = observation.datalink_layout(c) if datalink else None
+        self.mission = observation.mission_layout(c) if c.assignment != "preassigned" else None
+        self.lose = loss_event(lose, N, c.t_f)
         self.max_steps = c.steps
         self.r_max = c.yaw_rate_max
-        self.rng = torch.Generator(device=self.device)
-        self.rng.manual_seed(0 if seed is None else int(seed))
+        self.rng, self.loss_rng = torch.Generator(device=self.device), torch.Generator(device=self.device)
+        self._set_seed(seed)
         self.wind = WindField(self.wind_cfg, B, self.device)
         scenario.path_window(c, self.wind_cfg)  # fails early on an empty geometry
-        specs = make_specs(B, N, self.obs_dim, int(c.neighbors), self.datalink, self.device)
+        specs = make_specs(B, N, self.obs_dim, int(c.neighbors), self.datalink, self.device, self.mission)
         self.observation_spec, self.action_spec, self.reward_spec, self.done_spec = specs
         self._alloc_state(B, N)
-        self.recording: list[dict] | None = [] if c.record else None
+        self.recording: Recorder | None = Recorder() if c.record else None
         # env.compile: fuse the whole step into one graph with torch.compile (one-off compile cost)
-        self._advance = self._advance_first_compiled if c.compile else self._advance_impl
+        self._advance = (lambda a, w: compile_step(self, a, w)) if c.compile else self._advance_impl
         # a trial draw: fails at construction when the geometry leaves no reachable target
         trial = torch.Generator(device=self.device)
         trial.manual_seed(12345)
@@ -130,7 +82,12 @@ class GliderClusterEnv(EnvBase):
     def _alloc_state(self, B: int, N: int) -> None:
         z = lambda *s: torch.zeros(*s, device=self.device)  # noqa: E731
         self.x, self.y, self.z, self.phi, self.r = z(B, N), z(B, N), z(B, N), z(B, N), z(B, N)
-        self.xf, self.yf = z(B, N), z(B, N)
+        self.xf, self.yf = z(B, N), z(B, N)  # m, each aircraft's current target
+        self.targets = z(B, N, 2)  # m, the cluster's target set (preassigned: target i is aircraft i's)
+        self.values = torch.tensor(self.cfg.values(), device=self.device).expand(B, N).clone()  # per set member
+        self.target_index = torch.arange(N, device=self.device).expand(B, N).clone()  # which set member each flies to
+        self.lost = torch.zeros(B, N, dtype=torch.bool, device=self.device)
+        self.doomed = torch.zeros(B, N, dtype=torch.bool, device=self.device)  # lost at lose[1] s
         self.a_prev, self.d_prev = z(B, N), z(B, N)
         self.min_sep = z(B, N)  # m, running minimum distance to the nearest other aircraft (over time)
         # pair matrices are laid out [other j, cluster b, aircraft i]: a reduction over the other
@@ -146,6 +103,7 @@ class GliderClusterEnv(EnvBase):
     # ------------------------------------------------------------------ scenario
     def _set_seed(self, seed: int | None) -> None:
         self.rng.manual_seed(0 if seed is None else int(seed))
+        self.loss_rng.manual_seed(LOSS_SEED + (0 if seed is None else int(seed)))
 
     def sample_scenario(self, mask: torch.Tensor | None = None) -> dict:
         """Draw initial conditions, targets and wind fields for the clusters in mask (all by default),
@@ -153,6 +111,9 @@ class GliderClusterEnv(EnvBase):
         B = self.batch_size[0]
         mask = torch.ones(B, dtype=torch.bool, device=self.device) if mask is None else mask
         scn = scenario.sample(self.cfg, self.wind_cfg, int(mask.sum()), self.rng, self.device)
+        if self.mission is not None:  # a target set: the draw's targets in a random order, the same in every mode
+            order = torch.rand(scn["xf"].shape, generator=self.rng, device=self.device).argsort(-1)
+            scn["xf"], scn["yf"] = scn["xf"].gather(-1, order), scn["yf"].gather(-1, order)
         full = {k: torch.zeros(B, self.n_agents, device=self.device) for k in scn}
         for k, v in scn.items():
             full[k][mask] = v
@@ -172,6 +133,12 @@ class GliderClusterEnv(EnvBase):
         self.wind.load({k[5:]: v for k, v in scn.items() if k.startswith("wind_")}, mask)
         self.x[mask], self.y[mask], self.phi[mask] = scn["x0"][mask], scn["y0"][mask], scn["phi0"][mask]
         self.xf[mask], self.yf[mask] = scn["xf"][mask], scn["yf"][mask]
+        self.targets[mask] = torch.stack([scn["xf"], scn["yf"]], -1)[mask]
+        self.target_index[mask] = torch.arange(self.n_agents, device=self.device)  # target i to aircraft i
+        self.lost[mask] = False
+        if self.lose is not None:  # k aircraft per cluster, uniformly
+            draw = torch.rand(B, self.n_agents, generator=self.loss_rng, device=self.device)
+            self.doomed[mask] = (draw.argsort(-1).argsort(-1) < self.lose[0])[mask]
         self.z[mask] = self.cfg.z0
         self.r[mask] = 0.0
         self.a_prev[mask] = 0.0
@@ -184,13 +151,13 @@ class GliderClusterEnv(EnvBase):
         self.pair_hit[:, mask] = False
         self.out[mask] = False
         if self.recording is not None and bool(mask.all()):
-            self.recording = []
-            self._record(torch.zeros_like(self.x))
+            self.recording = Recorder()
+            self.recording.add(self, torch.zeros_like(self.x), self._wind_now())
         zero = torch.zeros(B, self.n_agents, device=self.device)
         terms = {"r_d": zero, "r_u": zero, "r_f": zero, "r_a": zero}
         wind = self._wind_now()
-        self._wind_cache = (self._wind_key(), wind)
-        return self._pack(self._outputs(terms, dist_km, d, zero.bool(), wind=wind), with_reward=False)
+        self._wind_cache = (wind_key(self), wind)
+        return pack(self, self._outputs(terms, dist_km, d, zero.bool(), wind=wind), with_reward=False)
 
     # ------------------------------------------------------------------ TorchRL hooks
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
@@ -205,24 +172,10 @@ class GliderClusterEnv(EnvBase):
                              f"(clusters, agents, 1) with values in [-1, 1]")
         a = a.squeeze(-1).to(self.x.dtype).clamp(-1.0, 1.0)
         out, wind = self._advance(a, self._cached_wind())
-        self._wind_cache = (self._wind_key(), wind)  # outside the (optionally compiled) pure step
+        self._wind_cache = (wind_key(self), wind)  # outside the (optionally compiled) pure step
         if self.recording is not None:
-            self._record(a)
-        return self._pack(out, with_reward=True)
-
-    def _advance_first_compiled(self, a, wind_start):
-        """First step with env.compile=true: compile _advance_impl (inductor needs a C++ compiler on
-        CPU); where compiling fails, warn once and go on in eager mode, which gives the same numbers."""
-        compiled = torch.compile(self._advance_impl, dynamic=False)
-        try:
-            out = compiled(a, wind_start)
-        except Exception as e:  # noqa: BLE001  (any backend failure: missing compiler, unsupported op)
-            warnings.warn(f"env.compile=true but torch.compile failed ({type(e).__name__}: {e}); "
-                          f"stepping in eager mode", RuntimeWarning, stacklevel=3)
-            self._advance = self._advance_impl
-            return self._advance_impl(a, wind_start)
-        self._advance = compiled
-        return out
+            self.recording.add(self, a, wind)
+        return pack(self, out, with_reward=True)
 
     def _advance_impl(self, a: torch.Tensor, wind_start) -> tuple[dict, tuple]:
         """One decision for every aircraft of every cluster: Eq. 1, the reward terms, the next
@@ -230,6 +183,9 @@ class GliderClusterEnv(EnvBase):
         with env.compile=true). wind_start: the wind at the current state, or None to evaluate it."""
         c, rc = self.cfg, self.reward_cfg
         B, N = self.batch_size[0], self.n_agents
+        if self.lose is not None:  # the loss takes effect over this step, from its start
+            t_next = (self.t + 1).to(self.x.dtype) * c.dt
+            self.lost = self.lost | (self.doomed & (t_next >= self.lose[1]).unsqueeze(-1))
         u = a * c.u_max  # rad/s^2
         t0 = (self.t.to(self.x.dtype) * c.dt).unsqueeze(-1)  # s, [B, 1]
         x0, y0 = self.x, self.y
@@ -248,6 +204,7 @@ class GliderClusterEnv(EnvBase):
         r_f = torch.where(done, reward.terminal_reward(dist_km, rc), torch.zeros_like(d))  # Eqs. 9-10
         sep, close = self._separation(x0, y0)
         outside = ((self.x - 0.5 * c.space_x).abs() > 0.5 * c.space_x) | ((self.y - 0.5 * c.space_y).abs() > 0.5 * c.space_y)
+        outside = outside & ~self.lost
         r_a = reward.safety_penalty(sep < c.collision_radius, outside, rc)  # nearest closer than the radius
         self.min_sep = torch.minimum(self.min_sep, sep)
         self.pair_hit = self.pair_hit | close
@@ -262,76 +219,73 @@ class GliderClusterEnv(EnvBase):
     def _separation(self, x0=None, y0=None):
         """Nearest-neighbour distance [B, N] (m) and pairs inside the collision radius [N, B, N], over the
         step from (x0, y0) where given (`closest_pairs`); caches the current pair offsets for the observation."""
-        self._rx, self._ry, self._pd, sep, close = closest_pairs(self.x, self.y, self._diag_inf,
-                                                                 self.cfg.collision_radius, x0, y0)
+        self._rx, self._ry, self._pd, sep, close = closest_pairs(
+            self.x, self.y, self._diag_inf, self.cfg.collision_radius, x0, y0, self.lost if self.lose else None)
         return sep, close
 
     def _cached_wind(self):
         """Wind (m/s) at the current positions and time, as last evaluated for the observation, or
         None when the state or the field changed since (tracked by the tensors' version counters)."""
-        key = self._wind_key()
+        key = wind_key(self)
         return self._wind_cache[1] if self._wind_cache is not None and self._wind_cache[0] == key else None
-
-    def _wind_key(self):
-        w = self.wind
-        return (id(self.x), id(self.y), self.x._version, self.y._version, self.t._version, id(self.t),
-                w.mean._version, w._amp._version, w._k._version, w._omega._version, w._psi._version)
 
     def _wind_now(self):
         """Wind (m/s) at every aircraft's current position and time."""
         return self.wind(self.x, self.y, (self.t.to(self.x.dtype) * self.cfg.dt).unsqueeze(-1))
-
-    def _ground_velocity(self, wind=None):
-        wx, wy = self._wind_now() if wind is None else wind
-        return self.cfg.v_xy * torch.cos(self.phi) + wx, self.cfg.v_xy * torch.sin(self.phi) + wy, wx, wy
 
     def _outputs(self, terms, dist_km, d, done, total=None, wind=None) -> dict:
         info = dict(terms)
         collisions = self.pair_hit.sum(0).to(d.dtype)  # other aircraft met so far
         info.update(distance_km=dist_km, path_error_km=d, min_separation_km=self.min_sep / 1000.0,
                     collisions=collisions, collided=(collisions > 0).to(d.dtype),
-                    out_of_area=self.out.to(d.dtype))
+                    out_of_area=self.out.to(d.dtype), lost=self.lost.to(d.dtype))
+        out = {"info": {k: v.unsqueeze(-1) for k, v in info.items()}, "done": done.unsqueeze(-1),
+               **self._observe(dist_km, wind)}
+        if total is not None:
+            out["reward"] = total.unsqueeze(-1)
+        return out
+
+    def _observe(self, dist_km, wind=None) -> dict:
+        """What the aircraft sense and broadcast at the current state: observation, datalink, mission."""
         wx, wy = self._wind_now() if wind is None else wind
         cphi, sphi = torch.cos(self.phi), torch.sin(self.phi)  # once per step, for every feature
         s = dict(x=self.x, y=self.y, z=self.z, phi=self.phi, r=self.r, xf=self.xf, yf=self.yf, a_prev=self.a_prev,
                  cphi=cphi, sphi=sphi, gvx=self.cfg.v_xy * cphi + wx, gvy=self.cfg.v_xy * sphi + wy, dist_km=dist_km)
         pairs = dict(rx=self._rx, ry=self._ry, pd=self._pd, slot=self._slot)
         obs, self._neighbor_index = observation.encode(self.cfg, s, pairs, self.r_max)
-        out = {"info": {k: v.unsqueeze(-1) for k, v in info.items()}, "observation": obs, "done": done.unsqueeze(-1)}
+        out = {"observation": obs}
         if self.datalink is not None:
             out["datalink"] = observation.encode_datalink(self.cfg, s, pairs, self.r_max)
-        if total is not None:
-            out["reward"] = total.unsqueeze(-1)
+        if self.mission is not None:
+            out["mission"] = observation.encode_mission(self.cfg, dict(
+                s, lost=self.lost, target=self.target_index, targets=self.targets, values=self.values))
         return out
 
-    def _pack(self, out: dict, with_reward: bool) -> TensorDictBase:
+    def retarget(self, index: torch.Tensor) -> TensorDictBase:
+        """The onboard allocation's command: aircraft i of cluster b flies to member index[b, i] of its cluster's
+        target set from now on; Eq. 5's path error is re-measured to it (Eq. 6 rewards progress, not the
+        switch). Returns the ("agents", ...) entries that change, info distance_km / path_error_km included."""
+        if self.mission is None:
+            raise ConfigError("env.assignment=preassigned has no target set to allocate; use random, launch or dynamic")
         B, N = self.batch_size[0], self.n_agents
-        done = out["done"]
-        agents = {"observation": out["observation"], "info": TensorDict(out["info"], batch_size=(B, N)),
-                  "done": done.clone(), "terminated": done.clone()}
-        if int(self.cfg.neighbors) > 0:
-            agents["neighbor_index"] = self._neighbor_index
-        if "datalink" in out:
-            agents["datalink"] = out["datalink"]
-        if with_reward:
-            agents["reward"] = out["reward"]
-        root_done = done.all(-2)
-        return TensorDict({"agents": TensorDict(agents, batch_size=(B, N)), "done": root_done,
-                           "terminated": root_done.clone()}, batch_size=(B,), device=self.device)
-
-    def _record(self, a) -> None:
-        gvx, gvy, wx, wy = self._ground_velocity(self._cached_wind())
-        self.recording.append({
-            "position": torch.stack([self.x, self.y, self.z], -1).cpu(), "heading": self.phi.cpu(),
-            "yaw_rate": self.r.cpu(), "action": a.cpu(), "wind": torch.stack([wx, wy], -1).cpu()})
+        index = index.to(self.device).long()
+        if index.shape != (B, N) or bool(((index < 0) | (index >= N)).any()):
+            raise ValueError(f"target index has shape {tuple(index.shape)}; expected {(B, N)} with values in [0, {N})")
+        self.target_index = index.clone()
+        self.xf, self.yf = self.targets[..., 0].gather(1, index), self.targets[..., 1].gather(1, index)
+        dist_km = reward.horizontal_distance_km(self.x, self.y, self.xf, self.yf)  # Eq. 4
+        d = reward.path_error_km(self.z, dist_km, self.cfg.v_xy, self.cfg.v_z)  # Eq. 5
+        self.d_prev = d
+        if self.recording is not None:
+            self.recording.retarget(self)
+        agents = self._observe(dist_km, self._cached_wind())
+        agents.update({"neighbor_index": self._neighbor_index} if int(self.cfg.neighbors) > 0 else {})
+        agents["info"] = TensorDict({"distance_km": dist_km.unsqueeze(-1), "path_error_km": d.unsqueeze(-1)},
+                                    batch_size=(B, N))
+        return TensorDict({"agents": TensorDict(agents, batch_size=(B, N))}, batch_size=(B,), device=self.device)
 
     def trajectory(self) -> dict:
-        """Recorded steps stacked on a time axis: position [T+1, B, N, 3] (m), heading (rad),
-        yaw_rate (rad/s), action (normalised; entry t is the action that led to state t, entry 0 is 0),
-        wind [T+1, B, N, 2] (m/s, at each aircraft), target [B, N, 2] (m), dt (s)."""
+        """The recorded steps (env.record=true) on a time axis: `Recorder.trajectory`."""
         if self.recording is None:
             raise ConfigError("env.record=false: construct the env with env.record=true to keep trajectories")
-        out = {k: torch.stack([s[k] for s in self.recording]) for k in self.recording[0]}
-        out["target"] = torch.stack([self.xf, self.yf], -1).cpu()
-        out["dt"] = self.cfg.dt
-        return out
+        return self.recording.trajectory(self)

@@ -22,6 +22,7 @@ def terminal_info(rollout: TensorDictBase) -> dict:
         "collisions": info["collisions"].squeeze(-1),
         "out_of_area": info["out_of_area"].squeeze(-1),
         "min_separation_km": info["min_separation_km"].squeeze(-1),
+        "lost": info["lost"].squeeze(-1) > 0.5,
     }
 
 
@@ -36,13 +37,14 @@ def wilson_interval(successes: float, n: int, z: float = 1.96) -> tuple[float, f
 
 
 def summarize(miss_km: torch.Tensor, collisions: torch.Tensor, out_of_area: torch.Tensor,
-              min_separation_km: torch.Tensor, hit_km: float = 5.0) -> dict:
+              min_separation_km: torch.Tensor, hit_km: float = 5.0, lost: torch.Tensor | None = None) -> dict:
     """The paper's table and more, from per-aircraft terminal values [B, N].
 
     collisions: per aircraft, the number of other aircraft it came within the collision radius of;
-    the report counts pairs (sum / 2). out_of_area: 1 where an aircraft ever left the task space.
+    the report counts pairs (sum / 2). out_of_area: 1 where an aircraft ever left the task space. lost: the
+    aircraft lost in flight (eval.lose_aircraft), left out of the miss figures.
     """
-    m = miss_km.reshape(-1).double()
+    m = (miss_km if lost is None else miss_km[~lost]).reshape(-1).double()
     n = m.numel()
     hits = float((m <= hit_km).sum())
     mean = float(m.mean())
@@ -64,6 +66,28 @@ def summarize(miss_km: torch.Tensor, collisions: torch.Tensor, out_of_area: torc
         "mean_miss_km_ci95": [mean - half, mean + half],
         "hit_rate_ci95": list(wilson_interval(hits, n)),
     }
+
+
+def mission_summary(position: torch.Tensor, lost: torch.Tensor, targets: torch.Tensor, values: torch.Tensor,
+                    index: torch.Tensor, hit_km: float = 5.0) -> dict:
+    """The mission's figures at t_f from the aircraft's final positions [B, N, 2] (m), which were lost [B, N],
+    the target set [B, M, 2] (m) and its values [B, M], and the set member each aircraft flew to [B, N]:
+
+    mission_success   share of the targets within hit_km of some aircraft that was not lost
+    value_success     the same, weighted by the targets' values
+    value_uncovered   share of the value whose target no surviving aircraft flew to
+    covered_mean_miss_km  mean distance of each covered target to the aircraft that flew to it"""
+    alive = ~lost
+    d = torch.linalg.vector_norm(position.unsqueeze(-2) - targets.unsqueeze(-3), dim=-1) / 1000.0  # [B, N, M] km
+    reached = ((d <= hit_km) & alive.unsqueeze(-1)).any(-2)  # [B, M]
+    covered = torch.zeros_like(values).scatter_add(-1, index, alive.to(values.dtype)) > 0
+    own = d.gather(-1, index.unsqueeze(-1)).squeeze(-1)[alive]
+    total = float(values.sum())
+    return {"mission_success": float(reached.double().mean()),
+            "value_success": float((values * reached).sum()) / total,
+            "value_uncovered": float((values * ~covered).sum()) / total,
+            "covered_mean_miss_km": float(own.double().mean()) if own.numel() else float("nan"),
+            "lost_aircraft": int(lost.sum())}
 
 
 def rollout_metrics(rollout: TensorDictBase, hit_km: float = 5.0) -> dict:

@@ -5,7 +5,12 @@ Two keys come out of the env for each aircraft:
     ("agents", "datalink")    [B, N, datalink.width]   every other aircraft's track and intent, shared over
                                                        the cluster's datalink (with `datalink=True`; read
                                                        by the onboard planner switch, never by a network)
-Both are built here from the cluster's state (`encode`, `encode_datalink`) and read back here in SI
+    ("agents", "mission")     [B, N, mission.width]    the cluster's broadcast state (each aircraft's world
+                                                       position, heading, target and whether it is lost, in
+                                                       callsign order) and the mission's target set and values,
+                                                       in SI units (with env.assignment != preassigned; read by
+                                                       the onboard allocation, glider_torchrl.mission)
+All are built here from the cluster's state (`encode`, `encode_datalink`) and read back here in SI
 units (`Layout.own_state`, `Layout.tracks`): the scales below are written once.
 """
 from __future__ import annotations
@@ -89,6 +94,16 @@ class Layout:
         return out
 
 
+    def mission(self, x: torch.Tensor) -> dict:
+        """The mission broadcast (mission_layout) in SI units: x, y (m), phi (rad), the wind each senses wx, wy
+        (m/s), lost (bool), target (index) [..., N] of every aircraft in callsign order; tx, ty (m), value [..., M] of the target set; t_go (s) [...]."""
+        g = lambda n: self.get(x, n)  # noqa: E731
+        return dict(x=g("cluster_x"), y=g("cluster_y"), phi=g("cluster_heading"), wx=g("cluster_wind_x"),
+                    wy=g("cluster_wind_y"), lost=g("cluster_lost") > 0.5,
+                    target=g("cluster_target").round().long(), tx=g("set_x"), ty=g("set_y"), value=g("set_value"),
+                    t_go=g("time_to_go")[..., 0])
+
+
 def layout_signature(entries) -> str:
     return hashlib.sha1(repr([tuple(e) for e in entries]).encode()).hexdigest()[:12]
 
@@ -112,6 +127,13 @@ def datalink_layout(cfg: ScenarioConfig) -> Layout:
     """Every other aircraft of the cluster, nearest first: its track and its intent (target, callsign order)."""
     k = int(cfg.agents) - 1
     return Layout(_track_entries(k) + ([("neighbor_target_xy", 2 * k), ("neighbor_precedes", k)] if k else []), cfg)
+
+
+def mission_layout(cfg: ScenarioConfig) -> Layout:
+    """The mission broadcast: every aircraft's world state and target in callsign order, the target set."""
+    n = int(cfg.agents)
+    return Layout([("cluster_x", n), ("cluster_y", n), ("cluster_heading", n), ("cluster_wind_x", n),
+                   ("cluster_wind_y", n), ("cluster_lost", n), ("cluster_target", n), ("set_x", n), ("set_y", n), ("set_value", n), ("time_to_go", 1)], cfg)
 
 
 def _track_entries(k: int) -> list:
@@ -233,3 +255,14 @@ def encode_datalink(cfg: ScenarioConfig, s: dict, pairs: dict, r_max: float) -> 
         return s["x"].new_zeros(B, N, 0)
     blocks, _ = _track_blocks(cfg, s, pairs, k, r_max, intent=True)
     return torch.cat(blocks, 0).movedim(0, -1)
+
+
+def encode_mission(cfg: ScenarioConfig, s: dict) -> torch.Tensor:
+    """[B, N, mission width]: the same broadcast in every aircraft's row. s: x, y (m), phi (rad), its cosine
+    and sine cphi, sphi, ground velocity gvx, gvy (m/s), lost (bool),
+    target (index) [B, N]; targets [B, M, 2] (m), values [B, M]; z (m) [B, N]."""
+    B, N = s["x"].shape
+    wx, wy = s["gvx"] - cfg.v_xy * s["cphi"], s["gvy"] - cfg.v_xy * s["sphi"]  # sensed: ground less air velocity
+    row = torch.cat([s["x"], s["y"], s["phi"], wx, wy, s["lost"].to(s["x"].dtype), s["target"].to(s["x"].dtype),
+                     s["targets"][..., 0], s["targets"][..., 1], s["values"], s["z"][:, :1] / cfg.v_z], -1)
+    return row.unsqueeze(1).expand(B, N, row.shape[-1]).clone()

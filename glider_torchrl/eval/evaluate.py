@@ -14,16 +14,17 @@ from pathlib import Path
 import numpy as np
 import torch
 from tensordict import TensorDict
-from torchrl.envs import TransformedEnv
+from torchrl.envs import Compose, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from ..env.cluster import GliderClusterEnv
-from ..env.metrics import summarize, terminal_info
+from ..env.metrics import mission_summary, summarize, terminal_info
 from ..guidance.conflict_map import MAP, ConflictMap
 from ..guidance.policy import baseline_policy
+from ..mission.transform import RETARGETED
 from ..rl.checkpoint import CheckpointError, load_actors, resolve_checkpoint
 from ..rl.models import OBS
-from ..safety.stack import OnboardConfig, flight_stack
+from ..safety.stack import OnboardConfig, allocation, flight_stack
 from ..sim.config import ScenarioConfig, WindConfig
 from .report import markdown_table, save_trajectories
 
@@ -89,8 +90,15 @@ def fly(env: TransformedEnv, policy, seed: int) -> tuple[dict, dict]:
     traj = env.base_env.trajectory()
     miss = terminal["miss_km"].cpu()
     traj["miss_km"] = miss
-    metrics = summarize(**terminal, hit_km=env.base_env.reward_cfg.hit_km)
+    hit_km = env.base_env.reward_cfg.hit_km
+    metrics = summarize(**terminal, hit_km=hit_km)
+    metrics.update(mission_summary(traj["position"][-1, ..., :2], traj["lost"][-1], traj["target_set"],
+                                   traj["target_values"], traj["target_index"], hit_km))
     nxt = td["next", "agents"]
+    if RETARGETED in td["next"].keys(True):  # in-flight reallocations (env.assignment=dynamic)
+        flags = nxt["retargeted"].squeeze(-1)  # [B, T, N]
+        metrics["reassignments_per_round"] = float(flags.any(-1).sum()) / flags.shape[0]
+        metrics["retargeted_aircraft_per_round"] = float(flags.sum()) / flags.shape[0]
     if FENCE in td["next"].keys(True):
         metrics["geofence_override_share"] = float(nxt["geofence_override"].float().mean())
     if LATCH in td["next"].keys(True):  # aircraft the planner switch flew at one decision or more
@@ -110,9 +118,10 @@ BASELINE_LABELS = {"planner": "classical planner: range-excess law, shared inten
 
 def evaluate(env_cfg, wind_cfg: WindConfig, reward_cfg, *, policy: str, checkpoint, rounds: int, seed: int,
              out_dir: Path, report_path: Path | None = None, figures: bool = True, trajectories: bool = True,
-             device="cpu", baseline: str = "planner") -> dict:
+             device="cpu", baseline: str = "planner", lose: tuple[int, float] | None = None) -> dict:
     """env_cfg: a glider_torchrl.config.EnvConfig (the scenario and the onboard layers); baseline: the name of
-    the classical baseline (guidance.policy.BASELINES)."""
+    the classical baseline (guidance.policy.BASELINES); lose: (k, t_s), k aircraft of each cluster lost at t_s
+    (the same aircraft for every policy)."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     scn: ScenarioConfig = replace(env_cfg.scenario(), clusters=int(rounds), record=True)
@@ -123,7 +132,7 @@ def evaluate(env_cfg, wind_cfg: WindConfig, reward_cfg, *, policy: str, checkpoi
         # the actors fly with the conflict map where they were trained to read it, whatever env.conflict_map says
         onboard = replace(onboard, conflict_map=int(payload["actor"].get("map_plans", 0)) > 0)
         env = flight_stack(GliderClusterEnv(scn, wind_cfg, reward_cfg, device=device, seed=seed,
-                                            datalink=onboard.datalink), onboard)
+                                            datalink=onboard.datalink, lose=lose), onboard)
         check_compatible(payload, env, str(resolve_checkpoint(checkpoint)))
         policies["learned"] = (env, actor, {"checkpoint": str(resolve_checkpoint(checkpoint)),
                                             "algo": payload.get("algo"), "trained_episodes": payload.get("episodes"),
@@ -132,13 +141,14 @@ def evaluate(env_cfg, wind_cfg: WindConfig, reward_cfg, *, policy: str, checkpoi
     if policy in ("baseline", "both"):  # the classical law flies its own layers, not the learned policy's
         # it observes every other aircraft of a cluster smaller than the actors' k, never a repeated one
         base_scn = replace(scn, neighbors=min(int(scn.neighbors), max(int(scn.agents) - 1, 0)))
-        env = TransformedEnv(GliderClusterEnv(base_scn, wind_cfg, reward_cfg, device=device, seed=seed,
-                                              datalink=baseline == "planner"))
+        base = GliderClusterEnv(base_scn, wind_cfg, reward_cfg, device=device, seed=seed,
+                                datalink=baseline == "planner", lose=lose)
+        env = TransformedEnv(base, Compose(*allocation(base, onboard)))  # it allocates as the actors do
         policies["baseline"] = (env, baseline_policy(env, baseline), {"baseline": baseline, "law": BASELINE_LABELS[baseline],
                                                                       "onboard_shield": False})
     scenario = {"env": {k: getattr(env_cfg, k) for k in env_cfg.__dataclass_fields__}, "wind": vars(wind_cfg),
                 "reward": vars(reward_cfg), "seed": seed, "t_f_s": scn.t_f, "decisions": scn.steps,
-                "yaw_rate_max_rad_s": scn.yaw_rate_max}
+                "yaw_rate_max_rad_s": scn.yaw_rate_max, "lose_aircraft": None if lose is None else list(lose)}
     reports, trajs = {}, {}
     for name, (env, pol, info) in policies.items():
         metrics, traj = fly(env, pol, seed)

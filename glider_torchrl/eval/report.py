@@ -14,7 +14,12 @@ REPORT_ROWS = [("mean miss (km)", "mean_miss_km"), ("median miss (km)", "median_
                ("geofence overrides (share of decisions)", "geofence_override_share"),
                ("aircraft the planner switch flew", "switched_aircraft"), ("  share of aircraft", "switch_share"),
                ("  share of decisions", "switch_decision_share"),
-               ("  their mean miss (km)", "switched_mean_miss_km"), ("  the others' mean miss (km)", "unswitched_mean_miss_km")]
+               ("  their mean miss (km)", "switched_mean_miss_km"), ("  the others' mean miss (km)", "unswitched_mean_miss_km"),
+               ("mission success (targets reached <= 5 km)", "mission_success"),
+               ("target value reached", "value_success"), ("target value uncovered", "value_uncovered"),
+               ("mean miss of the covered targets (km)", "covered_mean_miss_km"), ("aircraft lost", "lost_aircraft"),
+               ("reassignments per round", "reassignments_per_round"),
+               ("  aircraft retargeted per round", "retargeted_aircraft_per_round")]
 
 
 def markdown_table(reports: dict[str, dict]) -> str:
@@ -40,17 +45,21 @@ def save_trajectories(path: Path, trajs: dict[str, dict], env) -> None:
     """trajectories.npz: for each policy P, arrays P/position [R, T+1, N, 3] (m), P/heading (rad),
     P/yaw_rate (rad/s), P/action (normalised, [-1, 1]; entry t led to state t), P/wind [R, T+1, N, 2]
     (m/s at each aircraft), P/miss_km [R, N], P/switched [R, N] (the planner switch flew it at one decision or
-    more; with env.shield_switch_m > 0); plus target [R, N, 2] (m), dt (s) and the scenario."""
+    more; with env.shield_switch_m > 0), P/assigned_target [R, T+1, N, 2] (m, the target each flies to from
+    state t), P/lost [R, T+1, N], P/target [R, N, 2] (m, the final assignment's); plus target [R, N, 2] (m, the
+    first policy's), target_set [R, M, 2] (m), target_values [R, M], dt (s) and the scenario."""
     out = {}
     for name, tr in trajs.items():
-        for k in ("position", "heading", "yaw_rate", "action", "wind"):
+        for k in ("position", "heading", "yaw_rate", "action", "wind", "assigned_target", "lost"):
             out[f"{name}/{k}"] = tr[k].transpose(0, 1).numpy()  # [R, T+1, N, ...]
         out[f"{name}/miss_km"] = tr["miss_km"].numpy()
+        out[f"{name}/target"] = tr["target"].numpy()
         if "switched" in tr:
             out[f"{name}/switched"] = tr["switched"].numpy()
     env = getattr(env, "base_env", env)
     first = next(iter(trajs.values()))
     out["target"] = first["target"].numpy()
+    out["target_set"], out["target_values"] = first["target_set"].numpy(), first["target_values"].numpy()
     out["dt"] = np.float64(env.cfg.dt)
     out["time_s"] = np.arange(env.max_steps + 1) * env.cfg.dt
     c = env.cfg

@@ -3,7 +3,8 @@
     training:            policy -> Geofence -> env, and OverrideCost on the reward
     flight / evaluation: policy -> PlannerSwitch -> Geofence -> env
 and, with `env.conflict_map`, the ConflictMap after each reset and step, which the actors read beside their
-observation. `env.shield=false` flies the bare env (the paper's setting); `env.shield_switch_m=0` flies no
+observation; with env.assignment=launch | dynamic, first of all the onboard TargetAllocation (mission), so every
+later layer and the actors see the allocated targets. `env.shield=false` flies the bare env (the paper's setting); `env.shield_switch_m=0` flies no
 switch.
 """
 from __future__ import annotations
@@ -17,6 +18,7 @@ from ..env.cluster import GliderClusterEnv
 from ..guidance.conflict_map import ConflictMap
 from ..guidance.gains import PlannerGains
 from ..guidance.policy import BASELINES
+from ..mission.transform import TargetAllocation
 from .cost import OverrideCost
 from .geofence import Geofence
 from .switch import PlannerSwitch
@@ -38,12 +40,20 @@ class OnboardConfig:
     # learns the planner's avoidance (cloning: 4-8 colliding pairs per 100 rounds; without it 97-111); on with
     # teacher=dagger (conf/teacher/dagger.yaml)
     conflict_map: bool = False
+    # the onboard target allocation (env.assignment=launch | dynamic; glider_torchrl.mission.allocation)
+    assign_every_s: float = 10.0  # s, dynamic: the allocation is solved again every 5 decisions, and at a loss
+    assign_switch_km: float = 1.0  # km, dynamic: the cost of one aircraft changing target in flight (hysteresis)
+    assign_conflict_km: float = 2.0  # km of miss a pair of crossing tracks costs: 2 km trades for one crossing
+    assign_conflict_m: float = 1000.0  # m, two tracks to their targets conflict within this: the switch's 1 km
 
     def validate(self) -> "OnboardConfig":
         for f in ("shield_fence_m", "shield_switch_m"):
             check(getattr(self, f) >= 0, "env." + f, getattr(self, f), ">= 0 m (0 = that layer off)")
         for f in ("shield_fence_s", "shield_switch_s"):
             check(getattr(self, f) >= 1, "env." + f, getattr(self, f), ">= 1 s")
+        check(self.assign_every_s > 0, "env.assign_every_s", self.assign_every_s, "> 0 s")
+        for f in ("assign_switch_km", "assign_conflict_km", "assign_conflict_m"):
+            check(getattr(self, f) >= 0, "env." + f, getattr(self, f), ">= 0")
         return self
 
     @property
@@ -68,9 +78,19 @@ def conflict_map(env: GliderClusterEnv, onboard: OnboardConfig) -> list:
         if onboard.conflict_map else []
 
 
+def allocation(env: GliderClusterEnv, onboard: OnboardConfig) -> list:
+    """The onboard target allocation where the scenario hands out a target set by it (env.assignment)."""
+    mode = env.cfg.assignment
+    if mode not in ("launch", "dynamic"):
+        return []
+    return [TargetAllocation(env.mission, env.wind_cfg.max, env.reward_cfg.hit_km, mode == "dynamic",
+                             onboard.assign_every_s, onboard.assign_switch_km, onboard.assign_conflict_km,
+                             onboard.assign_conflict_m)]
+
+
 def training_stack(env: GliderClusterEnv, onboard: OnboardConfig) -> TransformedEnv:
     """The env of the training episodes: the geofence on every action, and its override cost."""
-    layers = conflict_map(env, onboard)
+    layers = allocation(env, onboard) + conflict_map(env, onboard)
     if onboard.shield and onboard.shield_fence_m > 0:
         layers += [Geofence(env.layout, onboard.shield_fence_m, onboard.shield_fence_s),
                    OverrideCost(env.reward_cfg.w_override)]
@@ -80,7 +100,7 @@ def training_stack(env: GliderClusterEnv, onboard: OnboardConfig) -> Transformed
 def flight_stack(env: GliderClusterEnv, onboard: OnboardConfig) -> TransformedEnv:
     """The env of flight and evaluation: the planner switch, then the geofence (the inverse pass runs the
     last transform first). The switch and the map need the env built with `datalink=onboard.datalink`."""
-    layers = conflict_map(env, onboard)
+    layers = allocation(env, onboard) + conflict_map(env, onboard)
     if onboard.shield and onboard.shield_fence_m > 0:
         layers.append(Geofence(env.layout, onboard.shield_fence_m, onboard.shield_fence_s))
     if onboard.switch:

@@ -46,8 +46,19 @@ class ScenarioConfig:
     neighbor_scale: float = 20000.0  # m, relative neighbour positions are divided by this
     wind_cue: bool = True  # observe ground velocity minus air velocity (onboard air data + GNSS)
     arc_features: bool = True  # observe the two excess-burning arcs to the aim point and their flight director
+    # who flies to which target (the paper's future work): "preassigned" draws one reachable target per aircraft
+    # (the paper's setting); "random", "launch" and "dynamic" give each cluster a set of N targets (that draw,
+    # shuffled: a reachable assignment exists, and no target comes to the aircraft it was drawn for), handed out
+    # in that random order ("random"), by the onboard allocation at launch ("launch") or at launch and in
+    # flight ("dynamic"; glider_torchrl.mission)
+    assignment: str = "preassigned"
+    # value of each target of the set, in set order (len agents, each > 0); []: every target worth 1. The
+    # allocation then maximises the value reached
+    target_values: list = field(default_factory=list)
     record: bool = False  # keep whole trajectories (position, heading, yaw rate, action, wind)
     compile: bool = False  # torch.compile the step: faster at large B, costs a compile at start
+
+    ASSIGNMENTS = ("preassigned", "random", "launch", "dynamic")
 
     @property
     def t_f(self) -> float:
@@ -97,7 +108,17 @@ class ScenarioConfig:
         check(int(self.neighbors) >= 0 and (int(self.agents) >= 2 or int(self.neighbors) == 0),
               p + "neighbors", self.neighbors, "integer >= 0, and 0 for a single aircraft")
         check(self.neighbor_scale > 0, p + "neighbor_scale", self.neighbor_scale, "> 0 m")
+        check(self.assignment in self.ASSIGNMENTS, p + "assignment", self.assignment, f"one of {list(self.ASSIGNMENTS)}")
+        values = list(self.target_values)
+        check(not values or (len(values) == int(self.agents) and all(float(v) > 0 for v in values)),
+              p + "target_values", values, f"[] or {int(self.agents)} values > 0 (one per target, env.agents)")
+        check(not values or self.assignment != "preassigned", p + "target_values", values,
+              "[] with env.assignment=preassigned (values weigh the allocation of a target set)")
         return self
+
+    def values(self) -> list[float]:
+        """The targets' values in set order (1 each by default)."""
+        return [float(v) for v in self.target_values] or [1.0] * int(self.agents)
 
 
 @dataclass

@@ -1,0 +1,93 @@
+"""The onboard target allocation as a TorchRL transform around the env (env.assignment=launch | dynamic).
+
+At every reset each aircraft solves the cluster's assignment (mission.allocation) from its own copy of the
+mission broadcast, ("agents", "mission"), and takes its own row; the env flies it through `retarget`, so the
+first observation already shows each aircraft its allocated target and trained actors fly it unchanged.
+
+With `dynamic`, each aircraft solves again at every `every_s` seconds of flight and at the first decision
+after an aircraft of its cluster is lost, where each aircraft that changes target costs `switch_km` (hysteresis:
+a change must pay for itself, and no churn between assignments of nearly equal cost). An assignment always
+covers every target while the cluster has an aircraft for it; with fewer aircraft, the most valuable ones reachable.
+
+Key: ("agents", "retargeted") [B, N, 1], the aircraft changed its target at this decision.
+"""
+from __future__ import annotations
+
+import torch
+from torchrl.data import Categorical
+from torchrl.envs.transforms import Transform
+
+from ..env.cluster import MISSION, OBS, reset_mask
+from ..env.observation import Layout
+from .allocation import allocate
+
+RETARGETED = ("agents", "retargeted")
+
+
+class TargetAllocation(Transform):
+    def __init__(self, mission: Layout, wind_max: float, hit_km: float, dynamic: bool, every_s: float,
+                 switch_km: float, conflict_km: float, conflict_m: float):
+        super().__init__(in_keys=[], out_keys=[])
+        if mission is None:
+            raise ValueError("TargetAllocation needs the mission broadcast: env.assignment=launch or dynamic")
+        self.layout, self.cfg = mission, mission.cfg
+        self.wind_max, self.hit_km, self.dynamic = float(wind_max), float(hit_km), bool(dynamic)
+        self.every = max(1, int(round(every_s / self.cfg.dt)))  # decisions between in-flight allocations
+        self.switch_km, self.conflict_km, self.conflict_m = float(switch_km), float(conflict_km), float(conflict_m)
+
+    @torch.no_grad()
+    def decide(self, mission: torch.Tensor, in_flight: bool = False):
+        """[B, N, W] -> each aircraft's copy of the assignment [B, N (copy), N], its cost and the cost of the
+        assignment flown now [B, N] (km). Every aircraft solves from its own row only."""
+        B, N, W = mission.shape
+        m = self.layout.mission(mission.reshape(B * N, W))
+        index, cost, current = allocate(m, self.cfg, self.wind_max, self.hit_km, self.conflict_km, self.conflict_m,
+                                        in_flight, self.switch_km if in_flight else 0.0)
+        return index.view(B, N, N), cost.view(B, N), current.view(B, N)
+
+    @staticmethod
+    def own(copies: torch.Tensor) -> torch.Tensor:
+        """[B, N, N] -> [B, N]: each aircraft's own row of its own copy."""
+        return copies.diagonal(dim1=-2, dim2=-1)
+
+    def _env(self):
+        return self.parent.base_env
+
+    def _reset(self, tensordict, tensordict_reset):
+        env = self._env()
+        mask = reset_mask(tensordict, env.batch_size[0], env.device)
+        copies, _, _ = self.decide(tensordict_reset.get(MISSION))
+        index = torch.where(mask.unsqueeze(-1), self.own(copies), env.target_index)
+        tensordict_reset.update(env.retarget(index))
+        flag = torch.zeros(tensordict_reset.get(OBS).shape[:-1] + (1,), dtype=torch.bool, device=env.device)
+        tensordict_reset.set(RETARGETED, flag)
+        return tensordict_reset
+
+    def _step(self, tensordict, next_tensordict):
+        mission = next_tensordict.get(MISSION)
+        flag = torch.zeros(mission.shape[:-1], dtype=torch.bool, device=mission.device)
+        if self.dynamic:
+            m = self.layout.mission(mission[:, 0])  # the time and the loss flags (the same in every row)
+            t_go = m["t_go"]
+            decision = torch.round((self.cfg.t_f - t_go) / self.cfg.dt).long()
+            newly_lost = (m["lost"] & ~self.layout.mission(tensordict.get(MISSION)[:, 0])["lost"]).any(-1)
+            due = ((decision % self.every == 0) | newly_lost) & (t_go > 0.5 * self.cfg.dt)
+            if bool(due.any()):
+                env = self._env()
+                current = env.target_index.clone()
+                copies, cost, now = self.decide(mission[due], in_flight=True)
+                take = (cost < now - 1e-6).unsqueeze(-1)  # each aircraft's own decision on its own copy
+                mine = torch.where(take.squeeze(-1), self.own(copies), current[due])
+                index = current.clone()
+                index[due] = mine
+                flag = index != current
+                if bool(flag.any()):
+                    next_tensordict.update(env.retarget(index))
+        next_tensordict.set(RETARGETED, flag.unsqueeze(-1))
+        return next_tensordict
+
+    def transform_observation_spec(self, observation_spec):
+        obs = observation_spec[OBS]
+        observation_spec[RETARGETED] = Categorical(2, shape=obs.shape[:-1] + (1,), dtype=torch.bool,
+                                                   device=obs.device)
+        return observation_spec
