@@ -129,7 +129,8 @@ def test_tiny_checkpoint_evaluates_and_writes_everything(tiny_ckpt, tmp_path):
     assert md.count(f"| mean miss (km) | {PAPER['mean_miss_km']} |") == 1
     assert f"| aircraft the planner switch flew |  | {learned['switched_aircraft']} |  |" in md
     table = [line for line in md.splitlines() if line.startswith("|")]
-    assert len(table) == 2 + len(REPORT_ROWS)  # the header, the rule and every row (the learned policy flies all)
+    # the header, the rule and every row the learned policy flies: all but the in-flight reallocation's two
+    assert len(table) == 2 + len(REPORT_ROWS) - 2 and "reassignments per round" not in md
     for png in ("learned_trajectories_3d.png", "learned_ground_tracks.png", "learned_wind_speed.png",
                 "baseline_ground_tracks.png", "miss_distribution.png", "overlay_ground_tracks.png"):
         assert (out / png).stat().st_size > 10_000, png

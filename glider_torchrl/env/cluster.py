@@ -111,9 +111,6 @@ class GliderClusterEnv(EnvBase):
         B = self.batch_size[0]
         mask = torch.ones(B, dtype=torch.bool, device=self.device) if mask is None else mask
         scn = scenario.sample(self.cfg, self.wind_cfg, int(mask.sum()), self.rng, self.device)
-        if self.mission is not None:  # a target set: the draw's targets in a random order, the same in every mode
-            order = torch.rand(scn["xf"].shape, generator=self.rng, device=self.device).argsort(-1)
-            scn["xf"], scn["yf"] = scn["xf"].gather(-1, order), scn["yf"].gather(-1, order)
         full = {k: torch.zeros(B, self.n_agents, device=self.device) for k in scn}
         for k, v in scn.items():
             full[k][mask] = v
@@ -123,6 +120,10 @@ class GliderClusterEnv(EnvBase):
         self.wind.sample(mask, self.rng)
         full.update({"wind_" + k: v.clone() for k, v in self.wind.params().items()})
         self.wind.load(current)
+        if self.mission is not None:  # a target set: the draw's targets in a random order (drawn last, so every
+            order = torch.rand(int(mask.sum()), self.n_agents, generator=self.rng, device=self.device).argsort(-1)
+            for k in ("xf", "yf"):  # mode sees the launches, targets and wind of env.assignment=preassigned)
+                full[k][mask] = full[k][mask].gather(-1, order)
         return full
 
     def load_scenario(self, scn: dict, mask: torch.Tensor | None = None) -> TensorDictBase:

@@ -52,11 +52,12 @@ def unary_costs(m: dict, cfg: ScenarioConfig, wind_max: float, hit_km: float, in
         tx, ty = tx - m["wx"].unsqueeze(-1) * t_go, ty - m["wy"].unsqueeze(-1) * t_go
     x, y, phi = m["x"].unsqueeze(-1), m["y"].unsqueeze(-1), m["phi"].unsqueeze(-1)
     length = turn_then_straight_length(x, y, phi, tx, ty, cfg.turn_radius)  # m, the shortest turn-then-straight
-    if in_flight:  # a target inside the turning circle on its own side: its straight distance (see `allocate`)
+    if in_flight:  # its own target inside the turning circle on its side: the straight distance (see `allocate`)
         side = torch.sign(torch.cos(phi) * (ty - y) - torch.sin(phi) * (tx - x))  # +1: on the left
         cx, cy = x - side * cfg.turn_radius * torch.sin(phi), y + side * cfg.turn_radius * torch.cos(phi)
         near = torch.hypot(tx - cx, ty - cy) < cfg.turn_radius
-        length = torch.where(near, torch.hypot(tx - x, ty - y), length)
+        own = torch.arange(length.shape[-1], device=length.device) == m["target"].unsqueeze(-1)  # [P, N, M]
+        length = torch.where(near & own, torch.hypot(tx - x, ty - y), length)
     weight = (m["value"] / m["value"].mean(-1, keepdim=True))  # [P, M]
     reach = cfg.v_xy * t_go if in_flight else (cfg.v_xy - wind_max) * t_go - cfg.reach_margin
     short = ((length - reach).clamp_min(0.0) / 1000.0).clamp(max=hit_km)  # inf (inside both circles) -> hit_km
@@ -116,44 +117,49 @@ def solve(c: torch.Tensor, U: torch.Tensor, lost: torch.Tensor, fallback: torch.
 def untangle(m: dict, index: torch.Tensor, c: torch.Tensor, conflict_km: float, conflict_m: float,
              max_swaps: int | None = None) -> torch.Tensor:
     """Swap the targets of the pair of aircraft (neither lost) whose swap lowers the assignment's cost most, in
-    every problem at once, until no swap lowers it (a 2-opt local search; at most N^2 swaps)."""
+    every problem at once, until no swap lowers it (a 2-opt local search; at most N^2 swaps). Each pass works
+    on the problems the last one improved only."""
     P, N = index.shape
-    alive = ~m["lost"]
     iu, ku = torch.triu_indices(N, N, 1, device=index.device)  # candidate pairs (i < k)
-    rows = torch.arange(P, device=index.device)
-    start = torch.stack([m["x"], m["y"]], -1)
-    tgt = torch.stack([m["tx"], m["ty"]], -1)  # [P, M, 2]
+    S = iu.numel()
+    others = torch.ones(S, N, dtype=c.dtype, device=c.device)  # the aircraft other than the pair
+    others[torch.arange(S), iu] = 0.0
+    others[torch.arange(S), ku] = 0.0
+    index = index.clone()
+    active = torch.arange(P, device=index.device)
     for _ in range(N * N if max_swaps is None else max_swaps):
-        s, e = _tracks(m, index)
-        conf = conflicts(m, index, conflict_m).to(c.dtype)  # [P, N, N]
+        if active.numel() == 0:
+            break
+        sub = {k: m[k][active] for k in ("x", "y", "tx", "ty", "lost")}
+        idx, cc, alive = index[active], c[active], ~sub["lost"]
+        rows = torch.arange(active.numel(), device=index.device)
+        start = torch.stack([sub["x"], sub["y"]], -1)
+        tgt = torch.stack([sub["tx"], sub["ty"]], -1)  # [A, M, 2]
+        s, e = _tracks(sub, idx)
+        conf = conflicts(sub, idx, conflict_m).to(c.dtype)  # [A, N, N]
         # tracks after the swap of pair (i, k): i to k's target, k to i's
-        e_i, e_k = tgt.gather(1, index[:, ku].unsqueeze(-1).expand(-1, -1, 2)), \
-            tgt.gather(1, index[:, iu].unsqueeze(-1).expand(-1, -1, 2))  # [P, S, 2]
+        e_i = tgt.gather(1, idx[:, ku].unsqueeze(-1).expand(-1, -1, 2))  # [A, S, 2]
+        e_k = tgt.gather(1, idx[:, iu].unsqueeze(-1).expand(-1, -1, 2))
         s_i, s_k = start[:, iu], start[:, ku]
 
-        def against_all(a0, a1):  # [P, S, N]: the new track's conflicts with every current track
+        def against_all(a0, a1):  # [A, S, N]: the new track's conflicts with every current track
             d = closest_approach(a0.unsqueeze(-2), a1.unsqueeze(-2), s.unsqueeze(1), e.unsqueeze(1))
             return ((d < conflict_m) & alive.unsqueeze(1)).to(c.dtype)
 
-        others = torch.ones(P, iu.numel(), N, dtype=c.dtype, device=c.device)
-        others[:, torch.arange(iu.numel()), iu] = 0.0
-        others[:, torch.arange(iu.numel()), ku] = 0.0
         new = ((against_all(s_i, e_i) + against_all(s_k, e_k)) * others).sum(-1) \
             + (closest_approach(s_i, e_i, s_k, e_k) < conflict_m).to(c.dtype)
         old = ((conf[:, iu] + conf[:, ku]) * others).sum(-1) + conf[:, iu, ku]
-        ci = lambda i, j: c[rows.unsqueeze(-1), i, index[:, j]]  # noqa: E731  c of aircraft i to j's target
+        ci = lambda i, j: cc[rows.unsqueeze(-1), i, idx[:, j]]  # noqa: E731  c of aircraft i to j's target
         du = ci(iu, ku) + ci(ku, iu) - ci(iu, iu) - ci(ku, ku)
         delta = du + conflict_km * (new - old)
         delta = torch.where(alive[:, iu] & alive[:, ku], delta, torch.zeros_like(delta))
         best, s_best = delta.min(-1)
         go = best < -1e-6
-        if not bool(go.any()):
-            break
-        p = rows[go]
+        p = active[go]
         i, k = iu[s_best[go]], ku[s_best[go]]
         a_i, a_k = index[p, i].clone(), index[p, k].clone()
-        index = index.clone()
         index[p, i], index[p, k] = a_k, a_i
+        active = p
     return index
 
 
@@ -168,8 +174,9 @@ def allocate(m: dict, cfg: ScenarioConfig, wind_max: float, hit_km: float, confl
     drift of the wind each aircraft senses taken out), and no margins, excess or chord conflicts. By then the
     aircraft fly arcs that burn their excess to exactly v_xy t_go: the launch's margins would call every target
     short late in the flight, and its chords no longer are the tracks (the onboard layers keep the separation).
-    A target inside the turning circle (15.7 km radius) on its own side, where the shortest turn-then-straight
-    path goes the long way round and the law's arcs reach it in far less, counts its straight distance."""
+    An aircraft's own target inside its turning circle (15.7 km radius) on that side, where the shortest
+    turn-then-straight path goes the long way round and the law's arcs reach it in far less, counts its
+    straight distance; another target there keeps the long way, a path the aircraft surely can fly."""
     c, U = unary_costs(m, cfg, wind_max, hit_km, in_flight)
     conflict_km = 0.0 if in_flight else conflict_km
     if switch_km > 0:

@@ -66,20 +66,19 @@ class TargetAllocation(Transform):
     def _step(self, tensordict, next_tensordict):
         mission = next_tensordict.get(MISSION)
         flag = torch.zeros(mission.shape[:-1], dtype=torch.bool, device=mission.device)
-        if self.dynamic:
-            m = self.layout.mission(mission[:, 0])  # the time and the loss flags (the same in every row)
-            t_go = m["t_go"]
-            decision = torch.round((self.cfg.t_f - t_go) / self.cfg.dt).long()
-            newly_lost = (m["lost"] & ~self.layout.mission(tensordict.get(MISSION)[:, 0])["lost"]).any(-1)
-            due = ((decision % self.every == 0) | newly_lost) & (t_go > 0.5 * self.cfg.dt)
-            if bool(due.any()):
+        if self.dynamic:  # each aircraft, on its own row: is this a decision to solve again at?
+            m, before = self.layout.mission(mission), self.layout.mission(tensordict.get(MISSION))
+            decision = torch.round((self.cfg.t_f - m["t_go"]) / self.cfg.dt).long()  # [B, N]
+            newly_lost = (m["lost"] & ~before["lost"]).any(-1)
+            due = ((decision % self.every == 0) | newly_lost) & (m["t_go"] > 0.5 * self.cfg.dt)
+            clusters = due.any(-1)
+            if bool(clusters.any()):
                 env = self._env()
                 current = env.target_index.clone()
-                copies, cost, now = self.decide(mission[due], in_flight=True)
-                take = (cost < now - 1e-6).unsqueeze(-1)  # each aircraft's own decision on its own copy
-                mine = torch.where(take.squeeze(-1), self.own(copies), current[due])
+                copies, cost, now = self.decide(mission[clusters], in_flight=True)
+                take = due[clusters] & (cost < now - 1e-6)  # each aircraft's own decision on its own copy
                 index = current.clone()
-                index[due] = mine
+                index[clusters] = torch.where(take, self.own(copies), current[clusters])
                 flag = index != current
                 if bool(flag.any()):
                     next_tensordict.update(env.retarget(index))
