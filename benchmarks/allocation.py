@@ -1,14 +1,14 @@
 """Cost of one onboard target allocation (glider_torchrl.mission): the launch assignment of a 12-aircraft
 cluster, and of 256 clusters at once, as the env's TargetAllocation layer runs it (every aircraft solves its
 own copy: N problems per cluster), beside one env step of the same clusters as the reference, timed in the
-same run. Also the in-flight solve (dynamic), and the parts: the batched cost matrices, scipy's
-linear_sum_assignment over the problems, and the 2-opt untangling.
+same run. Also the in-flight solve (dynamic), and its two parts: the batched cost matrices and scipy's
+linear_sum_assignment over the problems.
 
     python benchmarks/allocation.py [--clusters 1 256] [--repeats 20] [--threads 1]
 
 Each figure is the median over --repeats calls (ms, time.perf_counter) on launch broadcasts of the paper's test
 (gusty wind up to 30 m/s). Last line, JSON: {"allocation_ms": {"1": .., "256": ..}, "in_flight_ms": {...},
-"env_step_ms": {...}, "parts_ms": {"256": {"cost": .., "lsa": .., "untangle": ..}}, ...}
+"env_step_ms": {...}, "parts_ms": {"256": {"cost": .., "lsa": ..}}, ...}
 """
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ import time
 import torch
 
 from glider_torchrl.env import GliderClusterEnv
-from glider_torchrl.mission.allocation import solve, unary_costs, untangle
+from glider_torchrl.mission.allocation import solve, unary_costs
 from glider_torchrl.safety.stack import OnboardConfig, allocation
 
 
@@ -56,12 +56,9 @@ def main() -> None:
         env.load_scenario(env.sample_scenario())  # the steps above moved it on
         m = env.mission.mission(mission.reshape(B * 12, -1))
         c, U = unary_costs(m, env.cfg, 30.0, 5.0)
-        index = solve(c, U, m["lost"], m["target"])
         out["parts_ms"][str(B)] = {
             "cost": median_ms(lambda: unary_costs(m, env.cfg, 30.0, 5.0), args.repeats),
-            "lsa": median_ms(lambda: solve(c, U, m["lost"], m["target"]), args.repeats),
-            "untangle": median_ms(lambda: untangle(m, index, c, onboard.assign_conflict_km, onboard.assign_conflict_m),
-                                  args.repeats)}
+            "lsa": median_ms(lambda: solve(c, U, m["lost"], m["target"]), args.repeats)}
         out["problems"][str(B)] = B * 12
         print(f"{B} clusters ({B * 12} copies): allocation {out['allocation_ms'][str(B)]:.2f} ms, in flight "
               f"{out['in_flight_ms'][str(B)]:.2f} ms, env step {out['env_step_ms'][str(B)]:.2f} ms")

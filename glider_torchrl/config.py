@@ -189,6 +189,8 @@ REMOVED = {
     "reward.conflict_s": "with reward.w_conflict", "reward.w_edge": "no fewer exits", "reward.edge_m": "with reward.w_edge",
     "algo.actor_residual": "no gain", "algo.actor_authority": "with algo.actor_residual",
     "algo.actor_update_every": "no gain", "algo.actor_warmup_updates": "no gain",
+    "env.assign_conflict_km": "the chord-conflict term left as many colliding pairs",
+    "env.assign_conflict_m": "with env.assign_conflict_km",
 }
 RENAMED: dict[str, str] = {}
 

@@ -15,8 +15,8 @@ from glider_torchrl.env import GliderClusterEnv
 from glider_torchrl.env.metrics import mission_summary, summarize, terminal_info
 from glider_torchrl.eval.evaluate import evaluate
 from glider_torchrl.guidance.policy import baseline_policy
-from glider_torchrl.mission import RETARGETED, TargetAllocation, closest_approach
-from glider_torchrl.mission.allocation import allocate, conflicts, solve, total_cost, unary_costs, untangle
+from glider_torchrl.mission import RETARGETED, TargetAllocation
+from glider_torchrl.mission.allocation import allocate, solve, total_cost, unary_costs
 from glider_torchrl.safety.stack import OnboardConfig, allocation
 from glider_torchrl.sim import scenario
 from glider_torchrl.sim.config import ScenarioConfig, WindConfig
@@ -103,6 +103,27 @@ def test_the_assignment_is_the_minimum_over_every_permutation():
         assert sorted(index[p].tolist()) == list(range(N))  # lost aircraft keep a target nobody else flies to
 
 
+def test_the_cost_of_an_assignment_by_hand():
+    """Two aircraft at x = 0, heading east (t_go = 100 s, v_xy = 680 m/s, no wind): the path they surely fly is
+    68 km - 2 km of margin = 66 km, and at most 25% of 68 km may be excess (lo = 51 km). Target 0 lies 70 km
+    straight ahead of aircraft 0 (4 km short), target 1 40 km ahead of aircraft 1 (11 km of excess past lo)."""
+    m = dict(x=torch.zeros(1, 2), y=torch.tensor([[0.0, 30000.0]]), phi=torch.zeros(1, 2),
+             lost=torch.zeros(1, 2, dtype=torch.bool), target=torch.tensor([[0, 1]]),
+             tx=torch.tensor([[70000.0, 40000.0]]), ty=torch.tensor([[0.0, 30000.0]]), value=torch.ones(1, 2),
+             t_go=torch.tensor([100.0]), wx=torch.zeros(1, 2), wy=torch.zeros(1, 2))
+    cfg = ScenarioConfig(agents=2)
+    c, U = unary_costs(m, cfg, 0.0, 5.0)
+    assert float(c[0, 0, 0]) == pytest.approx(4.0, abs=1e-3)  # short by 70 - 66 km
+    assert float(c[0, 1, 1]) == pytest.approx(11.0, abs=1e-3)  # excess past lo: 51 - 40 km
+    assert U.tolist() == [[5.0, 5.0]]
+    assert float(total_cost(m, m["target"], c, U)[0]) == pytest.approx(15.0, abs=1e-3)
+    lost = dict(m, lost=torch.tensor([[False, True]]))
+    assert float(total_cost(lost, m["target"], c, U)[0]) == pytest.approx(4.0 + 5.0, abs=1e-3)  # target 1 uncovered
+    # in flight the reach is v_xy t_go = 68 km and there is no excess term: target 0 is 2 km short, target 1 free
+    cf, _ = unary_costs(m, cfg, 0.0, 5.0, in_flight=True)
+    assert float(cf[0, 0, 0]) == pytest.approx(2.0, abs=1e-3) and float(cf[0, 1, 1]) == 0.0
+
+
 def test_survivors_cover_the_most_valuable_targets():
     """Three aircraft, equally able to reach three targets of values 5, 1 and 3; one is lost: the two left cover
     the targets worth 5 and 3."""
@@ -111,45 +132,12 @@ def test_survivors_cover_the_most_valuable_targets():
              tx=torch.tensor([[60000.0, 60000.0, 60000.0]]), ty=torch.tensor([[0.0, 5000.0, 10000.0]]),
              value=torch.tensor([[5.0, 1.0, 3.0]]), t_go=torch.tensor([100.0]), wx=torch.zeros(1, 3),
              wy=torch.zeros(1, 3))
-    index, cost, current = allocate(m, ScenarioConfig(agents=3), 0.0, 5.0, 0.0, 1000.0)
+    index, cost, current = allocate(m, ScenarioConfig(agents=3), 0.0, 5.0)
     covered = set(index[0, [0, 2]].tolist())
     assert covered == {0, 2}
     # the target worth 1 of 3 (mean value 3) uncovered costs 1/3 * 5 km; the broadcast's own assignment too
     assert float(cost[0]) == pytest.approx(5.0 / 3.0, abs=1e-5)
     assert float(current[0]) == pytest.approx(5.0 / 3.0, abs=1e-5)
-
-
-def test_closest_approach_of_chords():
-    z = lambda *v: torch.tensor(v)  # noqa: E731
-    # head-on along x: they meet halfway
-    assert float(closest_approach(z(0.0, 0.0), z(10000.0, 0.0), z(10000.0, 0.0), z(0.0, 0.0))) == pytest.approx(0.0)
-    # parallel, 3 km apart: 3 km all the way
-    assert float(closest_approach(z(0.0, 0.0), z(10000.0, 0.0), z(0.0, 3000.0), z(10000.0, 3000.0))) == \
-        pytest.approx(3000.0)
-    # crossing tracks at different times: b crosses a's start as a leaves it at 10x b's speed; the relative motion
-    # r0 = (0, -1 km), dr = (-20 km, 2 km) passes the origin at |r0 x dr| / |dr| (its s* = 0.005 lies in [0, 1])
-    d = closest_approach(z(0.0, 0.0), z(20000.0, 0.0), z(0.0, -1000.0), z(0.0, 1000.0))
-    assert float(d) == pytest.approx(abs(0.0 * 2000.0 - (-1000.0) * (-20000.0)) / math.hypot(20000.0, 2000.0), rel=1e-5)
-    # that same crossing at the same time is a conflict: both at the crossing point halfway
-    assert float(closest_approach(z(-10000.0, 0.0), z(10000.0, 0.0), z(0.0, -10000.0), z(0.0, 10000.0))) == \
-        pytest.approx(0.0, abs=1e-3)
-
-
-def test_untangling_swaps_two_crossing_tracks():
-    """Two aircraft 10 km apart heading east to targets 50 km on, assigned across: the chords cross at the same
-    moment, a conflict; with the targets swapped they run parallel 10 km apart."""
-    m = dict(x=torch.tensor([[0.0, 0.0]]), y=torch.tensor([[0.0, 10000.0]]), phi=torch.zeros(1, 2),
-             lost=torch.zeros(1, 2, dtype=torch.bool), target=torch.tensor([[0, 1]]),
-             tx=torch.tensor([[50000.0, 50000.0]]), ty=torch.tensor([[10000.0, 0.0]]))
-    crossed = torch.tensor([[0, 1]])
-    assert bool(conflicts(m, crossed, 1000.0)[0, 0, 1])
-    c = torch.zeros(1, 2, 2)
-    out = untangle(m, crossed, c, 2.0, 1000.0)
-    assert out.tolist() == [[1, 0]]
-    assert not bool(conflicts(m, out, 1000.0).any())
-    U = torch.ones(1, 2)
-    assert float(total_cost(m, crossed, c, U, 2.0, 1000.0)) == pytest.approx(2.0)
-    assert float(total_cost(m, out, c, U, 2.0, 1000.0)) == pytest.approx(0.0)
 
 
 # ------------------------------------------------------------------------- decentralised, onboard
@@ -312,7 +300,7 @@ def test_evaluate_reports_the_mission_for_both_policies(tmp_path):
 
 def test_the_allocation_layer_needs_the_mission():
     with pytest.raises(ValueError, match="mission"):
-        TargetAllocation(None, 30.0, 5.0, True, 10.0, 1.0, 2.0, 1000.0)
+        TargetAllocation(None, 30.0, 5.0, True, 10.0, 1.0)
     env = cluster("preassigned")
     with pytest.raises(ConfigError, match="env.assignment"):
         env.retarget(torch.zeros(8, 6, dtype=torch.long))

@@ -22,7 +22,9 @@ def terminal_info(rollout: TensorDictBase) -> dict:
         "collisions": info["collisions"].squeeze(-1),
         "out_of_area": info["out_of_area"].squeeze(-1),
         "min_separation_km": info["min_separation_km"].squeeze(-1),
-        "lost": info["lost"].squeeze(-1) > 0.5,
+        # the aircraft lost in flight (eval.lose_aircraft); none in a rollout that carries no flag
+        "lost": (info["lost"].squeeze(-1) > 0.5) if "lost" in info.keys() else
+        torch.zeros(info["distance_km"].shape[:-1], dtype=torch.bool, device=info.device),
     }
 
 

@@ -26,14 +26,14 @@ RETARGETED = ("agents", "retargeted")
 
 class TargetAllocation(Transform):
     def __init__(self, mission: Layout, wind_max: float, hit_km: float, dynamic: bool, every_s: float,
-                 switch_km: float, conflict_km: float, conflict_m: float):
+                 switch_km: float):
         super().__init__(in_keys=[], out_keys=[])
         if mission is None:
             raise ValueError("TargetAllocation needs the mission broadcast: env.assignment=launch or dynamic")
         self.layout, self.cfg = mission, mission.cfg
         self.wind_max, self.hit_km, self.dynamic = float(wind_max), float(hit_km), bool(dynamic)
         self.every = max(1, int(round(every_s / self.cfg.dt)))  # decisions between in-flight allocations
-        self.switch_km, self.conflict_km, self.conflict_m = float(switch_km), float(conflict_km), float(conflict_m)
+        self.switch_km = float(switch_km)
 
     @torch.no_grad()
     def decide(self, mission: torch.Tensor, in_flight: bool = False):
@@ -41,8 +41,8 @@ class TargetAllocation(Transform):
         assignment flown now [B, N] (km). Every aircraft solves from its own row only."""
         B, N, W = mission.shape
         m = self.layout.mission(mission.reshape(B * N, W))
-        index, cost, current = allocate(m, self.cfg, self.wind_max, self.hit_km, self.conflict_km, self.conflict_m,
-                                        in_flight, self.switch_km if in_flight else 0.0)
+        index, cost, current = allocate(m, self.cfg, self.wind_max, self.hit_km, in_flight,
+                                        self.switch_km if in_flight else 0.0)
         return index.view(B, N, N), cost.view(B, N), current.view(B, N)
 
     @staticmethod

@@ -43,8 +43,6 @@ class OnboardConfig:
     # the onboard target allocation (env.assignment=launch | dynamic; glider_torchrl.mission.allocation)
     assign_every_s: float = 10.0  # s, dynamic: the allocation is solved again every 5 decisions, and at a loss
     assign_switch_km: float = 1.0  # km, dynamic: the cost of one aircraft changing target in flight (hysteresis)
-    assign_conflict_km: float = 2.0  # km of miss a pair of crossing tracks costs: 2 km trades for one crossing
-    assign_conflict_m: float = 1000.0  # m, two tracks to their targets conflict within this: the switch's 1 km
 
     def validate(self) -> "OnboardConfig":
         for f in ("shield_fence_m", "shield_switch_m"):
@@ -52,8 +50,7 @@ class OnboardConfig:
         for f in ("shield_fence_s", "shield_switch_s"):
             check(getattr(self, f) >= 1, "env." + f, getattr(self, f), ">= 1 s")
         check(self.assign_every_s > 0, "env.assign_every_s", self.assign_every_s, "> 0 s")
-        for f in ("assign_switch_km", "assign_conflict_km", "assign_conflict_m"):
-            check(getattr(self, f) >= 0, "env." + f, getattr(self, f), ">= 0")
+        check(self.assign_switch_km >= 0, "env.assign_switch_km", self.assign_switch_km, ">= 0 km")
         return self
 
     @property
@@ -84,8 +81,7 @@ def allocation(env: GliderClusterEnv, onboard: OnboardConfig) -> list:
     if mode not in ("launch", "dynamic"):
         return []
     return [TargetAllocation(env.mission, env.wind_cfg.max, env.reward_cfg.hit_km, mode == "dynamic",
-                             onboard.assign_every_s, onboard.assign_switch_km, onboard.assign_conflict_km,
-                             onboard.assign_conflict_m)]
+                             onboard.assign_every_s, onboard.assign_switch_km)]
 
 
 def training_stack(env: GliderClusterEnv, onboard: OnboardConfig) -> TransformedEnv:
