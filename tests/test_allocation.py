@@ -186,30 +186,29 @@ def test_in_flight_allocation_keeps_the_assignment_without_a_reason():
 
 
 def test_a_lost_aircraft_target_is_taken_over_in_flight_and_stays_uncovered_at_launch():
-    """Values 8, 1, 1, 1 and one aircraft lost at 20 s: where the lost one flew to the target worth 8, under
-    `dynamic` a survivor takes it over (one reassignment, then no churn), under `launch` it stays uncovered."""
-    values = [8.0, 1.0, 1.0, 1.0]
+    """Values 8, 8, 8, 1 and one aircraft lost at 20 s: under `launch` the lost aircraft's target stays
+    uncovered; under `dynamic` the survivors reallocate once, at the loss, and wherever the lost target was worth 8
+    and a survivor can take it over, the target worth 1 is the one left: less value uncovered, never more."""
+    values = [8.0, 8.0, 8.0, 1.0]
     res = {}
     for mode in ("launch", "dynamic"):
         env = stacked(cluster(mode, agents=4, clusters=8, lose=(1, 20.0), target_values=values))
         td = fly(env, baseline_policy(env, "law"))
         base = env.base_env
-        lost = base.lost
-        assert lost.sum(-1).tolist() == [1] * 8
-        res[mode] = (td, base.target_index.clone(), lost.clone())
-    td, index, lost = res["dynamic"]
-    covered = torch.zeros(8, 4).scatter_add(-1, index, (~lost).float()) > 0
-    assert bool(covered[:, 0].all())  # the most valuable target is covered in every cluster
-    flags = td["next", "agents", "retargeted"].squeeze(-1)  # [B, T, N]
-    events = flags.any(-1)
+        assert base.lost.sum(-1).tolist() == [1] * 8
+        covered = torch.zeros(8, 4).scatter_add(-1, base.target_index, (~base.lost).float()) > 0
+        res[mode] = (td["next", "agents", "retargeted"].squeeze(-1), covered)
+    flags, covered = res["dynamic"]
+    events = flags.any(-1)  # [B, T]
     assert int(events.sum(-1).max()) <= 1  # at most one reassignment per round: at the loss
     assert int(events[:, :9].sum()) == 0  # none before it (the step that ends at 20 s is the 10th)
-    td_l, index_l, lost_l = res["launch"]
-    assert not bool(td_l["next", "agents", "retargeted"].any())
-    covered_l = torch.zeros(8, 4).scatter_add(-1, index_l, (~lost_l).float()) > 0
+    flags_l, covered_l = res["launch"]
+    assert not bool(flags_l.any())
     assert (~covered_l).sum(-1).tolist() == [1] * 8  # exactly the lost aircraft's target
     v = torch.tensor(values)
-    assert float((v * ~covered).sum()) <= float((v * ~covered_l).sum())
+    left, left_l = (v * ~covered).sum(-1), (v * ~covered_l).sum(-1)  # [B] value uncovered per round
+    assert bool((left <= left_l).all()) and float(left.sum()) < float(left_l.sum())
+    assert int(events.sum()) == int((left < left_l).sum())  # a reassignment exactly where it uncovered less
 
 
 def test_a_prohibitive_switch_cost_means_no_reassignment():

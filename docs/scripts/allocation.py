@@ -58,7 +58,7 @@ def figure(run: Path, out: Path, policy: str = "learned") -> None:
     dt = float(z["dt"])
     tset, values = z["target_set"][r] / 1000.0, z["target_values"][r]
     moved = changed[r].any(0)
-    fig, axes = plt.subplots(1, 2, figsize=(14, 6), sharex=True, sharey=True)
+    fig, axes = plt.subplots(1, 2, figsize=(14, 6.6), sharex=True, sharey=True)
     colors = plt.get_cmap("tab20").colors[::2] + plt.get_cmap("tab20").colors[1::2]  # 20 distinct colours
     for ax, (a, b), title in ((axes[0], (0, t_r), f"before: launch to {t_r * dt:.0f} s"),
                               (axes[1], (t_r, pos.shape[1] - 1), f"after: {t_r * dt:.0f} s to t_f")):
@@ -71,8 +71,8 @@ def figure(run: Path, out: Path, policy: str = "learned") -> None:
                 ax.scatter(*pos[r, alive_to, i, :2], marker="X", s=90, color="k", zorder=4,
                            label="lost aircraft" if i == int(np.argmax(lost[r, b])) else None)
                 continue
-            if moved[i]:  # from where it stood at the reassignment to the target it flies to in this panel
-                aim = tgt[r, a, i]
+            if moved[i]:  # from where it stood at the first reassignment to its target before, and its final one
+                aim = tgt[r, a if a == 0 else -1, i]
                 ax.plot([pos[r, t_r, i, 0], aim[0]], [pos[r, t_r, i, 1], aim[1]], "--", color=col, lw=1.2)
         ax.scatter(tset[:, 0], tset[:, 1], marker="s", s=25 + 12 * values, facecolors="none", edgecolors="k",
                    label="targets (size: value)")
@@ -83,8 +83,8 @@ def figure(run: Path, out: Path, policy: str = "learned") -> None:
         ax.set_aspect("equal")
     axes[0].set_ylabel("y (km)")
     axes[0].legend(loc="lower left", fontsize=8)
-    fig.suptitle(f"{run.name} ({policy}), round {r}: {int(moved.sum())} aircraft retargeted (thick); dashed: from "
-                 f"where each stood at {t_r * dt:.0f} s to its target before and after")
+    fig.suptitle(f"{run.name} ({policy}), round {r}: {int(moved.sum())} aircraft retargeted in flight (thick); "
+                 f"dashed: from where each stood at {t_r * dt:.0f} s to its target before, and to its final one")
     fig.tight_layout(rect=(0, 0, 1, 0.95))
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)

@@ -33,26 +33,26 @@ from ..sim.dynamics import turn_then_straight_length
 
 def unary_costs(m: dict, cfg: ScenarioConfig, wind_max: float, hit_km: float, in_flight: bool = False):
     """c [P, N, M] and U [P, M] (km) of the mission broadcast m (Layout.mission, [P, ...]). in_flight: the
-    path goes to the aim point target - wind t_go, the reach is v_xy t_go, and there is no excess term
-    (see `allocate`)."""
+    path goes to the aim point target - wind t_go, the reach is v_xy t_go, and the excess term is a new
+    target's only (see `allocate`)."""
     t_go = m["t_go"].unsqueeze(-1).unsqueeze(-1)  # s, [P, 1, 1]
     tx, ty = m["tx"].unsqueeze(-2), m["ty"].unsqueeze(-2)
     if in_flight:  # the air path to the aim point that cancels the drift of the wind the aircraft senses
         tx, ty = tx - m["wx"].unsqueeze(-1) * t_go, ty - m["wy"].unsqueeze(-1) * t_go
     x, y, phi = m["x"].unsqueeze(-1), m["y"].unsqueeze(-1), m["phi"].unsqueeze(-1)
     length = turn_then_straight_length(x, y, phi, tx, ty, cfg.turn_radius)  # m, the shortest turn-then-straight
+    own = torch.arange(length.shape[-1], device=length.device) == m["target"].unsqueeze(-1)  # [P, N, M]: its own target
     if in_flight:  # its own target inside the turning circle on its side: the straight distance (see `allocate`)
         side = torch.sign(torch.cos(phi) * (ty - y) - torch.sin(phi) * (tx - x))  # +1: on the left
         cx, cy = x - side * cfg.turn_radius * torch.sin(phi), y + side * cfg.turn_radius * torch.cos(phi)
         near = torch.hypot(tx - cx, ty - cy) < cfg.turn_radius
-        own = torch.arange(length.shape[-1], device=length.device) == m["target"].unsqueeze(-1)  # [P, N, M]
         length = torch.where(near & own, torch.hypot(tx - x, ty - y), length)
     weight = (m["value"] / m["value"].mean(-1, keepdim=True))  # [P, M]
     reach = cfg.v_xy * t_go if in_flight else (cfg.v_xy - wind_max) * t_go - cfg.reach_margin
     short = ((length - reach).clamp_min(0.0) / 1000.0).clamp(max=hit_km)  # inf (inside both circles) -> hit_km
     c = weight.unsqueeze(-2) * short
-    if not in_flight:
-        c = c + (cfg.min_path_frac * cfg.v_xy * t_go - length).clamp_min(0.0) / 1000.0
+    excess = (cfg.min_path_frac * cfg.v_xy * t_go - length).clamp_min(0.0) / 1000.0  # km past the draw's bound
+    c = c + (excess * ~own if in_flight else excess)  # in flight, the excess of a new target only
     return c, weight * hit_km
 
 
@@ -90,10 +90,10 @@ def allocate(m: dict, cfg: ScenarioConfig, wind_max: float, hit_km: float, in_fl
     aircraft that changes target (in flight: a change must pay for itself, and of the many assignments of
     equal cost the one that moves fewest aircraft wins).
 
-    in_flight: the cost keeps the reach and the value, with the path measured to each target's aim point (the
-    drift of the wind each aircraft senses taken out), and no margins or excess term. By then the aircraft fly
-    arcs that burn their excess to exactly v_xy t_go: the launch's margins would call every target short late
-    in the flight. An aircraft's own target inside its turning circle (15.7 km radius) on that side, where the
+    in_flight: the path is measured to each target's aim point (the drift of the wind each aircraft senses taken
+    out), with no margins, and the excess counts for a new target only. By then the aircraft fly arcs that burn
+    their excess to exactly v_xy t_go: the launch's margins would call every target short late in the flight,
+    and the excess of its own target is being burned. An aircraft's own target inside its turning circle (15.7 km radius) on that side, where the
     shortest turn-then-straight path goes the long way round and the law's arcs reach it in far less, counts
     its straight distance; another target there keeps the long way, a path the aircraft surely can fly."""
     c, U = unary_costs(m, cfg, wind_max, hit_km, in_flight)
