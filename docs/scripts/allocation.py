@@ -3,14 +3,22 @@ after a reassignment, from the evaluation directories that these commands wrote 
 2024, the reference actors and the classical planner on the same target sets):
 
     V="env.target_values=[12,11,10,9,8,7,6,5,4,3,2,1]"
+    python evaluate.py policy=both hydra.run.dir=outputs/issue18/preassigned
     python evaluate.py policy=both env.assignment=random hydra.run.dir=outputs/issue18/random
     python evaluate.py policy=both env.assignment=launch hydra.run.dir=outputs/issue18/launch
-    python evaluate.py policy=both env.assignment=launch wind.max=40 eval.lose_aircraft=1@30 "$V" \\
+    python evaluate.py env.assignment=random env.shield_switch_m=0 hydra.run.dir=outputs/issue18/random_alone
+    python evaluate.py env.assignment=launch env.shield_switch_m=0 hydra.run.dir=outputs/issue18/launch_alone
+    python evaluate.py policy=both wind.max=40 eval.lose_aircraft=1@30 hydra.run.dir=outputs/issue18/preassigned40_lost
+    python evaluate.py policy=both env.assignment=launch wind.max=40 eval.lose_aircraft=1@30 "$V" \
         hydra.run.dir=outputs/issue18/launch40_lost
-    python evaluate.py policy=both env.assignment=dynamic wind.max=40 eval.lose_aircraft=1@30 "$V" \\
+    python evaluate.py policy=both env.assignment=dynamic wind.max=40 eval.lose_aircraft=1@30 "$V" \
         hydra.run.dir=outputs/issue18/dynamic40_lost
+    python evaluate.py policy=baseline env.assignment=dynamic wind.max=40 eval.lose_aircraft=1@30 "$V" \
+        env.assign_switch_km=S hydra.run.dir=outputs/issue18/dynamic40_lost_switchS      # S = 0, 3
+    python evaluate.py policy=both env.assignment=launch wind.max=40 hydra.run.dir=outputs/issue18/launch40
+    python evaluate.py policy=both env.assignment=dynamic wind.max=40 hydra.run.dir=outputs/issue18/dynamic40
 
-    python docs/scripts/allocation.py --table outputs/issue18/{random,launch,launch40_lost,dynamic40_lost}
+    python docs/scripts/allocation.py --table outputs/issue18/<run> [<run> ...]
     python docs/scripts/allocation.py --figure outputs/issue18/dynamic40_lost --out docs/figures/reassignment.png
 """
 from __future__ import annotations
