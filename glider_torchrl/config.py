@@ -15,6 +15,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import II, MISSING, DictConfig, OmegaConf
 
 from .checks import ConfigError, check
+from .env.parts import loss_event
 from .env.reward import RewardConfig
 from .rl.config import AlgoConfig, CheckpointConfig, EvalConfig, LoggerConfig, TeacherConfig
 from .safety.stack import OnboardConfig
@@ -83,17 +84,17 @@ class FlightEvents:
     lose_aircraft: Optional[str] = None
 
     def loss(self, agents: int, t_f: float):
-        """(k, t_s) or None; an unreadable or out-of-range value names the field and its range."""
+        """(k, t_s) or None; an unreadable or out-of-range value names the field and its range (the range is
+        the env's, env.parts.loss_event)."""
         if self.lose_aircraft in (None, ""):
             return None
-        allowed = f"k@t_s with 1 <= k < agents={agents} aircraft and 0 <= t_s < t_f={t_f:g} s, e.g. 1@30"
-        k, sep, t = str(self.lose_aircraft).partition("@")
+        k, _, t = str(self.lose_aircraft).partition("@")
         try:
             k, t = int(k), float(t)
         except ValueError:
-            raise ConfigError(f"eval.lose_aircraft={self.lose_aircraft!r} is invalid: allowed range is {allowed}")
-        check(sep == "@" and 1 <= k < agents and 0 <= t < t_f, "eval.lose_aircraft", self.lose_aircraft, allowed)
-        return k, t
+            raise ConfigError(f"eval.lose_aircraft={self.lose_aircraft!r} is invalid: allowed range is k@t_s with "
+                              f"1 <= k < agents={agents} aircraft and 0 <= t_s < t_f={t_f:g} s, e.g. 1@30")
+        return loss_event((k, t), agents, t_f)
 
 
 @dataclass

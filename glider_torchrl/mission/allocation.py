@@ -31,6 +31,11 @@ from ..sim.config import ScenarioConfig
 from ..sim.dynamics import turn_then_straight_length
 
 
+def own_target(m: dict, M: int) -> torch.Tensor:
+    """[P, N, M] bool: target j is the one aircraft i flies to now (the broadcast's)."""
+    return torch.arange(M, device=m["target"].device) == m["target"].unsqueeze(-1)
+
+
 def unary_costs(m: dict, cfg: ScenarioConfig, wind_max: float, hit_km: float, in_flight: bool = False):
     """c [P, N, M] and U [P, M] (km) of the mission broadcast m (Layout.mission, [P, ...]). in_flight: the
     path goes to the aim point target - wind t_go, the reach is v_xy t_go, and the excess term is a new
@@ -41,7 +46,7 @@ def unary_costs(m: dict, cfg: ScenarioConfig, wind_max: float, hit_km: float, in
         tx, ty = tx - m["wx"].unsqueeze(-1) * t_go, ty - m["wy"].unsqueeze(-1) * t_go
     x, y, phi = m["x"].unsqueeze(-1), m["y"].unsqueeze(-1), m["phi"].unsqueeze(-1)
     length = turn_then_straight_length(x, y, phi, tx, ty, cfg.turn_radius)  # m, the shortest turn-then-straight
-    own = torch.arange(length.shape[-1], device=length.device) == m["target"].unsqueeze(-1)  # [P, N, M]: its own target
+    own = own_target(m, length.shape[-1])
     if in_flight:  # its own target inside the turning circle on its side: the straight distance (see `allocate`)
         side = torch.sign(torch.cos(phi) * (ty - y) - torch.sin(phi) * (tx - x))  # +1: on the left
         cx, cy = x - side * cfg.turn_radius * torch.sin(phi), y + side * cfg.turn_radius * torch.cos(phi)
@@ -93,12 +98,12 @@ def allocate(m: dict, cfg: ScenarioConfig, wind_max: float, hit_km: float, in_fl
     in_flight: the path is measured to each target's aim point (the drift of the wind each aircraft senses taken
     out), with no margins, and the excess counts for a new target only. By then the aircraft fly arcs that burn
     their excess to exactly v_xy t_go: the launch's margins would call every target short late in the flight,
-    and the excess of its own target is being burned. An aircraft's own target inside its turning circle (15.7 km radius) on that side, where the
-    shortest turn-then-straight path goes the long way round and the law's arcs reach it in far less, counts
-    its straight distance; another target there keeps the long way, a path the aircraft surely can fly."""
+    and the excess of its own target is being burned. An aircraft's own target inside its turning circle
+    (15.7 km radius) on that side, where the shortest turn-then-straight path goes the long way round and the
+    law's arcs reach it in far less, counts its straight distance; another target there keeps the long way, a
+    path the aircraft surely can fly."""
     c, U = unary_costs(m, cfg, wind_max, hit_km, in_flight)
     if switch_km > 0:
-        keep = torch.arange(c.shape[-1], device=c.device) == m["target"].unsqueeze(-1)  # [P, N, M]
-        c = c + switch_km * ~keep
+        c = c + switch_km * ~own_target(m, c.shape[-1])
     index = solve(c, U, m["lost"], m["target"])
     return index, total_cost(m, index, c, U), total_cost(m, m["target"], c, U)

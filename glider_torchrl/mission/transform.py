@@ -56,8 +56,9 @@ class TargetAllocation(Transform):
     def _reset(self, tensordict, tensordict_reset):
         env = self._env()
         mask = reset_mask(tensordict, env.batch_size[0], env.device)
-        copies, _, _ = self.decide(tensordict_reset.get(MISSION))
-        index = torch.where(mask.unsqueeze(-1), self.own(copies), env.target_index)
+        copies, _, _ = self.decide(tensordict_reset.get(MISSION)[mask])  # the clusters that reset only
+        index = env.target_index.clone()
+        index[mask] = self.own(copies)
         tensordict_reset.update(env.retarget(index))
         flag = torch.zeros(tensordict_reset.get(OBS).shape[:-1] + (1,), dtype=torch.bool, device=env.device)
         tensordict_reset.set(RETARGETED, flag)
