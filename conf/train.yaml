@@ -5,9 +5,9 @@ defaults:
   - env: paper
   - wind: gusty
   - reward: dense   # reward=paper: Eq. 6 and Eq. 10 as printed
+  - teacher: dagger  # teacher=none: MADDPG from scratch, the actors on their observation alone
   - algo: maddpg
   - logger: tensorboard
-  - teacher: dagger  # teacher=none: MADDPG from scratch, the actors on their observation alone
   - _self_
   - experiment: null  # a preset that overrides the above, e.g. experiment=tiny
   - override hydra/job_logging: disabled  # keep stdout for the progress bar; TensorBoard holds the metrics

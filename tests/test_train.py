@@ -376,3 +376,49 @@ def test_learning_rates_fall_linearly_to_lr_end_frac(tmp_path):
     one = Trainer(tiny_config("algo.lr_end_frac=0.25", "episodes=4", "eval.interval=0"), tmp_path / "b")
     one.train()
     assert one.opt_actor.param_groups[0]["lr"] == pytest.approx(cfg.algo.lr_actor)
+
+
+@pytest.mark.parametrize("mode", ["own", "team"])
+def test_actor_gradient_own_comes_from_its_own_critic_only(tmp_path, mode):
+    """Eq. 18 (algo.actor_gradient=own): actor i follows dQ_i/da_i at a_i = mu_i(o_i), the others' actions as
+    replayed, so changing another aircraft's critic leaves actor i's gradient as it was; DDPGLoss's default
+    (team) sums every critic's value, so it does not."""
+    from glider_torchrl.rl.models import REPLAYED_ACTION
+    tr = Trainer(tiny_config("algo=maddpg_paper", f"algo.actor_gradient={mode}"), tmp_path / mode)
+    n, d = tr.env.base_env.n_agents, tr.env.base_env.obs_dim
+    td = _batch(n, d, b=32)
+    td.set(REPLAYED_ACTION, td.get(ACTION))
+
+    def actor0_grad():
+        loss = tr.loss.loss_actor(td.clone() if mode == "own" else td.exclude(REPLAYED_ACTION))[0]
+        grads = torch.autograd.grad(loss, tr.actor_params)
+        return torch.cat([g[0].flatten() for g in grads])  # the unshared parameters of actor 0
+
+    before = actor0_grad()
+    with torch.no_grad():  # critic 1 only: its stacked parameters' row 1
+        for p in tr.loss.value_network_params.values(True, True):
+            p[1].add_(torch.randn_like(p[1]))
+    after = actor0_grad()
+    assert before.abs().sum() > 0
+    assert torch.allclose(before, after) == (mode == "own")
+
+
+def test_open_choices_of_the_paper_preset_act_as_stated(tmp_path):
+    """The paper preset's open choices: the actor starts near zero yaw acceleration (output layer from
+    U(-0.003, 0.003)), both networks carry LayerNorms, and the critics learn from 0.1 x the reward."""
+    from glider_torchrl.rl.models import REPLAYED_ACTION
+    from glider_torchrl.rl.trainer import as_learned
+    tr = Trainer(tiny_config("algo=maddpg_paper", "algo.actor_last_init=0.003"), tmp_path / "p")
+    n, d = tr.env.base_env.n_agents, tr.env.base_env.obs_dim
+    td = _batch(n, d, b=64)
+    default = Trainer(tiny_config("algo=maddpg_paper", "algo.actor_last_init=0"), tmp_path / "d")
+    # 16 normalised ReLU features of order one through weights and a bias below 0.003 (PyTorch's: 1/sqrt(16))
+    assert 0 < tr.actor(td.clone()).get(ACTION).abs().max() < 0.05 < default.actor(td.clone()).get(ACTION).abs().max()
+    names = {type(m).__name__ for m in list(tr.actor.modules()) + list(tr.critic.modules())}
+    assert "LayerNorm" in names
+    td.set(("next", "agents", "reward"), torch.ones(64, n, 1))
+    out = as_learned(td.clone(), tr.cfg.algo)
+    torch.testing.assert_close(out.get(("next", "agents", "reward")), torch.full((64, n, 1), 0.1))
+    torch.testing.assert_close(out.get(REPLAYED_ACTION), td.get(ACTION))
+    plain = as_learned(td.clone(), tiny_config().algo)  # the recipe: neither
+    assert REPLAYED_ACTION not in plain.keys(True) and plain.get(("next", "agents", "reward")).eq(1).all()

@@ -21,6 +21,9 @@ class AlgoConfig:
     # what a centralised critic sees: "neighbors" = its own (o, a) and the actions of the k neighbours in its
     # observation (learns in 1/3 of the episodes of the whole-cluster input); "cluster" = Eqs. 18-20 as printed
     critic_scope: str = "neighbors"
+    # what drives actor i (Eq. 18): "own" = its own critic Q_i at a_i = mu_i(o_i), the others' actions as replayed
+    # (the paper); "team" = DDPGLoss's default, every critic's value with every action the actors' current one
+    actor_gradient: str = "team"
     gamma: float = 0.99  # Table 1
     tau: float = 0.01  # Table 1, Eq. 14
     lr_actor: float = 3e-4  # Table 1: 1e-3; at 1e-3 the shared tanh actor can saturate early and stall
@@ -42,6 +45,10 @@ class AlgoConfig:
     # weight of mean(pre-tanh action^2) in the actor loss: keeps the shared tanh actor out of saturation,
     # where its gradient vanishes (DDPGLoss has no such term)
     actor_preact_reg: float = 0.02
+    actor_layer_norm: bool = False  # a LayerNorm after each hidden layer of the actor
+    critic_layer_norm: bool = False  # a LayerNorm after each hidden layer of the critic
+    reward_scale: float = 1.0  # the critics' targets use reward_scale x r (Eq. 8): Q in units Adam moves quickly
+    actor_last_init: float = 0.0  # > 0: the actor's output layer drawn from U(-x, x); 0: PyTorch's default
 
     def validate(self) -> "AlgoConfig":
         p = "algo."
@@ -57,12 +64,16 @@ class AlgoConfig:
             check(getattr(self, n) >= 1, p + n, getattr(self, n), ">= 1")
         check(self.critic_scope in ("cluster", "neighbors"), p + "critic_scope", self.critic_scope,
               "one of ['cluster', 'neighbors']")
+        check(self.actor_gradient in ("own", "team"), p + "actor_gradient", self.actor_gradient,
+              "one of ['own', 'team']")
         check(self.activation in ACTIVATIONS, p + "activation", self.activation, f"one of {list(ACTIVATIONS)}")
         check(self.sigma_init >= 0 and self.sigma_end >= 0, p + "sigma_init/sigma_end",
               (self.sigma_init, self.sigma_end), ">= 0")
         check(0 < self.anneal_frac <= 1, p + "anneal_frac", self.anneal_frac, "(0, 1]")
         check(self.grad_clip >= 0, p + "grad_clip", self.grad_clip, ">= 0")
         check(self.warmup_episodes >= 0, p + "warmup_episodes", self.warmup_episodes, ">= 0")
+        check(self.reward_scale > 0, p + "reward_scale", self.reward_scale, "> 0")
+        check(self.actor_last_init >= 0, p + "actor_last_init", self.actor_last_init, ">= 0")
         check(self.actor_preact_reg >= 0, p + "actor_preact_reg", self.actor_preact_reg, ">= 0")
         return self
 

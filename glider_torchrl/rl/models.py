@@ -17,18 +17,21 @@ from ..guidance.conflict_map import MAP
 
 OBS_ACTION = ("agents", "obs_action")
 Q_VALUE = ("agents", "state_action_value")
+# the replayed joint action, beside the one the actors write (algo.actor_gradient=own); absent elsewhere
+REPLAYED_ACTION = ("agents", "replayed_action")
 
 ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU, "silu": nn.SiLU}
 
 
 def actor_spec_dict(obs_dim: int, n_agents: int, hidden: int, depth: int, share_params: bool,
-                    activation: str, map_plans: int = 0, input_norm: bool = False) -> dict:
+                    activation: str, map_plans: int = 0, input_norm: bool = False, layer_norm: bool = False) -> dict:
     """Everything needed to rebuild an actor (stored beside its weights in actors.pt): plain data only.
     map_plans: the width of the conflict map the actor reads beside its observation (0: none); input_norm: its
-    inputs are standardised by a location and scale held in its state (set from the teacher's demonstrations)."""
+    inputs are standardised by a location and scale held in its state (set from the teacher's demonstrations);
+    layer_norm: a LayerNorm after each hidden layer."""
     return {"obs_dim": int(obs_dim), "n_agents": int(n_agents), "hidden": int(hidden), "depth": int(depth),
             "share_params": bool(share_params), "activation": str(activation), "map_plans": int(map_plans),
-            "input_norm": bool(input_norm)}
+            "input_norm": bool(input_norm), "layer_norm": bool(layer_norm)}
 
 
 class Actor(nn.Module):
@@ -84,6 +87,20 @@ class AnySize(nn.Module):
         return out.reshape(rows + pad, -1)[:rows].reshape(*lead, -1)
 
 
+def hidden_norm(layer_norm: bool, hidden: int) -> dict:
+    """MLP keyword arguments for a LayerNorm after each hidden layer (none without layer_norm)."""
+    return {"norm_class": nn.LayerNorm, "norm_kwargs": {"normalized_shape": hidden}} if layer_norm else {}
+
+
+@torch.no_grad()
+def init_last_layer(mlp: MultiAgentMLP, bound: float) -> None:
+    """Draw the output layer's weights and biases of every network from U(-bound, bound) (DDPG's 3e-3): the
+    first outputs are near zero, so a tanh actor starts far from saturation."""
+    last = max({k[0] for k in mlp.params.keys(True, True)}, key=int)
+    for leaf in ("weight", "bias"):
+        mlp.params[last, leaf].uniform_(-bound, bound)
+
+
 def make_actor(spec: dict, device="cpu") -> TensorDictModule:
     """Deterministic actor: ("agents","observation") [.., N, obs_dim] (and ("agents","conflict_map")
     [.., N, map_plans]) -> ("agents","action") [.., N, 1]."""
@@ -92,7 +109,8 @@ def make_actor(spec: dict, device="cpu") -> TensorDictModule:
     mlp = MultiAgentMLP(
         n_agent_inputs=width, n_agent_outputs=1, n_agents=spec["n_agents"],
         centralized=False, share_params=spec["share_params"], device=device,
-        depth=spec["depth"], num_cells=spec["hidden"], activation_class=ACTIVATIONS[spec["activation"]])
+        depth=spec["depth"], num_cells=spec["hidden"], activation_class=ACTIVATIONS[spec["activation"]],
+        **hidden_norm(spec.get("layer_norm", False), spec["hidden"]))
     actor = Actor(mlp, width if spec.get("input_norm", False) else 0).to(device)
     return TensorDictModule(actor, in_keys=[OBS, MAP] if plans else [OBS], out_keys=[ACTION])
 
@@ -104,23 +122,38 @@ class ObsActionInput(nn.Module):
         return torch.cat([obs, action], dim=-1)
 
 
-class EgoJointInput(nn.Module):
-    """For each aircraft i, the joint (o, a) of the whole cluster ordered from i's point of view:
-    [z_i, z_{i+1}, ..., z_{i-1}] with z_j = (o_j, a_j). A critic fed with it is centralised (it sees
-    every observation and action, Eqs. 18-20) yet one network can serve every aircraft: with
-    MultiAgentMLP(centralized=True, share_params=True) all aircraft would get the same value, which
-    is wrong for per-aircraft rewards, hence this module."""
+def actions_seen(action: torch.Tensor, replayed: torch.Tensor | None) -> torch.Tensor:
+    """[..., N(i), N(j)]: the action of aircraft j that critic i is fed. Without `replayed`, every aircraft's
+    `action`. With it (the replayed actions, in the actor loss of `algo.actor_gradient=own`), aircraft i's own
+    `action` (its actor's output) and the others' replayed ones: Eq. 18 evaluates Q_i at a_i = mu_i(o_i) with
+    the other actions drawn from the buffer, so actor i's gradient comes from its own critic only."""
+    a = action.squeeze(-1)  # [..., N]
+    n = a.shape[-1]
+    if replayed is None:
+        return a.unsqueeze(-2).expand(*a.shape[:-1], n, n)
+    eye = torch.eye(n, dtype=torch.bool, device=a.device)
+    return torch.where(eye, a.unsqueeze(-2), replayed.squeeze(-1).unsqueeze(-2))
 
-    def __init__(self, n_agents: int):
+
+class JointInput(nn.Module):
+    """For each aircraft i, the joint (o, a) of the whole cluster in callsign order, [z_1, ..., z_N] with
+    z_j = (o_j, a_j): the input of the paper's critic Q_i(x, a_1..a_N), Eqs. 18-20, one network per aircraft.
+    ego=True orders it from i's point of view, [z_i, z_{i+1}, ..., z_{i-1}], so that one network can serve every
+    aircraft: with MultiAgentMLP(centralized=True, share_params=True) all aircraft would get the same value,
+    which is wrong for per-aircraft rewards."""
+
+    def __init__(self, n_agents: int, ego: bool):
         super().__init__()
+        n = torch.arange(n_agents)
         # a plain attribute, not a buffer: the loss would otherwise treat it as a (soft-updated) parameter
-        self.idx = (torch.arange(n_agents).unsqueeze(1) + torch.arange(n_agents).unsqueeze(0)) % n_agents
+        self.idx = (n.unsqueeze(1) + n.unsqueeze(0)) % n_agents if ego else n.expand(n_agents, n_agents)
 
-    def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        z = torch.cat([obs, action], dim=-1)  # [..., N, D]
-        return z[..., self.idx.to(z.device), :].flatten(-2)  # [..., N, N * D]
-
-
+    def forward(self, obs: torch.Tensor, action: torch.Tensor, replayed: torch.Tensor | None = None) -> torch.Tensor:
+        seen = actions_seen(action, replayed)  # [..., N, N]
+        n = seen.shape[-1]
+        z = torch.cat([obs.unsqueeze(-3).expand(*obs.shape[:-2], n, n, obs.shape[-1]), seen.unsqueeze(-1)], -1)
+        idx = self.idx.to(z.device).expand(*z.shape[:-3], n, n)
+        return torch.gather(z, -2, idx.unsqueeze(-1).expand(*idx.shape, z.shape[-1])).flatten(-2)  # [..., N, N*D]
 
 
 class NeighborActionInput(nn.Module):
@@ -129,38 +162,42 @@ class NeighborActionInput(nn.Module):
     the other aircraft's actions (Eqs. 18-20) where they act on i's return, through the neighbours,
     at 48 + k inputs instead of the cluster's N x 48."""
 
-    def forward(self, obs: torch.Tensor, action: torch.Tensor, neighbor_index: torch.Tensor) -> torch.Tensor:
-        a = action.squeeze(-1)  # [..., N]
-        idx = neighbor_index.long()  # [..., N, k]
-        theirs = torch.gather(a.unsqueeze(-2).expand(*idx.shape[:-1], a.shape[-1]), -1, idx)  # [..., N, k]
+    def forward(self, obs: torch.Tensor, action: torch.Tensor, neighbor_index: torch.Tensor,
+                replayed: torch.Tensor | None = None) -> torch.Tensor:
+        seen = actions_seen(action, replayed)  # [..., N, N]: row i, what critic i is fed
+        theirs = torch.gather(seen, -1, neighbor_index.long())  # [..., N, k]
         return torch.cat([obs, action, theirs], dim=-1)
 
 
 def make_critic(obs_dim: int, n_agents: int, hidden: int, depth: int, centralized: bool, share_params: bool,
-                activation: str, device="cpu", scope: str = "cluster", neighbors: int = 0) -> TensorDictSequential:
+                activation: str, device="cpu", scope: str = "cluster", neighbors: int = 0,
+                layer_norm: bool = False) -> TensorDictSequential:
     """Q_i for every aircraft: ("agents", obs, action) -> ("agents","state_action_value") [.., N, 1].
 
     centralized and not share_params: N critics, each on the whole cluster (the paper).
     centralized and share_params: one critic on each aircraft's ego-ordered joint input.
     not centralized: each critic on its own aircraft only (IDDPG), shared or not.
     scope="neighbors" (centralized): each critic on its own (o, a) and its k neighbours' actions.
-    Critics read ("agents", "observation"), never the datalink."""
+    layer_norm: a LayerNorm after each hidden layer. Critics read ("agents", "observation"), never the datalink."""
     act = ACTIVATIONS[activation]
+    norm = hidden_norm(layer_norm, hidden)
     if centralized and scope == "neighbors":
         if neighbors <= 0:
             raise ValueError("algo.critic_scope=neighbors needs env.neighbors >= 1")
         mlp = MultiAgentMLP(n_agent_inputs=obs_dim + 1 + neighbors, n_agent_outputs=1, n_agents=n_agents,
                             centralized=False, share_params=share_params, device=device, depth=depth,
-                            num_cells=hidden, activation_class=act)
-        cat = TensorDictModule(NeighborActionInput(), in_keys=[OBS, ACTION, NEIGHBOR_INDEX], out_keys=[OBS_ACTION])
-    elif centralized and share_params:
+                            num_cells=hidden, activation_class=act, **norm)
+        cat = TensorDictModule(NeighborActionInput(), in_keys=[OBS, ACTION, NEIGHBOR_INDEX, REPLAYED_ACTION],
+                               out_keys=[OBS_ACTION])
+    elif centralized:
         mlp = MultiAgentMLP(n_agent_inputs=n_agents * (obs_dim + 1), n_agent_outputs=1, n_agents=n_agents,
-                            centralized=False, share_params=True, device=device, depth=depth, num_cells=hidden,
-                            activation_class=act)
-        cat = TensorDictModule(EgoJointInput(n_agents).to(device), in_keys=[OBS, ACTION], out_keys=[OBS_ACTION])
+                            centralized=False, share_params=share_params, device=device, depth=depth,
+                            num_cells=hidden, activation_class=act, **norm)
+        cat = TensorDictModule(JointInput(n_agents, ego=share_params), in_keys=[OBS, ACTION, REPLAYED_ACTION],
+                               out_keys=[OBS_ACTION])
     else:
         mlp = MultiAgentMLP(n_agent_inputs=obs_dim + 1, n_agent_outputs=1, n_agents=n_agents,
                             centralized=centralized, share_params=share_params, device=device,
-                            depth=depth, num_cells=hidden, activation_class=act)
+                            depth=depth, num_cells=hidden, activation_class=act, **norm)
         cat = TensorDictModule(ObsActionInput(), in_keys=[OBS, ACTION], out_keys=[OBS_ACTION])
     return TensorDictSequential(cat, ValueOperator(mlp, in_keys=[OBS_ACTION], out_keys=[Q_VALUE]))

@@ -34,7 +34,8 @@ from .best import BestActors, selection_score
 from .checkpoint import ACTORS_FORMAT, atomic_save, safe_load
 from .config import resolve_device
 from .logging import log_scalars, make_logger, train_scalars
-from .models import ACTION, NEIGHBOR_INDEX, OBS, Q_VALUE, actor_spec_dict, make_actor, make_critic
+from .models import (ACTION, NEIGHBOR_INDEX, OBS, Q_VALUE, REPLAYED_ACTION, actor_spec_dict, init_last_layer,
+                     make_actor, make_critic)
 from .teacher import Teacher
 from .progress import ProgressFile
 
@@ -89,6 +90,23 @@ def evaluate_actors(actor, eval_env, alone_env, steps: int, seed: int, hit_km: f
     return out
 
 
+def as_learned(batch: TensorDict, algo) -> TensorDict:
+    """A sampled batch as the loss reads it: the reward times `algo.reward_scale` (the critics learn
+    reward_scale x Q, which has the same greedy actions), and, for `algo.actor_gradient=own` (Eq. 18), the
+    replayed joint action beside the one the actors will write, so that each critic sees the others' as replayed."""
+    if algo.reward_scale != 1.0:
+        batch.set(("next", "agents", "reward"), batch.get(("next", "agents", "reward")) * algo.reward_scale)
+    if algo.actor_gradient == "own":
+        batch.set(REPLAYED_ACTION, batch.get(ACTION))
+    return batch
+
+
+def preact_penalty(actor, batch: TensorDict) -> torch.Tensor:
+    """mean(pre-tanh action^2): keeps the actor's pre-tanh output of order one, where tanh saturates its gradient
+    vanishes and a DDPG actor pushed there by a young critic can stay stuck (here because DDPGLoss has no such term)."""
+    return actor.module.mlp(actor.module.inputs(batch.get(OBS), batch.get(MAP, None))).pow(2).mean()
+
+
 def hard_update(updater: SoftUpdate) -> None:
     """Copy the live parameters into the targets (TorchRL warns "already initialized": the copy is the point)."""
     with warnings.catch_warnings():
@@ -121,11 +139,14 @@ class Trainer:
 
         # actors mu_i(o_i) (with the conflict map, where the aircraft compute it) and critics Q_i(x, a_1..a_N)
         self.actor_spec = actor_spec_dict(obs_dim, n, a.actor_hidden, a.actor_depth, a.share_actor_params, a.activation,
-                                          map_plans=plans, input_norm=cfg.teacher.active)
+                                          map_plans=plans, input_norm=cfg.teacher.active,
+                                          layer_norm=a.actor_layer_norm)
         self.actor = make_actor(self.actor_spec, self.device)
+        if a.actor_last_init > 0:
+            init_last_layer(self.actor.module.mlp, a.actor_last_init)
         self.critic = make_critic(obs_dim, n, a.critic_hidden, a.critic_depth, a.centralized_critic,
                                   a.share_critic_params, a.activation, self.device, scope=a.critic_scope,
-                                  neighbors=int(world.cfg.neighbors))
+                                  neighbors=int(world.cfg.neighbors), layer_norm=a.critic_layer_norm)
         # Eq. 13: Gaussian noise on the action, clipped to the action bounds, sigma annealed
         self.noise = AdditiveGaussianModule(
             spec=self.env.full_action_spec_unbatched[ACTION], sigma_init=a.sigma_init, sigma_end=a.sigma_end,
@@ -170,15 +191,11 @@ class Trainer:
 
     # ------------------------------------------------------------------ one update (Algorithm 1, lines 10-14)
     def update(self) -> dict:
-        batch = self.buffer.sample()
+        batch = as_learned(self.buffer.sample(), self.cfg.algo)
         losses = self.loss(batch)
         actor_loss, critic_loss = losses["loss_actor"], losses["loss_value"]
         if self.cfg.algo.actor_preact_reg > 0:
-            # keep the actor's pre-tanh output of order one: where tanh saturates its gradient vanishes
-            # and a DDPG actor pushed there by a young critic can stay stuck (written here because
-            # DDPGLoss has no such term)
-            pre = self.actor.module.mlp(self.actor.module.inputs(batch.get(OBS), batch.get(MAP, None)))
-            actor_loss = actor_loss + self.cfg.algo.actor_preact_reg * pre.pow(2).mean()
+            actor_loss = actor_loss + self.cfg.algo.actor_preact_reg * preact_penalty(self.actor, batch)
         extra = {}
         if self.teacher is not None and self.cfg.teacher.bc_weight > 0:
             actor_loss, extra["loss_bc"] = self.teacher.actor_loss(actor_loss, losses, self.actor, self.critic, Q_VALUE)

@@ -1,0 +1,2 @@
+# @package _global_
+episodes: 3000  # Table 1: number of training episodes
