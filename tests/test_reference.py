@@ -2,7 +2,8 @@
 
 The expected values were produced by the code before the redesign (commit fcbd66f, its `python evaluate.py
 rounds=6 env.shield_compile=false env.shield_switch_m=0`, evaluation seed 2024): the actors behind the
-geofence alone must give them again. (The planner switch's check has changed since, on purpose: it now asks
+geofence alone must give them again, to 1e-4 relative: another CPU's float kernels move the figures (1.2e-6
+relative on the mean miss on an AMD EPYC with AVX2); the counts must be exact. (The planner switch's check has changed since, on purpose: it now asks
 for a recovery from the action, docs/results.md.) (The classical
 baseline is checked on the whole test in docs/results.md: it costs minutes, whatever the rounds.)"""
 import pytest
@@ -43,9 +44,9 @@ def report():
 def test_reference_figures_on_pinned_rounds(report, policy):
     got, want = report[policy], REFERENCE[policy]
     assert got["rounds"] == 6 and got["agents"] == 12
-    assert got["mean_miss_km"] == pytest.approx(want["mean_miss_km"], rel=1e-6)
-    assert got["max_miss_km"] == pytest.approx(want["max_miss_km"], rel=1e-6)
-    assert got["min_separation_km"] == pytest.approx(want["min_separation_km"], rel=1e-6)
+    assert got["mean_miss_km"] == pytest.approx(want["mean_miss_km"], rel=1e-4)
+    assert got["max_miss_km"] == pytest.approx(want["max_miss_km"], rel=1e-4)
+    assert got["min_separation_km"] == pytest.approx(want["min_separation_km"], rel=1e-4)
     assert round(got["hit_rate"] * 72) == want["hits"]
     assert got["collisions"] == want["collisions"] and got["out_of_area"] == want["out_of_area"]
     assert "switched_aircraft" not in got  # no switch flew
