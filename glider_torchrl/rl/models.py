@@ -147,10 +147,16 @@ class JointInput(nn.Module):
         n = torch.arange(n_agents)
         # a plain attribute, not a buffer: the loss would otherwise treat it as a (soft-updated) parameter
         self.idx = (n.unsqueeze(1) + n.unsqueeze(0)) % n_agents if ego else n.expand(n_agents, n_agents)
+        self.ego = ego
 
     def forward(self, obs: torch.Tensor, action: torch.Tensor, replayed: torch.Tensor | None = None) -> torch.Tensor:
+        n = obs.shape[-2]
+        if replayed is None:  # every critic is fed the same actions: no per-critic copy of the cluster
+            z = torch.cat([obs, action], dim=-1)  # [..., N, D]
+            joint = (z[..., self.idx.to(z.device), :] if self.ego
+                     else z.unsqueeze(-3).expand(*z.shape[:-2], n, n, z.shape[-1]))  # callsign order: a view
+            return joint.flatten(-2)  # [..., N, N * D]
         seen = actions_seen(action, replayed)  # [..., N, N]
-        n = seen.shape[-1]
         z = torch.cat([obs.unsqueeze(-3).expand(*obs.shape[:-2], n, n, obs.shape[-1]), seen.unsqueeze(-1)], -1)
         idx = self.idx.to(z.device).expand(*z.shape[:-3], n, n)
         return torch.gather(z, -2, idx.unsqueeze(-1).expand(*idx.shape, z.shape[-1])).flatten(-2)  # [..., N, N*D]
