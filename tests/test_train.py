@@ -349,6 +349,34 @@ def test_neighbor_scope_critic_sees_its_neighbours_actions_only(tmp_path):
     assert json.loads((tmp_path / "nb" / "final.json").read_text())["episodes"] == 16
 
 
+def test_cluster_local_critic_starts_local_and_conditions_on_the_whole_cluster(tmp_path):
+    """critic_scope=cluster_local: Q_i = joint_i(cluster) + local_i(o_i, a_i, neighbours' actions). The joint
+    stream's output layer starts at zero, so at first a non-neighbour's action changes nothing; once that layer
+    moves, every aircraft's action does (Eqs. 18-20). The tiny run trains end to end with it."""
+    from glider_torchrl.rl.models import NEIGHBOR_INDEX
+    tr = Trainer(tiny_config("algo=maddpg_paper", "algo.critic_scope=cluster_local", "env.neighbors=1"),
+                 tmp_path / "cl")
+    n, d = tr.env.base_env.n_agents, tr.env.base_env.obs_dim
+    td = _batch(n, d, b=8)
+    td.set(NEIGHBOR_INDEX, torch.tensor([[1], [0], [1]]).expand(8, n, 1).clone())  # 0 <-> 1, 2 -> 1
+    flip1, flip2 = td.clone(), td.clone()
+    flip1[ACTION][:, 1] = -flip1[ACTION][:, 1]
+    flip2[ACTION][:, 2] = -flip2[ACTION][:, 2]
+
+    def q(x):
+        return tr.critic(x.clone())[Q_VALUE]
+
+    assert not torch.allclose(q(td)[:, 0], q(flip1)[:, 0])  # the neighbour, through the local stream
+    assert torch.equal(q(td)[:, 0], q(flip2)[:, 0])  # aircraft 2: the joint stream reads it, at zero weight
+    two = tr.critic.module[-1].module
+    with torch.no_grad():
+        for p in two.joint.params.values(True, True):
+            p.add_(0.1 * torch.randn_like(p))
+    assert not torch.allclose(q(td)[:, 0], q(flip2)[:, 0])
+    tr.train()
+    assert json.loads((tmp_path / "cl" / "final.json").read_text())["episodes"] == 16
+
+
 def test_training_and_flight_get_their_stacks_by_composition(tmp_path):
     """The training episodes fly the geofence and pay its override cost; the periodic evaluations fly the
     planner switch, then the geofence, as saved with the actors (so evaluate.py flies the same); actors
@@ -378,16 +406,19 @@ def test_learning_rates_fall_linearly_to_lr_end_frac(tmp_path):
     assert one.opt_actor.param_groups[0]["lr"] == pytest.approx(cfg.algo.lr_actor)
 
 
-@pytest.mark.parametrize("mode", ["own", "team"])
-def test_actor_gradient_own_comes_from_its_own_critic_only(tmp_path, mode):
+@pytest.mark.parametrize("mode,scope", [("own", "cluster"), ("team", "cluster"), ("own", "cluster_local")])
+def test_actor_gradient_own_comes_from_its_own_critic_only(tmp_path, mode, scope):
     """Eq. 18 (algo.actor_gradient=own): actor i follows dQ_i/da_i at a_i = mu_i(o_i), the others' actions as
     replayed, so changing another aircraft's critic leaves actor i's gradient as it was; DDPGLoss's default
     (team) sums every critic's value, so it does not."""
     from glider_torchrl.rl.models import REPLAYED_ACTION
-    tr = Trainer(tiny_config("algo=maddpg_paper", f"algo.actor_gradient={mode}"), tmp_path / mode)
+    from glider_torchrl.rl.models import NEIGHBOR_INDEX
+    tr = Trainer(tiny_config("algo=maddpg_paper", f"algo.actor_gradient={mode}", f"algo.critic_scope={scope}"),
+                 tmp_path / mode)
     n, d = tr.env.base_env.n_agents, tr.env.base_env.obs_dim
     td = _batch(n, d, b=32)
     td.set(REPLAYED_ACTION, td.get(ACTION))
+    td.set(NEIGHBOR_INDEX, torch.tensor([[1, 2], [0, 2], [1, 0]]).expand(32, n, 2).clone())
 
     def actor0_grad():
         loss = tr.loss.loss_actor(td.clone() if mode == "own" else td.exclude(REPLAYED_ACTION))[0]

@@ -19,7 +19,8 @@ class AlgoConfig:
     share_actor_params: bool = True  # identical aircraft: one actor network, run per aircraft on its own observation
     share_critic_params: bool = True  # one centralised critic shared by the aircraft: 12x the data per weight
     # what a centralised critic sees: "neighbors" = its own (o, a) and the actions of the k neighbours in its
-    # observation (learns in 1/3 of the episodes of the whole-cluster input); "cluster" = Eqs. 18-20 as printed
+    # observation (learns in 1/3 of the episodes of the whole-cluster input); "cluster" = Eqs. 18-20 as printed;
+    # "cluster_local" = the whole cluster plus a local stream on the "neighbors" input (models.TwoStream)
     critic_scope: str = "neighbors"
     # what drives actor i (Eq. 18): "own" = its own critic Q_i at a_i = mu_i(o_i), the others' actions as replayed
     # (the paper); "team" = DDPGLoss's default, every critic's value with every action the actors' current one
@@ -62,8 +63,8 @@ class AlgoConfig:
         check(self.updates_per_iter >= 0, p + "updates_per_iter", self.updates_per_iter, ">= 0")
         for n in ("actor_hidden", "actor_depth", "critic_hidden", "critic_depth"):
             check(getattr(self, n) >= 1, p + n, getattr(self, n), ">= 1")
-        check(self.critic_scope in ("cluster", "neighbors"), p + "critic_scope", self.critic_scope,
-              "one of ['cluster', 'neighbors']")
+        check(self.critic_scope in ("cluster", "neighbors", "cluster_local"), p + "critic_scope", self.critic_scope,
+              "one of ['cluster', 'neighbors', 'cluster_local']")
         check(self.actor_gradient in ("own", "team"), p + "actor_gradient", self.actor_gradient,
               "one of ['own', 'team']")
         check(self.activation in ACTIVATIONS, p + "activation", self.activation, f"one of {list(ACTIVATIONS)}")

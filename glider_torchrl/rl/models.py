@@ -16,6 +16,7 @@ from ..env.cluster import ACTION, NEIGHBOR_INDEX, OBS
 from ..guidance.conflict_map import MAP
 
 OBS_ACTION = ("agents", "obs_action")
+LOCAL_INPUT = ("agents", "local_obs_action")  # the local stream's input (critic_scope=cluster_local)
 Q_VALUE = ("agents", "state_action_value")
 # the replayed joint action, beside the one the actors write (algo.actor_gradient=own); absent elsewhere
 REPLAYED_ACTION = ("agents", "replayed_action")
@@ -175,6 +176,26 @@ class NeighborActionInput(nn.Module):
         return torch.cat([obs, action, theirs], dim=-1)
 
 
+class TwoStream(nn.Module):
+    """Q_i = joint_i(z_1..z_N) + local_i(o_i, a_i, a_n1..a_nk): a function of every aircraft's observation and
+    action (Eqs. 18-20), read through two networks per aircraft. The joint network's output layer starts at
+    zero, so each critic starts as its local stream (which learns the own-aircraft terms of Eq. 4 from 52
+    inputs) and the joint stream fits what the rest of the cluster adds."""
+
+    def __init__(self, joint: MultiAgentMLP, local: MultiAgentMLP):
+        super().__init__()
+        self.joint, self.local = joint, local
+        init_last_layer(self.joint, 0.0)
+
+    def forward(self, joint_input: torch.Tensor, local_input: torch.Tensor) -> torch.Tensor:
+        return self.joint(joint_input) + self.local(local_input)
+
+
+def reads_neighbors(centralized: bool, scope: str) -> bool:
+    """Whether the critic reads which aircraft fill each neighbour slot (("agents", "neighbor_index"))."""
+    return centralized and scope in ("neighbors", "cluster_local")
+
+
 def make_critic(obs_dim: int, n_agents: int, hidden: int, depth: int, centralized: bool, share_params: bool,
                 activation: str, device="cpu", scope: str = "cluster", neighbors: int = 0,
                 layer_norm: bool = False) -> TensorDictSequential:
@@ -184,23 +205,30 @@ def make_critic(obs_dim: int, n_agents: int, hidden: int, depth: int, centralize
     centralized and share_params: one critic on each aircraft's ego-ordered joint input.
     not centralized: each critic on its own aircraft only (IDDPG), shared or not.
     scope="neighbors" (centralized): each critic on its own (o, a) and its k neighbours' actions.
+    scope="cluster_local" (centralized): each critic on the whole cluster, plus a local stream (`TwoStream`).
     layer_norm: a LayerNorm after each hidden layer. Critics read ("agents", "observation"), never the datalink."""
     act = ACTIVATIONS[activation]
     norm = hidden_norm(layer_norm, hidden)
+    if reads_neighbors(centralized, scope) and neighbors <= 0:
+        raise ValueError(f"algo.critic_scope={scope} needs env.neighbors >= 1")
+
+    def per_aircraft(width: int) -> MultiAgentMLP:  # one network per aircraft (or one shared), `width` inputs
+        return MultiAgentMLP(n_agent_inputs=width, n_agent_outputs=1, n_agents=n_agents, centralized=False,
+                             share_params=share_params, device=device, depth=depth, num_cells=hidden,
+                             activation_class=act, **norm)
+
+    local_cat = TensorDictModule(NeighborActionInput(), in_keys=[OBS, ACTION, NEIGHBOR_INDEX, REPLAYED_ACTION],
+                                 out_keys=[LOCAL_INPUT if scope == "cluster_local" else OBS_ACTION])
+    joint_cat = TensorDictModule(JointInput(n_agents, ego=share_params), in_keys=[OBS, ACTION, REPLAYED_ACTION],
+                                 out_keys=[OBS_ACTION])
+    if centralized and scope == "cluster_local":
+        two = TwoStream(per_aircraft(n_agents * (obs_dim + 1)), per_aircraft(obs_dim + 1 + neighbors))
+        return TensorDictSequential(joint_cat, local_cat,
+                                    ValueOperator(two, in_keys=[OBS_ACTION, LOCAL_INPUT], out_keys=[Q_VALUE]))
     if centralized and scope == "neighbors":
-        if neighbors <= 0:
-            raise ValueError("algo.critic_scope=neighbors needs env.neighbors >= 1")
-        mlp = MultiAgentMLP(n_agent_inputs=obs_dim + 1 + neighbors, n_agent_outputs=1, n_agents=n_agents,
-                            centralized=False, share_params=share_params, device=device, depth=depth,
-                            num_cells=hidden, activation_class=act, **norm)
-        cat = TensorDictModule(NeighborActionInput(), in_keys=[OBS, ACTION, NEIGHBOR_INDEX, REPLAYED_ACTION],
-                               out_keys=[OBS_ACTION])
+        mlp, cat = per_aircraft(obs_dim + 1 + neighbors), local_cat
     elif centralized:
-        mlp = MultiAgentMLP(n_agent_inputs=n_agents * (obs_dim + 1), n_agent_outputs=1, n_agents=n_agents,
-                            centralized=False, share_params=share_params, device=device, depth=depth,
-                            num_cells=hidden, activation_class=act, **norm)
-        cat = TensorDictModule(JointInput(n_agents, ego=share_params), in_keys=[OBS, ACTION, REPLAYED_ACTION],
-                               out_keys=[OBS_ACTION])
+        mlp, cat = per_aircraft(n_agents * (obs_dim + 1)), joint_cat
     else:
         mlp = MultiAgentMLP(n_agent_inputs=obs_dim + 1, n_agent_outputs=1, n_agents=n_agents,
                             centralized=centralized, share_params=share_params, device=device,

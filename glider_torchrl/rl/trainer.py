@@ -35,7 +35,7 @@ from .checkpoint import ACTORS_FORMAT, atomic_save, safe_load
 from .config import resolve_device
 from .logging import log_scalars, make_logger, train_scalars
 from .models import (ACTION, NEIGHBOR_INDEX, OBS, Q_VALUE, REPLAYED_ACTION, actor_spec_dict, init_last_layer,
-                     make_actor, make_critic)
+                     make_actor, make_critic, reads_neighbors)
 from .teacher import Teacher
 from .progress import ProgressFile
 
@@ -168,7 +168,7 @@ class Trainer:
 
         # the neighbour-action critic also reads which aircraft fill each neighbour slot, now and next
         self.buffer_keys = BUFFER_KEYS + self.map_keys + (
-            [NEIGHBOR_INDEX, ("next",) + NEIGHBOR_INDEX] if a.centralized_critic and a.critic_scope == "neighbors" else [])
+            [NEIGHBOR_INDEX, ("next",) + NEIGHBOR_INDEX] if reads_neighbors(a.centralized_critic, a.critic_scope) else [])
         self.teacher = Teacher(cfg.teacher, cfg, self.device, a.batch_size) if cfg.teacher.active else None
         self.buffer = TensorDictReplayBuffer(
             storage=LazyTensorStorage(a.buffer_size, device=self.device), sampler=RandomSampler(),
