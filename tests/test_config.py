@@ -47,7 +47,8 @@ def test_the_composed_default_is_the_schema_and_agents_is_written_once():
     small = to_object(compose("train", ["agents=6"]))
     assert small.env.agents == 6 and small.agents == 6
     paper = to_object(compose("train", ["algo=maddpg_paper", "reward=paper"]))
-    assert (paper.algo.lr_actor, paper.algo.share_actor_params, paper.algo.critic_scope) == (1e-3, False, "cluster")
+    assert (paper.algo.lr_actor, paper.algo.share_actor_params, paper.algo.share_critic_params) == (1e-3, False, False)
+    assert paper.algo.critic_scope == "cluster_local"  # every critic on the whole cluster (Eqs. 18-20)
     assert (paper.teacher.name, paper.episodes, paper.algo.actor_gradient) == ("none", 3000, "own")  # Table 1, Eq. 18
     assert paper.env.conflict_map is False and paper.algo.actor_hidden == AlgoConfig().actor_hidden
     taught = to_object(compose("train", ["algo=maddpg_paper", "teacher=dagger"]))  # the command line still wins

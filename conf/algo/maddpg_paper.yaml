@@ -8,13 +8,15 @@ name: maddpg_paper
 actor_gradient: own  # Eq. 18: actor i by its own critic, the others' actions as replayed
 share_actor_params: false
 share_critic_params: false
-critic_scope: cluster
+# each critic on every aircraft's observation and action (Eqs. 18-20), read through two streams: the whole
+# cluster, and its own (o, a) with its neighbours' actions (models.TwoStream): 0.40 km where the joint one alone gave 5.44 km
+critic_scope: cluster_local
 lr_actor: 0.001
 lr_end_frac: 1.0
 # the choices the paper leaves open (docs/results.md, "The paper's method as printed"), each with its reason:
 updates_per_iter: 64  # 4 gradient steps per episode (16 clusters per iteration): each of the 12 critics learns the cluster
 critic_depth: 3  # the whole-cluster critic: 3 x 128 reached 5.4 km where 2 x 128 reached 7.4 km
-critic_layer_norm: true  # a whole-cluster critic (588 inputs) fits faster with its hidden layers normalised
+critic_layer_norm: true  # a whole-cluster critic (576 inputs) fits faster with its hidden layers normalised
 actor_layer_norm: true  # the same for the actor: its hidden activations stay of order one
 reward_scale: 0.1  # Eq. 6's bonus (2 per step) puts Q near 100: at 0.1 Adam's steps reach it sooner
 actor_last_init: 0.003  # the actor starts at near-zero yaw acceleration, far from tanh's saturation

@@ -179,7 +179,7 @@ class NeighborActionInput(nn.Module):
 class TwoStream(nn.Module):
     """Q_i = joint_i(z_1..z_N) + local_i(o_i, a_i, a_n1..a_nk): a function of every aircraft's observation and
     action (Eqs. 18-20), read through two networks per aircraft. The joint network's output layer starts at
-    zero, so each critic starts as its local stream (which learns the own-aircraft terms of Eq. 4 from 52
+    zero, so each critic starts as its local stream (which learns the own-aircraft terms of Eq. 4 from 51
     inputs) and the joint stream fits what the rest of the cluster adds."""
 
     def __init__(self, joint: MultiAgentMLP, local: MultiAgentMLP):
