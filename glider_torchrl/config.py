@@ -192,7 +192,6 @@ REMOVED = {
     "algo.actor_update_every": "no gain", "algo.actor_warmup_updates": "no gain",
     "env.assign_conflict_km": "the chord-conflict term left as many colliding pairs",
     "env.assign_conflict_m": "with env.assign_conflict_km",
-    "algo.actor_layer_norm": "no gain in the paper preset: 0.385 km without it, 0.395 km with it",
 }
 RENAMED: dict[str, str] = {}
 

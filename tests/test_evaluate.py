@@ -395,15 +395,6 @@ def test_v1_actors_trained_with_a_removed_option_are_refused(tiny_ckpt, part, na
         migrate_actors(v1, "v1")
 
 
-def test_actors_with_the_removed_actor_layernorm_are_refused(tiny_ckpt, tmp_path):
-    """actors.pt written with algo.actor_layer_norm=true (removed): refused, naming the option and the commit."""
-    payload = safe_load(tiny_ckpt / "actors.pt")
-    payload["actor"] = payload["actor"] | {"layer_norm": True}
-    atomic_save(payload, tmp_path / "actors.pt")
-    with pytest.raises(CheckpointError, match=r"algo\.actor_layer_norm.*7e37bd8"):
-        load_actors(tmp_path)
-
-
 def test_v1_with_a_layout_that_does_not_fit_its_actor_is_refused(tiny_ckpt):
     _, v2 = load_actors(tiny_ckpt)
     v1 = as_v1(v2)

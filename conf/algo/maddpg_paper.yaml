@@ -17,6 +17,7 @@ lr_end_frac: 1.0
 updates_per_iter: 64  # 4 gradient steps per episode (16 clusters per iteration): each of the 12 critics learns the cluster
 critic_depth: 3  # the whole-cluster critic: 3 x 128 reached 5.4 km where 2 x 128 reached 7.4 km
 critic_layer_norm: true  # a whole-cluster critic (576 inputs) fits faster with its hidden layers normalised
+actor_layer_norm: true  # the same for the actor: its hidden activations stay of order one
 reward_scale: 0.1  # Eq. 6's bonus (2 per step) puts Q near 100: at 0.1 Adam's steps reach it sooner
 actor_last_init: 0.003  # the actor starts at near-zero yaw acceleration, far from tanh's saturation
 grad_clip: 0.0

@@ -130,9 +130,6 @@ def load_actors(path, device="cpu", agents: int | None = None) -> tuple[TensorDi
                 f"it flies only that size, not agents={int(agents)}; pass agents={trained}, or train with "
                 f"shared actors (algo.share_actor_params=true) to fly any cluster size")
         payload = {**payload, "actor": {**payload["actor"], "n_agents": int(agents)}, "trained_agents": trained}
-    if payload["actor"].get("layer_norm", False):
-        raise CheckpointError(f"{file} was trained with a LayerNorm in its actor (algo.actor_layer_norm, removed as "
-                              f"no gain): fly it at commit 7e37bd8")
     try:
         actor = make_actor(payload["actor"], device)
         actor.load_state_dict(payload["state_dict"])

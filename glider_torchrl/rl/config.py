@@ -46,6 +46,7 @@ class AlgoConfig:
     # weight of mean(pre-tanh action^2) in the actor loss: keeps the shared tanh actor out of saturation,
     # where its gradient vanishes (DDPGLoss has no such term)
     actor_preact_reg: float = 0.02
+    actor_layer_norm: bool = False  # a LayerNorm after each hidden layer of the actor
     critic_layer_norm: bool = False  # a LayerNorm after each hidden layer of the critic
     reward_scale: float = 1.0  # the critics' targets use reward_scale x r (Eq. 8): Q in units Adam moves quickly
     actor_last_init: float = 0.0  # > 0: the actor's output layer drawn from U(-x, x); 0: PyTorch's default

@@ -25,13 +25,14 @@ ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU, "silu": nn.SiLU}
 
 
 def actor_spec_dict(obs_dim: int, n_agents: int, hidden: int, depth: int, share_params: bool,
-                    activation: str, map_plans: int = 0, input_norm: bool = False) -> dict:
+                    activation: str, map_plans: int = 0, input_norm: bool = False, layer_norm: bool = False) -> dict:
     """Everything needed to rebuild an actor (stored beside its weights in actors.pt): plain data only.
     map_plans: the width of the conflict map the actor reads beside its observation (0: none); input_norm: its
-    inputs are standardised by a location and scale held in its state (set from the teacher's demonstrations)."""
+    inputs are standardised by a location and scale held in its state (set from the teacher's demonstrations);
+    layer_norm: a LayerNorm after each hidden layer."""
     return {"obs_dim": int(obs_dim), "n_agents": int(n_agents), "hidden": int(hidden), "depth": int(depth),
             "share_params": bool(share_params), "activation": str(activation), "map_plans": int(map_plans),
-            "input_norm": bool(input_norm)}
+            "input_norm": bool(input_norm), "layer_norm": bool(layer_norm)}
 
 
 class Actor(nn.Module):
@@ -109,7 +110,8 @@ def make_actor(spec: dict, device="cpu") -> TensorDictModule:
     mlp = MultiAgentMLP(
         n_agent_inputs=width, n_agent_outputs=1, n_agents=spec["n_agents"],
         centralized=False, share_params=spec["share_params"], device=device,
-        depth=spec["depth"], num_cells=spec["hidden"], activation_class=ACTIVATIONS[spec["activation"]])
+        depth=spec["depth"], num_cells=spec["hidden"], activation_class=ACTIVATIONS[spec["activation"]],
+        **hidden_norm(spec.get("layer_norm", False), spec["hidden"]))
     actor = Actor(mlp, width if spec.get("input_norm", False) else 0).to(device)
     return TensorDictModule(actor, in_keys=[OBS, MAP] if plans else [OBS], out_keys=[ACTION])
 

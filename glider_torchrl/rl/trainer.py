@@ -139,7 +139,8 @@ class Trainer:
 
         # actors mu_i(o_i) (with the conflict map, where the aircraft compute it) and critics Q_i(x, a_1..a_N)
         self.actor_spec = actor_spec_dict(obs_dim, n, a.actor_hidden, a.actor_depth, a.share_actor_params, a.activation,
-                                          map_plans=plans, input_norm=cfg.teacher.active)
+                                          map_plans=plans, input_norm=cfg.teacher.active,
+                                          layer_norm=a.actor_layer_norm)
         self.actor = make_actor(self.actor_spec, self.device)
         if a.actor_last_init > 0:
             init_last_layer(self.actor.module.mlp, a.actor_last_init)
