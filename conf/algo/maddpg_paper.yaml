@@ -1,5 +1,6 @@
 # The paper's own constants (Table 1) with nothing added: one network per aircraft, each critic on the
-# whole cluster (Eqs. 18-20 as printed), no clipping, no penalty, constant rates.
+# whole cluster (Eqs. 18-20 as printed), no clipping, no penalty, constant rates. Its three seeds on the paper's
+# test: docs/results.md, "The paper's method as printed".
 defaults:
   - /budget/paper@_global_  # Table 1: 3000 episodes
   - _self_
@@ -17,8 +18,8 @@ lr_end_frac: 1.0
 updates_per_iter: 64  # 4 gradient steps per episode (16 clusters per iteration): each of the 12 critics learns the cluster
 critic_depth: 3  # the whole-cluster critic: 3 x 128 reached 5.4 km where 2 x 128 reached 7.4 km
 critic_layer_norm: true  # a whole-cluster critic (576 inputs) fits faster with its hidden layers normalised
-actor_layer_norm: true  # the same for the actor: its hidden activations stay of order one
-reward_scale: 0.1  # Eq. 6's bonus (2 per step) puts Q near 100: at 0.1 Adam's steps reach it sooner
-actor_last_init: 0.003  # the actor starts at near-zero yaw acceleration, far from tanh's saturation
+actor_layer_norm: true  # the actor's hidden activations stay of order one: without it one of seed 1's twelve actors never learned (6.37 km)
+reward_scale: 0.1  # Eq. 6's bonus (2 per step) puts Q near 100, slow for Adam's steps: 0.40 km where 1 gave 0.57 km
+actor_last_init: 0.003  # the actor starts at near-zero yaw acceleration, far from tanh's saturation: 0.40 against 0.45 km
 grad_clip: 0.0
 actor_preact_reg: 0.0
