@@ -17,7 +17,7 @@ lr_end_frac: 1.0
 # the choices the paper leaves open (docs/results.md, "The paper's method as printed"), each with its reason:
 updates_per_iter: 64  # 4 gradient steps per episode (16 clusters per iteration): each of the 12 critics learns the cluster
 critic_depth: 3  # the whole-cluster critic: 3 x 128 reached 5.4 km where 2 x 128 reached 7.4 km
-critic_layer_norm: true  # a whole-cluster critic (576 inputs) fits faster with its hidden layers normalised
+critic_layer_norm: true  # a whole-cluster critic (576 inputs) fits faster with its hidden layers normalised: 0.40 against 0.44 km
 actor_layer_norm: true  # the actor's hidden activations stay of order one: without it one of seed 1's twelve actors never learned (6.37 km)
 reward_scale: 0.1  # Eq. 6's bonus (2 per step) puts Q near 100, slow for Adam's steps: 0.40 km where 1 gave 0.57 km
 actor_last_init: 0.003  # the actor starts at near-zero yaw acceleration, far from tanh's saturation: 0.40 against 0.45 km
