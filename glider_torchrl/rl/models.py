@@ -229,9 +229,7 @@ def make_critic(obs_dim: int, n_agents: int, hidden: int, depth: int, centralize
         mlp, cat = per_aircraft(obs_dim + 1 + neighbors), local_cat
     elif centralized:
         mlp, cat = per_aircraft(n_agents * (obs_dim + 1)), joint_cat
-    else:
-        mlp = MultiAgentMLP(n_agent_inputs=obs_dim + 1, n_agent_outputs=1, n_agents=n_agents,
-                            centralized=centralized, share_params=share_params, device=device,
-                            depth=depth, num_cells=hidden, activation_class=act, **norm)
+    else:  # IDDPG: its own (o, a) only
+        mlp = per_aircraft(obs_dim + 1)
         cat = TensorDictModule(ObsActionInput(), in_keys=[OBS, ACTION], out_keys=[OBS_ACTION])
     return TensorDictSequential(cat, ValueOperator(mlp, in_keys=[OBS_ACTION], out_keys=[Q_VALUE]))
