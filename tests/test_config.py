@@ -41,9 +41,11 @@ def test_the_composed_default_is_the_schema_and_agents_is_written_once():
     assert cfg.env == EnvConfig(agents=12) and cfg.algo == AlgoConfig() and cfg.reward == RewardConfig()
     assert cfg.teacher == TeacherConfig(name="none") and cfg.episodes == 12000
     dagger = to_object(compose("train", []))
-    assert dagger.teacher == TeacherConfig() and dagger.episodes == 0
-    assert dagger.env == EnvConfig(agents=12, conflict_map=True)
-    assert dagger.algo == AlgoConfig(actor_hidden=256, actor_depth=3)
+    recipe = yaml.safe_load((ROOT / "conf" / "teacher" / "dagger.yaml").read_text())  # the one place it is set
+    assert dagger.teacher == TeacherConfig() and dagger.episodes == recipe["episodes"] > 0  # both stages
+    assert dagger.env == EnvConfig(agents=12, **recipe["env"]) and recipe["env"]["conflict_map"] is True
+    assert dagger.algo == AlgoConfig(**recipe["algo"]) and dagger.algo.residual_authority > 0
+    assert dagger.reward == RewardConfig(**recipe.get("reward", {}))
     small = to_object(compose("train", ["agents=6"]))
     assert small.env.agents == 6 and small.agents == 6
     paper = to_object(compose("train", ["algo=maddpg_paper", "reward=paper"]))
@@ -61,7 +63,7 @@ def test_cfg_job_shows_what_the_code_runs_with():
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr[-2000:]
     shown = yaml.safe_load(r.stdout)
-    assert shown["env"]["agents"] == 6 and shown["wind"]["max"] == 40.0 and shown["episodes"] == 0
+    assert shown["env"]["agents"] == 6 and shown["wind"]["max"] == 40.0 and shown["episodes"] > 0  # the MADDPG stage
     assert shown["env"]["shield_switch_m"] == 1000.0 and shown["algo"]["lr_actor"] == 3e-4
     assert shown["teacher"]["name"] == "dagger" and shown["env"]["conflict_map"] is True
     assert shown["algo"]["actor_hidden"] == 256

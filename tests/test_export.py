@@ -71,6 +71,22 @@ def test_onboard_module_is_the_trained_actor(recorded):
         assert torch.allclose(plain(*[x.flatten(0, 1) for x in recorded]), truth.flatten(0, 1), atol=1e-6)
 
 
+def test_onboard_module_of_a_residual_actor_is_the_actor(recorded):
+    """The clone plus a bounded residual (the MADDPG stage's actor), residual weights drawn at random."""
+    from glider_torchrl.rl.models import residual_on
+
+    clone, payload = load_actors(DAGGER, agents=3)
+    actor, _ = residual_on(clone, {**payload["actor"], "residual": {"hidden": 32, "depth": 2, "authority": 0.15}})
+    torch.manual_seed(0)
+    with torch.no_grad():
+        for p in actor.module.residual.parameters():
+            p.normal_(0, 0.3)
+        plain = OnboardActor(actor.module).eval()
+        truth = actor.module(*recorded)
+        assert float((truth - clone.module(*recorded)).abs().max()) > 0.01  # the residual acts
+        assert torch.allclose(plain(*[x.flatten(0, 1) for x in recorded]), truth.flatten(0, 1), atol=1e-6)
+
+
 @pytest.mark.skipif(shutil.which("g++") is None and shutil.which("c++") is None, reason="no C++ compiler")
 def test_pt2_package_gives_the_actors_actions(recorded, tmp_path):
     path = export_actor(DAGGER, "pt2", tmp_path / "actor.pt2")

@@ -116,7 +116,9 @@ def test_a_teacher_run_flies_its_map_in_evaluation(tmp_path):
     tr.train()
     actor, payload = load_actors(tmp_path / "run")
     assert payload["actor"]["map_plans"] == 70 and payload["actor"]["input_norm"]
-    assert not torch.equal(actor.module.scale, torch.ones_like(actor.module.scale))  # set from the teacher's states
+    assert payload["actor"]["residual"]["authority"] == cfg.algo.residual_authority  # the MADDPG stage's residual
+    clone = actor.module.base
+    assert not torch.equal(clone.scale, torch.ones_like(clone.scale))  # set from the teacher's states
     env = cfg.env
     env.conflict_map = False
     rep = evaluate(env, cfg.wind, cfg.reward, policy="learned", checkpoint=tmp_path / "run", rounds=3, seed=5,

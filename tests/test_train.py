@@ -53,7 +53,7 @@ def test_tiny_training_writes_every_artefact(tiny_run):
     assert not any("value" in k or "critic" in k for k in actors["state_dict"])
     state = safe_load(tiny_run / "train_state.pt")
     assert state["counters"]["episodes"] == 16 and state["counters"]["updates"] > 0
-    assert any(k.startswith("target_value_network_params") for k in state["loss"])
+    assert any(k.startswith("target_value_network_params") for k in state["maddpg"]["loss"])
 
 
 def test_best_actors_are_the_lowest_validation_score(tiny_run):

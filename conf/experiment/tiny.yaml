@@ -5,6 +5,8 @@ defaults:
   - override /env: tiny
 agents: 3
 episodes: 16
+env:
+  clusters: 4  # the recipe's MADDPG stage flies 64
 algo:
   buffer_size: 5000
   batch_size: 32
@@ -21,3 +23,4 @@ teacher:
   clusters: 4
   epochs: 2
   batch: 8
+  critic_warmup_episodes: 4  # one iteration of critic burn-in, then three with actor updates

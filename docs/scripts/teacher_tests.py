@@ -21,7 +21,8 @@ from pathlib import Path
 from glider_torchrl.config import EnvConfig, compose, to_object
 from glider_torchrl.eval.evaluate import evaluate, load_actors
 
-KEYS = ("mean_miss_km", "hit_rate", "collisions", "out_of_area", "switch_share", "switch_decision_share",
+KEYS = ("mean_miss_km", "hit_rate", "collisions", "out_of_area", "tail_share", "tail_add_km", "body_mean_km",
+        "closest_approach_p5_km", "closest_approach_median_km", "switch_share", "switch_decision_share",
         "geofence_override_share", "decision_latency_ms")
 
 

@@ -28,6 +28,9 @@ def terminal_info(rollout: TensorDictBase) -> dict:
     }
 
 
+TAIL_KM = 1.0  # km: a miss beyond it is the tail of the distribution (the body is the rest)
+
+
 def wilson_interval(successes: float, n: int, z: float = 1.96) -> tuple[float, float]:
     if n == 0:
         return (float("nan"), float("nan"))
@@ -52,6 +55,7 @@ def summarize(miss_km: torch.Tensor, collisions: torch.Tensor, out_of_area: torc
     mean = float(m.mean())
     std = float(m.std()) if n > 1 else 0.0
     half = 1.96 * std / math.sqrt(n) if n > 1 else float("nan")
+    tail = m > TAIL_KM
     return {
         "rounds": int(miss_km.shape[0]),
         "agents": int(miss_km.shape[1]),
@@ -62,8 +66,16 @@ def summarize(miss_km: torch.Tensor, collisions: torch.Tensor, out_of_area: torc
         "max_miss_km": float(m.max()),
         "hit_rate": hits / n,
         "hit_rate_1km": float((m <= 1.0).sum()) / n,
+        # the tail: the share of aircraft missing by more than TAIL_KM, what they add to the mean miss (their sum
+        # over all aircraft), and the mean of the rest; mean_miss_km = tail_add_km + (1 - tail_share) body_mean_km
+        "tail_share": float(tail.sum()) / n,
+        "tail_add_km": float(m[tail].sum()) / n,
+        "body_mean_km": float(m[~tail].mean()) if bool((~tail).any()) else None,
         "collisions": int(round(float(collisions.sum()) / 2)),
         "min_separation_km": float(min_separation_km.min()),
+        # each aircraft's closest approach to any other over the flight: its 5th percentile and median (km)
+        "closest_approach_p5_km": float(torch.quantile(min_separation_km.reshape(-1).double(), 0.05)),
+        "closest_approach_median_km": float(min_separation_km.reshape(-1).double().median()),
         "out_of_area": int(out_of_area.sum()),
         "mean_miss_km_ci95": [mean - half, mean + half],
         "hit_rate_ci95": list(wilson_interval(hits, n)),

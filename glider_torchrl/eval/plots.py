@@ -117,13 +117,22 @@ def read_progress(run_dir: Path) -> dict[str, np.ndarray]:
         rows = list(csv.DictReader(f))
     if not rows:
         raise ValueError(f"{run_dir}/progress.csv has no rows")
-    return {k: np.array([float(r[k]) if r.get(k) not in (None, "") else np.nan for r in rows]) for k in rows[0]}
+    def num(v):
+        try:
+            return float(v)
+        except (TypeError, ValueError):  # empty, or the text of the stage column
+            return np.nan
+
+    return {k: np.array([num(r.get(k)) for r in rows]) for k in rows[0]}
 
 
-def learning_curves(path: Path, runs: dict[str, Path], hit_km: float = 5.0, paper: dict | None = None) -> None:
+def learning_curves(path: Path, runs: dict[str, Path], hit_km: float = 5.0, paper: dict | None = None,
+                    levels: dict[str, float] | None = None) -> None:
     """Deterministic evaluation miss and hit rate (eval/* of progress.csv) of several runs, against
     episodes (left) and training wall-clock (right), with the paper's figures as dashed lines; and a
-    third row, colliding pairs and aircraft out of the area per evaluation, where the runs log them."""
+    third row, colliding pairs and aircraft out of the area per evaluation, where the runs log them.
+    levels: name -> mean miss (km) drawn as a dotted line (e.g. the planner on the same evaluation scenarios);
+    where a run has two stages, a thin vertical line marks where its MADDPG stage starts."""
     progress = {name: read_progress(run) for name, run in runs.items()}
     safety = any("eval/collisions" in p for p in progress.values())
     switch = any(np.isfinite(p.get("eval/switch_share", np.array([np.nan]))).any() for p in progress.values())
@@ -147,7 +156,15 @@ def learning_curves(path: Path, runs: dict[str, Path], hit_km: float = 5.0, pape
             if switch and "eval/switch_share" in p:
                 axes[3, col].plot(x, 100 * p["eval/switch_share"][ok], label=name, color=color)
             axes[-1, col].set_xlabel(xlabel)
+            if "stage" in p:  # read as float: NaN for the text; the MADDPG stage starts after the teacher's rows
+                first = _stage_start(runs[name])
+                if first is not None:
+                    for r in range(rows):
+                        axes[r, col].axvline(p[xkey][first] / (60.0 if xkey == "wall_time_s" else 1.0),
+                                             color=color, lw=0.6, ls=":")
     for col in (0, 1):
+        for (label, km), ls in zip((levels or {}).items(), (":", "-.", "--")):
+            axes[0, col].axhline(km, color="0.4", ls=ls, lw=1.2, label=f"{label} ({km:.3f} km)")
         if paper:
             axes[0, col].axhline(paper["mean_miss_km"], color="k", ls="--", lw=1, label="paper (2.1 km)")
             axes[1, col].axhline(100 * paper["hit_rate"], color="k", ls="--", lw=1, label="paper (96.6%)")
@@ -171,8 +188,20 @@ def learning_curves(path: Path, runs: dict[str, Path], hit_km: float = 5.0, pape
     plt.close(fig)
 
 
+def _stage_start(run_dir: Path) -> int | None:
+    """The row index of a run's last teacher row (the MADDPG stage starts after it), None for one stage."""
+    import csv
+
+    with open(Path(run_dir) / "progress.csv", newline="") as f:
+        stages = [r.get("stage") for r in csv.DictReader(f)]
+    if "teacher" not in stages or "maddpg" not in stages:
+        return None
+    return max(i for i, s in enumerate(stages) if s == "teacher")
+
+
 def main(argv=None) -> int:
-    """python -m glider_torchrl.eval.plots curves OUT.png NAME=RUN_DIR [NAME=RUN_DIR ...]"""
+    """python -m glider_torchrl.eval.plots curves OUT.png NAME=RUN_DIR [NAME=RUN_DIR ...] [@LABEL=KM ...]
+    (@LABEL=KM: a reference mean miss drawn as a line, e.g. "@planner=0.102")"""
     import sys
 
     args = list(sys.argv[1:] if argv is None else argv)
@@ -181,8 +210,9 @@ def main(argv=None) -> int:
         return 2
     from .report import PAPER
 
-    runs = dict(a.split("=", 1) for a in args[2:])
-    learning_curves(Path(args[1]), {k: Path(v) for k, v in runs.items()}, paper=PAPER)
+    runs = dict(a.split("=", 1) for a in args[2:] if not a.startswith("@"))
+    levels = {k[1:]: float(v) for k, v in (a.split("=", 1) for a in args[2:] if a.startswith("@"))}
+    learning_curves(Path(args[1]), {k: Path(v) for k, v in runs.items()}, paper=PAPER, levels=levels)
     print(f"wrote {args[1]}")
     return 0
 

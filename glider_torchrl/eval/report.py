@@ -7,9 +7,13 @@ import numpy as np
 
 PAPER = {"mean_miss_km": 2.1, "min_miss_km": 0.06, "max_miss_km": 6.3, "hit_rate": 0.966}
 REPORT_ROWS = [("mean miss (km)", "mean_miss_km"), ("median miss (km)", "median_miss_km"),
-               ("p95 miss (km)", "p95_miss_km"), ("min miss (km)", "min_miss_km"), ("max miss (km)", "max_miss_km"),
+               ("p95 miss (km)", "p95_miss_km"),
+               ("aircraft missing by > 1 km (share)", "tail_share"), ("  what they add to the mean (km)", "tail_add_km"),
+               ("  mean miss of the rest (km)", "body_mean_km"), ("min miss (km)", "min_miss_km"), ("max miss (km)", "max_miss_km"),
                ("hit rate (<= 5 km)", "hit_rate"), ("hit rate (<= 1 km)", "hit_rate_1km"),
                ("collisions (pairs)", "collisions"), ("min separation (km)", "min_separation_km"),
+               ("closest approach per aircraft, p5 (km)", "closest_approach_p5_km"),
+               ("closest approach per aircraft, median (km)", "closest_approach_median_km"),
                ("out of area (aircraft)", "out_of_area"), ("decision latency (ms)", "decision_latency_ms"),
                ("geofence overrides (share of decisions)", "geofence_override_share"),
                ("aircraft the planner switch flew", "switched_aircraft"), ("  share of aircraft", "switch_share"),

@@ -6,6 +6,7 @@ The defaults are the project's recipe (`algo=maddpg`); `algo=maddpg_paper` and `
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Optional
 
 from ..checks import check
 
@@ -50,6 +51,15 @@ class AlgoConfig:
     critic_layer_norm: bool = False  # a LayerNorm after each hidden layer of the critic
     reward_scale: float = 1.0  # the critics' targets use reward_scale x r (Eq. 8): Q in units Adam moves quickly
     actor_last_init: float = 0.0  # > 0: the actor's output layer drawn from U(-x, x); 0: PyTorch's default
+    # after a teacher stage: the MADDPG stage trains a residual on the frozen clone (models.ResidualActor), which
+    # moves each action by at most this share of [-1, 1]; 0: MADDPG trains the clone's own weights
+    residual_authority: float = 0.0
+    residual_hidden: int = 128  # the residual network, per aircraft (shared with share_actor_params)
+    residual_depth: int = 2
+    # the neighbour-action critic also reads its aircraft's conflict map, what the actor reads (needs env.conflict_map)
+    critic_map: bool = False
+    # Cal-QL: the critic's TD(0) target is at least the Monte-Carlo return of the episode flown (rl.maddpg)
+    q_lower_bound: bool = False
 
     def validate(self) -> "AlgoConfig":
         p = "algo."
@@ -76,6 +86,12 @@ class AlgoConfig:
         check(self.reward_scale > 0, p + "reward_scale", self.reward_scale, "> 0")
         check(self.actor_last_init >= 0, p + "actor_last_init", self.actor_last_init, ">= 0")
         check(self.actor_preact_reg >= 0, p + "actor_preact_reg", self.actor_preact_reg, ">= 0")
+        check(0 <= self.residual_authority <= 1, p + "residual_authority", self.residual_authority,
+              "[0, 1] (a share of the normalised action range; 0: no residual)")
+        for n in ("residual_hidden", "residual_depth"):
+            check(getattr(self, n) >= 1, p + n, getattr(self, n), ">= 1")
+        check(not self.critic_map or (self.centralized_critic and self.critic_scope == "neighbors"),
+              p + "critic_map", self.critic_map, "false unless centralized_critic=true and critic_scope=neighbors")
         return self
 
 
@@ -90,15 +106,19 @@ class TeacherConfig:
     lr: float = 1e-3  # Adam, cloning; x lr_decay after each round (the aggregate grows, the fit settles)
     lr_decay: float = 0.6
     batch: int = 128  # cluster decisions per cloning step (1536 aircraft samples at 12 aircraft)
-    # weight of the Q-filtered cloning term in the fine-tuning actor loss, beside the Q term divided by its mean
-    # magnitude (TD3+BC's normalisation); 0: no cloning term
-    bc_weight: float = 1.0
+    # weight of the Q-filtered cloning term in the MADDPG stage's actor loss, beside the Q term divided by its mean
+    # magnitude (TD3+BC's normalisation); 0: none, the residual's bound keeps the clone (algo.residual_authority)
+    bc_weight: float = 0.0
     q_filter: bool = True  # the term only where Q(teacher's action) > Q(actor's action)
-    # MADDPG episodes whose updates fit the critics only: a young critic's gradient would undo the clone
-    critic_warmup_episodes: int = 160
+    # MADDPG episodes after the teacher whose updates fit the critics only: a young critic's gradient would undo
+    # the clone (the critic burn-in)
+    critic_warmup_episodes: int = 320
     # cluster sizes a DAgger round is flown at, one drawn per round (seeded); [] flies the run's `agents`. The
     # clusters per round scale by agents / N, so each round labels as many aircraft decisions
     agents: list = field(default_factory=list)
+    # an actors.pt (or run dir) of a teacher stage already trained, for this run's aircraft and map: its clone
+    # starts the MADDPG stage and no DAgger round is flown (e.g. one clone under several reward weights)
+    clone: Optional[str] = None
 
     def validate(self) -> "TeacherConfig":
         p = "teacher."

@@ -25,7 +25,7 @@ from ..guidance.conflict_map import MAP
 from ..safety.stack import OnboardConfig, flight_stack
 from ..sim.config import ScenarioConfig, WindConfig
 from .checkpoint import CheckpointError, load_actors, resolve_checkpoint
-from .models import OBS, Actor
+from .models import OBS, Actor, ResidualActor
 
 FORMATS = {"onnx": ".onnx", "pt2": ".pt2"}
 METADATA_FORMAT = "glider-torchrl/onboard-actor/v1"
@@ -33,30 +33,44 @@ INPUTS = ("observation", "conflict_map")
 
 
 class OnboardActor(nn.Module):
-    """A trained Actor as a plain torch module, MultiAgentMLP unrolled: the exporters see Linear layers only."""
+    """A trained Actor (or ResidualActor) as a plain torch module, MultiAgentMLP unrolled: the exporters see Linear
+    layers only."""
 
-    def __init__(self, actor: Actor):
+    def __init__(self, actor: Actor | ResidualActor):
         super().__init__()
-        mlp = actor.mlp
-        self.shared = bool(mlp.share_params)
-        nets = []
-        for i in range(1 if self.shared else mlp.n_agents):
-            net = _plain_copy(mlp._empty_net)
-            net.load_state_dict((mlp.params if self.shared else mlp.params[i]).flatten_keys(".").to_dict())
-            nets.append(net)
-        self.nets = nn.ModuleList(nets)
-        self.norm = actor.norm
+        base = actor.base if isinstance(actor, ResidualActor) else actor
+        self.shared = bool(base.mlp.share_params)
+        self.nets = _plain_nets(base.mlp, self.shared)
+        self.residual = _plain_nets(actor.residual, self.shared) if isinstance(actor, ResidualActor) else None
+        self.authority = float(getattr(actor, "authority", 0.0))
+        self.norm = base.norm
         if self.norm:
-            self.register_buffer("loc", actor.loc.detach().clone())
-            self.register_buffer("scale", actor.scale.detach().clone())
+            self.register_buffer("loc", base.loc.detach().clone())
+            self.register_buffer("scale", base.scale.detach().clone())
+
+    @staticmethod
+    def _run(nets: nn.ModuleList, x: torch.Tensor, shared: bool) -> torch.Tensor:
+        if shared:
+            return nets[0](x)
+        return torch.stack([net(x[..., i, :]) for i, net in enumerate(nets)], -2)
 
     def forward(self, observation: torch.Tensor, conflict_map: torch.Tensor | None = None) -> torch.Tensor:
         x = Actor.features(observation, conflict_map)
         if self.norm:
             x = (x - self.loc) / self.scale
-        if self.shared:
-            return torch.tanh(self.nets[0](x))
-        return torch.tanh(torch.stack([net(x[..., i, :]) for i, net in enumerate(self.nets)], -2))
+        a = torch.tanh(self._run(self.nets, x, self.shared))
+        if self.residual is not None:  # models.ResidualActor
+            a = (a + self.authority * torch.tanh(self._run(self.residual, x, self.shared))).clamp(-1.0, 1.0)
+        return a
+
+
+def _plain_nets(mlp, shared: bool) -> nn.ModuleList:
+    nets = []
+    for i in range(1 if shared else mlp.n_agents):
+        net = _plain_copy(mlp._empty_net)
+        net.load_state_dict((mlp.params if shared else mlp.params[i]).flatten_keys(".").to_dict())
+        nets.append(net)
+    return nn.ModuleList(nets)
 
 
 def _plain_copy(meta_net: nn.Module) -> nn.Module:

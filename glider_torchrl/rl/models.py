@@ -25,14 +25,20 @@ ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU, "silu": nn.SiLU}
 
 
 def actor_spec_dict(obs_dim: int, n_agents: int, hidden: int, depth: int, share_params: bool,
-                    activation: str, map_plans: int = 0, input_norm: bool = False, layer_norm: bool = False) -> dict:
+                    activation: str, map_plans: int = 0, input_norm: bool = False, layer_norm: bool = False,
+                    residual: dict | None = None) -> dict:
     """Everything needed to rebuild an actor (stored beside its weights in actors.pt): plain data only.
     map_plans: the width of the conflict map the actor reads beside its observation (0: none); input_norm: its
     inputs are standardised by a location and scale held in its state (set from the teacher's demonstrations);
-    layer_norm: a LayerNorm after each hidden layer."""
-    return {"obs_dim": int(obs_dim), "n_agents": int(n_agents), "hidden": int(hidden), "depth": int(depth),
+    layer_norm: a LayerNorm after each hidden layer; residual: {"hidden", "depth", "authority"} of a bounded
+    residual network on top of this (frozen) actor (`ResidualActor`), None for the actor alone."""
+    spec = {"obs_dim": int(obs_dim), "n_agents": int(n_agents), "hidden": int(hidden), "depth": int(depth),
             "share_params": bool(share_params), "activation": str(activation), "map_plans": int(map_plans),
             "input_norm": bool(input_norm), "layer_norm": bool(layer_norm)}
+    if residual:
+        spec["residual"] = {"hidden": int(residual["hidden"]), "depth": int(residual["depth"]),
+                            "authority": float(residual["authority"])}
+    return spec
 
 
 class Actor(nn.Module):
@@ -67,6 +73,35 @@ class Actor(nn.Module):
         x = x.reshape(-1, x.shape[-1])
         self.loc.copy_(x.mean(0))
         self.scale.copy_(x.std(0).clamp_min(1e-3))
+
+
+class ResidualActor(nn.Module):
+    """a_i = clamp(c_i + authority * tanh(r_i), -1, 1) (Silver et al. 2018, residual policy learning): c_i the
+    frozen base actor's action (the teacher stage's clone), r_i a residual network on the same standardised
+    inputs whose output layer starts at zero, so the first MADDPG updates start exactly at the clone and can move
+    each action by at most `authority` (a share of the normalised yaw-acceleration range [-1, 1])."""
+
+    def __init__(self, base: Actor, residual: MultiAgentMLP, authority: float):
+        super().__init__()
+        self.base, self.residual, self.authority = base, residual, float(authority)
+        for p in self.base.parameters():  # the clone is not trained here: MADDPG moves the residual only
+            p.requires_grad_(False)
+
+    @property
+    def norm(self) -> bool:
+        return self.base.norm
+
+    def inputs(self, obs: torch.Tensor, conflict_map: torch.Tensor | None = None) -> torch.Tensor:
+        return self.base.inputs(obs, conflict_map)
+
+    def preact(self, obs: torch.Tensor, conflict_map: torch.Tensor | None = None) -> torch.Tensor:
+        """The residual's pre-tanh output (what actor_preact_reg keeps of order one)."""
+        return self.residual(self.inputs(obs, conflict_map))
+
+    def forward(self, obs: torch.Tensor, conflict_map: torch.Tensor | None = None) -> torch.Tensor:
+        with torch.no_grad():
+            clone = self.base(obs, conflict_map)
+        return (clone + self.authority * torch.tanh(self.preact(obs, conflict_map))).clamp(-1.0, 1.0)
 
 
 class AnySize(nn.Module):
@@ -104,16 +139,33 @@ def init_last_layer(mlp: MultiAgentMLP, bound: float) -> None:
 
 def make_actor(spec: dict, device="cpu") -> TensorDictModule:
     """Deterministic actor: ("agents","observation") [.., N, obs_dim] (and ("agents","conflict_map")
-    [.., N, map_plans]) -> ("agents","action") [.., N, 1]."""
+    [.., N, map_plans]) -> ("agents","action") [.., N, 1]; with spec["residual"], a `ResidualActor` on it."""
     plans = int(spec.get("map_plans", 0))
     width = spec["obs_dim"] + plans
-    mlp = MultiAgentMLP(
-        n_agent_inputs=width, n_agent_outputs=1, n_agents=spec["n_agents"],
-        centralized=False, share_params=spec["share_params"], device=device,
-        depth=spec["depth"], num_cells=spec["hidden"], activation_class=ACTIVATIONS[spec["activation"]],
-        **hidden_norm(spec.get("layer_norm", False), spec["hidden"]))
-    actor = Actor(mlp, width if spec.get("input_norm", False) else 0).to(device)
-    return TensorDictModule(actor, in_keys=[OBS, MAP] if plans else [OBS], out_keys=[ACTION])
+
+    def mlp(hidden: int, depth: int, layer_norm: bool) -> MultiAgentMLP:
+        return MultiAgentMLP(
+            n_agent_inputs=width, n_agent_outputs=1, n_agents=spec["n_agents"],
+            centralized=False, share_params=spec["share_params"], device=device,
+            depth=depth, num_cells=hidden, activation_class=ACTIVATIONS[spec["activation"]],
+            **hidden_norm(layer_norm, hidden))
+
+    actor = Actor(mlp(spec["hidden"], spec["depth"], spec.get("layer_norm", False)),
+                  width if spec.get("input_norm", False) else 0)
+    res = spec.get("residual")
+    if res:
+        residual = mlp(res["hidden"], res["depth"], False)
+        init_last_layer(residual, 0.0)
+        actor = ResidualActor(actor, residual, res["authority"])
+    return TensorDictModule(actor.to(device), in_keys=[OBS, MAP] if plans else [OBS], out_keys=[ACTION])
+
+
+def residual_on(base: TensorDictModule, spec: dict, device="cpu") -> tuple[TensorDictModule, dict]:
+    """The actor `base` (built from `spec`) wrapped in a fresh `ResidualActor` of spec["residual"] (its output
+    layer at zero: it flies exactly as `base`); returns the new actor and its spec."""
+    actor = make_actor(spec, device)
+    actor.module.base.load_state_dict(base.module.state_dict())
+    return actor, spec
 
 
 class ObsActionInput(nn.Module):
@@ -170,10 +222,13 @@ class NeighborActionInput(nn.Module):
     at 48 + k inputs instead of the cluster's N x 48."""
 
     def forward(self, obs: torch.Tensor, action: torch.Tensor, neighbor_index: torch.Tensor,
-                replayed: torch.Tensor | None = None) -> torch.Tensor:
+                replayed: torch.Tensor | None = None, conflict_map: torch.Tensor | None = None) -> torch.Tensor:
+        """conflict_map: where the critic reads it (algo.critic_map), i's own map beside its observation: what
+        its actor reads, so the critic can rate the avoidance the actor does."""
         seen = actions_seen(action, replayed)  # [..., N, N]: row i, what critic i is fed
         theirs = torch.gather(seen, -1, neighbor_index.long())  # [..., N, k]
-        return torch.cat([obs, action, theirs], dim=-1)
+        own = obs if conflict_map is None else torch.cat([obs, conflict_map.to(obs.dtype)], -1)
+        return torch.cat([own, action, theirs], dim=-1)
 
 
 class TwoStream(nn.Module):
@@ -198,7 +253,7 @@ def reads_neighbors(centralized: bool, scope: str) -> bool:
 
 def make_critic(obs_dim: int, n_agents: int, hidden: int, depth: int, centralized: bool, share_params: bool,
                 activation: str, device="cpu", scope: str = "cluster", neighbors: int = 0,
-                layer_norm: bool = False) -> TensorDictSequential:
+                layer_norm: bool = False, map_plans: int = 0) -> TensorDictSequential:
     """Q_i for every aircraft: ("agents", obs, action) -> ("agents","state_action_value") [.., N, 1].
 
     centralized and not share_params: N critics, each on the whole cluster (the paper).
@@ -206,7 +261,8 @@ def make_critic(obs_dim: int, n_agents: int, hidden: int, depth: int, centralize
     not centralized: each critic on its own aircraft only (IDDPG), shared or not.
     scope="neighbors" (centralized): each critic on its own (o, a) and its k neighbours' actions.
     scope="cluster_local" (centralized): each critic on the whole cluster, plus a local stream (`TwoStream`).
-    layer_norm: a LayerNorm after each hidden layer. Critics read ("agents", "observation"), never the datalink."""
+    layer_norm: a LayerNorm after each hidden layer; map_plans > 0 (scope="neighbors" only): each critic also reads
+    its own aircraft's conflict map, map_plans wide. Critics read ("agents", "observation"), never the datalink."""
     act = ACTIVATIONS[activation]
     norm = hidden_norm(layer_norm, hidden)
     if reads_neighbors(centralized, scope) and neighbors <= 0:
@@ -217,7 +273,10 @@ def make_critic(obs_dim: int, n_agents: int, hidden: int, depth: int, centralize
                              share_params=share_params, device=device, depth=depth, num_cells=hidden,
                              activation_class=act, **norm)
 
-    local_cat = TensorDictModule(NeighborActionInput(), in_keys=[OBS, ACTION, NEIGHBOR_INDEX, REPLAYED_ACTION],
+    if map_plans and not (centralized and scope == "neighbors"):
+        raise ValueError("algo.critic_map needs the neighbour-action critic (centralized, critic_scope=neighbors)")
+    local_cat = TensorDictModule(NeighborActionInput(),
+                                 in_keys=[OBS, ACTION, NEIGHBOR_INDEX, REPLAYED_ACTION] + ([MAP] if map_plans else []),
                                  out_keys=[LOCAL_INPUT if scope == "cluster_local" else OBS_ACTION])
     joint_cat = TensorDictModule(JointInput(n_agents, ego=share_params), in_keys=[OBS, ACTION, REPLAYED_ACTION],
                                  out_keys=[OBS_ACTION])
@@ -226,7 +285,7 @@ def make_critic(obs_dim: int, n_agents: int, hidden: int, depth: int, centralize
         return TensorDictSequential(joint_cat, local_cat,
                                     ValueOperator(two, in_keys=[OBS_ACTION, LOCAL_INPUT], out_keys=[Q_VALUE]))
     if centralized and scope == "neighbors":
-        mlp, cat = per_aircraft(obs_dim + 1 + neighbors), local_cat
+        mlp, cat = per_aircraft(obs_dim + map_plans + 1 + neighbors), local_cat
     elif centralized:
         mlp, cat = per_aircraft(n_agents * (obs_dim + 1)), joint_cat
     else:  # IDDPG: its own (o, a) only

@@ -3,11 +3,10 @@
 1. DAgger (Ross et al. 2011). Round 0 flies the teacher itself; every later round flies the current actors
    (deterministic, through the training stack) and the teacher labels each state they visited. The actors are
    fitted by mean-squared error to the teacher's actions on every labelled state so far (the aggregate).
-2. MADDPG fine-tuning (the trainer's loop). The aggregate stays as a demonstration buffer (DDPGfD, Vecerik et
-   al. 2017); on a batch of it the actor loss gains a cloning term that counts only where the critic rates the
-   teacher's action higher than the actor's (the Q-filter of Nair et al. 2018), weighted as TD3+BC does
-   (the Q term divided by its mean magnitude). `teacher=dagger` stops after DAgger (`episodes=0`): every
-   fine-tuning measured either undid the clone or stayed at it (docs/results.md).
+2. The MADDPG stage after it (the trainer's loop, rl.maddpg). With `teacher.bc_weight` > 0 the aggregate stays
+   as a demonstration buffer (DDPGfD, Vecerik et al. 2017); on a batch of it the actor loss gains a cloning
+   term that counts only where the critic rates the teacher's action higher than the actor's (the Q-filter of
+   Nair et al. 2018), weighted as TD3+BC does (the Q term divided by its mean magnitude).
 
 The teacher reads what the aircraft read (its observation and the datalink); the wind is never read. Its
 planner runs batched over every cluster of a round, one decision slice at a time.
@@ -51,6 +50,7 @@ class Teacher:
             rows = self.env.base_env.max_steps * sum(self._clusters(n) * n for n in map(self.size, range(cfg.rounds + 1)))
         self.demos = TensorDictReplayBuffer(storage=LazyTensorStorage(rows, device=device),
                                             sampler=RandomSampler(), batch_size=batch_size)
+        self.tick = lambda n=1: None  # progress: called per decision step flown or labelled and per fitting pass
 
     def _env(self, n: int):
         """The teacher's env at cluster size n (built once), with its own planner; clusters scaled by n_train / n."""
@@ -82,6 +82,7 @@ class Teacher:
         out = torch.empty_like(td.get(ACTION))
         for t in range(td.shape[1]):
             out[:, t] = policy(td[:, t].select(OBS, DATALINK).clone()).get(ACTION)
+            self.tick(1)
         return out
 
     @torch.no_grad()
@@ -94,7 +95,8 @@ class Teacher:
             AnySize(actor.module, self.n_train), in_keys=actor.in_keys, out_keys=actor.out_keys)
         t0 = time.perf_counter()
         with set_exploration_type(ExplorationType.DETERMINISTIC):
-            td = env.rollout(env.base_env.max_steps, pilot, break_when_any_done=False)
+            td = env.rollout(env.base_env.max_steps, pilot, callback=lambda *_: self.tick(1),
+                             break_when_any_done=False)
         t1 = time.perf_counter()
         td.set(TEACHER, td.get(ACTION) if k == 0 else self.label(td, teacher))
         # s: the round's flight (with the conflict map and the geofence) and the teacher's labels, all clusters
@@ -142,6 +144,7 @@ class Teacher:
                 loss.backward()
                 opt.step()
                 total += float(loss.detach()) * len(b)
+            self.tick(1)
         return total / n
 
     def bc_term(self, actor, critic, q_key) -> torch.Tensor:
