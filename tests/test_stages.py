@@ -124,18 +124,25 @@ def test_the_tail_figures_by_hand():
     assert m["mean_miss_km"] == pytest.approx(m["tail_add_km"] + (1 - m["tail_share"]) * m["body_mean_km"])
 
 
-def test_a_clone_from_a_file_skips_the_teacher_stage(two_weights, tmp_path):
-    """teacher.clone: no DAgger round; the MADDPG stage starts from that file's clone (its base weights)."""
+@pytest.mark.parametrize("source", ["clone", "two-stage run"])
+def test_a_clone_from_a_file_skips_the_teacher_stage(two_weights, tmp_path, source):
+    """teacher.clone: no DAgger round; the MADDPG stage starts from that file's clone: a clone's actors.pt, or a
+    two-stage run's, whose frozen clone it takes and whose residual it drops."""
     _, run_a, _ = two_weights[0.5]
-    clone = tmp_path / "clone.pt"
     payload = safe_load(run_a / "actors.pt")
-    spec = {k: v for k, v in payload["actor"].items() if k != "residual"}
     sd = {k.replace("module.base.", "module."): v for k, v in payload["state_dict"].items() if ".residual." not in k}
-    torch.save({**payload, "actor": spec, "state_dict": sd}, clone)
-    tr = Trainer(tiny_config(f"teacher.clone={clone}"), tmp_path / "run")
+    path = run_a
+    if source == "clone":
+        path = tmp_path / "clone.pt"
+        spec = {k: v for k, v in payload["actor"].items() if k != "residual"}
+        torch.save({**payload, "actor": spec, "state_dict": sd}, path)
+    tr = Trainer(tiny_config(f"teacher.clone={path}"), tmp_path / "run")
     assert tr.teacher is None and tr.teacher_iters == 0 and tr.maddpg is not None
     base = tr.actor.module.base.state_dict()
     assert all(torch.equal(base[k.removeprefix("module.")], v) for k, v in sd.items())
+    spec = tr.actor_spec
+    obs, cmap = torch.randn(5, spec["n_agents"], spec["obs_dim"]), torch.rand(5, spec["n_agents"], spec["map_plans"])
+    assert torch.equal(tr.actor.module.preact(obs, cmap), torch.zeros(5, spec["n_agents"], 1))  # a fresh residual
     final = tr.train()
     assert final["updates"] > 0
 

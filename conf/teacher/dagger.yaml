@@ -24,6 +24,7 @@ algo:
   updates_per_iter: 64
 reward:
   terminal_gain: 50.0  # 50 per km of miss: precision outweighs the control term r_u within the residual's range
+  M: -250.0  # below the worst hit, 10 - 50 x 5 = -240: Eq. 10 falls with the miss (M = -20 paid a 5 km miss more)
 eval:
   interval: 2  # MADDPG iterations between evaluations: 9 points on the stage's curve
 episodes: 1280  # 20 iterations after the 640 DAgger episodes: three seeds sharing 2 cores stay within 30 minutes

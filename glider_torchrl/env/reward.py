@@ -43,6 +43,10 @@ class RewardConfig:
         for f in ("K1", "K2", "K", "M", "d_gain", "d_bonus"):
             v = getattr(self, f)
             check(math.isfinite(v), p + f, v, "a finite number")
+        # Eq. 10 must fall with the miss: a miss (M) may never pay more than the worst hit, K - terminal_gain hit_km
+        worst_hit = self.K - self.terminal_gain * self.hit_km
+        check(self.M <= worst_hit, p + "M", self.M, f"<= reward.K - reward.terminal_gain x reward.hit_km = {worst_hit:g} "
+              f"(a miss must not pay more than the worst hit)")
         return self
 
 

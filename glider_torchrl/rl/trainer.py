@@ -122,16 +122,20 @@ class Trainer:
         self.logger = make_logger(cfg.logger, self.run_dir)
 
     def _read_clone(self, path) -> None:
-        """The teacher stage's actors read from a checkpoint (teacher.clone) instead of trained here."""
+        """The teacher stage's actors read from a checkpoint (teacher.clone) instead of trained here: a clone, or
+        the frozen clone under a two-stage run's residual."""
         from .checkpoint import CheckpointError, load_actors
 
         actor, payload = load_actors(path, self.device)
-        spec = payload["actor"]
-        if spec.get("residual") or {k: spec[k] for k in ("obs_dim", "n_agents", "map_plans")} != \
-                {k: self.actor_spec[k] for k in ("obs_dim", "n_agents", "map_plans")}:
+        spec = {k: v for k, v in payload["actor"].items() if k != "residual"}
+        keys = ("obs_dim", "n_agents", "map_plans")
+        if not spec.get("input_norm") or {k: spec[k] for k in keys} != {k: self.actor_spec[k] for k in keys}:
             raise CheckpointError(f"teacher.clone={path}: its actors ({spec}) are not a clone for this run's "
                                   f"aircraft, observation and conflict map ({self.actor_spec})")
-        self.actor, self.actor_spec = actor.train(), dict(spec)
+        clone = make_actor(spec, self.device)
+        clone.module.load_state_dict((actor.module.base if payload["actor"].get("residual") else actor.module)
+                                     .state_dict())
+        self.actor, self.actor_spec = clone, spec
 
     def _start_maddpg(self, state: dict | None = None) -> None:
         """Stage 2's parts. After a teacher, the actors become the frozen clone plus a bounded residual (its output
