@@ -1,6 +1,7 @@
 """Evaluate trained actors (decentralised) and/or the classical baseline on the paper's test.
 
-    python evaluate.py                                  # the reference actors, models/reference/actors.pt
+    python evaluate.py                                  # the shipped actors of the default recipe, models/default
+    python evaluate.py checkpoint=models/reference      # MADDPG from scratch (teacher=none)
     python evaluate.py checkpoint=outputs/train/<run>   # a run directory or an actors.pt
     python evaluate.py policy=baseline                  # the classical planner with shared intent
     python evaluate.py policy=baseline baseline=law     # the range-excess law without intent
@@ -23,7 +24,9 @@ from glider_torchrl.config import check_argv, register, to_object
 from glider_torchrl.rl.checkpoint import CheckpointError
 
 register()
-REFERENCE = Path(__file__).resolve().parent / "models" / "reference" / "actors.pt"
+MODELS = Path(__file__).resolve().parent / "models"
+SHIPPED = MODELS / "default" / "actors.pt"  # the default recipe's seed 0: what `checkpoint` flies when not given
+REFERENCE = MODELS / "reference" / "actors.pt"  # MADDPG from scratch (teacher=none), the pinned regression
 
 
 def _with_checkpoint_scenario(cfg: DictConfig, checkpoint: Path) -> DictConfig:
@@ -53,7 +56,7 @@ def main(cfg: DictConfig) -> None:
     try:
         checkpoint = None
         if cfg.policy in ("learned", "both"):
-            checkpoint = Path(cfg.checkpoint) if cfg.checkpoint else REFERENCE
+            checkpoint = Path(cfg.checkpoint) if cfg.checkpoint else SHIPPED
             cfg = _with_checkpoint_scenario(cfg, checkpoint)
         ec = to_object(cfg, fit_neighbors=checkpoint is None)  # actors keep the k they were trained with
         evaluate(ec.env, ec.wind, ec.reward, policy=ec.policy, checkpoint=checkpoint, rounds=ec.rounds,

@@ -1,7 +1,7 @@
 """Export trained actors for onboard use: the deterministic actor of one aircraft as an ONNX graph or an
 AOTInductor package, with the observation layout it expects in the file's metadata.
 
-    python export.py                                              # models/reference -> models/reference/actor.onnx
+    python export.py                                              # models/default -> models/default/actor.onnx
     python export.py checkpoint=outputs/train/<run> format=pt2    # a run directory or an actors.pt
     python export.py checkpoint=models/dagger out=/tmp/actor.onnx
 ONNX needs the export extra (pip install -e ".[export]": onnx, onnxscript, onnxruntime); pt2 needs torch and a
@@ -20,7 +20,7 @@ from glider_torchrl.config import check_argv, register
 from glider_torchrl.rl.checkpoint import CheckpointError
 
 register()
-REFERENCE = Path(__file__).resolve().parent / "models" / "reference" / "actors.pt"
+SHIPPED = Path(__file__).resolve().parent / "models" / "default" / "actors.pt"  # the default recipe's seed 0
 
 
 @hydra.main(version_base=None, config_path="conf", config_name="export")
@@ -30,7 +30,7 @@ def main(cfg: DictConfig) -> None:
         from glider_torchrl.rl.checkpoint import load_actors
         from glider_torchrl.rl.export import export_actor, read_metadata
 
-        source = Path(ec.checkpoint) if ec.checkpoint else REFERENCE
+        source = Path(ec.checkpoint) if ec.checkpoint else SHIPPED
         load_actors(source)  # a missing, corrupt or foreign checkpoint is named before the format's needs
         if ec.format == "onnx":
             try:

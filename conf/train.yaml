@@ -22,7 +22,7 @@ hydra:
     chdir: false
     config:
       override_dirname:
-        exclude_keys: [seed, device, progress]
+        exclude_keys: [seed, device, progress, threads, teacher.clone]  # a path in a directory name nests it
   callbacks:
     sweep_summary:
       _target_: glider_torchrl.sweep.SweepSummary

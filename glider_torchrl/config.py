@@ -109,7 +109,7 @@ class EvaluateConfig:
     # the classical baseline: "planner", the strongest (shared intent on the datalink, the pass sense, 1 km);
     # "law", the range-excess law on the observation alone (no intent)
     baseline: str = "planner"
-    checkpoint: Optional[str] = None  # run dir or actors.pt; None: the shipped reference actors
+    checkpoint: Optional[str] = None  # run dir or actors.pt; None: the shipped actors of the default recipe (models/default)
     report: Optional[str] = None  # JSON report path; default <output dir>/report.json
     figures: bool = True
     trajectories: bool = True
@@ -127,7 +127,7 @@ class EvaluateConfig:
 
 @dataclass
 class ExportConfig:
-    checkpoint: Optional[str] = None  # run dir or actors.pt; None: the shipped reference actors
+    checkpoint: Optional[str] = None  # run dir or actors.pt; None: the shipped actors of the default recipe (models/default)
     format: str = "onnx"  # onnx (torch.onnx.export, dynamo=True) | pt2 (torch.export + AOTInductor package)
     out: Optional[str] = None  # file to write; default actor.onnx / actor.pt2 beside the checkpoint
 

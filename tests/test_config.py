@@ -53,7 +53,10 @@ def test_the_composed_default_is_the_schema_and_agents_is_written_once():
     assert paper.algo.critic_scope == "cluster_local"  # every critic on the whole cluster (Eqs. 18-20)
     assert (paper.teacher.name, paper.episodes, paper.algo.actor_gradient) == ("none", 3000, "own")  # Table 1, Eq. 18
     assert paper.env.conflict_map is False and paper.algo.actor_hidden == AlgoConfig().actor_hidden
-    taught = to_object(compose("train", ["algo=maddpg_paper", "teacher=dagger"]))  # the command line still wins
+    # the command line still wins; the recipe's critic reads the map, which the paper's whole-cluster critic cannot
+    with pytest.raises(ConfigError, match="algo.critic_map"):
+        to_object(compose("train", ["algo=maddpg_paper", "teacher=dagger"]))
+    taught = to_object(compose("train", ["algo=maddpg_paper", "teacher=dagger", "algo.critic_map=false"]))
     assert taught.teacher.name == "dagger" and taught.algo.actor_hidden == 256
     assert (paper.reward.d_gain, paper.reward.M, paper.reward.terminal_gain) == (0.1, -10.0, 1.0)
 
@@ -64,7 +67,8 @@ def test_cfg_job_shows_what_the_code_runs_with():
     assert r.returncode == 0, r.stderr[-2000:]
     shown = yaml.safe_load(r.stdout)
     assert shown["env"]["agents"] == 6 and shown["wind"]["max"] == 40.0 and shown["episodes"] > 0  # the MADDPG stage
-    assert shown["env"]["shield_switch_m"] == 1000.0 and shown["algo"]["lr_actor"] == 3e-4
+    recipe = yaml.safe_load((ROOT / "conf" / "teacher" / "dagger.yaml").read_text())
+    assert shown["env"]["shield_switch_m"] == 1000.0 and shown["algo"]["lr_actor"] == recipe["algo"]["lr_actor"]
     assert shown["teacher"]["name"] == "dagger" and shown["env"]["conflict_map"] is True
     assert shown["algo"]["actor_hidden"] == 256
 

@@ -1251,3 +1251,15 @@ def test_neighbor_index_names_the_observed_neighbours():
     true = torch.hypot(xj - env.x.unsqueeze(-1), yj - env.y.unsqueeze(-1))
     torch.testing.assert_close(observed, true, rtol=1e-5, atol=0.5)
     assert torch.all(idx != torch.arange(6).view(1, 6, 1))  # never itself
+
+
+def test_a_miss_that_pays_more_than_a_hit_is_refused():
+    """Eq. 10 must fall with the miss: with 50 per km, a hit at 5 km pays 10 - 250 = -240, so M = -20 would pay a
+    miss beyond 5 km more than any hit past 0.6 km; refused, naming the field and the bound. At the bound: taken."""
+    from glider_torchrl.checks import ConfigError
+
+    with pytest.raises(ConfigError, match=r"reward\.M.*-240"):
+        RewardConfig(terminal_gain=50.0, M=-20.0).validate()
+    RewardConfig(terminal_gain=50.0, M=-240.0).validate()
+    with pytest.raises(ConfigError, match=r"reward\.M"):
+        RewardConfig(M=-14.0).validate()  # 10 - 5 x 5 = -15

@@ -481,3 +481,14 @@ def test_the_switch_needs_the_datalink():
     env = GliderClusterEnv({"agents": 3, "clusters": 1, "neighbors": 2, "dt": 10.0})
     with pytest.raises(ValueError, match="datalink"):
         flight_stack(env, NO_COMPILE)
+
+
+def test_evaluate_flies_the_default_recipes_shipped_actors_when_no_checkpoint_is_given():
+    """With no checkpoint, evaluate.py flies models/default: the two-stage recipe's actors (a residual on its clone,
+    reading the conflict map)."""
+    import evaluate as cli
+
+    assert cli.SHIPPED == ROOT / "models" / "default" / "actors.pt"
+    actor, payload = load_actors(cli.SHIPPED)
+    assert payload["actor"]["residual"]["authority"] > 0 and payload["actor"]["map_plans"] == 70
+    assert payload["algo"] == "maddpg" and payload["episodes"] > 640  # both stages flew

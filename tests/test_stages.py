@@ -157,3 +157,30 @@ def test_the_trainers_critic_target_is_bounded_by_the_flown_return(tmp_path):
     target = m.loss.value_estimator.value_estimate(b).squeeze(-1)
     assert bool((target >= b[MC_RETURN].squeeze(-1) - 1e-5).all())
     assert bool((target > b[MC_RETURN].squeeze(-1) + 1e-3).any())  # not the bound everywhere: TD(0) above it
+
+
+def test_resume_in_the_maddpg_stage_continues_where_it_stopped(tmp_path, monkeypatch):
+    """A two-stage run stopped after its first MADDPG iteration (iteration 3: the teacher's round, one DAgger
+    round, then MADDPG) and resumed gives the actors of the run never stopped: the residual, the critics, the
+    optimisers, the exploration, the replay buffer and the scenarios continue."""
+    a_dir, b_dir = tmp_path / "a", tmp_path / "b"
+    b_dir.mkdir()
+    save = Trainer.save
+
+    def save_and_keep(self):
+        save(self)
+        if self.counters["iteration"] == 3:
+            for name in ("train_state.pt", "progress.csv"):
+                (b_dir / name).write_bytes((self.run_dir / name).read_bytes())
+
+    monkeypatch.setattr(Trainer, "save", save_and_keep)
+    uninterrupted = Trainer(tiny_config("checkpoint.save_buffer=true"), a_dir)  # the buffer travels with the state
+    uninterrupted.train()
+    monkeypatch.setattr(Trainer, "save", save)
+    resumed = Trainer(tiny_config("checkpoint.save_buffer=true", f"resume={b_dir}"), b_dir)
+    assert resumed.counters["iteration"] == 3 and resumed.maddpg is not None and resumed.teacher_iters == 2
+    assert resumed.actor_spec["residual"] == uninterrupted.actor_spec["residual"]
+    resumed.train()
+    assert resumed.counters == uninterrupted.counters | {"wall_time": resumed.counters["wall_time"]}
+    for k, v in uninterrupted.actor.state_dict().items():
+        assert torch.allclose(v, resumed.actor.state_dict()[k], atol=1e-6), k

@@ -80,6 +80,22 @@ def evaluate_actors(actor, eval_env, alone_env, steps: int, seed: int, hit_km: f
     return out
 
 
+def read_clone(path, spec: dict, device) -> tuple:
+    """The teacher stage's actors read from a checkpoint (teacher.clone) instead of trained: a clone, or the frozen
+    clone under a two-stage run's residual; checked against the run's actor spec. Returns (actor, its spec)."""
+    from .checkpoint import CheckpointError, load_actors
+
+    actor, payload = load_actors(path, device)
+    clone_spec = {k: v for k, v in payload["actor"].items() if k != "residual"}
+    keys = ("obs_dim", "n_agents", "map_plans")
+    if not clone_spec.get("input_norm") or {k: clone_spec[k] for k in keys} != {k: spec[k] for k in keys}:
+        raise CheckpointError(f"teacher.clone={path}: its actors ({clone_spec}) are not a clone for this run's "
+                              f"aircraft, observation and conflict map ({spec})")
+    clone = make_actor(clone_spec, device)
+    clone.module.load_state_dict((actor.module.base if payload["actor"].get("residual") else actor.module).state_dict())
+    return clone, clone_spec
+
+
 class Trainer:
     def __init__(self, cfg, run_dir: Path):
         """cfg: a validated glider_torchrl.config.TrainConfig."""
@@ -108,7 +124,7 @@ class Trainer:
         if a.actor_last_init > 0:
             init_last_layer(self.actor.module.mlp, a.actor_last_init)
         if t.active and t.clone:
-            self._read_clone(t.clone)
+            self.actor, self.actor_spec = read_clone(t.clone, self.actor_spec, self.device)
         self.buffer_keys = buffer_keys(a, self.map_keys)
         self.maddpg: Maddpg | None = None
         self.teacher = Teacher(t, cfg, self.device, a.batch_size) if self.teacher_iters else None
@@ -120,22 +136,6 @@ class Trainer:
         if self.teacher_iters == 0 or (state is not None and self.counters["iteration"] >= self.teacher_iters):
             self._start_maddpg(state)
         self.logger = make_logger(cfg.logger, self.run_dir)
-
-    def _read_clone(self, path) -> None:
-        """The teacher stage's actors read from a checkpoint (teacher.clone) instead of trained here: a clone, or
-        the frozen clone under a two-stage run's residual."""
-        from .checkpoint import CheckpointError, load_actors
-
-        actor, payload = load_actors(path, self.device)
-        spec = {k: v for k, v in payload["actor"].items() if k != "residual"}
-        keys = ("obs_dim", "n_agents", "map_plans")
-        if not spec.get("input_norm") or {k: spec[k] for k in keys} != {k: self.actor_spec[k] for k in keys}:
-            raise CheckpointError(f"teacher.clone={path}: its actors ({spec}) are not a clone for this run's "
-                                  f"aircraft, observation and conflict map ({self.actor_spec})")
-        clone = make_actor(spec, self.device)
-        clone.module.load_state_dict((actor.module.base if payload["actor"].get("residual") else actor.module)
-                                     .state_dict())
-        self.actor, self.actor_spec = clone, spec
 
     def _start_maddpg(self, state: dict | None = None) -> None:
         """Stage 2's parts. After a teacher, the actors become the frozen clone plus a bounded residual (its output
