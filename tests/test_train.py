@@ -438,7 +438,7 @@ def test_open_choices_of_the_paper_preset_act_as_stated(tmp_path):
     """The paper preset's open choices: the actor starts near zero yaw acceleration (output layer from
     U(-0.003, 0.003)), both networks carry LayerNorms, and the critics learn from 0.1 x the reward."""
     from glider_torchrl.rl.models import REPLAYED_ACTION
-    from glider_torchrl.rl.trainer import as_learned
+    from glider_torchrl.rl.maddpg import as_learned
     tr = Trainer(tiny_config("algo=maddpg_paper", "algo.actor_last_init=0.003"), tmp_path / "p")
     n, d = tr.env.base_env.n_agents, tr.env.base_env.obs_dim
     td = _batch(n, d, b=64)

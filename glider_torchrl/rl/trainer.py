@@ -29,7 +29,7 @@ from .best import BestActors, selection_score
 from .checkpoint import ACTORS_FORMAT, atomic_save, safe_load
 from .config import resolve_device
 from .logging import log_scalars, make_logger, train_scalars
-from .maddpg import Maddpg, NonFiniteLossError, as_learned, buffer_keys, hard_update, preact_penalty  # noqa: F401
+from .maddpg import Maddpg, NonFiniteLossError, buffer_keys
 from .models import OBS, Q_VALUE, actor_spec_dict, init_last_layer, make_actor, residual_on
 from .progress import ProgressFile
 from .teacher import Teacher
