@@ -17,7 +17,13 @@ from omegaconf import II, MISSING, DictConfig, OmegaConf
 from .checks import ConfigError, check
 from .env.parts import loss_event
 from .env.reward import RewardConfig
-from .rl.config import AlgoConfig, CheckpointConfig, EvalConfig, LoggerConfig, TeacherConfig
+from .rl.config import (
+    AlgoConfig,
+    CheckpointConfig,
+    EvalConfig,
+    LoggerConfig,
+    TeacherConfig,
+)
 from .safety.stack import OnboardConfig
 from .sim.config import PAPER_AGENTS, ScenarioConfig, WindConfig
 
@@ -166,7 +172,8 @@ def to_object(cfg: DictConfig, fit_neighbors: bool = True):
 
 def compose(config_name: str = "train", overrides: list[str] | None = None) -> DictConfig:
     """The config tree composed outside a Hydra app (tests, benchmarks, notebooks)."""
-    from hydra import compose as _compose, initialize_config_dir
+    from hydra import compose as _compose
+    from hydra import initialize_config_dir
 
     check_overrides(overrides or [])
     register()

@@ -20,7 +20,8 @@ import torch
 from omegaconf import OmegaConf
 
 from glider_torchrl.config import TrainConfig, to_object
-from glider_torchrl.rl.models import LOCAL_INPUT, OBS_ACTION, TwoStream
+from glider_torchrl.keys import LOCAL_INPUT, OBS_ACTION
+from glider_torchrl.rl.models import TwoStream
 from glider_torchrl.rl.trainer import Trainer
 
 

@@ -6,6 +6,7 @@ usage: python docs/scripts/residual_tail.py RUN [--seed 10000] [--rounds 20]
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import tempfile
 from dataclasses import replace
@@ -15,13 +16,11 @@ import torch
 
 from glider_torchrl.config import EnvConfig
 from glider_torchrl.env.cluster import GliderClusterEnv
+from glider_torchrl.env.reward import RewardConfig
 from glider_torchrl.eval.evaluate import fly, load_actors
-from glider_torchrl.rl.models import ACTION
+from glider_torchrl.keys import ACTION
 from glider_torchrl.safety.stack import flight_stack
 from glider_torchrl.sim.config import WindConfig
-from glider_torchrl.env.reward import RewardConfig
-
-import importlib.util
 
 _spec = importlib.util.spec_from_file_location("tt", Path(__file__).with_name("teacher_tests.py"))
 _tt = importlib.util.module_from_spec(_spec)

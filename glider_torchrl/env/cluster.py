@@ -27,12 +27,20 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.envs import EnvBase
 
 from ..checks import ConfigError, from_mapping
+from ..keys import ACTION, AGENTS
 from ..sim import dynamics, scenario
 from ..sim.config import ScenarioConfig, WindConfig
 from ..sim.wind import WindField
 from . import observation, reward
-from .parts import (ACTION, DATALINK, INFO_KEYS, LOST_OFFSET_M, MISSION, NEIGHBOR_INDEX, OBS,  # noqa: F401
-                    closest_pairs, compile_step, loss_event, make_specs, pack, reset_mask, wind_key)
+from .parts import (
+    closest_pairs,
+    compile_step,
+    loss_event,
+    make_specs,
+    pack,
+    reset_mask,
+    wind_key,
+)
 from .recorder import Recorder
 from .reward import RewardConfig
 
@@ -283,7 +291,7 @@ class GliderClusterEnv(EnvBase):
         agents.update({"neighbor_index": self._neighbor_index} if int(self.cfg.neighbors) > 0 else {})
         agents["info"] = TensorDict({"distance_km": dist_km.unsqueeze(-1), "path_error_km": d.unsqueeze(-1)},
                                     batch_size=(B, N))
-        return TensorDict({"agents": TensorDict(agents, batch_size=(B, N))}, batch_size=(B,), device=self.device)
+        return TensorDict({AGENTS: TensorDict(agents, batch_size=(B, N))}, batch_size=(B,), device=self.device)
 
     def trajectory(self) -> dict:
         """The recorded steps (env.record=true) on a time axis: `Recorder.trajectory`."""

@@ -10,11 +10,13 @@ import math
 import torch
 from tensordict import TensorDictBase
 
+from ..keys import DONE, INFO
+
 
 def terminal_info(rollout: TensorDictBase) -> dict:
     """Per-aircraft terminal values [B, N] from the last step of each cluster's episode."""
-    info = rollout["next", "agents", "info"][:, -1]
-    done = rollout["next", "agents", "done"][:, -1].squeeze(-1)
+    info = rollout.get(("next",) + INFO)[:, -1]
+    done = rollout.get(("next",) + DONE)[:, -1].squeeze(-1)
     if not bool(done.all()):
         raise ValueError("rollout does not end at t_f for every aircraft: roll out exactly env.max_steps steps")
     return {

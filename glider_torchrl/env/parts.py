@@ -9,11 +9,8 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 
 from ..checks import ConfigError
+from ..keys import AGENTS, INFO_KEYS
 
-OBS, DATALINK, ACTION = ("agents", "observation"), ("agents", "datalink"), ("agents", "action")
-NEIGHBOR_INDEX, MISSION = ("agents", "neighbor_index"), ("agents", "mission")
-INFO_KEYS = ("r_d", "r_u", "r_f", "r_a", "distance_km", "path_error_km", "min_separation_km", "collisions",
-             "collided", "out_of_area", "lost")
 LOST_OFFSET_M = 1.0e6  # m, where a lost aircraft shows in the others' pair offsets: past every check and slot
 
 
@@ -75,7 +72,7 @@ def reset_mask(tensordict: TensorDictBase | None, batch: int, device) -> torch.T
     ("agents", "_reset")."""
     mask = None
     if tensordict is not None:
-        for key in ("_reset", ("agents", "_reset")):
+        for key in ("_reset", (AGENTS, "_reset")):
             m = tensordict.get(key, None)
             if m is not None:
                 m = m.reshape(batch, -1).any(-1)
@@ -119,5 +116,5 @@ def pack(env, out: dict, with_reward: bool) -> TensorDictBase:
     if with_reward:
         agents["reward"] = out["reward"]
     root_done = done.all(-2)
-    return TensorDict({"agents": TensorDict(agents, batch_size=(B, N)), "done": root_done,
+    return TensorDict({AGENTS: TensorDict(agents, batch_size=(B, N)), "done": root_done,
                        "terminated": root_done.clone()}, batch_size=(B,), device=env.device)

@@ -19,16 +19,13 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from ..env.cluster import GliderClusterEnv
 from ..env.metrics import mission_summary, summarize, terminal_info
-from ..guidance.conflict_map import MAP, ConflictMap
+from ..guidance.conflict_map import ConflictMap
 from ..guidance.policy import baseline_policy
-from ..mission.transform import RETARGETED
+from ..keys import DATALINK, FENCE, LATCH, MAP, OBS, RETARGETED
 from ..rl.checkpoint import CheckpointError, load_actors, resolve_checkpoint
-from ..rl.models import OBS
 from ..safety.stack import OnboardConfig, allocation, flight_stack
 from ..sim.config import ScenarioConfig, WindConfig
 from .report import markdown_table, save_trajectories
-
-LATCH, ACTIVE, FENCE = ("agents", "switched"), ("agents", "switch_active"), ("agents", "geofence_override")
 
 
 def check_compatible(payload: dict, env, source: str) -> None:
@@ -60,7 +57,7 @@ def decision_latency_ms(policy, env: TransformedEnv, repeats: int = 200) -> floa
     N = base.n_agents
     td = TensorDict({OBS: torch.randn(1, N, base.obs_dim), LATCH: torch.zeros(1, N, 1, dtype=torch.bool)}, batch_size=[1])
     if base.datalink is not None:
-        td.set(("agents", "datalink"), torch.randn(1, N, base.datalink.width))
+        td.set(DATALINK, torch.randn(1, N, base.datalink.width))
 
     maps = [t for t in getattr(env.transform, "transforms", [env.transform]) if isinstance(t, ConflictMap)]
 

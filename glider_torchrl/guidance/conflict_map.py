@@ -20,13 +20,11 @@ import torch
 from torchrl.data import Unbounded
 from torchrl.envs.transforms import Transform
 
-from ..env.cluster import DATALINK, OBS
 from ..env.observation import Layout
+from ..keys import DATALINK, MAP, OBS
 from .gains import PlannerGains
 from .planner import Planner
 from .policy import tracks
-
-MAP = ("agents", "conflict_map")
 
 
 class ConflictMap(Transform):

@@ -11,12 +11,11 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from ..env.cluster import ACTION, DATALINK, OBS
 from ..env.observation import Layout
+from ..keys import ACTION, DATALINK, OBS
 from .gains import LawGains, PlannerGains, ReflexGains
 from .planner import Planner
 from .reflexes import Reflexes
-
 
 
 def tracks(layout: Layout, x: torch.Tensor, gv: torch.Tensor) -> dict:

@@ -1,5 +1,5 @@
 """The onboard target allocation: who flies to which target of the cluster's set (env.assignment)."""
 from .allocation import allocate
-from .transform import RETARGETED, TargetAllocation
+from .transform import TargetAllocation
 
-__all__ = ["RETARGETED", "TargetAllocation", "allocate"]
+__all__ = ["TargetAllocation", "allocate"]

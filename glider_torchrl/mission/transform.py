@@ -17,11 +17,10 @@ import torch
 from torchrl.data import Categorical
 from torchrl.envs.transforms import Transform
 
-from ..env.cluster import MISSION, OBS, reset_mask
+from ..env.cluster import reset_mask
 from ..env.observation import Layout
+from ..keys import MISSION, OBS, RETARGETED
 from .allocation import allocate
-
-RETARGETED = ("agents", "retargeted")
 
 
 class TargetAllocation(Transform):

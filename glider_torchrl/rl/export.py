@@ -21,11 +21,11 @@ from torch import nn
 
 from ..env.cluster import GliderClusterEnv
 from ..env.reward import RewardConfig
-from ..guidance.conflict_map import MAP
+from ..keys import MAP, OBS
 from ..safety.stack import OnboardConfig, flight_stack
 from ..sim.config import ScenarioConfig, WindConfig
 from .checkpoint import CheckpointError, load_actors, resolve_checkpoint
-from .models import OBS, Actor, ResidualActor
+from .models import Actor, ResidualActor
 
 FORMATS = {"onnx": ".onnx", "pt2": ".pt2"}
 METADATA_FORMAT = "glider-torchrl/onboard-actor/v1"

@@ -19,12 +19,21 @@ from torchrl.modules import AdditiveGaussianModule
 from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 from torchrl.objectives.value import TD0Estimator
 
-from ..guidance.conflict_map import MAP
-from .models import ACTION, NEIGHBOR_INDEX, OBS, Q_VALUE, REPLAYED_ACTION, make_critic, reads_neighbors
+from ..keys import (
+    ACTION,
+    DONE,
+    MAP,
+    MC_RETURN,
+    NEIGHBOR_INDEX,
+    OBS,
+    Q_VALUE,
+    REPLAYED_ACTION,
+    REWARD,
+    TERMINATED,
+)
+from .models import make_critic, reads_neighbors
 
-MC_RETURN = ("agents", "mc_return")  # the discounted return the episode flown gave from this transition on
-BUFFER_KEYS = [OBS, ACTION, ("next",) + OBS, ("next", "agents", "reward"), ("next", "agents", "done"),
-               ("next", "agents", "terminated")]
+BUFFER_KEYS = [OBS, ACTION, ("next",) + OBS, ("next",) + REWARD, ("next",) + DONE, ("next",) + TERMINATED]
 
 
 class NonFiniteLossError(RuntimeError):
@@ -42,7 +51,7 @@ def buffer_keys(algo, map_keys: list) -> list:
 def monte_carlo_return(data: TensorDict, gamma: float) -> torch.Tensor:
     """G_t = sum_k>=t gamma^(k-t) r_k per aircraft, [B, T, N, 1], over full episodes [B, T] (reset_at_each_iter:
     every batch is one whole episode per cluster, so the sum is exact to t_f)."""
-    r = data.get(("next", "agents", "reward"))
+    r = data.get(("next",) + REWARD)
     g = torch.zeros_like(r[:, 0])
     out = torch.empty_like(r)
     for t in range(r.shape[1] - 1, -1, -1):
@@ -67,7 +76,7 @@ def as_learned(batch: TensorDict, algo) -> TensorDict:
     reward_scale x Q, which has the same greedy actions), and, for `algo.actor_gradient=own` (Eq. 18), the
     replayed joint action beside the one the actors will write, so that each critic sees the others' as replayed."""
     if algo.reward_scale != 1.0:
-        batch.set(("next", "agents", "reward"), batch.get(("next", "agents", "reward")) * algo.reward_scale)
+        batch.set(("next",) + REWARD, batch.get(("next",) + REWARD) * algo.reward_scale)
         if MC_RETURN in batch.keys(True):
             batch.set(MC_RETURN, batch.get(MC_RETURN) * algo.reward_scale)
     if algo.actor_gradient == "own":
@@ -111,13 +120,11 @@ class Maddpg:
         # DDPG loss per aircraft with target actors and target critics; TD(0) on per-aircraft terminated
         self.loss = DDPGLoss(actor_network=actor, value_network=self.critic, delay_actor=True, delay_value=True,
                              loss_function="l2")
-        self.loss.set_keys(state_action_value=Q_VALUE, reward=("agents", "reward"), done=("agents", "done"),
-                           terminated=("agents", "terminated"))
+        self.loss.set_keys(state_action_value=Q_VALUE, reward=REWARD, done=DONE, terminated=TERMINATED)
         self.loss.make_value_estimator(ValueEstimators.TD0, gamma=a.gamma)
         if a.q_lower_bound:
             est = CalibratedTD0(gamma=a.gamma, value_network=self.loss.actor_critic)
-            est.set_keys(value=Q_VALUE, reward=("agents", "reward"), done=("agents", "done"),
-                         terminated=("agents", "terminated"))
+            est.set_keys(value=Q_VALUE, reward=REWARD, done=DONE, terminated=TERMINATED)
             # DDPGLoss builds only TorchRL's own estimators; its property setter is shadowed by nn.Module's
             # submodule registration, so the estimator goes where make_value_estimator puts its own
             self.loss._value_estimator = est

@@ -12,14 +12,16 @@ from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 from torchrl.modules import MultiAgentMLP, ValueOperator
 
-from ..env.cluster import ACTION, NEIGHBOR_INDEX, OBS
-from ..guidance.conflict_map import MAP
-
-OBS_ACTION = ("agents", "obs_action")
-LOCAL_INPUT = ("agents", "local_obs_action")  # the local stream's input (critic_scope=cluster_local)
-Q_VALUE = ("agents", "state_action_value")
-# the replayed joint action, beside the one the actors write (algo.actor_gradient=own); absent elsewhere
-REPLAYED_ACTION = ("agents", "replayed_action")
+from ..keys import (
+    ACTION,
+    LOCAL_INPUT,
+    MAP,
+    NEIGHBOR_INDEX,
+    OBS,
+    OBS_ACTION,
+    Q_VALUE,
+    REPLAYED_ACTION,
+)
 
 ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU, "silu": nn.SiLU}
 

@@ -18,18 +18,16 @@ from dataclasses import replace
 
 import torch
 from tensordict import TensorDict
-from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
 from tensordict.nn import TensorDictModule
+from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from ..env.cluster import ACTION, DATALINK, NEIGHBOR_INDEX, OBS, GliderClusterEnv
-from ..guidance.conflict_map import MAP
+from ..env.cluster import GliderClusterEnv
 from ..guidance.policy import baseline_policy
+from ..keys import ACTION, DATALINK, MAP, NEIGHBOR_INDEX, OBS, TEACHER
 from ..safety.stack import training_stack
 from .config import TeacherConfig
 from .models import AnySize
-
-TEACHER = ("agents", "teacher_action")
 
 
 class Teacher:

@@ -23,14 +23,14 @@ from tqdm import tqdm
 
 from ..env.cluster import GliderClusterEnv
 from ..env.metrics import rollout_metrics
-from ..guidance.conflict_map import MAP
+from ..keys import LATCH, MAP, OBS, Q_VALUE
 from ..safety.stack import flight_stack, training_stack
 from .best import BestActors, selection_score
 from .checkpoint import ACTORS_FORMAT, atomic_save, safe_load
 from .config import resolve_device
 from .logging import log_scalars, make_logger, train_scalars
 from .maddpg import Maddpg, NonFiniteLossError, buffer_keys
-from .models import OBS, Q_VALUE, actor_spec_dict, init_last_layer, make_actor, residual_on
+from .models import actor_spec_dict, init_last_layer, make_actor, residual_on
 from .progress import ProgressFile
 from .teacher import Teacher
 
@@ -72,8 +72,8 @@ def evaluate_actors(actor, eval_env, alone_env, steps: int, seed: int, hit_km: f
         m = rollout_metrics(td, hit_km)
         if not suffix:
             out.update(m)
-            if ("next", "agents", "switched") in td.keys(True):
-                out["switch_share"] = float(td["next", "agents", "switched"][:, -1].float().mean())
+            if ("next",) + LATCH in td.keys(True):
+                out["switch_share"] = float(td.get(("next",) + LATCH)[:, -1].float().mean())
         else:
             out.update({f"{k}{suffix}": m[k] for k in ("mean_miss_km", "hit_rate", "collisions", "out_of_area",
                                                         "tail_share", "tail_add_km", "body_mean_km")})

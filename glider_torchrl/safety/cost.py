@@ -7,13 +7,11 @@ import torch
 from torchrl.data import Unbounded
 from torchrl.envs.transforms import Transform
 
-from ..env.cluster import OBS
-
-REWARD, TERM = ("agents", "reward"), ("agents", "info", "r_override")
+from ..keys import FENCE, OBS, R_OVERRIDE, REWARD
 
 
 class OverrideCost(Transform):
-    def __init__(self, w_override: float, flag_key=("agents", "geofence_override")):
+    def __init__(self, w_override: float, flag_key=FENCE):
         super().__init__(in_keys=[], out_keys=[])
         if w_override < 0:
             raise ValueError(f"reward.w_override={w_override} is invalid: allowed range is >= 0")
@@ -23,15 +21,15 @@ class OverrideCost(Transform):
         reward = next_tensordict.get(REWARD)
         pay = -self.w * next_tensordict.get(self.flag_key).to(reward.dtype)
         next_tensordict.set(REWARD, reward + pay)
-        next_tensordict.set(TERM, pay)
+        next_tensordict.set(R_OVERRIDE, pay)
         return next_tensordict
 
     def _reset(self, tensordict, tensordict_reset):
         shape = tensordict_reset.get(OBS).shape[:-1] + (1,)
-        tensordict_reset.set(TERM, torch.zeros(shape, device=tensordict_reset.device))
+        tensordict_reset.set(R_OVERRIDE, torch.zeros(shape, device=tensordict_reset.device))
         return tensordict_reset
 
     def transform_observation_spec(self, observation_spec):
         obs = observation_spec[OBS]
-        observation_spec[TERM] = Unbounded(shape=obs.shape[:-1] + (1,), device=obs.device)
+        observation_spec[R_OVERRIDE] = Unbounded(shape=obs.shape[:-1] + (1,), device=obs.device)
         return observation_spec

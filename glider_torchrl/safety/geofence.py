@@ -13,8 +13,8 @@ import math
 
 import torch
 
-from ..env.cluster import OBS
 from ..env.observation import Layout
+from ..keys import FENCE, OBS
 from ..sim.dynamics import yaw_at
 from .layer import ActionLayer
 
@@ -22,7 +22,7 @@ from .layer import ActionLayer
 class Geofence(ActionLayer):
     """Writes ("agents", "geofence_override"): the geofence changed that aircraft's action this step."""
 
-    flag_keys = ("geofence_override",)
+    flag_keys = (FENCE,)
 
     def __init__(self, layout: Layout, fence_m: float, fence_s: float):
         super().__init__()
@@ -32,7 +32,7 @@ class Geofence(ActionLayer):
 
     def rewrite(self, td, a):
         new = self.fence(self.layout.own_state(td.get(OBS).to(a.dtype)), a)
-        return new, {"geofence_override": (new - a).abs() > 1e-6}
+        return new, {FENCE: (new - a).abs() > 1e-6}
 
     def fence(self, st: dict, a: torch.Tensor) -> torch.Tensor:
         """The normalised action [...] after the geofence, from the own state (Layout.own_state)."""

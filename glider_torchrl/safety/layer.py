@@ -9,12 +9,12 @@ from tensordict import TensorDictBase
 from torchrl.data import Categorical, Composite
 from torchrl.envs.transforms import Transform
 
-from ..env.cluster import ACTION, OBS
+from ..keys import ACTION, OBS
 
 
 class ActionLayer(Transform):
-    """Subclasses implement `rewrite(td, a) -> (new action [B, N], {flag key: [B, N] bool})`; the flags are
-    spec'd per-aircraft booleans written into the step's output (False after a reset)."""
+    """Subclasses implement `rewrite(td, a) -> (new action [B, N], {flag key: [B, N] bool})`; the flags (keys of
+    glider_torchrl.keys) are spec'd per-aircraft booleans written into the step's output (False after a reset)."""
 
     flag_keys: tuple = ()
 
@@ -30,24 +30,24 @@ class ActionLayer(Transform):
             new, flags = self.rewrite(tensordict, a)
         tensordict.set(ACTION, new.unsqueeze(-1))
         for k, v in flags.items():
-            tensordict.set(("agents", k), v.unsqueeze(-1))
+            tensordict.set(k, v.unsqueeze(-1))
         return tensordict
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         for k in self.flag_keys:
-            next_tensordict.set(("agents", k), tensordict.get(("agents", k)))
+            next_tensordict.set(k, tensordict.get(k))
         return next_tensordict
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
         shape = tensordict_reset.get(OBS).shape[:-1] + (1,)
         for k in self.flag_keys:
-            tensordict_reset.set(("agents", k), torch.zeros(shape, dtype=torch.bool, device=tensordict_reset.device))
+            tensordict_reset.set(k, torch.zeros(shape, dtype=torch.bool, device=tensordict_reset.device))
         return tensordict_reset
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         obs = observation_spec[OBS]
         for k in self.flag_keys:
-            observation_spec["agents", k] = Categorical(2, shape=obs.shape[:-1] + (1,), dtype=torch.bool,
+            observation_spec[k] = Categorical(2, shape=obs.shape[:-1] + (1,), dtype=torch.bool,
                                                         device=obs.device)
         return observation_spec
 

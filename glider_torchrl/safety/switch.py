@@ -17,18 +17,17 @@ from __future__ import annotations
 
 import torch
 
-from ..env.cluster import DATALINK, OBS, reset_mask
+from ..env.cluster import reset_mask
 from ..env.observation import Layout
 from ..guidance.gains import LawGains, PlannerGains
-from ..guidance.conflict_map import MAP
 from ..guidance.planner import Planner
 from ..guidance.policy import tracks
+from ..keys import DATALINK, LATCH, MAP, OBS, SWITCH_ACTIVE
 from .layer import ActionLayer
 
 
 class PlannerSwitch(ActionLayer):
-    flag_keys = ("switch_active",)
-    LATCH = ("agents", "switched")
+    flag_keys = (SWITCH_ACTIVE,)
 
     def __init__(self, layout: Layout, datalink: Layout, switch_m: float, switch_s: float, compile: bool = False,
                  read_map: bool = False):
@@ -49,7 +48,7 @@ class PlannerSwitch(ActionLayer):
         obs = td.get(OBS).to(a.dtype)
         st = self.layout.own_state(obs)
         nb = tracks(self.datalink, td.get(DATALINK).to(a.dtype), self.layout.ground_velocity(obs))
-        fly = td.get(self.LATCH).squeeze(-1)
+        fly = td.get(LATCH).squeeze(-1)
         if self.datalink.k > 0:
             # two stages: the recoveries from the policy's action for every aircraft, then the whole predictor
             # only for the aircraft without one or latched (a few percent of decisions), in one flat batch
@@ -64,25 +63,25 @@ class PlannerSwitch(ActionLayer):
             out = a.clone()
             out[fly] = self.planner.with_first({k: v[fly] for k, v in st.items()},
                                                {k: v[fly] for k, v in nb.items()}, a[fly])
-        return out, {"switch_active": fly}
+        return out, {SWITCH_ACTIVE: fly}
 
     def _step(self, tensordict, next_tensordict):
         next_tensordict = super()._step(tensordict, next_tensordict)
-        latch = tensordict.get(self.LATCH) | tensordict.get(("agents", "switch_active"))
-        next_tensordict.set(self.LATCH, latch)
+        latch = tensordict.get(LATCH) | tensordict.get(SWITCH_ACTIVE)
+        next_tensordict.set(LATCH, latch)
         return next_tensordict
 
     def _reset(self, tensordict, tensordict_reset):
-        previous = None if tensordict is None else tensordict.get(self.LATCH, None)
+        previous = None if tensordict is None else tensordict.get(LATCH, None)
         tensordict_reset = super()._reset(tensordict, tensordict_reset)
-        latch = tensordict_reset.get(("agents", "switch_active")).clone()  # False
+        latch = tensordict_reset.get(SWITCH_ACTIVE).clone()  # False
         if previous is not None:
             keep = ~reset_mask(tensordict, latch.shape[0], latch.device)
             latch[keep] = previous[keep]
-        tensordict_reset.set(self.LATCH, latch)
+        tensordict_reset.set(LATCH, latch)
         return tensordict_reset
 
     def transform_observation_spec(self, observation_spec):
         observation_spec = super().transform_observation_spec(observation_spec)
-        observation_spec[self.LATCH] = observation_spec["agents", "switch_active"].clone()
+        observation_spec[LATCH] = observation_spec[SWITCH_ACTIVE].clone()
         return observation_spec
