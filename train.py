@@ -7,7 +7,6 @@
 """
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import hydra
@@ -15,7 +14,9 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
 from glider_torchrl.checks import ConfigError
-from glider_torchrl.config import REMOVED, check_argv, register, to_object
+from glider_torchrl.cli import exit_on_user_error
+from glider_torchrl.config import check_argv, register, to_object
+from glider_torchrl.removed import removed_field
 
 register()
 
@@ -28,11 +29,11 @@ def _resume_config(cfg: DictConfig) -> DictConfig:
     if not saved.is_file():
         raise ConfigError(f"resume={cfg.resume!r} is invalid: {saved} does not exist (expected a run directory)")
     old = OmegaConf.load(saved)
-    stale = sorted(f"{part}.{k}" for part in ("env", "reward", "algo") for k in old.get(part, {})
-                   if f"{part}.{k}" in REMOVED)
+    stale = {f"{part}.{k}": removed_field(part, k).commit for part in ("env", "reward", "algo")
+             for k in old.get(part, {}) if removed_field(part, k)}
     if stale:
-        raise ConfigError(f"resume={cfg.resume!r}: the run was started before its options {stale} were removed; "
-                          f"resume it at commit fcbd66f (docs/results.md, 'What was tried')")
+        raise ConfigError(f"resume={cfg.resume!r}: the run was started before its options {sorted(stale)} were "
+                          f"removed; resume it at commit {max(set(stale.values()))} (docs/results.md, 'What was tried')")
     overrides = {o.split("=", 1)[0].lstrip("+~") for o in HydraConfig.get().overrides.task}
     for key in ("episodes", "device", "threads", "progress"):
         if key in overrides:
@@ -45,20 +46,18 @@ def _resume_config(cfg: DictConfig) -> DictConfig:
 def main(cfg: DictConfig) -> float:
     from glider_torchrl.rl.trainer import Trainer
 
-    try:
+    with exit_on_user_error():
         if cfg.resume:
             cfg = _resume_config(cfg)
             run_dir = Path(cfg.resume)
         else:
             run_dir = Path(HydraConfig.get().runtime.output_dir)
         tc = to_object(cfg)
-    except ConfigError as e:
-        print(f"error: {e}", file=sys.stderr)
-        sys.exit(2)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    OmegaConf.save(OmegaConf.structured(tc), run_dir / "config.yaml")  # the resolved config
-    print(f"run directory: {run_dir}")
-    final = Trainer(tc, run_dir).train()
+        run_dir.mkdir(parents=True, exist_ok=True)
+        OmegaConf.save(OmegaConf.structured(tc), run_dir / "config.yaml")  # the resolved config
+        print(f"run directory: {run_dir}")
+        trainer = Trainer(tc, run_dir)  # a bad teacher.clone or resume checkpoint is named here
+    final = trainer.train()
     print(f"final evaluation ({final['rounds']} rounds x {final['agents']} aircraft): "
           f"mean miss {final['mean_miss_km']:.3f} km, hit rate {final['hit_rate']:.3f}, "
           f"collisions {final['collisions']}, out of area {final['out_of_area']}")

@@ -17,6 +17,7 @@ from omegaconf import II, MISSING, DictConfig, OmegaConf
 from .checks import ConfigError, check
 from .env.parts import loss_event
 from .env.reward import RewardConfig
+from .removed import REMOVED, RENAMED
 from .rl.config import (
     AlgoConfig,
     CheckpointConfig,
@@ -55,8 +56,8 @@ class TrainConfig:
     logger: LoggerConfig = MISSING
     teacher: TeacherConfig = MISSING
     agents: int = PAPER_AGENTS  # aircraft per cluster; env.agents follows it
-    # MADDPG episodes (one cluster flown from launch to t_f each), after the teacher's rounds where it teaches
-    # (teacher=dagger sets 0). Table 1 says 3000; 12000 lifts the hit rate of seed 0 from 99.42% (6000) to 99.75%
+    # episodes in all (one cluster flown from launch to t_f each), the teacher's included where it teaches
+    # (teacher=dagger sets its own): Table 1 says 3000; from scratch more episodes still lift the hit rate
     episodes: int = 12000
     seed: int = 0
     device: str = "auto"  # auto | cpu | cuda | cuda:N
@@ -181,26 +182,6 @@ def compose(config_name: str = "train", overrides: list[str] | None = None) -> D
         return _compose(config_name=config_name, overrides=list(overrides or []))
 
 
-# options measured as no gain and removed (docs/results.md, "What was tried", gives the figure and the
-# commit to check out), and keys that changed name
-REMOVED = {
-    "env.substeps": "one RK4 substep is mm-accurate",
-    "env.conflict_features": "no fewer collisions", "env.conflict_scale": "with env.conflict_features",
-    "env.conflict_horizon_s": "with env.conflict_features", "env.edge_features": "no fewer exits",
-    "env.edge_scale": "with env.edge_features", "env.shield_escape_m": "the reactive layers cost 2-4% of hits",
-    "env.shield_sep_m": "the reactive layers cost 2-4% of hits", "env.shield_dc_m": "left 4-8 pairs, cost 1-2.5% of hits",
-    "env.shield_dc_s": "with env.shield_dc_m", "env.shield_switch_train": "twice the training time, no gain",
-    "env.shield_switch_latch": "the switch is always latched (unlatched: 99.17-99.58% hits)",
-    "env.shield_neighbors": "the switch always reads the whole cluster's datalink (3 nearest: 2-4 pairs)",
-    "env.neighbor_intent": "the datalink (('agents', 'datalink')) always carries the intent",
-    "reward.w_conflict": "no fewer collisions", "reward.conflict_m": "with reward.w_conflict",
-    "reward.conflict_s": "with reward.w_conflict", "reward.w_edge": "no fewer exits", "reward.edge_m": "with reward.w_edge",
-    "algo.actor_residual": "no gain", "algo.actor_authority": "with algo.actor_residual",
-    "algo.actor_update_every": "no gain", "algo.actor_warmup_updates": "no gain",
-    "env.assign_conflict_km": "the chord-conflict term left as many colliding pairs",
-    "env.assign_conflict_m": "with env.assign_conflict_km",
-}
-RENAMED: dict[str, str] = {}
 
 
 def check_overrides(overrides) -> None:
@@ -210,8 +191,8 @@ def check_overrides(overrides) -> None:
         if key in RENAMED:
             raise ConfigError(f"{key} is now {RENAMED[key]}: pass {RENAMED[key]}={o.split('=', 1)[-1]}")
         if key in REMOVED:
-            raise ConfigError(f"{key} was removed: measured as no gain or fixed ({REMOVED[key]}); see "
-                              f"docs/results.md, 'What was tried', for the figure and the commit to check out")
+            raise ConfigError(f"{key} was removed: measured as no gain or fixed ({REMOVED[key].reason}); it last "
+                              f"existed at commit {REMOVED[key].commit} (docs/results.md, 'What was tried')")
 
 
 def check_argv() -> None:

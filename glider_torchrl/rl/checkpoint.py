@@ -15,6 +15,7 @@ from pathlib import Path
 import torch
 from tensordict.nn import TensorDictModule
 
+from ..removed import removed_field
 from .models import make_actor
 
 ACTORS_FORMAT = "glider-torchrl/actors/v2"  # actors.pt: actor weights and how to rebuild them, no critic
@@ -58,32 +59,21 @@ def safe_load(path, map_location="cpu"):
 
 # ---------------------------------------------------------------------- versioned migration of actors.pt
 DATALINK_V1 = ("neighbor_target_xy", "neighbor_precedes")  # v1 kept the intent at the observation's end
-# v1 fields whose option was removed: the value they must hold for the actors to fly as trained (None: any)
-REMOVED_V1 = {
-    "env": {"substeps": 1, "conflict_features": False, "conflict_scale": None, "conflict_horizon_s": None,
-            "edge_features": False, "edge_scale": None, "shield_escape_m": 0.0, "shield_sep_m": 0.0,
-            "shield_dc_m": 0.0, "shield_dc_s": None, "shield_switch_train": None, "shield_switch_latch": None,
-            "shield_neighbors": None, "neighbor_intent": None},
-    "reward": {"w_conflict": 0.0, "conflict_m": None, "conflict_s": None, "w_edge": 0.0, "edge_m": None},
-    "actor": {"residual": None, "authority": 0.0},
-}
-
-
-# v2 fields whose option was removed since, with the value the current code flies
-REMOVED_V2 = {"env": {"conflict_map_regret": True}}
-
-
-def _drop_removed(out: dict, removed_by_part: dict, source: str) -> None:
-    for part, removed in removed_by_part.items():
+def _drop_removed(out: dict, source: str, parts=("env", "reward")) -> None:
+    """The fields of removed options (glider_torchrl/removed.py) leave the payload's `parts`, where they hold
+    the value the current code flies; otherwise the file is refused."""
+    for part in parts:
         fields = dict(out.get(part) or {})
-        for name, needed in removed.items():
-            if name in fields:
-                value = fields.pop(name)
-                if needed is not None and value != needed and not (name == "residual" and value is None):
-                    raise CheckpointError(f"{source} was trained with {part}.{name}={value!r}, an option since "
-                                          f"removed (docs/results.md, 'What was tried'); check out the commit "
-                                          f"listed there to fly it")
-        out[part] = fields
+        for name in list(fields):
+            entry = removed_field(part, name)
+            if entry is None:
+                continue
+            value = fields.pop(name)
+            if entry.flies is not None and value != entry.flies and value is not None:
+                raise CheckpointError(f"{source} was trained with {part}.{name}={value!r}, an option since "
+                                      f"removed ({entry.reason}); check out commit {entry.commit} to fly it")
+        if part in out:
+            out[part] = fields
 
 
 def migrate_actors(payload: dict, source: str) -> dict:
@@ -93,14 +83,14 @@ def migrate_actors(payload: dict, source: str) -> dict:
     fmt = payload.get("format") if isinstance(payload, dict) else None
     if fmt == ACTORS_FORMAT:
         out = dict(payload)
-        _drop_removed(out, REMOVED_V2, source)
+        _drop_removed(out, source)
         return out
     if fmt != ACTORS_V1:
         raise CheckpointError(f"{source} is not an actors.pt of this project (format {fmt!r}; expected {ACTORS_FORMAT!r})")
     from ..env.observation import layout_signature
 
     out = dict(payload)
-    _drop_removed(out, REMOVED_V1, source)
+    _drop_removed(out, source, ("env", "reward", "actor"))  # v1's "actor" held algo.actor_residual
     layout = [list(e) for e in payload["layout"] if e[0] not in DATALINK_V1]
     if sum(int(s) for _, s in layout) != int(out["actor"]["obs_dim"]):
         raise CheckpointError(f"{source}: its layout {layout} does not match its actor's obs_dim "

@@ -1,0 +1,56 @@
+"""The one table of options measured as no gain (or fixed) and removed, and of keys that changed name.
+
+Every reader takes it from here: the command line refuses a removed option with its reason
+(config.check_overrides), `resume` refuses a run saved with one (train.py), and an actors.pt saved with one
+loads only where it holds the value the current code flies (rl/checkpoint.py). docs/results.md, "What was
+tried", gives each one's figure."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Removed:
+    reason: str
+    flies: object = None  # the value the current code flies (a checkpoint saved with another is refused); None: any
+    commit: str = "fcbd66f"  # the last commit that has the option: check it out to use it
+
+
+REMOVED = {
+    "env.substeps": Removed("one RK4 substep is mm-accurate", 1),
+    "env.conflict_features": Removed("no fewer collisions", False),
+    "env.conflict_scale": Removed("with env.conflict_features"),
+    "env.conflict_horizon_s": Removed("with env.conflict_features"),
+    "env.edge_features": Removed("no fewer exits", False),
+    "env.edge_scale": Removed("with env.edge_features"),
+    "env.shield_escape_m": Removed("the reactive layers cost 2-4% of hits", 0.0),
+    "env.shield_sep_m": Removed("the reactive layers cost 2-4% of hits", 0.0),
+    "env.shield_dc_m": Removed("left 4-8 pairs, cost 1-2.5% of hits", 0.0),
+    "env.shield_dc_s": Removed("with env.shield_dc_m"),
+    "env.shield_switch_train": Removed("twice the training time, no gain"),
+    "env.shield_switch_latch": Removed("the switch is always latched (unlatched: 99.17-99.58% hits)"),
+    "env.shield_neighbors": Removed("the switch always reads the whole cluster's datalink (3 nearest: 2-4 pairs)"),
+    "env.neighbor_intent": Removed("the datalink always carries the intent"),
+    "env.conflict_map_regret": Removed("the conflict map always carries each plan's regret", True, "3b7fd21"),
+    "env.assign_conflict_km": Removed("the chord-conflict term left as many colliding pairs", None, "7cf1c94"),
+    "env.assign_conflict_m": Removed("with env.assign_conflict_km", None, "7cf1c94"),
+    "reward.w_conflict": Removed("no fewer collisions", 0.0),
+    "reward.conflict_m": Removed("with reward.w_conflict"),
+    "reward.conflict_s": Removed("with reward.w_conflict"),
+    "reward.w_edge": Removed("no fewer exits", 0.0),
+    "reward.edge_m": Removed("with reward.w_edge"),
+    "algo.actor_residual": Removed("no gain", None),
+    "algo.actor_authority": Removed("with algo.actor_residual", 0.0),
+    "algo.actor_update_every": Removed("no gain"),
+    "algo.actor_warmup_updates": Removed("no gain"),
+}
+RENAMED: dict[str, str] = {}
+
+# where an actors.pt keeps a config section under another name: its "actor" entry holds algo.actor_* fields
+SAVED_AS = {"actor": ("algo", "actor_")}
+
+
+def removed_field(part: str, name: str) -> Removed | None:
+    """The table's entry for a field `name` of a saved section `part` (a config's or an actors.pt's)."""
+    section, prefix = SAVED_AS.get(part, (part, ""))
+    return REMOVED.get(f"{section}.{prefix}{name}")
