@@ -11,7 +11,6 @@
 """
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import hydra
@@ -19,14 +18,10 @@ import yaml
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
-from glider_torchrl.checks import ConfigError
+from glider_torchrl.cli import SHIPPED, exit_on_user_error
 from glider_torchrl.config import check_argv, register, to_object
-from glider_torchrl.rl.checkpoint import CheckpointError
 
 register()
-MODELS = Path(__file__).resolve().parent / "models"
-SHIPPED = MODELS / "default" / "actors.pt"  # the default recipe's seed 0: what `checkpoint` flies when not given
-REFERENCE = MODELS / "reference" / "actors.pt"  # MADDPG from scratch (teacher=none), the pinned regression
 
 
 def _with_checkpoint_scenario(cfg: DictConfig, checkpoint: Path) -> DictConfig:
@@ -53,7 +48,7 @@ def main(cfg: DictConfig) -> None:
     from glider_torchrl.eval.evaluate import evaluate
 
     out_dir = Path(HydraConfig.get().runtime.output_dir)
-    try:
+    with exit_on_user_error():
         checkpoint = None
         if cfg.policy in ("learned", "both"):
             checkpoint = Path(cfg.checkpoint) if cfg.checkpoint else SHIPPED
@@ -63,9 +58,6 @@ def main(cfg: DictConfig) -> None:
                  seed=ec.seed, out_dir=out_dir, report_path=ec.report, figures=ec.figures,
                  trajectories=ec.trajectories, device=ec.device, baseline=ec.baseline,
                  lose=ec.eval.loss(int(ec.env.agents), ec.env.t_f))
-    except (ConfigError, CheckpointError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        sys.exit(2)
     print(f"evaluation directory: {out_dir}")
 
 

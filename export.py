@@ -9,23 +9,21 @@ C++ compiler.
 """
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
 from glider_torchrl.checks import ConfigError
+from glider_torchrl.cli import SHIPPED, exit_on_user_error
 from glider_torchrl.config import check_argv, register
-from glider_torchrl.rl.checkpoint import CheckpointError
 
 register()
-SHIPPED = Path(__file__).resolve().parent / "models" / "default" / "actors.pt"  # the default recipe's seed 0
 
 
 @hydra.main(version_base=None, config_path="conf", config_name="export")
 def main(cfg: DictConfig) -> None:
-    try:
+    with exit_on_user_error():
         ec = OmegaConf.to_object(cfg).validate()
         from glider_torchrl.rl.checkpoint import load_actors
         from glider_torchrl.rl.export import export_actor, read_metadata
@@ -34,14 +32,12 @@ def main(cfg: DictConfig) -> None:
         load_actors(source)  # a missing, corrupt or foreign checkpoint is named before the format's needs
         if ec.format == "onnx":
             try:
-                import onnx, onnxscript  # noqa: E401, F401
+                import onnx  # noqa: E401, F401
+                import onnxscript
             except ImportError as e:
                 raise ConfigError(f"format=onnx needs the export extra ({e.name} is missing): "
                                   f"pip install -e \".[export]\"") from e
         out = export_actor(source, ec.format, ec.out)
-    except (ConfigError, CheckpointError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        sys.exit(2)
     print(f"exported the actor ({read_metadata(out)['rows']}): {out}")
 
 

@@ -22,10 +22,9 @@ from pathlib import Path
 
 import torch
 
+from glider_torchrl.cli import DAGGER
 from glider_torchrl.rl.checkpoint import load_actors
 from glider_torchrl.rl.export import export_actor, load_exported, recorded_inputs
-
-REFERENCE = Path(__file__).resolve().parents[1] / "models" / "dagger" / "actors.pt"
 
 
 def median_ms(fn, inputs: list, repeats: int) -> float:
@@ -42,7 +41,7 @@ def median_ms(fn, inputs: list, repeats: int) -> float:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--checkpoint", default=str(REFERENCE))
+    p.add_argument("--checkpoint", default=str(DAGGER))
     p.add_argument("--repeats", type=int, default=2000)
     p.add_argument("--clusters", type=int, default=2, help="rounds flown to record the inputs")
     p.add_argument("--formats", nargs="+", default=["onnx", "pt2"], choices=["onnx", "pt2"])

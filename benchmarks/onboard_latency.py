@@ -18,11 +18,11 @@ import json
 import statistics
 import time
 from dataclasses import replace
-from pathlib import Path
 
 import torch
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from glider_torchrl.cli import REFERENCE
 from glider_torchrl.config import EnvConfig
 from glider_torchrl.env import GliderClusterEnv
 from glider_torchrl.eval.evaluate import load_actors
@@ -30,8 +30,6 @@ from glider_torchrl.guidance.conflict_map import ConflictMap
 from glider_torchrl.guidance.policy import BASELINES
 from glider_torchrl.safety import Geofence, PlannerSwitch, flight_stack
 from glider_torchrl.safety.stack import same_gains
-
-REFERENCE = Path(__file__).resolve().parents[1] / "models" / "reference" / "actors.pt"
 
 
 def main() -> None:
