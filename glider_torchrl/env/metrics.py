@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 
 import torch
+from scipy.stats import binomtest
 from tensordict import TensorDictBase
 
 from ..keys import DONE, INFO
@@ -33,14 +34,12 @@ def terminal_info(rollout: TensorDictBase) -> dict:
 TAIL_KM = 1.0  # km: a miss beyond it is the tail of the distribution (the body is the rest)
 
 
-def wilson_interval(successes: float, n: int, z: float = 1.96) -> tuple[float, float]:
+def hit_rate_ci95(hits: int, n: int) -> list[float]:
+    """The hit rate's 95% Wilson score interval (scipy's; nan for no aircraft)."""
     if n == 0:
-        return (float("nan"), float("nan"))
-    p = successes / n
-    denom = 1 + z * z / n
-    centre = (p + z * z / (2 * n)) / denom
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    return (max(0.0, centre - half), min(1.0, centre + half))
+        return [float("nan"), float("nan")]
+    ci = binomtest(int(hits), int(n)).proportion_ci(confidence_level=0.95, method="wilson")
+    return [float(ci.low), float(ci.high)]
 
 
 def summarize(miss_km: torch.Tensor, collisions: torch.Tensor, out_of_area: torch.Tensor,
@@ -80,7 +79,7 @@ def summarize(miss_km: torch.Tensor, collisions: torch.Tensor, out_of_area: torc
         "closest_approach_median_km": float(min_separation_km.reshape(-1).double().median()),
         "out_of_area": int(out_of_area.sum()),
         "mean_miss_km_ci95": [mean - half, mean + half],
-        "hit_rate_ci95": list(wilson_interval(hits, n)),
+        "hit_rate_ci95": hit_rate_ci95(hits, n),
     }
 
 
