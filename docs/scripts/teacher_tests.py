@@ -1,4 +1,4 @@
-"""The learned actors' table of docs/results.md ("Actors that separate themselves"): each run's actors on the
+"""The learned actors' table of docs/results.md ("Actors taught by the planner"): each run's actors on the
 paper's test (100 rounds x 12 aircraft, gusty wind <= 30 m/s) under several evaluation seeds, in the default
 flight and alone behind the geofence (env.shield_switch_m=0), beside the strongest classical planner on the
 same scenarios; one JSON line each. It does in one process (one compile of the planner) what these do:

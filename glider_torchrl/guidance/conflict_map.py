@@ -9,10 +9,8 @@ computed on the aircraft's own observation and datalink, batched over every airc
 written, with each plan's regret (its cost above the cheapest plan's: the planner's choice made visible), as
 ("agents", "conflict_map") [B, N, 2 plans] after each reset and step.
 
-The map is what the actors of teacher=dagger read beside their observation. From the depths a network learns
-the planner's avoidance (cloning: 97-111 colliding pairs per 100 rounds without them, the rate without
-avoidance; 4-8 with them); with the regrets it also learns the planner's precision (alone behind the geofence
-after the teacher's round: 0.19-0.21 km, 99.58% hits, against 0.42-0.49 km, 97.1-97.9%, with the depths only).
+The map is what the actors of teacher=dagger read beside their observation: from the depths a network learns
+the planner's avoidance, and from the regrets its precision (docs/results.md, "Actors taught by the planner").
 """
 from __future__ import annotations
 

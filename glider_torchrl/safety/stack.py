@@ -27,23 +27,21 @@ from .switch import PlannerSwitch
 @dataclass
 class OnboardConfig:
     """The aircraft's onboard layers (configured under env.*, flown around the env, never inside it)."""
-    # the onboard layers on every learned policy's action; false: the paper's setting, the policy alone. The
-    # actors do not learn the boundary from r_a (38-40 of 1200 aircraft out) nor separation from any penalty tried
+    # the onboard layers on every learned policy's action (false: the paper's setting, the policy alone): the
+    # actors learn neither the boundary from r_a nor separation from any penalty tried
     shield: bool = True
     shield_fence_m: float = 500.0  # m, geofence margin: the recovery after the held action is checked up to t_f
-    shield_fence_s: float = 60.0  # s, geofence look-ahead: a 150 deg turn sees a corner coming (40 s did not)
-    # m, planner switch (0 = off), flight only: 1000 m left 0 colliding pairs on the paper's test, 800 m 1-2
+    shield_fence_s: float = 60.0  # s, geofence look-ahead: long enough for a 150 deg turn to see a corner coming
+    # m, planner switch (0 = off), flight only: the smallest radius that leaves no colliding pair on the paper's test
     shield_switch_m: float = 1000.0
     shield_switch_s: float = 100.0  # s, the switch's look-ahead: to t_f
-    shield_compile: bool = True  # torch.compile the switch's and the map's predictor step: 3.5x faster on CPU
+    shield_compile: bool = True  # torch.compile the switch's and the map's predictor step: its ops dominate a decision
     # the planner's conflict map beside each actor's observation (guidance.conflict_map): from it a network
-    # learns the planner's avoidance (cloning: 4-8 colliding pairs per 100 rounds; without it 97-111); on with
-    # teacher=dagger (conf/teacher/dagger.yaml)
+    # learns the planner's avoidance; on with teacher=dagger (conf/teacher/dagger.yaml)
     conflict_map: bool = False
     # the onboard target allocation (env.assignment=launch | dynamic; glider_torchrl.mission.allocation)
     assign_every_s: float = 10.0  # s, dynamic: the allocation is solved again every 5 decisions, and at a loss
-    # km, dynamic: the cost of one aircraft changing target in flight (hysteresis); 1 km reached the most value
-    # (0: 7 aircraft retargeted per round; 3: 4.2% of the value uncovered against 2.5%)
+    # km, dynamic: the cost of one aircraft changing target in flight (hysteresis): the value reached is highest
     assign_switch_km: float = 1.0
 
     def validate(self) -> "OnboardConfig":

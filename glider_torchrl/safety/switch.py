@@ -5,10 +5,9 @@ for one decision, then turn on by each coarse delta and follow the range-excess 
 them comes deeper within `switch_m` of a neighbour over `switch_s` than the planner's own choice does
 (each neighbour, from the datalink, predicted flying the law to its own target; conflicts kept on the side the
 nominal paths pass), the planner's cheapest plan flies that decision instead, and, latched, every later
-decision of that aircraft to t_f. Each aircraft checks on its own observation and datalink. (Checking only
-"the action, then the law" switched 35% of the aircraft even with the planner itself as pilot, since any
-avoidance in progress failed it; "a recovery as clear as the planner's clearest plan" 5.4%, where the
-planner trades some depth for miss; against the planner's choice, 1.7%.)
+decision of that aircraft to t_f. Each aircraft checks on its own observation and datalink. The reference is
+the planner's own choice, not "the action, then the law" (which fails any avoidance in progress) nor the
+clearest plan (which the planner trades for miss): so the planner flown as pilot is rarely switched.
 
 Keys: ("agents", "switched") [B, N, 1], the latch (the switch has flown this aircraft; False after a reset
 of its cluster), and ("agents", "switch_active") [B, N, 1], the switch flew this decision.
