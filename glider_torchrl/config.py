@@ -18,13 +18,7 @@ from .checks import ConfigError, check
 from .env.parts import loss_event
 from .env.reward import RewardConfig
 from .removed import REMOVED, RENAMED
-from .rl.config import (
-    AlgoConfig,
-    CheckpointConfig,
-    EvalConfig,
-    LoggerConfig,
-    TeacherConfig,
-)
+from .rl.config import AlgoConfig, CheckpointConfig, EvalConfig, LoggerConfig, TeacherConfig
 from .safety.stack import OnboardConfig
 from .sim.config import PAPER_AGENTS, ScenarioConfig, WindConfig
 

@@ -32,15 +32,7 @@ from ..sim import dynamics, scenario
 from ..sim.config import ScenarioConfig, WindConfig
 from ..sim.wind import WindField
 from . import observation, reward
-from .parts import (
-    closest_pairs,
-    compile_step,
-    loss_event,
-    make_specs,
-    pack,
-    reset_mask,
-    wind_key,
-)
+from .parts import closest_pairs, compile_step, loss_event, make_specs, pack, reset_mask, wind_key
 from .recorder import Recorder
 from .reward import RewardConfig
 

@@ -19,18 +19,7 @@ from torchrl.modules import AdditiveGaussianModule
 from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 from torchrl.objectives.value import TD0Estimator
 
-from ..keys import (
-    ACTION,
-    DONE,
-    MAP,
-    MC_RETURN,
-    NEIGHBOR_INDEX,
-    OBS,
-    Q_VALUE,
-    REPLAYED_ACTION,
-    REWARD,
-    TERMINATED,
-)
+from ..keys import ACTION, DONE, MAP, MC_RETURN, NEIGHBOR_INDEX, OBS, Q_VALUE, REPLAYED_ACTION, REWARD, TERMINATED
 from .models import make_critic, reads_neighbors
 
 BUFFER_KEYS = [OBS, ACTION, ("next",) + OBS, ("next",) + REWARD, ("next",) + DONE, ("next",) + TERMINATED]

@@ -12,16 +12,7 @@ from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 from torchrl.modules import MultiAgentMLP, ValueOperator
 
-from ..keys import (
-    ACTION,
-    LOCAL_INPUT,
-    MAP,
-    NEIGHBOR_INDEX,
-    OBS,
-    OBS_ACTION,
-    Q_VALUE,
-    REPLAYED_ACTION,
-)
+from ..keys import ACTION, LOCAL_INPUT, MAP, NEIGHBOR_INDEX, OBS, OBS_ACTION, Q_VALUE, REPLAYED_ACTION
 
 ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU, "silu": nn.SiLU}
 
