@@ -25,7 +25,7 @@ class ActionLayer(Transform):
         raise NotImplementedError
 
     def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
-        a = tensordict.get(ACTION).squeeze(-1).clamp(-1.0, 1.0)
+        a = tensordict.get(ACTION).squeeze(-1)  # the env clamps what it flies, once
         with torch.no_grad():
             new, flags = self.rewrite(tensordict, a)
         tensordict.set(ACTION, new.unsqueeze(-1))
