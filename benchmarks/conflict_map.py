@@ -18,7 +18,9 @@ import time
 import torch
 
 from glider_torchrl.env import GliderClusterEnv
+from glider_torchrl.env.decoded import decode
 from glider_torchrl.guidance.conflict_map import ConflictMap
+from glider_torchrl.keys import LINK, OWN
 from glider_torchrl.guidance.gains import PlannerGains
 
 FULL = PlannerGains(avoid_m=1000.0, avoid_horizon_s=100.0, intent=True, sense=True)
@@ -46,9 +48,10 @@ def main() -> None:
         _, td = env.step_and_maybe_reset(td)
     ms, out = {}, {}
     for name, m in maps.items():
-        m.conflict_map(*states[0])  # warm-up (the compile)
+        mapped = lambda o, d: m.conflict_map(*(lambda v: (v[OWN], v[LINK]))(decode(env.layout, env.datalink, o, d)))  # noqa: E731
+        mapped(*states[0])  # warm-up (the compile)
         t0 = time.perf_counter()
-        out[name] = [m.conflict_map(o, d) for o, d in states]
+        out[name] = [mapped(o, d) for o, d in states]  # with the decode of the step
         ms[name] = round((time.perf_counter() - t0) / len(states) / args.clusters * 1e3, 2)
     ref = torch.stack(out["full_eager"])
     diff = float((torch.stack(out["full_compiled"]) - ref).abs().max())

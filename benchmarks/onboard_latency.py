@@ -26,7 +26,9 @@ from glider_torchrl.cli import REFERENCE
 from glider_torchrl.config import EnvConfig
 from glider_torchrl.env import GliderClusterEnv
 from glider_torchrl.eval.evaluate import load_actors
+from glider_torchrl.env.decoded import Decode
 from glider_torchrl.guidance.conflict_map import ConflictMap
+from glider_torchrl.keys import DATALINK, LATCH, MAP, NEIGHBOR_INDEX, OBS
 from glider_torchrl.guidance.policy import BASELINES
 from glider_torchrl.safety import Geofence, PlannerSwitch, flight_stack
 from glider_torchrl.safety.stack import same_gains
@@ -46,7 +48,9 @@ def main() -> None:
                        replace(cfg.onboard(), shield_compile=False, conflict_map=reads_map))
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         states = env.rollout(args.states, actor, break_when_any_done=False)  # [1, T]: the visited states
-    tds = [states[:, t].select("agents").clone() for t in range(states.shape[1])]
+    # what an aircraft has at each decision (the decoded view is rebuilt inside each timed part, once)
+    tds = [states[:, t].select(OBS, DATALINK, NEIGHBOR_INDEX, LATCH, *([MAP] if reads_map else [])).clone()
+           for t in range(states.shape[1])]
     base = env.base_env
     fence = Geofence(base.layout, cfg.shield_fence_m, cfg.shield_fence_s)
     eager = PlannerSwitch(base.layout, base.datalink, cfg.shield_switch_m, cfg.shield_switch_s)
@@ -55,13 +59,14 @@ def main() -> None:
     # in the stack the switch takes the planner's choice from the map the actors read (safety.stack.flight_stack)
     stacked = PlannerSwitch(base.layout, base.datalink, cfg.shield_switch_m, cfg.shield_switch_s, compile=True,
                             read_map=reads_map and same_gains(cfg.onboard()))
-    features = (lambda td: cmap._call(td)) if reads_map else (lambda td: td)  # noqa: E731
+    dec = Decode(base.layout, base.datalink)
+    features = (lambda td: cmap(dec(td))) if reads_map else dec  # noqa: E731
     parts = {
         "actor": lambda td: actor(td),
-        "geofence": lambda td: fence(actor(td)),
-        "switch_eager": lambda td: eager(actor(td)),
-        "switch_compiled": lambda td: fused(actor(td)),
-        **({"conflict_map_compiled": lambda td: cmap._call(td)} if reads_map else {}),
+        "geofence": lambda td: fence(actor(dec(td))),
+        "switch_eager": lambda td: eager(actor(dec(td))),
+        "switch_compiled": lambda td: fused(actor(dec(td))),
+        **({"conflict_map_compiled": lambda td: cmap(dec(td))} if reads_map else {}),
         "stack_compiled": lambda td: fence(stacked(actor(features(td)))),
     }
     ms = {}

@@ -17,7 +17,10 @@ INFO = (AGENTS, "info")  # reward terms and episode metrics, for logging
 INFO_KEYS = ("r_d", "r_u", "r_f", "r_a", "distance_km", "path_error_km", "min_separation_km", "collisions",
              "collided", "out_of_area", "lost")
 
-# written by the onboard transforms (guidance, safety, mission)
+# written by the onboard transforms (env.decoded, guidance, safety, mission)
+OWN = (AGENTS, "own")  # env.Decode: the aircraft's own state, decoded once per step
+LINK = (AGENTS, "link")  # env.Decode: its neighbours as the datalink gives them
+SEEN = (AGENTS, "seen")  # env.Decode: its neighbours as its observation's slots give them
 MAP = (AGENTS, "conflict_map")  # guidance.ConflictMap: the planner's regret of each plan
 SWITCH_ACTIVE = (AGENTS, "switch_active")  # safety.PlannerSwitch flew this decision
 LATCH = (AGENTS, "switched")  # safety.PlannerSwitch has flown this aircraft since its cluster's reset

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import replace
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
@@ -18,10 +18,11 @@ from torchrl.envs import Compose, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from ..env.cluster import GliderClusterEnv
+from ..env.decoded import Decode
 from ..env.metrics import mission_summary, summarize, terminal_info
 from ..guidance.conflict_map import ConflictMap
 from ..guidance.policy import baseline_policy
-from ..keys import DATALINK, FENCE, LATCH, MAP, OBS, RETARGETED
+from ..keys import DATALINK, FENCE, LATCH, MAP, OBS, RETARGETED, SWITCH_ACTIVE
 from ..rl.checkpoint import CheckpointError, load_actors, resolve_checkpoint
 from ..safety.stack import OnboardConfig, allocation, flight_stack
 from ..sim.config import ScenarioConfig, WindConfig
@@ -59,11 +60,11 @@ def decision_latency_ms(policy, env: TransformedEnv, repeats: int = 200) -> floa
     if base.datalink is not None:
         td.set(DATALINK, torch.randn(1, N, base.datalink.width))
 
-    maps = [t for t in getattr(env.transform, "transforms", [env.transform]) if isinstance(t, ConflictMap)]
+    features = [t for t in getattr(env.transform, "transforms", [env.transform]) if isinstance(t, (Decode, ConflictMap))]
 
     def decide(x):
-        for m in maps:  # the features the actors read, computed onboard before they act
-            m._call(x)
+        for t in features:  # the decoded view and the features the actors read, computed onboard before they act
+            x = t(x)
         return env.transform.inv(policy(x))
 
     for _ in range(10):
@@ -91,19 +92,18 @@ def fly(env: TransformedEnv, policy, seed: int) -> tuple[dict, dict]:
     metrics = summarize(**terminal, hit_km=hit_km)
     metrics.update(mission_summary(traj["position"][-1, ..., :2], traj["lost"][-1], traj["target_set"],
                                    traj["target_values"], traj["target_index"], hit_km))
-    nxt = td["next", "agents"]
     if RETARGETED in td["next"].keys(True):  # in-flight reallocations (env.assignment=dynamic)
-        flags = nxt["retargeted"].squeeze(-1)  # [B, T, N]
+        flags = td.get(("next",) + RETARGETED).squeeze(-1)  # [B, T, N]
         metrics["reassignments_per_round"] = float(flags.any(-1).sum()) / flags.shape[0]
         metrics["retargeted_aircraft_per_round"] = float(flags.sum()) / flags.shape[0]
     if FENCE in td["next"].keys(True):
-        metrics["geofence_override_share"] = float(nxt["geofence_override"].float().mean())
+        metrics["geofence_override_share"] = float(td.get(("next",) + FENCE).float().mean())
     if LATCH in td["next"].keys(True):  # aircraft the planner switch flew at one decision or more
-        switched = nxt["switched"][:, -1].squeeze(-1).cpu()
+        switched = td.get(("next",) + LATCH)[:, -1].squeeze(-1).cpu()
         traj["switched"] = switched
         metrics["switched_aircraft"] = int(switched.sum())
         metrics["switch_share"] = float(switched.float().mean())
-        metrics["switch_decision_share"] = float(nxt["switch_active"].float().mean())
+        metrics["switch_decision_share"] = float(td.get(("next",) + SWITCH_ACTIVE).float().mean())
         metrics["switched_mean_miss_km"] = float(miss[switched].mean()) if bool(switched.any()) else None
         metrics["unswitched_mean_miss_km"] = float(miss[~switched].mean()) if not bool(switched.all()) else None
     return metrics, traj
@@ -143,7 +143,7 @@ def evaluate(env_cfg, wind_cfg: WindConfig, reward_cfg, *, policy: str, checkpoi
         env = TransformedEnv(base, Compose(*allocation(base, onboard)))  # it allocates as the actors do
         policies["baseline"] = (env, baseline_policy(env, baseline), {"baseline": baseline, "law": BASELINE_LABELS[baseline],
                                                                       "onboard_shield": False})
-    scenario = {"env": {k: getattr(env_cfg, k) for k in env_cfg.__dataclass_fields__}, "wind": vars(wind_cfg),
+    scenario = {"env": asdict(env_cfg), "wind": vars(wind_cfg),
                 "reward": vars(reward_cfg), "seed": seed, "t_f_s": scn.t_f, "decisions": scn.steps,
                 "yaw_rate_max_rad_s": scn.yaw_rate_max, "lose_aircraft": None if lose is None else list(lose)}
     reports, trajs = {}, {}

@@ -18,11 +18,11 @@ import torch
 from torchrl.data import Unbounded
 from torchrl.envs.transforms import Transform
 
+from ..env.decoded import view
 from ..env.observation import Layout
-from ..keys import DATALINK, MAP, OBS
+from ..keys import LINK, MAP, OBS, OWN
 from .gains import PlannerGains
 from .planner import Planner
-from .policy import tracks
 
 
 class ConflictMap(Transform):
@@ -48,20 +48,23 @@ class ConflictMap(Transform):
         return 2 * self.plans
 
     @torch.no_grad()
-    def conflict_map(self, obs: torch.Tensor, datalink: torch.Tensor) -> torch.Tensor:
-        """[..., N, obs_dim], [..., N, D] -> [..., N, 2 plans]: the conflict depth in [0, 3] of each candidate
-        turn-on, then its regret, its cost above the cheapest plan's (guidance.planner's cost: km of predicted
-        miss and the penalties), capped at REGRET_CAP."""
-        st = self.layout.own_state(obs)
-        nb = tracks(self.datalink, datalink, self.layout.ground_velocity(obs))
-        d = self.planner.deltas.to(obs.device, obs.dtype).expand(*st["x"].shape, -1)
+    def conflict_map(self, st: dict, nb: dict) -> torch.Tensor:
+        """The decoded own state and datalink tracks (env.decoded: OWN, LINK) [..., N] -> [..., N, 2 plans]: the
+        conflict depth in [0, 3] of each candidate turn-on, then its regret, its cost above the cheapest plan's
+        (guidance.planner's cost: km of predicted miss and the penalties), capped at REGRET_CAP."""
+        x = st["x"]
+        d = self.planner.deltas.to(x.device, x.dtype).expand(*x.shape, -1)
         *_, close, cost = self.planner.evaluate(st, nb, d, nominal_plan=self.nominal)
         regret = (cost - cost.amin(-1, keepdim=True)).clamp_max(self.REGRET_CAP)
         return torch.cat([close, regret], -1)
 
     def _call(self, next_tensordict):
-        next_tensordict.set(MAP, self.conflict_map(next_tensordict.get(OBS), next_tensordict.get(DATALINK)))
+        v = view(next_tensordict, self.layout, self.datalink)
+        next_tensordict.set(MAP, self.conflict_map(v[OWN], v[LINK]))
         return next_tensordict
+
+    def forward(self, tensordict):  # offline use: the map of a decoded step
+        return self._call(tensordict)
 
     def _reset(self, tensordict, tensordict_reset):
         return self._call(tensordict_reset)

@@ -11,16 +11,12 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
+from ..env.decoded import decode, view
 from ..env.observation import Layout
-from ..keys import ACTION, DATALINK, OBS
+from ..keys import ACTION, DATALINK, LINK, OBS, OWN, SEEN
 from .gains import LawGains, PlannerGains, ReflexGains
 from .planner import Planner
 from .reflexes import Reflexes
-
-
-def tracks(layout: Layout, x: torch.Tensor, gv: torch.Tensor) -> dict:
-    """The neighbour tracks that `layout` carries in x, with the own ground velocity gv (m/s, [..., 2])."""
-    return {**layout.tracks(x), "gv": gv}
 
 
 class ClassicalPolicy(TensorDictModuleBase):
@@ -42,15 +38,18 @@ class ClassicalPolicy(TensorDictModuleBase):
         """[..., N, obs_dim] (and [..., N, D]) -> normalised action [..., N]."""
         if obs.shape[-1] != self.layout.width:
             raise ValueError(f"observation has {obs.shape[-1]} features; the layout has {self.layout.width}")
-        st = self.layout.own_state(obs)
-        gv = self.layout.ground_velocity(obs)
-        seen = tracks(self.layout, obs, gv) if self.layout.k else None
-        planned = tracks(self.datalink, datalink, gv) if self.datalink is not None else seen
+        return self.decide(decode(self.layout, self.datalink, obs, datalink))
+
+    def decide(self, dec: dict) -> torch.Tensor:
+        """The decoded view (env.decoded) -> normalised action [..., N]."""
+        st, seen = dec[OWN], dec.get(SEEN)
+        planned = dec[LINK] if self.datalink is not None else seen
         return self.reflexes(st, seen, self.planner.select(st, planned))
 
+    @torch.no_grad()
     def forward(self, td: TensorDictBase) -> TensorDictBase:
-        a = self.act(td.get(OBS), td.get(DATALINK) if self.datalink is not None else None)
-        td.set(ACTION, a.unsqueeze(-1))
+        """Reads the step's decoded view (env.decoded.view: the stack's, else decoded here)."""
+        td.set(ACTION, self.decide(view(td, self.layout, self.datalink)).unsqueeze(-1))
         return td
 
 

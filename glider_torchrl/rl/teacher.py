@@ -24,7 +24,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from ..env.cluster import GliderClusterEnv
 from ..guidance.policy import baseline_policy
-from ..keys import ACTION, DATALINK, MAP, NEIGHBOR_INDEX, OBS, TEACHER
+from ..keys import ACTION, AGENTS, DATALINK, LINK, MAP, NEIGHBOR_INDEX, OBS, OWN, SEEN, TEACHER
 from ..safety.stack import training_stack
 from .config import TeacherConfig
 from .models import AnySize
@@ -79,7 +79,7 @@ class Teacher:
         policy = policy or self.policy
         out = torch.empty_like(td.get(ACTION))
         for t in range(td.shape[1]):
-            out[:, t] = policy(td[:, t].select(OBS, DATALINK).clone()).get(ACTION)
+            out[:, t] = policy(td[:, t].select(OBS, DATALINK, OWN, LINK, SEEN, strict=False).clone()).get(ACTION)
             self.tick(1)
         return out
 
@@ -102,8 +102,8 @@ class Teacher:
                        "train/teacher_agents": float(n)}
         demos = td.select(*self.keys).reshape(-1)
         if self.mixed:
-            rows = demos.get("agents").reshape(-1)
-            demos = TensorDict({"agents": rows}, batch_size=rows.batch_size)
+            rows = demos.get(AGENTS).reshape(-1)
+            demos = TensorDict({AGENTS: rows}, batch_size=rows.batch_size)
         self.demos.extend(demos)
         if k == 0 and getattr(actor.module, "norm", False):  # the actors' inputs standardised on the teacher's states
             actor.module.set_norm(actor.module.features(td.get(OBS), td.get(MAP, None)))

@@ -13,8 +13,9 @@ import math
 
 import torch
 
+from ..env.decoded import view
 from ..env.observation import Layout
-from ..keys import FENCE, OBS
+from ..keys import FENCE, OWN
 from ..sim.dynamics import yaw_at
 from .layer import ActionLayer
 
@@ -31,11 +32,11 @@ class Geofence(ActionLayer):
         self.layout, self.cfg, self.fence_m, self.fence_s = layout, layout.cfg, float(fence_m), float(fence_s)
 
     def rewrite(self, td, a):
-        new = self.fence(self.layout.own_state(td.get(OBS).to(a.dtype)), a)
+        new = self.fence(view(td, self.layout, None)[OWN], a)
         return new, {FENCE: (new - a).abs() > 1e-6}
 
     def fence(self, st: dict, a: torch.Tensor) -> torch.Tensor:
-        """The normalised action [...] after the geofence, from the own state (Layout.own_state)."""
+        """The normalised action [...] after the geofence, from the decoded own state (env.decoded: OWN)."""
         c, v, r_max = self.cfg, self.cfg.v_xy, self.cfg.yaw_rate_max
         # options: [the action, then left; the action, then right; left now; right now]
         side = torch.tensor([1.0, -1.0, 1.0, -1.0], dtype=a.dtype, device=a.device)

@@ -15,6 +15,7 @@ from torchrl.envs import Compose, TransformedEnv
 
 from ..checks import check
 from ..env.cluster import GliderClusterEnv
+from ..env.decoded import Decode
 from ..guidance.conflict_map import ConflictMap
 from ..guidance.gains import PlannerGains
 from ..guidance.policy import BASELINES
@@ -84,22 +85,28 @@ def allocation(env: GliderClusterEnv, onboard: OnboardConfig) -> list:
                              onboard.assign_every_s, onboard.assign_switch_km)]
 
 
+def decoded(env: GliderClusterEnv, layers: list) -> list:
+    """The decoded view (env.decoded) before the layers that read it, where there are any. The stacks put it
+    after the allocation, which retargets (the view shows the allocated target)."""
+    return [Decode(env.layout, env.datalink)] + layers if layers else []
+
+
 def training_stack(env: GliderClusterEnv, onboard: OnboardConfig) -> TransformedEnv:
     """The env of the training episodes: the geofence on every action, and its override cost."""
-    layers = allocation(env, onboard) + conflict_map(env, onboard)
+    layers = conflict_map(env, onboard)
     if onboard.shield and onboard.shield_fence_m > 0:
         layers += [Geofence(env.layout, onboard.shield_fence_m, onboard.shield_fence_s),
                    OverrideCost(env.reward_cfg.w_override)]
-    return TransformedEnv(env, Compose(*layers))
+    return TransformedEnv(env, Compose(*allocation(env, onboard), *decoded(env, layers)))
 
 
 def flight_stack(env: GliderClusterEnv, onboard: OnboardConfig) -> TransformedEnv:
     """The env of flight and evaluation: the planner switch, then the geofence (the inverse pass runs the
     last transform first). The switch and the map need the env built with `datalink=onboard.datalink`."""
-    layers = allocation(env, onboard) + conflict_map(env, onboard)
+    layers = conflict_map(env, onboard)
     if onboard.shield and onboard.shield_fence_m > 0:
         layers.append(Geofence(env.layout, onboard.shield_fence_m, onboard.shield_fence_s))
     if onboard.switch:
         layers.append(PlannerSwitch(env.layout, env.datalink, onboard.shield_switch_m, onboard.shield_switch_s,
                                     compile=onboard.shield_compile, read_map=onboard.conflict_map and same_gains(onboard)))
-    return TransformedEnv(env, Compose(*layers))
+    return TransformedEnv(env, Compose(*allocation(env, onboard), *decoded(env, layers)))

@@ -17,11 +17,11 @@ from __future__ import annotations
 import torch
 
 from ..env.cluster import reset_mask
+from ..env.decoded import view
 from ..env.observation import Layout
 from ..guidance.gains import LawGains, PlannerGains
 from ..guidance.planner import Planner
-from ..guidance.policy import tracks
-from ..keys import DATALINK, LATCH, MAP, OBS, SWITCH_ACTIVE
+from ..keys import LATCH, LINK, MAP, OWN, SWITCH_ACTIVE
 from .layer import ActionLayer
 
 
@@ -44,9 +44,8 @@ class PlannerSwitch(ActionLayer):
             self.planner.compile()
 
     def rewrite(self, td, a):
-        obs = td.get(OBS).to(a.dtype)
-        st = self.layout.own_state(obs)
-        nb = tracks(self.datalink, td.get(DATALINK).to(a.dtype), self.layout.ground_velocity(obs))
+        v = view(td, self.layout, self.datalink)
+        st, nb = v[OWN], v[LINK]
         fly = td.get(LATCH).squeeze(-1)
         if self.datalink.k > 0:
             # two stages: the recoveries from the policy's action for every aircraft, then the whole predictor
