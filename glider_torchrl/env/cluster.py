@@ -72,11 +72,9 @@ class GliderClusterEnv(EnvBase):
         self._alloc_state(B, N)
         self.recording: Recorder | None = Recorder() if c.record else None
         # env.compile: fuse the whole step into one graph with torch.compile (one-off compile cost)
-        self._advance = (lambda a, w: compile_step(self, a, w)) if c.compile else self._advance_impl
+        self._advance = self._compile_advance if c.compile else self._advance_impl
         # a trial draw: fails at construction when the geometry leaves no reachable target
-        trial = torch.Generator(device=self.device)
-        trial.manual_seed(12345)
-        scenario.sample(c, self.wind_cfg, min(B, 8), trial, self.device)
+        scenario.sample(c, self.wind_cfg, min(B, 8), torch.Generator(self.device).manual_seed(12345), self.device)
 
     # ------------------------------------------------------------------ specs and state
     def _alloc_state(self, B: int, N: int) -> None:
@@ -90,12 +88,11 @@ class GliderClusterEnv(EnvBase):
         self.doomed = torch.zeros(B, N, dtype=torch.bool, device=self.device)  # lost at lose[1] s
         self.a_prev, self.d_prev = z(B, N), z(B, N)
         self.min_sep = z(B, N)  # m, running minimum distance to the nearest other aircraft (over time)
-        # pair matrices are laid out [other j, cluster b, aircraft i]: a reduction over the other
-        # aircraft is then over the leading axis, many times cheaper on CPU than over a short last axis
+        # pair matrices [other j, cluster b, aircraft i]: the others on the leading axis (fast reductions on CPU)
         self.pair_hit = torch.zeros(N, B, N, dtype=torch.bool, device=self.device)
         self._diag_inf = torch.zeros(N, 1, N, device=self.device)
         self._diag_inf[torch.arange(N), 0, torch.arange(N)] = float("inf")
-        self._slot = torch.arange(N, device=self.device, dtype=torch.float32).view(N, 1, 1)  # float: amin is slow on int
+        self._slot = torch.arange(N, device=self.device, dtype=torch.float32).view(N, 1, 1)  # float: amin slow on int
         self._wind_cache = None  # wind at the current state, reused as the first RK4 stage
         self.out = torch.zeros(B, N, dtype=torch.bool, device=self.device)
         self.t = torch.zeros(B, dtype=torch.long, device=self.device)  # decisions taken
@@ -114,12 +111,7 @@ class GliderClusterEnv(EnvBase):
         full = {k: torch.zeros(B, self.n_agents, device=self.device) for k in scn}
         for k, v in scn.items():
             full[k][mask] = v
-        # draw into the live field (it holds the parameter tensors), copy the draw out, then put the
-        # current field back: sampling must not change the wind of the episode in progress
-        current = {k: v.clone() for k, v in self.wind.params().items()}
-        self.wind.sample(mask, self.rng)
-        full.update({"wind_" + k: v.clone() for k, v in self.wind.params().items()})
-        self.wind.load(current)
+        full.update({"wind_" + k: v for k, v in self.wind.draw(mask, self.rng).items()})
         if self.mission is not None:  # a target set: the draw's targets in a random order (drawn last, so every
             order = torch.rand(int(mask.sum()), self.n_agents, generator=self.rng, device=self.device).argsort(-1)
             for k in ("xf", "yf"):  # mode sees the launches, targets and wind of env.assignment=preassigned)
@@ -157,8 +149,8 @@ class GliderClusterEnv(EnvBase):
         zero = torch.zeros(B, self.n_agents, device=self.device)
         terms = {"r_d": zero, "r_u": zero, "r_f": zero, "r_a": zero}
         wind = self._wind_now()
-        self._wind_cache = (wind_key(self), wind)
-        return pack(self, self._outputs(terms, dist_km, d, zero.bool(), wind=wind), with_reward=False)
+        self._wind_cache = (wind_key(self.x, self.y, self.t, self.wind.version), wind)
+        return self._pack(self._outputs(terms, dist_km, d, zero.bool(), wind=wind), with_reward=False)
 
     # ------------------------------------------------------------------ TorchRL hooks
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
@@ -173,10 +165,10 @@ class GliderClusterEnv(EnvBase):
                              f"(clusters, agents, 1) with values in [-1, 1]")
         a = a.squeeze(-1).to(self.x.dtype).clamp(-1.0, 1.0)
         out, wind = self._advance(a, self._cached_wind())
-        self._wind_cache = (wind_key(self), wind)  # outside the (optionally compiled) pure step
+        self._wind_cache = (wind_key(self.x, self.y, self.t, self.wind.version), wind)  # outside the compiled step
         if self.recording is not None:
             self.recording.add(self, a, wind)
-        return pack(self, out, with_reward=True)
+        return self._pack(out, with_reward=True)
 
     def _advance_impl(self, a: torch.Tensor, wind_start) -> tuple[dict, tuple]:
         """One decision for every aircraft of every cluster: Eq. 1, the reward terms, the next
@@ -217,6 +209,14 @@ class GliderClusterEnv(EnvBase):
         return self._outputs(terms, dist_km, d, done, total, wind), wind
 
     # ------------------------------------------------------------------ helpers
+    def _compile_advance(self, a, wind_start):
+        out, self._advance = compile_step(self._advance_impl, a, wind_start)
+        return out
+
+    def _pack(self, out: dict, with_reward: bool) -> TensorDictBase:
+        return pack(out, (self.batch_size[0], self.n_agents), self.device,
+                    self._neighbor_index if int(self.cfg.neighbors) > 0 else None, with_reward)
+
     def _separation(self, x0=None, y0=None):
         """Nearest-neighbour distance [B, N] (m) and pairs inside the collision radius [N, B, N], over the
         step from (x0, y0) where given (`closest_pairs`); caches the current pair offsets for the observation."""
@@ -227,7 +227,7 @@ class GliderClusterEnv(EnvBase):
     def _cached_wind(self):
         """Wind (m/s) at the current positions and time, as last evaluated for the observation, or
         None when the state or the field changed since (tracked by the tensors' version counters)."""
-        key = wind_key(self)
+        key = wind_key(self.x, self.y, self.t, self.wind.version)
         return self._wind_cache[1] if self._wind_cache is not None and self._wind_cache[0] == key else None
 
     def _wind_now(self):

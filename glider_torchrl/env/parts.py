@@ -80,36 +80,32 @@ def reset_mask(tensordict: TensorDictBase | None, batch: int, device) -> torch.T
     return torch.ones(batch, dtype=torch.bool, device=device) if mask is None else mask
 
 
-def compile_step(env, a, wind_start):
-    """First step with env.compile=true: compile env._advance_impl (inductor needs a C++ compiler on CPU) and
-    fly it from then on; where compiling fails, warn once and go on in eager mode, which gives the same numbers."""
-    compiled = torch.compile(env._advance_impl, dynamic=False)
+def compile_step(step, *args):
+    """The first step with env.compile=true: compile `step` (inductor needs a C++ compiler on CPU) and run it.
+    Returns its output and the function to step with from then on: the compiled one, or, where compiling fails
+    (with a warning, once), `step` itself in eager mode, which gives the same numbers."""
+    compiled = torch.compile(step, dynamic=False)
     try:
-        out = compiled(a, wind_start)
+        return compiled(*args), compiled
     except Exception as e:  # noqa: BLE001  (any backend failure: missing compiler, unsupported op)
         warnings.warn(f"env.compile=true but torch.compile failed ({type(e).__name__}: {e}); "
                       f"stepping in eager mode", RuntimeWarning, stacklevel=4)
-        env._advance = env._advance_impl
-        return env._advance_impl(a, wind_start)
-    env._advance = compiled
-    return out
+        return step(*args), step
 
 
-def wind_key(env):
+def wind_key(x, y, t, wind_version: tuple) -> tuple:
     """What the wind at the aircraft depends on: positions, time and the field (tensor version counters)."""
-    w = env.wind
-    return (id(env.x), id(env.y), env.x._version, env.y._version, env.t._version, id(env.t),
-            w.mean._version, w._amp._version, w._k._version, w._omega._version, w._psi._version)
+    return (id(x), id(y), x._version, y._version, t._version, id(t)) + tuple(wind_version)
 
 
-def pack(env, out: dict, with_reward: bool) -> TensorDictBase:
-    """The env's outputs (GliderClusterEnv._outputs) as its agent-grouped TensorDict."""
-    B, N = env.batch_size[0], env.n_agents
+def pack(out: dict, batch: tuple, device, neighbor_index=None, with_reward: bool = True) -> TensorDictBase:
+    """The env's outputs (GliderClusterEnv._outputs) as its agent-grouped TensorDict; batch = (B, N)."""
+    B, N = batch
     done = out["done"]
     agents = {"observation": out["observation"], "info": TensorDict(out["info"], batch_size=(B, N)),
               "done": done.clone(), "terminated": done.clone()}
-    if int(env.cfg.neighbors) > 0:
-        agents["neighbor_index"] = env._neighbor_index
+    if neighbor_index is not None:
+        agents["neighbor_index"] = neighbor_index
     for key in ("datalink", "mission"):
         if key in out:
             agents[key] = out[key]
@@ -117,4 +113,4 @@ def pack(env, out: dict, with_reward: bool) -> TensorDictBase:
         agents["reward"] = out["reward"]
     root_done = done.all(-2)
     return TensorDict({AGENTS: TensorDict(agents, batch_size=(B, N)), "done": root_done,
-                       "terminated": root_done.clone()}, batch_size=(B,), device=env.device)
+                       "terminated": root_done.clone()}, batch_size=(B,), device=device)

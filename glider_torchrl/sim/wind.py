@@ -34,9 +34,15 @@ class WindField:
         self._psi = z(m, batch)  # rad, phase
 
     amp = property(lambda self: self._amp.permute(2, 1, 0))  # [B, M, 2]
+
     k = property(lambda self: self._k.permute(2, 1, 0))  # [B, M, 2]
     omega = property(lambda self: self._omega.t())  # [B, M]
     psi = property(lambda self: self._psi.t())  # [B, M]
+
+    @property
+    def version(self) -> tuple:
+        """Changes whenever the field is redrawn (its tensors' version counters): a key for caching the wind."""
+        return (self.mean._version, self._amp._version, self._k._version, self._omega._version, self._psi._version)
 
     def params(self) -> dict:
         return {"mean": self.mean, "amp": self.amp, "k": self.k, "omega": self.omega, "psi": self.psi}
@@ -48,6 +54,15 @@ class WindField:
                 dst.copy_(value)
             else:
                 dst[mask] = value[mask] if value.shape[0] == dst.shape[0] else value
+
+    def draw(self, mask: torch.Tensor, gen: torch.Generator) -> dict:
+        """New fields for the clusters in mask, drawn as `sample` draws them, as params(); the live field, and so
+        the wind of an episode in progress, is left as it was."""
+        current = {k: v.clone() for k, v in self.params().items()}
+        self.sample(mask, gen)
+        drawn = {k: v.clone() for k, v in self.params().items()}
+        self.load(current)
+        return drawn
 
     def sample(self, mask: torch.Tensor, gen: torch.Generator) -> None:
         """Draw new fields for the clusters where mask [B] is True."""
