@@ -7,14 +7,14 @@ of the wrong type fails at start, and `validate()` rejects values out of range, 
 from __future__ import annotations
 
 import sys
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional
 
 from hydra.core.config_store import ConfigStore
 from omegaconf import II, MISSING, DictConfig, OmegaConf
 
-from .checks import ConfigError, check
+from .checks import ConfigError, check, from_mapping
 from .env.parts import loss_event
 from .env.reward import RewardConfig
 from .removed import REMOVED, RENAMED
@@ -35,10 +35,10 @@ class EnvConfig(ScenarioConfig, OnboardConfig):
         return self
 
     def scenario(self) -> ScenarioConfig:
-        return ScenarioConfig(**{f.name: getattr(self, f.name) for f in fields(ScenarioConfig)})
+        return from_mapping(ScenarioConfig, self, ignore_unknown=True)
 
     def onboard(self) -> OnboardConfig:
-        return OnboardConfig(**{f.name: getattr(self, f.name) for f in fields(OnboardConfig)})
+        return from_mapping(OnboardConfig, self, ignore_unknown=True)
 
 
 @dataclass

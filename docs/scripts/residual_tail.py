@@ -14,6 +14,7 @@ from pathlib import Path
 
 import torch
 
+from glider_torchrl.checks import from_mapping
 from glider_torchrl.config import EnvConfig
 from glider_torchrl.env.cluster import GliderClusterEnv
 from glider_torchrl.env.reward import RewardConfig
@@ -37,7 +38,7 @@ def main() -> None:
     misses, residual = {}, None
     for name, ckpt in (("final", a.run), ("clone", clone_path)):
         actor, payload = load_actors(ckpt)
-        env_cfg = EnvConfig(**{k: v for k, v in payload["env"].items() if k in EnvConfig.__dataclass_fields__})
+        env_cfg = from_mapping(EnvConfig, payload["env"], ignore_unknown=True)
         env_cfg = replace(env_cfg, shield_switch_m=0.0)
         scn = replace(env_cfg.scenario(), clusters=a.rounds, record=True)
         onboard = replace(env_cfg.onboard(), conflict_map=True)

@@ -18,6 +18,7 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+from glider_torchrl.checks import from_mapping
 from glider_torchrl.config import EnvConfig, compose, to_object
 from glider_torchrl.eval.evaluate import evaluate, load_actors
 
@@ -61,7 +62,7 @@ def main() -> None:
                 env_cfg, policy, ckpt = ec.env, "baseline", None
             else:
                 _, payload = load_actors(run)
-                env_cfg = EnvConfig(**{k: v for k, v in payload["env"].items() if k in EnvConfig.__dataclass_fields__})
+                env_cfg = from_mapping(EnvConfig, payload["env"], ignore_unknown=True)
                 env_cfg = replace(env_cfg, record=False, **({"shield_switch_m": 0.0} if flight == "alone" else {}),
                                   **({"shield_compile": False} if args.eager else {}))
                 policy, ckpt = "learned", run

@@ -13,12 +13,13 @@ from __future__ import annotations
 import json
 import shutil
 import tempfile
-from dataclasses import fields, replace
+from dataclasses import replace
 from pathlib import Path
 
 import torch
 from torch import nn
 
+from ..checks import from_mapping
 from ..env.cluster import GliderClusterEnv
 from ..env.reward import RewardConfig
 from ..keys import MAP, OBS
@@ -199,8 +200,8 @@ def recorded_inputs(checkpoint, agents: int | None = None, clusters: int = 2, se
     saved = dict(payload["env"]) | {"clusters": int(clusters), "record": False}
     if agents is not None:
         saved["agents"] = int(agents)
-    scn = ScenarioConfig(**{f.name: saved[f.name] for f in fields(ScenarioConfig) if f.name in saved})
-    onboard = OnboardConfig(**{f.name: saved[f.name] for f in fields(OnboardConfig) if f.name in saved})
+    scn = from_mapping(ScenarioConfig, saved, ignore_unknown=True)
+    onboard = from_mapping(OnboardConfig, saved, ignore_unknown=True)
     onboard = replace(onboard, conflict_map=int(payload["actor"].get("map_plans", 0)) > 0, shield_compile=compile)
     env = flight_stack(GliderClusterEnv(scn, WindConfig(), RewardConfig(), seed=seed, datalink=onboard.datalink),
                        onboard)
