@@ -187,7 +187,7 @@ class Trainer:
 
     # ------------------------------------------------------------------ the loop
     def train(self) -> dict:
-        cfg, c = self.cfg, self.counters
+        c = self.counters
         try:
             if c["iteration"] < self.teacher_iters:
                 self.teacher_stage()
