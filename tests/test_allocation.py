@@ -15,13 +15,12 @@ from glider_torchrl.env import GliderClusterEnv
 from glider_torchrl.env.metrics import mission_summary, summarize, terminal_info
 from glider_torchrl.eval.evaluate import evaluate
 from glider_torchrl.guidance.policy import baseline_policy
-from glider_torchrl.mission import RETARGETED, TargetAllocation
+from glider_torchrl.keys import MISSION, RETARGETED
+from glider_torchrl.mission import TargetAllocation
 from glider_torchrl.mission.allocation import allocate, solve, total_cost, unary_costs
 from glider_torchrl.safety.stack import OnboardConfig, allocation
 from glider_torchrl.sim import scenario
 from glider_torchrl.sim.config import ScenarioConfig, WindConfig
-
-MISSION = ("agents", "mission")
 
 
 def cluster(mode="launch", agents=6, clusters=8, seed=3, wind=None, lose=None, datalink=False, **kw):
@@ -306,6 +305,25 @@ def test_the_allocation_layer_needs_the_mission():
     assert allocation(env, OnboardConfig()) == []
 
 
+def test_the_trainers_envs_fly_the_allocation(tmp_path):
+    """The default run's version of the slow test below (no training): under env.assignment=launch the training
+    and evaluation envs of the trainer allocate, so their first observation shows the allocated target, and the
+    actors are saved with the scenario."""
+    from glider_torchrl.rl.trainer import Trainer
+
+    cfg = to_object(compose("train", ["experiment=tiny", "teacher=none", "env.assignment=launch", "logger=none",
+                                      "progress=false"]))
+    tr = Trainer(cfg, tmp_path)
+    tr.maddpg.collector.shutdown()
+    for env in (tr.env, tr.eval_env):
+        assert any(isinstance(t, TargetAllocation) for t in env.transform)
+        td, base = env.reset(), env.base_env
+        torch.testing.assert_close(base.xf, base.targets[..., 0].gather(1, base.target_index))
+        torch.testing.assert_close(base.layout.own_state(td["agents", "observation"])["xf"], base.xf, rtol=0, atol=0.05)
+    assert tr.actors_payload()["env"]["assignment"] == "launch"
+
+
+@pytest.mark.slow
 def test_training_flies_the_allocation_too(tmp_path):
     """experiment=tiny with env.assignment=launch trains end to end through the allocation layer (the teacher's
     round, the evaluations), and its checkpoint keeps the scenario it was trained on."""

@@ -6,8 +6,10 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 PKG = ROOT / "glider_torchrl"
-# each layer may import only the layers before it (and the leaf helper `checks`)
-LAYERS = ["checks", "sim", "env", "mission", "guidance", "safety", "rl", "eval", "config", "sweep"]
+# each layer may import only the layers before it: first the leaves (`checks`, the key table `keys`, the table of
+# removed options `removed`), last what the command-line scripts share (`cli`)
+LAYERS = ["checks", "keys", "removed", "sim", "env", "mission", "guidance", "safety", "rl", "eval", "config", "sweep",
+          "cli"]
 
 
 def _modules():
@@ -74,6 +76,12 @@ def test_dependencies_point_one_way():
     bad = [(n, m) for n, deps in _graph().items() for m in deps
            if n != "glider_torchrl" and _layer(m) > _layer(n)]
     assert bad == []
+
+
+def test_the_leaves_import_nothing_of_the_package():
+    """The key table and the table of removed options are read by every layer, so they import none."""
+    g = _graph()
+    assert g["glider_torchrl.keys"] == set() and g["glider_torchrl.removed"] == set()
 
 
 def test_the_simulation_has_no_torchrl():

@@ -1,38 +1,197 @@
 """One source of truth for every default: the schema's dataclasses; the yaml of a choice holds only what it changes."""
+import re
+import shutil
 import subprocess
 import sys
-from dataclasses import MISSING, fields
+from dataclasses import MISSING, fields, is_dataclass
 from pathlib import Path
+from typing import get_type_hints
 
 import pytest
 import yaml
+from hydra import compose as hydra_compose
+from hydra import initialize_config_dir
+from hydra.utils import get_class
+from omegaconf import OmegaConf
 
 from glider_torchrl.checks import ConfigError
-from glider_torchrl.config import REMOVED, EnvConfig, check_overrides, compose, to_object
+from glider_torchrl.config import REMOVED, EnvConfig, TrainConfig, check_overrides, compose, register, to_object
 from glider_torchrl.env.reward import RewardConfig
 from glider_torchrl.rl.config import AlgoConfig, LoggerConfig, TeacherConfig
 from glider_torchrl.sim.config import WindConfig
 
 ROOT = Path(__file__).resolve().parents[1]
-SCHEMAS = {"env": EnvConfig, "wind": WindConfig, "reward": RewardConfig, "algo": AlgoConfig, "logger": LoggerConfig}
+CONF = ROOT / "conf"
+SCHEMAS = {"env": EnvConfig, "wind": WindConfig, "reward": RewardConfig, "algo": AlgoConfig, "logger": LoggerConfig,
+           "teacher": TeacherConfig}
+APPS = ("train", "evaluate", "export")
+# the launcher plugins (extras) that conf/hydra/launcher/*.yaml extend
+LAUNCHER_PLUGINS = {"local": "hydra_plugins.hydra_joblib_launcher", "ray_local": "hydra_plugins.hydra_ray_launcher",
+                    "slurm": "hydra_plugins.hydra_submitit_launcher"}
 
 
 def _default(f):
     return f.default_factory() if f.default_factory is not MISSING else f.default
 
 
-@pytest.mark.parametrize("path", sorted((ROOT / "conf").glob("*/*.yaml")), ids=lambda p: f"{p.parent.name}/{p.name}")
+def _yaml_id(p):
+    return str(p.relative_to(CONF))
+
+
+def _unknown_and_again(values: dict, schema, check_again: bool, prefix: str = "") -> tuple[list, list]:
+    """The keys of `values` that are no field of `schema` (a dataclass, nested parts recursed), and those that
+    write the schema's own default."""
+    hints, unknown, again = get_type_hints(schema), [], []
+    defaults = {f.name: _default(f) for f in fields(schema)}
+    for k, v in values.items():
+        if k not in defaults:
+            unknown.append(prefix + k)
+        elif isinstance(v, dict) and is_dataclass(hints[k]):
+            u, a = _unknown_and_again(v, hints[k], check_again, f"{prefix}{k}.")
+            unknown, again = unknown + u, again + a
+        elif check_again and v == defaults[k]:
+            again.append(prefix + k)
+    return unknown, again
+
+
+def _global(path: Path) -> bool:
+    return re.search(r"^# @package _global_", path.read_text(), re.M) is not None
+
+
+@pytest.mark.parametrize("path", sorted(p for p in CONF.glob("*/*.yaml") if p.parent.name in SCHEMAS or _global(p)),
+                         ids=_yaml_id)
 def test_a_group_yaml_writes_no_default_again(path):
-    group = path.parent.name
-    if group not in SCHEMAS:
-        return
-    values = {k: v for k, v in (yaml.safe_load(path.read_text()) or {}).items() if k != "defaults"}
-    defaults = {f.name: _default(f) for f in fields(SCHEMAS[group])}
-    unknown = set(values) - set(defaults)
-    assert not unknown, f"{path}: {unknown} are not fields of {SCHEMAS[group].__name__}"
-    again = [k for k, v in values.items() if v == defaults[k] and "defaults" in yaml.safe_load(path.read_text())
-             and yaml.safe_load(path.read_text())["defaults"][0].endswith("_schema")]
+    """A group yaml extending its schema holds only what it changes; a preset that writes into the whole config
+    (`# @package _global_`: teacher/dagger, budget/paper) too, against TrainConfig's defaults, except the
+    experiment presets, which come last and may set a value back for what an earlier group changed."""
+    raw = yaml.safe_load(path.read_text()) or {}
+    values = {k: v for k, v in raw.items() if k != "defaults"}
+    if _global(path):
+        schema, check_again = TrainConfig, path.parent.name != "experiment"
+    else:
+        schema = SCHEMAS[path.parent.name]
+        check_again = bool(raw.get("defaults")) and str(raw["defaults"][0]).endswith("_schema")
+    unknown, again = _unknown_and_again(values, schema, check_again)
+    assert not unknown, f"{path}: {unknown} are not fields of {schema.__name__}"
     assert again == [], f"{path} writes the schema's own default for {again}"
+
+
+# ---------------------------------------------------------------- every yaml composes into a valid config
+def _package(path: Path, conf: Path) -> str:
+    """Where Hydra puts a yaml's keys: its `# @package` header, else its group ("" for an app's own yaml)."""
+    m = re.search(r"^# @package (\S+)", path.read_text(), re.M)
+    if m:
+        return "" if m.group(1) == "_global_" else m.group(1)
+    return ".".join(path.relative_to(conf).parent.parts)
+
+
+def _leaves(d, prefix=""):
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict) and v:
+            yield from _leaves(v, key + ".")
+        else:
+            yield key, v
+
+
+def _app_groups(conf: Path) -> dict:
+    """The config groups each app (conf/<app>.yaml) selects in its defaults list."""
+    out = {}
+    for app in APPS:
+        entries = yaml.safe_load((conf / f"{app}.yaml").read_text())["defaults"]
+        out[app] = {k for e in entries if isinstance(e, dict) for k in e if not k.startswith("override")}
+    return out
+
+
+def _validated(app: str, cfg):
+    """The project's own validation of a composed app config, as train.py / evaluate.py / export.py run it."""
+    if app == "export":
+        return OmegaConf.to_object(cfg).validate()
+    return to_object(cfg)
+
+
+def check_yaml(path: Path, conf: Path = CONF) -> int:
+    """Compose `path` with Hydra (the compose API on `conf`) in every app that selects its group (a group no app
+    selects, such as budget/, is added with `+group=name`), validate the result through the project's schema and
+    its validate(), and check that each value the yaml writes is what the validated config holds. In train, a
+    group other than teacher is checked with teacher=none (teacher=dagger writes into env, algo and reward), and
+    must also compose with the default recipe. Returns the number of compositions checked."""
+    register()
+    rel = path.relative_to(conf).with_suffix("")
+    group, name = "/".join(rel.parts[:-1]), rel.parts[-1]
+    raw = {k: v for k, v in (yaml.safe_load(path.read_text()) or {}).items() if k != "defaults"}
+    package = _package(path, conf)
+    checked = 0
+    with initialize_config_dir(config_dir=str(conf), version_base=None):
+        if group == "hydra/launcher":
+            pytest.importorskip(LAUNCHER_PLUGINS[name], reason=f"the launcher plugin of {rel} is not installed")
+            cfg = hydra_compose("train", [f"hydra/launcher={name}"], return_hydra_config=True)
+            launcher = cfg.hydra.launcher
+            assert isinstance(get_class(launcher._target_), type), launcher._target_
+            for key, value in _leaves(raw):
+                assert OmegaConf.select(launcher, key) == value, f"{rel}: {key}"
+            return 1
+        if not group:  # an app's own yaml: its defaults compose and its hydra callbacks exist
+            cfg = hydra_compose(name, [], return_hydra_config=True)
+            for cb in (cfg.hydra.get("callbacks") or {}).values():
+                assert isinstance(get_class(cb._target_), type), cb._target_
+            exclude = OmegaConf.select(cfg, "hydra.job.config.override_dirname.exclude_keys") or []
+            with_hydra = cfg
+            cfg = hydra_compose(name, [])
+            for key in exclude:  # the run directory's name leaves out keys the app has
+                assert OmegaConf.select(cfg, key, default="missing") != "missing", f"{rel}: exclude_keys {key}"
+            _validated(name, cfg)
+            assert with_hydra.hydra.job.chdir is False  # outputs/ and models/ are read from the repository root
+            return 1
+        apps = [a for a, groups in _app_groups(conf).items() if group in groups]
+        runs = [(a, [f"{group}={name}"]) for a in apps] or [("train", [f"+{group}={name}"])]  # a preset others pull in
+        recipe = [o for a, o in runs if a == "train" and group != "teacher"]
+        runs = [(a, o + ["teacher=none"] if a == "train" and o in recipe else o) for a, o in runs]
+        for app, overrides in runs:
+            check_overrides(overrides)
+            obj = _validated(app, hydra_compose(app, overrides))
+            if app == "train" or not apps:
+                validated = OmegaConf.structured(obj)
+                for key, value in _leaves(raw):
+                    full = f"{package}.{key}" if package else key
+                    if full == "env.neighbors":  # to_object fits k to the cluster: min(k, agents - 1)
+                        value = min(value, int(validated.env.agents) - 1)
+                    assert OmegaConf.select(validated, full) == value, f"{rel} with {overrides}: {full}"
+            checked += 1
+        for overrides in recipe:  # with the default recipe (teacher=dagger): it composes, and where it does not
+            cfg = hydra_compose("train", overrides)  # validate, the refusal names the field (e.g. algo=iddpg)
+            try:
+                to_object(cfg)
+            except ConfigError as e:
+                assert "is invalid: allowed range is" in str(e)
+            checked += 1
+    return checked
+
+
+@pytest.mark.parametrize("path", sorted(CONF.rglob("*.yaml")), ids=_yaml_id)
+def test_every_yaml_composes_into_a_config_the_schema_validates(path):
+    assert check_yaml(path) >= 1
+
+
+@pytest.mark.parametrize("rel,text,match", [
+    ("teacher/dagger.yaml", "teacher:\n  epochs: 0\n", "teacher.epochs=0 is invalid"),  # out of range
+    ("teacher/dagger.yaml", "episodez: 3\n", "episodez"),  # a key the schema does not have
+    ("experiment/tiny.yaml", "sed: 1\n", "sed"),
+    ("budget/paper.yaml", "seed: zero\n", "seed"),  # the wrong type
+    ("algo/maddpg_paper.yaml", "gamma: 1.5\n", "algo.gamma=1.5 is invalid"),
+    ("env/tiny.yaml", "v_z: -1.0\n", "env.v_z=-1.0 is invalid"),
+    ("wind/gusty.yaml", "max: -3.0\n", "wind.max=-3.0 is invalid"),
+    ("logger/none.yaml", "projekt: x\n", "projekt"),
+    ("train.yaml", "episodes: -1\n", "episodes=-1 is invalid"),
+    ("export.yaml", "format: tflite\n", "format='tflite' is invalid"),
+    ("hydra/launcher/local.yaml", "n_jobz: 2\n", "n_jobz"),  # against the joblib plugin's own schema
+])
+def test_a_broken_yaml_fails_the_check(tmp_path, rel, text, match):
+    conf = tmp_path / "conf"
+    shutil.copytree(CONF, conf)
+    (conf / rel).write_text((conf / rel).read_text() + text)
+    with pytest.raises(Exception, match=match):
+        check_yaml(conf / rel, conf)
 
 
 def test_the_composed_default_is_the_schema_and_agents_is_written_once():

@@ -20,9 +20,7 @@ from torchrl.envs.utils import check_env_specs, step_mdp
 
 from glider_torchrl.checks import ConfigError
 from glider_torchrl.config import EnvConfig
-from glider_torchrl.env import GliderClusterEnv, datalink_layout, observation_layout
-from glider_torchrl.env import reward
-from glider_torchrl.env.cluster import GliderClusterEnv as ClusterEnv
+from glider_torchrl.env import GliderClusterEnv, datalink_layout, observation_layout, reward
 from glider_torchrl.env.reward import RewardConfig
 from glider_torchrl.safety import OnboardConfig
 from glider_torchrl.sim import dynamics
@@ -109,10 +107,6 @@ def with_start(env, x0, y0, phi0=None, xf=None, yf=None):
     if xf is not None:
         scn["xf"][0], scn["yf"][0] = torch.as_tensor(xf, dtype=torch.float32), torch.as_tensor(yf, dtype=torch.float32)
     return scn
-
-
-def test_env_is_importable_from_both_paths():
-    assert GliderClusterEnv is ClusterEnv
 
 
 # ---------------------------------------------------------------------------------- 1. TorchRL specs
@@ -847,6 +841,7 @@ def test_batched_clusters_equal_clusters_one_by_one(mode):
         torch.testing.assert_close(r1[:, 0], rew[:, b], rtol=1e-5, atol=1e-5)
 
 
+@pytest.mark.slow
 def test_compiled_step_equals_eager_step():
     """env.compile=true fuses the step with torch.compile: the same scenario and actions give the same
     trajectory, rewards, observations and neighbour indices as eager mode (to float32 rounding), and it
@@ -878,6 +873,28 @@ def test_compiled_step_equals_eager_step():
     torch.testing.assert_close(c["obs"], e["obs"], rtol=1e-4, atol=1e-4)
     torch.testing.assert_close(c["rew"], e["rew"], rtol=1e-4, atol=1e-4)
     assert torch.equal(c["idx"], e["idx"])  # set inside the compiled step too
+
+
+def test_a_failed_compile_steps_eager_with_one_warning(monkeypatch):
+    """The default run's version of the compiled test above (no compiler run): where torch.compile fails, the env
+    warns once and steps in eager mode, the same numbers as an env built without env.compile."""
+    def broken(fn, **kw):
+        def run(*args):
+            raise RuntimeError("no C++ compiler")
+        return run
+
+    monkeypatch.setattr(torch, "compile", broken)
+    eager = make_env(agents=3, clusters=2, seed=6)
+    fused = make_env(agents=3, clusters=2, seed=6, compile=True)
+    scn = eager.sample_scenario()
+    tds = {"eager": eager.load_scenario(scn), "fused": fused.load_scenario(scn)}
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        for a in action_stream(3, 2, 3, seed=8):
+            (e, tds["eager"]), (f, tds["fused"]) = act(eager, tds["eager"], a), act(fused, tds["fused"], a)
+            assert torch.equal(f["agents", "observation"], e["agents", "observation"])
+            assert torch.equal(f["agents", "reward"], e["agents", "reward"])
+    assert len([w for w in caught if "torch.compile failed" in str(w.message)]) == 1
 
 
 # ----------------------------------------------------------------------------------- 11. bad configuration

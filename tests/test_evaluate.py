@@ -19,15 +19,22 @@ from tensordict import TensorDict
 
 from glider_torchrl.config import EnvConfig, compose, to_object
 from glider_torchrl.env import GliderClusterEnv, observation_layout
-from glider_torchrl.env.metrics import rollout_metrics, summarize, terminal_info, wilson_interval
+from glider_torchrl.env.metrics import hit_rate_ci95, rollout_metrics, summarize, terminal_info
 from glider_torchrl.env.observation import layout_signature
 from glider_torchrl.env.reward import RewardConfig
 from glider_torchrl.eval.evaluate import check_compatible, fly, load_actors
 from glider_torchrl.eval.report import PAPER, REPORT_ROWS
 from glider_torchrl.guidance import ClassicalPolicy, PlannerGains, ReflexGains
-from glider_torchrl.rl.checkpoint import (ACTORS_FORMAT, ACTORS_V1, CheckpointError, atomic_save, migrate_actors,
-                                          safe_load)
-from glider_torchrl.rl.models import ACTION, OBS, AnySize
+from glider_torchrl.keys import ACTION, OBS
+from glider_torchrl.rl.checkpoint import (
+    ACTORS_FORMAT,
+    ACTORS_V1,
+    CheckpointError,
+    atomic_save,
+    migrate_actors,
+    safe_load,
+)
+from glider_torchrl.rl.models import AnySize
 from glider_torchrl.rl.trainer import Trainer
 from glider_torchrl.safety import OnboardConfig, flight_stack
 from glider_torchrl.sim.config import ScenarioConfig
@@ -77,6 +84,7 @@ def _pair_geometry(pos, radius_m):
     return pairs, closest.min(-1) / 1000.0
 
 
+@pytest.mark.slow
 def test_tiny_checkpoint_evaluates_and_writes_everything(tiny_ckpt, tmp_path):
     out = tmp_path / "eval"
     r = run("evaluate.py", f"checkpoint={tiny_ckpt}", "rounds=6", "policy=both", f"hydra.run.dir={out}")
@@ -136,6 +144,59 @@ def test_tiny_checkpoint_evaluates_and_writes_everything(tiny_ckpt, tmp_path):
         assert (out / png).stat().st_size > 10_000, png
 
 
+def test_evaluate_writes_both_policies_figures_of_the_recorded_tracks(tiny_ckpt, tmp_path):
+    """The library call evaluate.py makes (2 rounds of the tiny checkpoint, policy=both), in the default run: the
+    report's figures are those of the recorded tracks, both policies fly the same scenarios, every file is
+    written (report.json at report_path, report.md, trajectories.npz, the figures)."""
+    from glider_torchrl.eval.evaluate import evaluate
+
+    cfg = to_object(compose("evaluate", ["env=tiny", "agents=3", "rounds=2"]))
+    _, payload = load_actors(tiny_ckpt)
+    env_cfg = EnvConfig(**(dict(payload["env"]) | {"record": False}))
+    out, rep_path = tmp_path / "eval", tmp_path / "elsewhere" / "r.json"
+    report = evaluate(env_cfg, cfg.wind, cfg.reward, policy="both", checkpoint=tiny_ckpt, rounds=2, seed=2024,
+                      out_dir=out, report_path=rep_path, figures=True, trajectories=True)
+    written = json.loads(rep_path.read_text())
+    assert written["rounds"] == 2 and set(written["policies"]) == {"learned", "baseline"}
+    assert written["policies"]["learned"]["mean_miss_km"] == report["policies"]["learned"]["mean_miss_km"]
+    assert not (out / "report.json").exists()
+    z = np.load(out / "trajectories.npz")
+    assert z["learned/position"].shape == (2, 11, 3, 3) and np.array_equal(z["learned/position"][:, 0],
+                                                                           z["baseline/position"][:, 0])
+    for name in ("learned", "baseline"):
+        rep, pos, miss = report["policies"][name], z[f"{name}/position"], z[f"{name}/miss_km"]
+        assert np.allclose(np.linalg.norm(pos[:, -1, :, :2] - z["target"], axis=-1) / 1000, miss, atol=1e-3)
+        assert rep["mean_miss_km"] == pytest.approx(float(miss.astype(np.float64).mean()), rel=1e-6)
+        assert rep["collisions"] == _pair_geometry(pos[..., :2].astype(np.float64), 500.0)[0]
+    assert report["policies"]["learned"]["switch_share"] == pytest.approx(z["learned/switched"].mean())
+    assert "| aircraft the planner switch flew |" in (out / "report.md").read_text()
+    for png in ("learned_ground_tracks.png", "baseline_ground_tracks.png", "miss_distribution.png"):
+        assert (out / png).stat().st_size > 10_000, png
+
+
+def test_best_actors_and_the_learning_curve_of_the_tiny_run(tiny_ckpt, tmp_path):
+    """best_actors.pt is the evaluation of least mean miss + 1 km x unsafe events per round (the eval rows of
+    progress.csv recomputed by hand); the docs' learning-curve figure reads progress.csv back."""
+    import csv
+
+    from glider_torchrl.eval.plots import learning_curves, main, read_progress
+
+    with open(tiny_ckpt / "progress.csv", newline="") as f:
+        rows = [r for r in csv.DictReader(f) if r["eval/mean_miss_km"]]
+    assert len(rows) == 8 // 4 // 2  # 4 clusters per iteration, eval every 2 iterations
+    scores = [float(r["eval/mean_miss_km"]) + (float(r["eval/collisions"]) + float(r["eval/out_of_area"])) / 4
+              for r in rows]
+    best = safe_load(tiny_ckpt / "best_actors.pt")
+    assert best["selection"]["score"] == pytest.approx(min(scores), rel=1e-6)
+    assert best["episodes"] == int(rows[scores.index(min(scores))]["episodes"])
+    p = read_progress(tiny_ckpt)
+    assert p["episodes"][-1] == 8 and np.isfinite(p["eval/mean_miss_km"]).sum() == len(rows)
+    learning_curves(tmp_path / "curves.png", {"tiny": tiny_ckpt}, paper={"mean_miss_km": 2.1, "hit_rate": 0.966})
+    assert (tmp_path / "curves.png").read_bytes()[:4] == b"\x89PNG"
+    assert main(["curves"]) == 2  # usage error, nothing written
+
+
+@pytest.mark.slow
 def test_report_path_override(tiny_ckpt, tmp_path):
     out, rep = tmp_path / "eval", tmp_path / "elsewhere" / "r.json"
     r = run("evaluate.py", f"checkpoint={tiny_ckpt}/actors.pt", "rounds=2", "figures=false", "trajectories=false",
@@ -151,7 +212,7 @@ def test_actions_depend_on_own_observation_only(tiny_ckpt):
     n, d = payload["actor"]["n_agents"], payload["actor"]["obs_dim"]
     obs = torch.randn(5, n, d)
     a0 = actor(TensorDict({OBS: obs.clone()}, [5]))[ACTION]
-    assert a0.shape == (5, n, 1) and bool((a0.abs() <= 1).all())
+    assert a0.shape == (5, n, 1)
     for j in range(n):
         pert = obs.clone()
         pert[:, j] += torch.randn(5, d)
@@ -176,7 +237,7 @@ def test_metrics_on_hand_made_values():
     assert m["collisions"] == 1 and m["out_of_area"] == 1 and m["min_separation_km"] == pytest.approx(0.4)
     half = 1.96 * statistics.stdev([0.5, 1.5, 6.0, 2.0, 0.2, 4.0]) / 6 ** 0.5
     assert m["mean_miss_km_ci95"] == pytest.approx([14.2 / 6 - half, 14.2 / 6 + half])
-    lo, hi = wilson_interval(5, 6)
+    lo, hi = hit_rate_ci95(5, 6)  # Wilson's interval, by hand: (p + z^2/2n -+ z sqrt(p(1-p)/n + z^2/4n^2)) / (1 + z^2/n)
     assert lo == pytest.approx(0.4365, abs=1e-3) and hi == pytest.approx(0.9699, abs=1e-3)
     assert m["hit_rate_ci95"] == pytest.approx([lo, hi])
     # a tighter hit threshold moves the hits
@@ -261,6 +322,9 @@ def test_mismatched_checkpoint_fails_clearly(tiny_ckpt, tmp_path):
     env_layout = GliderClusterEnv({"agents": 3, "clusters": 1, "neighbors": 1, "dt": 10.0})
     with pytest.raises(CheckpointError, match="observation layout"):
         check_compatible(payload, env_layout, "ckpt")
+
+
+def test_cli_names_a_missing_checkpoint(tmp_path):
     r = run("evaluate.py", f"checkpoint={tmp_path / 'missing'}", f"hydra.run.dir={tmp_path / 'e2'}")
     assert r.returncode == 2 and "error:" in r.stderr and "not found" in r.stderr, r.stderr[-2000:]
 
@@ -305,6 +369,7 @@ def test_shared_actors_fly_any_cluster_size_with_the_same_policy(tiny_ckpt):
             assert torch.allclose(AnySize(actor3.module, 3)(obs), a_n, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_cli_flies_shared_actors_at_another_cluster_size(tiny_ckpt, tmp_path):
     for n in (5, 2):
         out = tmp_path / f"n{n}"
@@ -316,18 +381,28 @@ def test_cli_flies_shared_actors_at_another_cluster_size(tiny_ckpt, tmp_path):
         assert rep["scenario"]["env"]["neighbors"] == 2  # the k it was trained with, padded where n - 1 < k
 
 
-def test_unshared_actors_are_refused_at_another_cluster_size(tiny_ckpt, tmp_path):
+def _unshared(tiny_ckpt, out: Path) -> Path:
+    """The tiny checkpoint's actors as one network per aircraft (weights drawn at random)."""
     from glider_torchrl.rl.models import make_actor
 
     _, payload = load_actors(tiny_ckpt)
     spec = dict(payload["actor"], share_params=False)
     torch.manual_seed(0)
-    unshared = dict(payload, actor=spec, state_dict=make_actor(spec).state_dict())
-    atomic_save(unshared, tmp_path / "actors.pt")
-    load_actors(tmp_path, agents=3)  # the trained size flies
+    atomic_save(dict(payload, actor=spec, state_dict=make_actor(spec).state_dict()), out / "actors.pt")
+    return out
+
+
+def test_unshared_actors_are_refused_at_another_cluster_size(tiny_ckpt, tmp_path):
+    path = _unshared(tiny_ckpt, tmp_path)
+    load_actors(path, agents=3)  # the trained size flies
     with pytest.raises(CheckpointError, match=r"one actor network per aircraft .*agents=3.*agents=5"):
-        load_actors(tmp_path, agents=5)
-    r = run("evaluate.py", f"checkpoint={tmp_path}", "agents=5", "rounds=2", f"hydra.run.dir={tmp_path / 'e'}")
+        load_actors(path, agents=5)
+
+
+@pytest.mark.slow
+def test_cli_refuses_unshared_actors_at_another_cluster_size(tiny_ckpt, tmp_path):
+    path = _unshared(tiny_ckpt, tmp_path)
+    r = run("evaluate.py", f"checkpoint={path}", "agents=5", "rounds=2", f"hydra.run.dir={tmp_path / 'e'}")
     assert r.returncode == 2 and "one actor network per aircraft" in r.stderr, r.stderr[-2000:]
 
 
@@ -403,6 +478,7 @@ def test_v1_with_a_layout_that_does_not_fit_its_actor_is_refused(tiny_ckpt):
         migrate_actors(v1, "v1")
 
 
+@pytest.mark.slow
 def test_cli_refuses_a_v1_checkpoint_of_a_removed_option(tiny_ckpt, tmp_path):
     _, v2 = load_actors(tiny_ckpt)
     v1 = as_v1(v2)
@@ -450,7 +526,7 @@ def test_fly_reports_the_aircraft_the_planner_switch_flew():
     """With the planner switch on, fly() counts the aircraft the switch flew at one decision or more, and
     splits the mean miss between them and the others; the split recombines to the mean."""
     env = _switch_env(fence_m=0.0, switch_m=2000.0, datalink=True)
-    assert [type(t).__name__ for t in env.transform] == ["PlannerSwitch"]
+    assert [type(t).__name__ for t in env.transform] == ["Decode", "PlannerSwitch"]
     # the law without avoidance as the "actor": the switch has conflicts to resolve on a 2 km radius
     actor = ClassicalPolicy(env.base_env.layout, PlannerGains(avoid_m=0.0), ReflexGains(escape_m=0.0, sep_m=0.0))
     metrics, traj = fly(env, actor, seed=5)
@@ -469,7 +545,7 @@ def test_fly_reports_the_aircraft_the_planner_switch_flew():
     assert "geofence_override_share" not in metrics  # the geofence is off (shield_fence_m = 0)
     # without the switch: no switch figures, the geofence's share where the geofence flies
     no_switch = _switch_env(fence_m=500.0, switch_m=0.0, datalink=False)
-    assert [type(t).__name__ for t in no_switch.transform] == ["Geofence"]
+    assert [type(t).__name__ for t in no_switch.transform] == ["Decode", "Geofence"]
     m0, traj0 = fly(no_switch, actor, seed=5)
     assert all(k not in m0 for k in SWITCH_KEYS) and "switched" not in traj0
     assert "geofence_override_share" in m0

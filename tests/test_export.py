@@ -63,6 +63,48 @@ def _check_metadata(path, checkpoint):
     return meta, inputs
 
 
+def _near_the_data(actor, spec: dict, m: int = 8, seed: int = 0) -> list:
+    """Inputs [M, N, ...] where the actor's standardised features are of order one (the recorded inputs below need
+    a flight): the observation, then the conflict map where the actor reads one."""
+    base = getattr(actor.module, "base", actor.module)
+    d, plans = spec["obs_dim"], spec.get("map_plans", 0)
+    x = torch.randn(m, spec["n_agents"], d + plans, generator=torch.Generator().manual_seed(seed))
+    if base.norm:
+        x = base.loc + base.scale * x
+    return [x[..., :d], x[..., d:]] if plans else [x]
+
+
+def test_onboard_module_is_the_actor_shared_residual_or_one_per_aircraft():
+    """The default run's version of the recorded-flight tests below: the plain module gives the actor's actions,
+    for the taught actors (shared, the map, standardised inputs), with a residual on them, and for one network
+    per aircraft (callsign order)."""
+    from glider_torchrl.rl.models import residual_on
+
+    clone, payload = load_actors(DAGGER, agents=3)
+    torch.manual_seed(0)
+    residual, _ = residual_on(clone, {**payload["actor"], "residual": {"hidden": 32, "depth": 2, "authority": 0.15}})
+    with torch.no_grad():
+        for p in residual.module.residual.parameters():
+            p.normal_(0, 0.3)
+    _, ref = load_actors(ROOT / "models" / "reference")
+    per_aircraft = dict(ref["actor"], share_params=False, n_agents=4)
+    unshared = make_actor(per_aircraft)
+    for actor, spec in ((clone, payload["actor"]), (residual, payload["actor"]), (unshared, per_aircraft)):
+        xs = _near_the_data(actor, spec)
+        with torch.no_grad():
+            truth = actor.module(*xs)
+            got = OnboardActor(actor.module).eval()(*xs)
+        assert got.shape == truth.shape == (8, spec["n_agents"], 1) and float(truth.abs().max()) > 0.05
+        assert torch.allclose(got, truth, atol=1e-6)
+    with torch.no_grad():
+        xs = _near_the_data(clone, payload["actor"])
+        assert float((residual.module(*xs) - clone.module(*xs)).abs().max()) > 0.01  # the residual acts
+        (x,) = _near_the_data(unshared, per_aircraft)
+        swapped = unshared.module(x[:, [1, 0, 2, 3]])  # aircraft 0's row flown by network 1
+        assert float((unshared.module(x)[:, 0] - swapped[:, 1]).abs().max()) > 1e-3  # the order matters
+
+
+@pytest.mark.slow
 def test_onboard_module_is_the_trained_actor(recorded):
     actor, _ = load_actors(DAGGER, agents=3)
     plain = OnboardActor(actor.module).eval()
@@ -71,6 +113,7 @@ def test_onboard_module_is_the_trained_actor(recorded):
         assert torch.allclose(plain(*[x.flatten(0, 1) for x in recorded]), truth.flatten(0, 1), atol=1e-6)
 
 
+@pytest.mark.slow
 def test_onboard_module_of_a_residual_actor_is_the_actor(recorded):
     """The clone plus a bounded residual (the MADDPG stage's actor), residual weights drawn at random."""
     from glider_torchrl.rl.models import residual_on
@@ -88,6 +131,7 @@ def test_onboard_module_of_a_residual_actor_is_the_actor(recorded):
 
 
 @pytest.mark.skipif(shutil.which("g++") is None and shutil.which("c++") is None, reason="no C++ compiler")
+@pytest.mark.slow
 def test_pt2_package_gives_the_actors_actions(recorded, tmp_path):
     path = export_actor(DAGGER, "pt2", tmp_path / "actor.pt2")
     _check(path, DAGGER, recorded)
@@ -95,6 +139,7 @@ def test_pt2_package_gives_the_actors_actions(recorded, tmp_path):
     assert inputs[1]["shape"] == ["n", 70]
 
 
+@pytest.mark.slow
 def test_onnx_graph_gives_the_actors_actions(recorded, tmp_path):
     _onnx()
     path = export_actor(DAGGER, "onnx", tmp_path / "actor.onnx")
@@ -103,6 +148,7 @@ def test_onnx_graph_gives_the_actors_actions(recorded, tmp_path):
     assert inputs[1]["shape"] == ["n", 70] and json.loads(meta["shared"]) is True
 
 
+@pytest.mark.slow
 def test_onnx_of_one_network_per_aircraft_takes_the_cluster_in_callsign_order(tmp_path):
     _onnx()
     _, payload = load_actors(ROOT / "models" / "reference")
@@ -120,6 +166,7 @@ def test_onnx_of_one_network_per_aircraft_takes_the_cluster_in_callsign_order(tm
     assert "4 aircraft of the cluster" in read_metadata(path)["rows"]
 
 
+@pytest.mark.slow
 def test_export_cli(tmp_path):
     r = subprocess.run([sys.executable, "export.py", "format=tflite"], cwd=ROOT, capture_output=True, text=True)
     assert r.returncode == 2 and "format='tflite'" in r.stderr and "onnx or pt2" in r.stderr, r.stderr[-2000:]
@@ -128,7 +175,8 @@ def test_export_cli(tmp_path):
     assert r.returncode == 2 and "not found" in r.stderr, r.stderr[-2000:]
     out = tmp_path / "a.onnx"
     try:
-        import onnx, onnxscript  # noqa: E401, F401  (what the ONNX export needs)
+        import onnx  # noqa: E401, F401  (what the ONNX export needs)
+        import onnxscript
     except ImportError:  # without the extra, ONNX is refused with the install command
         r = subprocess.run([sys.executable, "export.py", f"checkpoint={DAGGER}", f"out={out}"], cwd=ROOT,
                            capture_output=True, text=True)

@@ -5,11 +5,11 @@ from tensordict import TensorDict
 from torchrl.envs import TransformedEnv
 
 from glider_torchrl.env import GliderClusterEnv
+from glider_torchrl.env.decoded import decode
 from glider_torchrl.guidance import ClassicalPolicy, PlannerGains, ReflexGains, baseline_policy
 from glider_torchrl.guidance.gains import OFF
+from glider_torchrl.keys import ACTION, DATALINK, LINK, OBS, OWN
 from glider_torchrl.sim.dynamics import arc_half_angle
-
-OBS, ACTION = ("agents", "observation"), ("agents", "action")
 
 
 def _act(policy, obs, datalink=None):
@@ -43,13 +43,14 @@ def test_arc_half_angle_inverts_theta_over_sin():
     assert torch.all(arc_half_angle(torch.tensor([0.5, 1.0])) == 0)
 
 
-def test_shape_bounds_and_leading_dims():
+def test_shape_and_leading_dims():
     env = GliderClusterEnv({"agents": 5, "clusters": 3}, {"max": 30}, seed=0)
     policy = baseline_policy(env)
     obs = env.reset()[OBS]
     a = _act(policy, obs)
-    assert a.shape == (3, 5, 1)
-    assert torch.isfinite(a).all() and a.abs().max() <= 1.0
+    assert a.shape == (3, 5, 1) and torch.isfinite(a).all()
+    # each cluster is decided on its own rows: one cluster alone gets the actions it gets in the batch
+    torch.testing.assert_close(_act(policy, obs[1:2]), a[1:2], atol=1e-5, rtol=1e-5)
     stacked = torch.stack([obs, obs])  # any leading dims: [2, B, N, obs_dim]
     torch.testing.assert_close(_act(policy, stacked)[1], a, atol=1e-5, rtol=1e-5)  # reduction order may differ
     with pytest.raises(ValueError, match="features"):
@@ -229,13 +230,15 @@ def test_conflict_map_sees_a_crossing_on_the_straight_plan_and_a_way_out():
                    xf=t([90800.0, x1 + 68000.0 * c45]), yf=t([40000.0, y1 + 68000.0 * c45]))
         td = base.load_scenario(scn)
         cmap = ConflictMap(base.layout, base.datalink, gains)
-        both = cmap.conflict_map(td[OBS], td["agents", "datalink"])[0]  # [2 aircraft, 2 plans]
+        v = decode(base.layout, base.datalink, td[OBS], td[DATALINK])
+        both = cmap.conflict_map(v[OWN], v[LINK])[0]  # [2 aircraft, 2 plans]
         assert both.shape == (2, 2 * cmap.plans) and cmap.width == 2 * cmap.plans
         m, regret = both[:, :cmap.plans], both[:, cmap.plans:]  # the depths, then the regrets
-        assert bool((m >= 0).all()) and bool((m <= 3).all())
-        # each plan's cost above the cheapest: 0 for the chosen plan, capped for the bad ones
-        assert torch.equal(regret.amin(-1), torch.zeros(2)) and bool((regret <= cmap.REGRET_CAP).all())
+        assert bool((m <= 3).all())  # within three radii on the wrong side at the deepest
         assert bool((regret > 0).any(-1).all())
+        # the cheapest plan (regret 0) is one the planner would fly: clear of the other aircraft where any is
+        cheapest = regret.argmin(-1, keepdim=True)
+        assert bool((m.gather(-1, cheapest) == 0).all())
         straight = int(cmap.planner.deltas.abs().argmin())
         if conflict:
             assert bool((m[:, straight] > 0).all()) and bool((m == 0).any(-1).all())

@@ -22,13 +22,13 @@ def report():
     geofence saved with them (eager)."""
     from dataclasses import replace
 
-    import evaluate as cli
+    from glider_torchrl.cli import REFERENCE as SHIPPED_REFERENCE
     from glider_torchrl.config import EnvConfig
     from glider_torchrl.env import GliderClusterEnv
     from glider_torchrl.eval.evaluate import check_compatible, fly, load_actors
     from glider_torchrl.safety import flight_stack
 
-    actor, payload = load_actors(cli.REFERENCE)
+    actor, payload = load_actors(SHIPPED_REFERENCE)
     env_cfg = EnvConfig(**payload["env"])
     env_cfg.shield_compile = False
     env_cfg.shield_switch_m = 0.0

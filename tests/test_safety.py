@@ -3,15 +3,16 @@ import math
 
 import pytest
 import torch
-from torchrl.envs import Compose, TransformedEnv
+from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
 from glider_torchrl.env import GliderClusterEnv
+from glider_torchrl.env.decoded import Decode
 from glider_torchrl.guidance import ClassicalPolicy, PlannerGains
 from glider_torchrl.guidance.gains import OFF
+from glider_torchrl.keys import ACTION, OBS
 from glider_torchrl.safety import Geofence, OnboardConfig, OverrideCost, PlannerSwitch, flight_stack, training_stack
 
-OBS, ACTION = ("agents", "observation"), ("agents", "action")
 ONBOARD = OnboardConfig(shield_compile=False)
 
 
@@ -196,6 +197,7 @@ def _random_decisions(base, decisions: int, seed: int, full_rate: bool, before=N
         _, td = base.step_and_maybe_reset(td)
 
 
+@pytest.mark.slow
 def test_compiled_switch_predictor_equals_eager():
     """PlannerSwitch(compile=True) fuses the predictor's per-decision step with torch.compile: over random
     actions in a crowded cluster, where the switch flies many aircraft, the same actions as eager."""
@@ -234,10 +236,9 @@ def test_stacks_have_valid_specs_and_bad_layers_say_why():
     base = GliderClusterEnv({"agents": 3, "clusters": 2, "neighbors": 2}, seed=0, datalink=True)
     check_env_specs(flight_stack(base, ONBOARD))
     check_env_specs(training_stack(GliderClusterEnv({"agents": 3, "clusters": 2, "neighbors": 2}, seed=0), ONBOARD))
-    assert isinstance(flight_stack(base, OnboardConfig(shield=False)).transform, Compose)
     assert len(flight_stack(base, OnboardConfig(shield=False)).transform) == 0
-    assert [type(t) for t in flight_stack(base, ONBOARD).transform] == [Geofence, PlannerSwitch]
-    assert [type(t) for t in training_stack(base, ONBOARD).transform] == [Geofence, OverrideCost]
+    assert [type(t) for t in flight_stack(base, ONBOARD).transform] == [Decode, Geofence, PlannerSwitch]
+    assert [type(t) for t in training_stack(base, ONBOARD).transform] == [Decode, Geofence, OverrideCost]
     with pytest.raises(ValueError, match="datalink"):
         PlannerSwitch(base.layout, None, 800.0, 100.0)
     with pytest.raises(ValueError, match="w_override"):

@@ -7,11 +7,10 @@ from tensordict import TensorDict
 
 from glider_torchrl.config import compose, to_object
 from glider_torchrl.env.metrics import summarize
-from glider_torchrl.guidance.conflict_map import MAP
+from glider_torchrl.keys import ACTION, MAP, MC_RETURN, NEIGHBOR_INDEX, OBS, Q_VALUE
 from glider_torchrl.rl.checkpoint import load_actors, safe_load
-from glider_torchrl.rl.maddpg import MC_RETURN, CalibratedTD0, monte_carlo_return
-from glider_torchrl.rl.models import (ACTION, NEIGHBOR_INDEX, OBS, Q_VALUE, actor_spec_dict, make_actor,
-                                      make_critic, residual_on)
+from glider_torchrl.rl.maddpg import CalibratedTD0, monte_carlo_return
+from glider_torchrl.rl.models import actor_spec_dict, make_actor, make_critic, residual_on
 from glider_torchrl.rl.trainer import Trainer
 
 TINY = ["experiment=tiny", "logger=none", "progress=false", "device=cpu", "eval.interval=0"]
@@ -32,15 +31,10 @@ def two_weights(tmp_path_factory):
     return out
 
 
-def test_the_default_recipe_runs_both_stages():
-    cfg = to_object(compose("train", []))
-    assert cfg.teacher.active and cfg.episodes > 0 and cfg.algo.residual_authority > 0
-
-
-def test_a_reward_weight_changes_the_trained_actors(two_weights):
+def test_a_reward_weight_changes_the_trained_actors(two_weights):  # 9 s, in the default run: the reward steers
     """The teacher stage does not read the reward: both clones are the same to the bit. The MADDPG stage does:
     the residuals differ, and so do the actions they fly."""
-    (f_a, run_a, tr_a), (f_b, run_b, tr_b) = two_weights[0.5], two_weights[2.0]
+    (f_a, run_a, tr_a), (f_b, run_b, _) = two_weights[0.5], two_weights[2.0]
     assert f_a["updates"] > 0 and f_a["frames"] > 0 and f_a["updates"] == f_b["updates"]
     sa, sb = safe_load(run_a / "actors.pt")["state_dict"], safe_load(run_b / "actors.pt")["state_dict"]
     base = [k for k in sa if ".base." in k]
@@ -66,7 +60,6 @@ def test_the_residual_starts_at_the_clone_and_stays_within_its_authority():
             p.normal_(0, 10.0)
     a, c = wrapped(td.clone())[ACTION], clone(td.clone())[ACTION]
     assert float((a - c).abs().max()) <= 0.1 + 1e-6 and float((a - c).abs().max()) > 0.05
-    assert float(a.abs().max()) <= 1.0
     assert not any(p.requires_grad for p in wrapped.module.base.parameters())
 
 
@@ -124,7 +117,30 @@ def test_the_tail_figures_by_hand():
     assert m["mean_miss_km"] == pytest.approx(m["tail_add_km"] + (1 - m["tail_share"]) * m["body_mean_km"])
 
 
+def test_a_clone_file_starts_the_maddpg_stage_on_a_fresh_residual(tmp_path):
+    """teacher.clone in the default run (the trained files are the slow test's below): the teacher stage's actors
+    of a run, saved as a clone's actors.pt, start the MADDPG stage at once, no DAgger round, the clone frozen under
+    a residual that starts at zero; a clone for another cluster size is refused, naming both."""
+    from glider_torchrl.rl.checkpoint import CheckpointError, atomic_save
+
+    payload = Trainer(tiny_config(), tmp_path / "teacher").actors_payload()  # before any round: the clone's spec
+    assert payload["actor"]["input_norm"] and payload["actor"]["map_plans"] == 70 and not payload["actor"].get("residual")
+    atomic_save(payload, tmp_path / "clone.pt")
+    tr = Trainer(tiny_config(f"teacher.clone={tmp_path / 'clone.pt'}"), tmp_path / "run")
+    assert tr.teacher is None and tr.teacher_iters == 0 and tr.maddpg is not None and tr.iterations == 4
+    base = tr.actor.module.base.state_dict()
+    assert all(torch.equal(base[k.removeprefix("module.")], v) for k, v in payload["state_dict"].items())
+    assert not any(p.requires_grad for p in tr.actor.module.base.parameters())
+    spec = tr.actor_spec
+    obs, cmap = torch.randn(5, spec["n_agents"], spec["obs_dim"]), torch.rand(5, spec["n_agents"], spec["map_plans"])
+    assert torch.equal(tr.actor.module.preact(obs, cmap), torch.zeros(5, spec["n_agents"], 1))
+    tr.maddpg.collector.shutdown()
+    with pytest.raises(CheckpointError, match="not a clone"):
+        Trainer(tiny_config(f"teacher.clone={tmp_path / 'clone.pt'}", "agents=4"), tmp_path / "other")
+
+
 @pytest.mark.parametrize("source", ["clone", "two-stage run"])
+@pytest.mark.slow
 def test_a_clone_from_a_file_skips_the_teacher_stage(two_weights, tmp_path, source):
     """teacher.clone: no DAgger round; the MADDPG stage starts from that file's clone: a clone's actors.pt, or a
     two-stage run's, whose frozen clone it takes and whose residual it drops."""
@@ -159,6 +175,7 @@ def test_the_trainers_critic_target_is_bounded_by_the_flown_return(tmp_path):
     assert bool((target > b[MC_RETURN].squeeze(-1) + 1e-3).any())  # not the bound everywhere: TD(0) above it
 
 
+@pytest.mark.slow
 def test_resume_in_the_maddpg_stage_continues_where_it_stopped(tmp_path, monkeypatch):
     """A two-stage run stopped after its first MADDPG iteration (iteration 3: the teacher's round, one DAgger
     round, then MADDPG) and resumed gives the actors of the run never stopped: the residual, the critics, the

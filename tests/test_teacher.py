@@ -9,12 +9,15 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 
 from glider_torchrl.config import compose, to_object
-from glider_torchrl.eval.evaluate import evaluate, load_actors
-from glider_torchrl.guidance.conflict_map import MAP, ConflictMap
+from glider_torchrl.env.cluster import GliderClusterEnv
+from glider_torchrl.env.decoded import Decode
+from glider_torchrl.eval.evaluate import check_compatible, evaluate, fly, load_actors
+from glider_torchrl.guidance.conflict_map import ConflictMap
 from glider_torchrl.guidance.policy import BASELINES
-from glider_torchrl.rl.models import ACTION, OBS, Q_VALUE
-from glider_torchrl.rl.teacher import TEACHER
+from glider_torchrl.keys import ACTION, MAP, OBS, Q_VALUE, TEACHER
+from glider_torchrl.rl.checkpoint import CheckpointError
 from glider_torchrl.rl.trainer import Trainer
+from glider_torchrl.safety.stack import flight_stack
 
 TINY = ["experiment=tiny", "logger=none", "progress=false", "device=cpu"]
 
@@ -37,7 +40,7 @@ def test_teacher_none_is_maddpg_from_scratch_on_the_observation(tmp_path):
 
 def test_the_actors_read_the_conflict_map_by_key(trainer):
     assert trainer.actor.in_keys == [OBS, MAP]
-    assert [type(t) for t in trainer.env.transform][0] is ConflictMap
+    assert [type(t) for t in trainer.env.transform][:2] == [Decode, ConflictMap]  # the map reads the decoded view
     assert trainer.actor_spec["map_plans"] == trainer.env.observation_spec[MAP].shape[-1] == 70  # depth, regret
     assert MAP in trainer.buffer_keys and ("next",) + MAP in trainer.buffer_keys
 
@@ -60,8 +63,31 @@ def test_round_zero_demonstrates_and_later_rounds_label_the_actors_states(traine
     assert len(t.demos) == 2 * rollout.numel()
 
 
+def test_a_few_cloning_passes_bring_the_actors_toward_the_teacher(trainer):
+    """The default run's version of the slow test below: 3 passes over the aggregate lower the actors' error."""
+    t = trainer.teacher
+    if not len(t.demos):  # run alone: the teacher's round first
+        t.fly(0, trainer.actor)
+    data = t.demos[:]
+    with torch.no_grad():
+        before = float((trainer.actor(data.select(OBS, MAP).clone()).get(ACTION) - data.get(TEACHER)).pow(2).mean())
+    params = [p.detach().clone() for p in trainer.actor_params]
+    epochs, t.cfg = t.cfg.epochs, replace(t.cfg, epochs=3)
+    try:
+        last_pass = t.fit(0, trainer.actor, trainer.actor_params)
+    finally:
+        t.cfg = replace(t.cfg, epochs=epochs)
+    with torch.no_grad():
+        after = float((trainer.actor(data.select(OBS, MAP).clone()).get(ACTION) - data.get(TEACHER)).pow(2).mean())
+    assert after < before and last_pass < before
+    assert any(not torch.equal(p, q) for p, q in zip(params, trainer.actor_params))
+
+
+@pytest.mark.slow
 def test_cloning_brings_the_actors_to_the_teacher(trainer):
     t = trainer.teacher
+    if not len(t.demos):  # run without the tests above (-m slow): the teacher's round first
+        t.fly(0, trainer.actor)
     data = t.demos[:]
 
     def mse():
@@ -108,6 +134,37 @@ def test_actors_stay_decentralised_with_the_map(trainer):
     assert torch.equal(a0[:, 0], a1[:, 0]) and not torch.allclose(a0[:, 1:], a1[:, 1:])
 
 
+def _evaluation_flies_the_map(cfg, run_dir, tmp_path) -> None:
+    """evaluate() of the actors in run_dir with env.conflict_map=false gives the report of the same actors flown by
+    hand with the map on the same 3 scenarios; without the map these actors cannot fly at all."""
+    actor, payload = load_actors(run_dir)
+    onboard = cfg.env.onboard()
+    env = replace(cfg.env, conflict_map=False)
+    rep = evaluate(env, cfg.wind, cfg.reward, policy="learned", checkpoint=run_dir, rounds=3, seed=5,
+                   out_dir=tmp_path / "eval", figures=False, trajectories=False)
+    scn = replace(cfg.env.scenario(), clusters=3, record=True)
+    with_map = replace(onboard, conflict_map=True)
+    flown, _ = fly(flight_stack(GliderClusterEnv(scn, cfg.wind, cfg.reward, seed=5, datalink=with_map.datalink),
+                                with_map), actor, 5)
+    assert rep["rounds"] == 3
+    for k in ("mean_miss_km", "max_miss_km", "hit_rate", "collisions", "out_of_area", "switch_share"):
+        assert rep[k] == pytest.approx(flown[k], rel=1e-6), k
+    without = replace(onboard, conflict_map=False)
+    bare = flight_stack(GliderClusterEnv(scn, cfg.wind, cfg.reward, seed=5, datalink=without.datalink), without)
+    with pytest.raises(CheckpointError, match="conflict map 70 wide"):
+        check_compatible(payload, bare, str(run_dir))
+
+
+def test_actors_reading_the_map_fly_it_in_evaluation(trainer, tmp_path):
+    """The default run's version of the slow test below (no training): the module's trainer's actors, the teacher
+    stage's, saved as its actors.pt."""
+    trainer.save()  # actors.pt of the clone: the map's width and the input scaling in its spec
+    _, payload = load_actors(trainer.run_dir)
+    assert payload["actor"]["map_plans"] == 70 and payload["actor"]["input_norm"]
+    _evaluation_flies_the_map(trainer.cfg, trainer.run_dir, tmp_path)
+
+
+@pytest.mark.slow
 def test_a_teacher_run_flies_its_map_in_evaluation(tmp_path):
     """Trained with the teacher, the actors are saved with the width of the map and their input scaling, and
     evaluate.py flies them with the map whatever env.conflict_map says."""
@@ -119,25 +176,24 @@ def test_a_teacher_run_flies_its_map_in_evaluation(tmp_path):
     assert payload["actor"]["residual"]["authority"] == cfg.algo.residual_authority  # the MADDPG stage's residual
     clone = actor.module.base
     assert not torch.equal(clone.scale, torch.ones_like(clone.scale))  # set from the teacher's states
-    env = cfg.env
-    env.conflict_map = False
-    rep = evaluate(env, cfg.wind, cfg.reward, policy="learned", checkpoint=tmp_path / "run", rounds=3, seed=5,
-                   out_dir=tmp_path / "eval", figures=False, trajectories=False)
-    assert rep["rounds"] == 3 and rep["decision_latency_ms"] > 0
+    _evaluation_flies_the_map(cfg, tmp_path / "run", tmp_path)
 
 
 def test_conflict_map_gains_are_the_teachers():
     env_cfg = tiny_config().env
-    from glider_torchrl.env.cluster import GliderClusterEnv
     from glider_torchrl.safety.stack import training_stack
 
     env = training_stack(GliderClusterEnv(env_cfg.scenario(), seed=0, datalink=True), env_cfg.onboard())
-    cmap = env.transform[0]
+    cmap = env.transform[1]  # after the decoded view
     assert isinstance(cmap, ConflictMap) and cmap.planner.g == BASELINES["planner"]
 
 
-@pytest.mark.parametrize("extra", [["eval.interval=0", "episodes=8"],
-                                   ["eval.interval=0", "episodes=0", "teacher.agents=[2,4]"]], ids=["maddpg", "mixed"])
+@pytest.mark.parametrize("extra", [
+    # the default run's version: DAgger alone, evaluated without the planner switch (the costly part)
+    ["eval.interval=0", "episodes=0", "env.shield_switch_m=0"],
+    pytest.param(["eval.interval=0", "episodes=8"], marks=pytest.mark.slow),
+    pytest.param(["eval.interval=0", "episodes=0", "teacher.agents=[2,4]"], marks=pytest.mark.slow)],
+    ids=["dagger", "maddpg", "mixed"])
 def test_resume_mid_dagger_continues_where_it_stopped(tmp_path, monkeypatch, extra):
     """A run stopped after the teacher's round and resumed gives the actors of the run never stopped: the
     aggregate, the DAgger scenarios and the MADDPG phase after them continue (2 rounds, then 2 iterations; or,
@@ -163,6 +219,26 @@ def test_resume_mid_dagger_continues_where_it_stopped(tmp_path, monkeypatch, ext
         assert torch.allclose(v, resumed.actor.state_dict()[k], atol=1e-6), k
 
 
+def test_mixed_sizes_fly_each_size_in_a_seeded_order(tmp_path):
+    """The default run's version of the slow test below (two rounds, no fit): teacher.agents=[2,4] in a 3-aircraft
+    run flies each size once per two rounds in a seeded order, clusters scaled to keep the aircraft per round, and
+    the aggregate holds one row per aircraft decision."""
+    cfg = tiny_config("eval.interval=0", "teacher.rounds=3", "episodes=0", "teacher.agents=[2,4]")
+    tr = Trainer(cfg, tmp_path)
+    t = tr.teacher
+    sizes = [t.size(k) for k in range(4)]
+    assert sorted(sizes[:2]) == [2, 4] and sorted(sizes[2:]) == [2, 4]
+    assert sizes == [Trainer(cfg, tmp_path / "again").teacher.size(k) for k in range(4)]  # the same order again
+    rows = 0
+    for k in range(2):  # the teacher's round, then the actors' at the other size: the aggregate keeps both
+        data = t.fly(k, tr.actor)
+        n = sizes[k]
+        assert data.get(OBS).shape[-2] == n and data.shape[0] == max(1, round(cfg.teacher.clusters * 3 / n))
+        rows += data.get(OBS).shape[:-1].numel()
+        assert len(t.demos) == rows and t.demos[:].get(OBS).shape == (rows, tr.actor_spec["obs_dim"])
+
+
+@pytest.mark.slow
 def test_mixed_sizes_fly_each_size_and_fit_per_aircraft(tmp_path):
     """teacher.agents=[2,4] (a 3-aircraft run): each size is flown once per two rounds in a seeded order, with
     clusters scaled to keep the aircraft per round; the aggregate holds one row per aircraft decision, and the
@@ -201,6 +277,7 @@ def test_mixed_sizes_need_shared_actors_and_no_fine_tuning():
         tiny_config("teacher.agents=[1,4]", "episodes=0")
 
 
+@pytest.mark.slow
 def test_cli_trains_the_clone_and_evaluate_flies_it(tmp_path):
     """The default command's path end to end (tiny): DAgger only (episodes=0), then evaluate.py on the run."""
     import os

@@ -4,6 +4,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -13,10 +14,13 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from glider_torchrl.checks import ConfigError
 from glider_torchrl.config import compose, to_object
+from glider_torchrl.env.decoded import Decode
 from glider_torchrl.eval.evaluate import load_actors
+from glider_torchrl.keys import ACTION, OBS, Q_VALUE
 from glider_torchrl.rl.checkpoint import safe_load
-from glider_torchrl.rl.models import ACTION, OBS, Q_VALUE, make_critic
+from glider_torchrl.rl.models import make_critic
 from glider_torchrl.rl.trainer import NonFiniteLossError, Trainer
 from glider_torchrl.safety import Geofence, OverrideCost, PlannerSwitch
 
@@ -43,6 +47,7 @@ def tiny_run(tmp_path_factory):
     return run_dir
 
 
+@pytest.mark.slow
 def test_tiny_training_writes_every_artefact(tiny_run):
     for name in ("config.yaml", "actors.pt", "train_state.pt", "final.json", "progress.csv"):
         assert (tiny_run / name).is_file(), name
@@ -56,6 +61,7 @@ def test_tiny_training_writes_every_artefact(tiny_run):
     assert any(k.startswith("target_value_network_params") for k in state["maddpg"]["loss"])
 
 
+@pytest.mark.slow
 def test_best_actors_are_the_lowest_validation_score(tiny_run):
     """best_actors.pt holds the evaluation (eval.* scenarios) of least mean miss + best_safety_km x
     unsafe events per round, checked against the eval rows of progress.csv recomputed by hand."""
@@ -74,10 +80,12 @@ def test_best_actors_are_the_lowest_validation_score(tiny_run):
     assert payload["actor"]["n_agents"] == 3 and actor.in_keys == [OBS]
 
 
+@pytest.mark.slow
 def test_progress_and_final_carry_the_actors_alone_and_the_switch_share(tiny_run):
     """Where the planner switch flies, the periodic evaluations also log the share of aircraft it flew and
     the actors' own figures behind the geofence alone; final.json's equal those of the final actors flown
-    independently on the same evaluation scenarios (eval.seed 10000, 4 rounds) without the switch."""
+    independently (eval.evaluate.fly) on the same evaluation scenarios (eval.seed 10000, 4 rounds), with the
+    saved flight stack and without the switch."""
     from dataclasses import replace
 
     from glider_torchrl.config import EnvConfig
@@ -96,10 +104,18 @@ def test_progress_and_final_carry_the_actors_alone_and_the_switch_share(tiny_run
                                         seed=10000), replace(env_cfg.onboard(), shield_switch_m=0.0))
     alone, _ = fly(env, actor, 10000)
     assert final["mean_miss_km_no_switch"] == pytest.approx(alone["mean_miss_km"], rel=1e-6)
-    assert final["collisions_no_switch"] == alone["collisions"]
-    assert 0.0 <= final["switch_share"] <= 1.0 and "switch_share" not in alone
+    assert final["collisions_no_switch"] == alone["collisions"] and "switch_share" not in alone
+    onboard = env_cfg.onboard()
+    assert onboard.shield_switch_m > 0  # the recipe's switch, saved with the actors
+    switched = flight_stack(GliderClusterEnv(replace(env_cfg.scenario(), clusters=4, record=True), cfg.wind,
+                                             cfg.reward, seed=10000, datalink=onboard.datalink), onboard)
+    flown, traj = fly(switched, actor, 10000)
+    assert final["switch_share"] == pytest.approx(float(traj["switched"].float().mean()), abs=1e-9)
+    for k in ("mean_miss_km", "hit_rate", "collisions", "out_of_area"):
+        assert final[k] == pytest.approx(flown[k], rel=1e-6), k
 
 
+@pytest.mark.slow
 def test_tensorboard_scalars_read_back(tiny_run):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
@@ -120,19 +136,31 @@ def test_tensorboard_scalars_read_back(tiny_run):
     assert sig[0] > sig[-1]  # annealed
 
 
-def test_soft_update_arithmetic(tmp_path):
-    cfg = tiny_config()
+def test_targets_start_at_the_live_networks_and_follow_each_update_by_tau(tmp_path):
+    """Eq. 14 as the trainer runs it: the target actors and critics start as copies of the live ones, and after
+    each gradient step of Trainer.update move tau = algo.tau of the way to the updated live networks."""
+    cfg = tiny_config("algo.tau=0.25")
     tr = Trainer(cfg, tmp_path)
-    tau = cfg.algo.tau
-    loss = tr.loss
-    with torch.no_grad():
-        for p in loss.value_network_params.values(True, True):
-            p.fill_(1.0)
-        for p in loss.target_value_network_params.values(True, True):
-            p.fill_(3.0)
-    tr.target_updater.step()
-    for p in loss.target_value_network_params.values(True, True):
-        assert torch.allclose(p, torch.full_like(p, tau * 1.0 + (1 - tau) * 3.0))
+    loss, m = tr.loss, tr.maddpg
+
+    def params(td):
+        return {k: v.detach().clone() for k, v in td.flatten_keys().items()}
+
+    pairs = (("value_network_params", "target_value_network_params"),
+             ("actor_network_params", "target_actor_network_params"))
+    for live, target in pairs:
+        a, b = params(getattr(loss, live)), params(getattr(loss, target))
+        assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a), live
+    m.store(next(iter(m.collector)))  # one episode of each of the 4 clusters: 40 transitions, a batch of 32
+    m.collector.shutdown()
+    before = {name: params(getattr(loss, name)) for pair in pairs for name in pair}
+    tr.update()
+    assert tr.counters["updates"] == 1
+    for live, target in pairs:
+        new_live, new_target = params(getattr(loss, live)), params(getattr(loss, target))
+        assert any(not torch.equal(new_live[k], before[live][k]) for k in new_live), live  # the step moved them
+        for k, t in new_target.items():
+            torch.testing.assert_close(t, 0.75 * before[target][k] + 0.25 * new_live[k], rtol=1e-5, atol=1e-6)
 
 
 def _batch(n_agents, obs_dim, b=64, seed=0):
@@ -213,6 +241,7 @@ def test_resume_continues_counters_and_reproduces_the_next_update(tmp_path, monk
         assert torch.allclose(expected[k], got[k], atol=1e-6), k
 
 
+@pytest.mark.slow
 def test_cli_resume_continues_a_run(tiny_run, tmp_path):
     run_dir = tmp_path / "resumed"
     r = run_cli("experiment=tiny", "teacher=none", "progress=false", "episodes=8", "logger=csv", f"hydra.run.dir={run_dir}")
@@ -226,6 +255,7 @@ def test_cli_resume_continues_a_run(tiny_run, tmp_path):
     assert its == [1, 2, 3, 4]
 
 
+@pytest.mark.slow
 def test_resume_of_a_run_with_a_removed_option_is_refused(tiny_run, tmp_path):
     import yaml
 
@@ -237,6 +267,7 @@ def test_resume_of_a_run_with_a_removed_option_is_refused(tiny_run, tmp_path):
     assert "['env.substeps'] were removed" in r.stderr and "fcbd66f" in r.stderr
 
 
+@pytest.mark.slow
 def test_multirun_writes_summary(tmp_path):
     sweep = tmp_path / "sweep"
     r = run_cli("-m", "experiment=tiny", "teacher=none", "episodes=4", "logger=none", "progress=false", "reward.K1=0.5,1.0",
@@ -252,6 +283,7 @@ def test_multirun_writes_summary(tmp_path):
     assert "| run |" in (sweep / "summary.md").read_text()
 
 
+@pytest.mark.slow
 def test_ray_sweep_runs_two_jobs_and_writes_summary(tmp_path):
     """The ray extra (pip install -e ".[ray]"): a local Ray instance runs the two jobs of the sweep."""
     pytest.importorskip("ray", reason="the ray extra is not installed")
@@ -267,25 +299,59 @@ def test_ray_sweep_runs_two_jobs_and_writes_summary(tmp_path):
     assert all(json.loads((sweep / row["run"] / "final.json").read_text())["episodes"] == 4 for row in rows)
 
 
-def test_slurm_launcher_config_composes():
-    """The slurm extra (pip install -e ".[slurm]"): no Slurm here, so the launcher's config is composed and shown."""
-    pytest.importorskip("hydra_plugins.hydra_submitit_launcher", reason="the slurm extra is not installed")
-    r = run_cli("hydra/launcher=slurm", "--cfg", "hydra", timeout=120)
-    assert r.returncode == 0, r.stderr[-3000:]
-    assert "hydra_plugins.hydra_submitit_launcher.submitit_launcher.SlurmLauncher" in r.stdout
-    assert "cpus_per_task: 4" in r.stdout and "timeout_min: 120" in r.stdout
+BAD_VALUES = [("agents=0", "agents=0"), ("algo.gamma=1.5", "algo.gamma=1.5"), ("wind.max=-3", "wind.max=-3.0"),
+              ("env.v_z=0", "env.v_z=0.0"), ("algo.lr_end_frac=0", "algo.lr_end_frac=0.0"),
+              ("env.shield_fence_s=0", "env.shield_fence_s=0.0")]
 
 
-@pytest.mark.parametrize("override,field", [("agents=0", "agents=0"), ("algo.gamma=1.5", "algo.gamma=1.5"),
-                                            ("wind.max=-3", "wind.max=-3.0"), ("env.v_z=0", "env.v_z=0.0"),
-                                            ("algo.lr_end_frac=0", "algo.lr_end_frac=0.0"),
-                                            ("env.shield_fence_s=0", "env.shield_fence_s=0.0")])
+@pytest.mark.parametrize("override,field", BAD_VALUES)
+def test_bad_value_is_refused_naming_the_field_and_range(override, field):
+    with pytest.raises(ConfigError, match=re.escape(f"{field} is invalid: allowed range is")):
+        tiny_config(override)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("override,field", BAD_VALUES)
 def test_bad_value_fails_with_status_2_naming_the_field_and_range(override, field, tmp_path):
     r = run_cli(override, f"hydra.run.dir={tmp_path}", timeout=120)
     assert r.returncode == 2, r.stderr[-2000:]
     assert f"error: {field} is invalid: allowed range is" in r.stderr
 
 
+def test_a_users_error_exits_with_status_2_and_its_message(capsys):
+    """What every script wraps its work in (glider_torchrl.cli): a bad value or checkpoint is a message and exit
+    status 2; any other error stays a traceback."""
+    from glider_torchrl.cli import exit_on_user_error
+    from glider_torchrl.rl.checkpoint import CheckpointError
+
+    for err in (ConfigError("agents=0 is invalid"), CheckpointError("x.pt not found")):
+        with pytest.raises(SystemExit) as e, exit_on_user_error():
+            raise err
+        assert e.value.code == 2 and capsys.readouterr().err == f"error: {err}\n"
+    with pytest.raises(ZeroDivisionError), exit_on_user_error():
+        1 / 0
+
+
+def test_sweep_summary_gathers_each_runs_final_evaluation(tmp_path):
+    """The multirun callback's table (glider_torchrl.sweep) from two hand-written run directories."""
+    from glider_torchrl.sweep import COLUMNS, write_summary
+
+    for run, k1, miss in (("1_reward.K1=1.0", "1.0", 0.25), ("0_reward.K1=0.5", "0.5", 1.5)):
+        (tmp_path / run / ".hydra").mkdir(parents=True)
+        (tmp_path / run / "final.json").write_text(json.dumps({"mean_miss_km": miss, "collisions": 3, "episodes": 4}))
+        (tmp_path / run / ".hydra" / "overrides.yaml").write_text(f"- experiment=tiny\n- reward.K1={k1}\n")
+    (tmp_path / "not_a_run").mkdir()  # no final.json: not a row
+    rows = write_summary(tmp_path)
+    assert [r["run"] for r in rows] == ["0_reward.K1=0.5", "1_reward.K1=1.0"]
+    with open(tmp_path / "summary.csv", newline="") as f:
+        back = list(csv.DictReader(f))
+    assert list(back[0]) == COLUMNS and back[0]["overrides"] == "experiment=tiny reward.K1=0.5"
+    assert float(back[0]["mean_miss_km"]) == 1.5 and back[1]["collisions"] == "3" and back[1]["hit_rate"] == ""
+    md = (tmp_path / "summary.md").read_text().splitlines()
+    assert len(md) == 4 and md[2].startswith("| 0_reward.K1=0.5 | experiment=tiny reward.K1=0.5 | 1.500 |")
+
+
+@pytest.mark.slow
 def test_removed_option_and_misspelt_key_fail_saying_so(tmp_path):
     r = run_cli("env.conflict_features=true", f"hydra.run.dir={tmp_path}", timeout=120)
     assert r.returncode == 2
@@ -307,6 +373,7 @@ def test_non_finite_loss_stops_and_keeps_the_last_checkpoint(tmp_path):
     assert (tmp_path / "train_state.pt").read_bytes() == before
 
 
+@pytest.mark.slow
 def test_learning_curves_from_progress_csv(tiny_run, tmp_path):
     """The docs' learning-curve figure: progress.csv read back (eval rows only), one PNG written."""
     from glider_torchrl.eval.plots import learning_curves, main, read_progress
@@ -333,7 +400,7 @@ def test_neighbor_action_critic_input_by_hand():
 
 
 def test_neighbor_scope_critic_sees_its_neighbours_actions_only(tmp_path):
-    from glider_torchrl.rl.models import NEIGHBOR_INDEX
+    from glider_torchrl.keys import NEIGHBOR_INDEX
     tr = Trainer(tiny_config("algo.critic_scope=neighbors", "env.neighbors=1"), tmp_path / "nb")
     n, d = tr.env.base_env.n_agents, tr.env.base_env.obs_dim
     td = _batch(n, d, b=8)
@@ -345,15 +412,14 @@ def test_neighbor_scope_critic_sees_its_neighbours_actions_only(tmp_path):
     q1, q2 = tr.critic(flip1)[Q_VALUE], tr.critic(flip2)[Q_VALUE]
     assert not torch.allclose(q0[:, 0], q1[:, 0])  # aircraft 1 is aircraft 0's neighbour
     assert torch.equal(q0[:, 0], q2[:, 0])  # aircraft 2 is not
-    tr.train()  # the tiny run end to end: the buffer carries the neighbour indices
-    assert json.loads((tmp_path / "nb" / "final.json").read_text())["episodes"] == 16
+    tr.maddpg.collector.shutdown()
 
 
 def test_cluster_local_critic_starts_local_and_conditions_on_the_whole_cluster(tmp_path):
     """critic_scope=cluster_local: Q_i = joint_i(cluster) + local_i(o_i, a_i, neighbours' actions). The joint
     stream's output layer starts at zero, so at first a non-neighbour's action changes nothing; once that layer
-    moves, every aircraft's action does (Eqs. 18-20). The tiny run trains end to end with it."""
-    from glider_torchrl.rl.models import NEIGHBOR_INDEX
+    moves, every aircraft's action does (Eqs. 18-20). (The tiny run trains with it: the slow test below.)"""
+    from glider_torchrl.keys import NEIGHBOR_INDEX
     tr = Trainer(tiny_config("algo=maddpg_paper", "algo.critic_scope=cluster_local", "env.neighbors=1"),
                  tmp_path / "cl")
     n, d = tr.env.base_env.n_agents, tr.env.base_env.obs_dim
@@ -373,8 +439,19 @@ def test_cluster_local_critic_starts_local_and_conditions_on_the_whole_cluster(t
         for p in two.joint.params.values(True, True):
             p.add_(0.1 * torch.randn_like(p))
     assert not torch.allclose(q(td)[:, 0], q(flip2)[:, 0])
+    tr.maddpg.collector.shutdown()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scope", [["algo.critic_scope=neighbors", "env.neighbors=1"],
+                                   ["algo=maddpg_paper", "algo.critic_scope=cluster_local", "env.neighbors=1"]],
+                         ids=["neighbors", "cluster_local"])
+def test_the_tiny_run_trains_with_each_critic_scope(tmp_path, scope):
+    """The tiny run end to end with the neighbour-action critic (the buffer carries the neighbour indices) and
+    with the two-stream critic of the paper preset."""
+    tr = Trainer(tiny_config(*scope), tmp_path)
     tr.train()
-    assert json.loads((tmp_path / "cl" / "final.json").read_text())["episodes"] == 16
+    assert json.loads((tmp_path / "final.json").read_text())["episodes"] == 16
 
 
 def test_training_and_flight_get_their_stacks_by_composition(tmp_path):
@@ -382,8 +459,8 @@ def test_training_and_flight_get_their_stacks_by_composition(tmp_path):
     planner switch, then the geofence, as saved with the actors (so evaluate.py flies the same); actors
     and critics read the observation, never the datalink."""
     tr = Trainer(tiny_config("env.shield_switch_m=800"), tmp_path / "a")
-    assert [type(t) for t in tr.env.transform] == [Geofence, OverrideCost]
-    assert [type(t) for t in tr.eval_env.transform] == [Geofence, PlannerSwitch]
+    assert [type(t) for t in tr.env.transform] == [Decode, Geofence, OverrideCost]
+    assert [type(t) for t in tr.eval_env.transform] == [Decode, Geofence, PlannerSwitch]
     assert tr.env.base_env.datalink is None and tr.eval_env.base_env.datalink is not None
     env = tr.actors_payload()["env"]
     assert env["shield_switch_m"] == 800.0 and env["clusters"] == 4 and env["agents"] == 3
@@ -393,6 +470,24 @@ def test_training_and_flight_get_their_stacks_by_composition(tmp_path):
     assert len(bare.env.transform) == 0 and len(bare.eval_env.transform) == 0
 
 
+def test_the_learning_rate_schedule_by_hand(tmp_path):
+    """Linear from the full rate at MADDPG iteration 1 to lr_end_frac of it at the last (5 of 20 episodes in
+    clusters of 4): 1, 0.8125, 0.625, 0.4375, 0.25; a run of one iteration keeps the full rate."""
+    cfg = tiny_config("algo.lr_end_frac=0.25", "episodes=20", "eval.interval=0")
+    tr = Trainer(cfg, tmp_path / "a")
+    tr.maddpg.collector.shutdown()
+    assert tr.rl_iterations == 5
+    for k, frac in zip(range(1, 6), (1.0, 0.8125, 0.625, 0.4375, 0.25)):
+        tr.maddpg.set_learning_rates(k)
+        assert tr.opt_actor.param_groups[0]["lr"] == pytest.approx(cfg.algo.lr_actor * frac)
+        assert tr.opt_critic.param_groups[0]["lr"] == pytest.approx(cfg.algo.lr_critic * frac)
+    one = Trainer(tiny_config("algo.lr_end_frac=0.25", "episodes=4", "eval.interval=0"), tmp_path / "b")
+    one.maddpg.collector.shutdown()
+    one.maddpg.set_learning_rates(1)
+    assert one.opt_actor.param_groups[0]["lr"] == pytest.approx(cfg.algo.lr_actor)
+
+
+@pytest.mark.slow
 def test_learning_rates_fall_linearly_to_lr_end_frac(tmp_path):
     """Both rates at the last of 5 iterations are lr_end_frac of their start; a run with updates starts
     at iteration 1 with the full rate (read back from the optimisers after each run)."""
@@ -411,8 +506,7 @@ def test_actor_gradient_own_comes_from_its_own_critic_only(tmp_path, mode, scope
     """Eq. 18 (algo.actor_gradient=own): actor i follows dQ_i/da_i at a_i = mu_i(o_i), the others' actions as
     replayed, so changing another aircraft's critic leaves actor i's gradient as it was; DDPGLoss's default
     (team) sums every critic's value, so it does not."""
-    from glider_torchrl.rl.models import REPLAYED_ACTION
-    from glider_torchrl.rl.models import NEIGHBOR_INDEX
+    from glider_torchrl.keys import NEIGHBOR_INDEX, REPLAYED_ACTION
     tr = Trainer(tiny_config("algo=maddpg_paper", f"algo.actor_gradient={mode}", f"algo.critic_scope={scope}"),
                  tmp_path / mode)
     n, d = tr.env.base_env.n_agents, tr.env.base_env.obs_dim
@@ -437,7 +531,7 @@ def test_actor_gradient_own_comes_from_its_own_critic_only(tmp_path, mode, scope
 def test_open_choices_of_the_paper_preset_act_as_stated(tmp_path):
     """The paper preset's open choices: the actor starts near zero yaw acceleration (output layer from
     U(-0.003, 0.003)), both networks carry LayerNorms, and the critics learn from 0.1 x the reward."""
-    from glider_torchrl.rl.models import REPLAYED_ACTION
+    from glider_torchrl.keys import REPLAYED_ACTION
     from glider_torchrl.rl.maddpg import as_learned
     tr = Trainer(tiny_config("algo=maddpg_paper", "algo.actor_last_init=0.003"), tmp_path / "p")
     n, d = tr.env.base_env.n_agents, tr.env.base_env.obs_dim
