@@ -34,9 +34,10 @@ def decode(layout: Layout, datalink: Layout | None, obs: torch.Tensor, link: tor
 def view(td: TensorDictBase, layout: Layout, datalink: Layout | None) -> dict:
     """The step's decoded view, {OWN, LINK, SEEN} as dicts of tensors: the one `Decode` wrote in the stack, or
     decoded here from the step's observation and datalink where a layer or the planner runs on its own."""
-    if OWN in td.keys(True):
-        return {k: dict(td.get(k).items()) for k in (OWN, LINK, SEEN) if k in td.keys(True)}
-    return decode(layout, datalink, td.get(OBS), td.get(DATALINK, None))
+    if td.get(OWN, None) is None:
+        return decode(layout, datalink, td.get(OBS), td.get(DATALINK, None))
+    parts = {k: td.get(k, None) for k in (OWN, LINK, SEEN)}
+    return {k: dict(v.items()) for k, v in parts.items() if v is not None}
 
 
 class Decode(Transform):
