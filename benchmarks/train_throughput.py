@@ -27,15 +27,16 @@ from glider_torchrl.rl.trainer import Trainer  # noqa: E402
 def bench(overrides: list[str], iterations: int, updates: int, show_profile: bool) -> dict:
     cfg = to_train_config(compose("train", ["logger=none", "progress=false", "device=cpu", *overrides]))
     tr = Trainer(cfg, Path(tempfile.mkdtemp(prefix="train_bench_")))
-    it = iter(tr.collector)
-    data = next(it)  # warm-up and first data
-    tr.buffer.extend(data.select(*tr.buffer_keys).reshape(-1))
+    tr.start_maddpg()  # the MADDPG stage's parts (after the teacher stage where the recipe has one)
+    m = tr.maddpg
+    it = iter(m.collector)
+    m.store(next(it))  # warm-up and first data
     t0 = time.perf_counter()
     frames = 0
     for _ in range(iterations):
         data = next(it)
         frames += data.numel()
-        tr.buffer.extend(data.select(*tr.buffer_keys).reshape(-1))
+        m.store(data)
     collect_s = time.perf_counter() - t0
     for _ in range(5):
         tr.update()  # warm-up
@@ -54,20 +55,20 @@ def bench(overrides: list[str], iterations: int, updates: int, show_profile: boo
         print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=15))
     # phases of one update, timed separately
     phases = {}
-    batch = tr.buffer.sample()
-    t = time.perf_counter(); [tr.buffer.sample() for _ in range(20)]; phases["sample_ms"] = (time.perf_counter() - t) / 20 * 1e3
+    batch = m.buffer.sample()
+    t = time.perf_counter(); [m.buffer.sample() for _ in range(20)]; phases["sample_ms"] = (time.perf_counter() - t) / 20 * 1e3
     t = time.perf_counter()
     for _ in range(20):
-        losses = tr.loss(batch)
+        losses = m.loss(batch)
     phases["loss_forward_ms"] = (time.perf_counter() - t) / 20 * 1e3
     t = time.perf_counter()
     for _ in range(20):
-        losses = tr.loss(batch)
+        losses = m.loss(batch)
         (losses["loss_actor"] + losses["loss_value"]).backward()
     phases["forward_backward_ms"] = (time.perf_counter() - t) / 20 * 1e3
-    tr.opt_actor.zero_grad(), tr.opt_critic.zero_grad()
-    t = time.perf_counter(); [tr.target_updater.step() for _ in range(20)]; phases["soft_update_ms"] = (time.perf_counter() - t) / 20 * 1e3
-    tr.collector.shutdown()
+    m.opt_actor.zero_grad(), m.opt_critic.zero_grad()
+    t = time.perf_counter(); [m.target_updater.step() for _ in range(20)]; phases["soft_update_ms"] = (time.perf_counter() - t) / 20 * 1e3
+    m.collector.shutdown()
     return {"env_frames_per_s": frames / collect_s, "agent_steps_per_s": frames * tr.env.base_env.n_agents / collect_s,
             "grad_steps_per_s": updates / update_s, "agents": tr.env.base_env.n_agents, "clusters": tr.clusters,
             "batch_size": cfg.algo.batch_size, "critic_scope": cfg.algo.critic_scope, "threads": torch.get_num_threads(),

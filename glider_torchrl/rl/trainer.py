@@ -134,10 +134,10 @@ class Trainer:
         self.progress = ProgressFile(self.run_dir / "progress.csv")
         state = self._load_state(self.run_dir / "train_state.pt") if cfg.resume else None
         if self.teacher_iters == 0 or (state is not None and self.counters["iteration"] >= self.teacher_iters):
-            self._start_maddpg(state)
+            self.start_maddpg(state)
         self.logger = make_logger(cfg.logger, self.run_dir)
 
-    def _start_maddpg(self, state: dict | None = None) -> None:
+    def start_maddpg(self, state: dict | None = None) -> None:
         """Stage 2's parts. After a teacher, the actors become the frozen clone plus a bounded residual (its output
         layer at zero: the stage starts exactly at the clone)."""
         a = self.cfg.algo
@@ -193,7 +193,7 @@ class Trainer:
                 self.teacher_stage()
             if c["iteration"] < self.iterations:
                 if self.maddpg is None:
-                    self._start_maddpg()
+                    self.start_maddpg()
                 self.maddpg_stage()
         finally:
             if self.maddpg is not None:
