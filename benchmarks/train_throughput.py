@@ -83,7 +83,9 @@ def main() -> None:
     args = ap.parse_args()
     out = bench(args.overrides, args.iterations, args.updates, show_profile=True)
     # reference in the same run: the whole-cluster critic (Eqs. 18-20 as printed)
-    ref = bench([*args.overrides, "algo.critic_scope=cluster"], args.iterations, args.updates, show_profile=False)
+    # (without the conflict map: the recipe's critic reads it only with critic_scope=neighbors)
+    ref = bench([*args.overrides, "algo.critic_scope=cluster", "algo.critic_map=false"], args.iterations, args.updates,
+                show_profile=False)
     # and collection without the recipe's onboard geofence (env.shield=false), for its cost
     bare = bench([*args.overrides, "env.shield=false"], args.iterations, 5, show_profile=False)
     print("phases of one update:", json.dumps({k: v for k, v in out.items() if k.endswith("_ms")}))
