@@ -159,7 +159,7 @@ def check_yaml(path: Path, conf: Path = CONF) -> int:
                     assert OmegaConf.select(validated, full) == value, f"{rel} with {overrides}: {full}"
             checked += 1
         for overrides in recipe:  # with the default recipe (teacher=dagger): it composes, and where it does not
-            cfg = hydra_compose("train", overrides)  # validate, the refusal names the field (e.g. algo=iddpg)
+            cfg = hydra_compose("train", overrides)  # validate, the refusal names the field (e.g. algo=maddpg_paper)
             try:
                 to_object(cfg)
             except ConfigError as e:

@@ -107,6 +107,19 @@ def test_the_critic_reads_its_own_aircrafts_conflict_map():
     assert torch.equal(q0[:, [0, 2]], q1[:, [0, 2]]) and not torch.allclose(q0[:, 1], q1[:, 1])
 
 
+def test_the_independent_critic_reads_its_own_aircrafts_conflict_map():
+    """algo=iddpg under the default recipe: each critic reads its own (o, map, a) and nothing of the others."""
+    torch.manual_seed(0)
+    critic = make_critic(5, 3, 16, 2, False, True, "relu", map_plans=4)
+    td = TensorDict({OBS: torch.randn(8, 3, 5), ACTION: torch.rand(8, 3, 1), MAP: torch.rand(8, 3, 4)}, [8])
+    q0 = critic(td.clone())[Q_VALUE]
+    for key in (MAP, OBS, ACTION):
+        other = td.clone()
+        other[key][:, 1] += 1.0  # aircraft 1's only
+        q1 = critic(other)[Q_VALUE]
+        assert torch.equal(q0[:, [0, 2]], q1[:, [0, 2]]) and not torch.allclose(q0[:, 1], q1[:, 1]), key
+
+
 def test_the_tail_figures_by_hand():
     miss = torch.tensor([[0.1, 0.3, 2.0, 6.0]])
     z = torch.zeros(1, 4)

@@ -90,8 +90,9 @@ class AlgoConfig:
               "[0, 1] (a share of the normalised action range; 0: no residual)")
         for n in ("residual_hidden", "residual_depth"):
             check(getattr(self, n) >= 1, p + n, getattr(self, n), ">= 1")
-        check(not self.critic_map or (self.centralized_critic and self.critic_scope == "neighbors"),
-              p + "critic_map", self.critic_map, "false unless centralized_critic=true and critic_scope=neighbors")
+        check(not self.critic_map or not self.centralized_critic or self.critic_scope == "neighbors",
+              p + "critic_map", self.critic_map, "false for a centralised critic unless critic_scope=neighbors "
+              "(its own aircraft's map beside the whole cluster is not built)")
         return self
 
 

@@ -162,10 +162,10 @@ def residual_on(base: TensorDictModule, spec: dict, device="cpu") -> tuple[Tenso
 
 
 class ObsActionInput(nn.Module):
-    """(o_i, a_i) for each aircraft: its own observation and action."""
+    """(o_i, a_i) for each aircraft: its own observation (and conflict map, where the critic reads it) and action."""
 
-    def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        return torch.cat([obs, action], dim=-1)
+    def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
+        return torch.cat(inputs, dim=-1)
 
 
 def actions_seen(action: torch.Tensor, replayed: torch.Tensor | None) -> torch.Tensor:
@@ -254,8 +254,8 @@ def make_critic(obs_dim: int, n_agents: int, hidden: int, depth: int, centralize
     not centralized: each critic on its own aircraft only (IDDPG), shared or not.
     scope="neighbors" (centralized): each critic on its own (o, a) and its k neighbours' actions.
     scope="cluster_local" (centralized): each critic on the whole cluster, plus a local stream (`TwoStream`).
-    layer_norm: a LayerNorm after each hidden layer; map_plans > 0 (scope="neighbors" only): each critic also reads
-    its own aircraft's conflict map, map_plans wide. Critics read ("agents", "observation"), never the datalink."""
+    layer_norm: a LayerNorm after each hidden layer; map_plans > 0 (IDDPG, or scope="neighbors"): each critic also
+    reads its own aircraft's conflict map, map_plans wide. Critics read ("agents", "observation"), never the datalink."""
     act = ACTIVATIONS[activation]
     norm = hidden_norm(layer_norm, hidden)
     if reads_neighbors(centralized, scope) and neighbors <= 0:
@@ -266,8 +266,8 @@ def make_critic(obs_dim: int, n_agents: int, hidden: int, depth: int, centralize
                              share_params=share_params, device=device, depth=depth, num_cells=hidden,
                              activation_class=act, **norm)
 
-    if map_plans and not (centralized and scope == "neighbors"):
-        raise ValueError("algo.critic_map needs the neighbour-action critic (centralized, critic_scope=neighbors)")
+    if map_plans and centralized and scope != "neighbors":
+        raise ValueError("algo.critic_map: a centralised critic reads the map only with critic_scope=neighbors")
     local_cat = TensorDictModule(NeighborActionInput(),
                                  in_keys=[OBS, ACTION, NEIGHBOR_INDEX, REPLAYED_ACTION] + ([MAP] if map_plans else []),
                                  out_keys=[LOCAL_INPUT if scope == "cluster_local" else OBS_ACTION])
@@ -281,7 +281,8 @@ def make_critic(obs_dim: int, n_agents: int, hidden: int, depth: int, centralize
         mlp, cat = per_aircraft(obs_dim + map_plans + 1 + neighbors), local_cat
     elif centralized:
         mlp, cat = per_aircraft(n_agents * (obs_dim + 1)), joint_cat
-    else:  # IDDPG: its own (o, a) only
-        mlp = per_aircraft(obs_dim + 1)
-        cat = TensorDictModule(ObsActionInput(), in_keys=[OBS, ACTION], out_keys=[OBS_ACTION])
+    else:  # IDDPG: its own (o, a) only, and its own map where it reads one
+        mlp = per_aircraft(obs_dim + map_plans + 1)
+        cat = TensorDictModule(ObsActionInput(), in_keys=[OBS] + ([MAP] if map_plans else []) + [ACTION],
+                               out_keys=[OBS_ACTION])
     return TensorDictSequential(cat, ValueOperator(mlp, in_keys=[OBS_ACTION], out_keys=[Q_VALUE]))
