@@ -48,7 +48,10 @@ def main() -> None:
         _, td = env.step_and_maybe_reset(td)
     ms, out = {}, {}
     for name, m in maps.items():
-        mapped = lambda o, d: m.conflict_map(*(lambda v: (v[OWN], v[LINK]))(decode(env.layout, env.datalink, o, d)))  # noqa: E731
+        def mapped(o, d, m=m):  # the step's decode, then the map
+            v = decode(env.layout, env.datalink, o, d)
+            return m.conflict_map(v[OWN], v[LINK])
+
         mapped(*states[0])  # warm-up (the compile)
         t0 = time.perf_counter()
         out[name] = [mapped(o, d) for o, d in states]  # with the decode of the step

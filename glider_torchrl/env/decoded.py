@@ -34,9 +34,9 @@ def decode(layout: Layout, datalink: Layout | None, obs: torch.Tensor, link: tor
 def view(td: TensorDictBase, layout: Layout, datalink: Layout | None) -> dict:
     """The step's decoded view, {OWN, LINK, SEEN} as dicts of tensors: the one `Decode` wrote in the stack, or
     decoded here from the step's observation and datalink where a layer or the planner runs on its own."""
-    if td.get(OWN, None) is None:
-        return decode(layout, datalink, td.get(OBS), td.get(DATALINK, None))
     parts = {k: td.get(k, None) for k in (OWN, LINK, SEEN)}
+    if parts[OWN] is None:
+        return decode(layout, datalink, td.get(OBS), td.get(DATALINK, None))
     return {k: dict(v.items()) for k, v in parts.items() if v is not None}
 
 
@@ -48,8 +48,7 @@ class Decode(Transform):
         self.layout, self.datalink = layout, datalink
 
     def _decoded(self, td: TensorDictBase) -> dict:
-        obs = td.get(OBS)
-        return decode(self.layout, self.datalink, obs, td.get(DATALINK, None))
+        return decode(self.layout, self.datalink, td.get(OBS), td.get(DATALINK, None))
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
         shape = next_tensordict.get(OBS).shape[:-1]
