@@ -30,6 +30,26 @@ from .config import TeacherConfig
 from .models import AnySize
 
 
+class Perturbed(torch.nn.Module):
+    """A pilot whose action [.., N, 1] is perturbed (DART): plus white noise of std `noise` at each decision and a
+    bias of std `bias` drawn once per aircraft for the episode, from its own seeded generator; the pilot's own
+    action is kept under TEACHER (the label of a round the teacher flies). The env clamps what is flown."""
+
+    def __init__(self, pilot, noise: float, bias: float, seed: int):
+        super().__init__()
+        self.pilot, self.noise, self.bias = pilot, noise, bias
+        self.gen = torch.Generator().manual_seed(seed)
+        self.held = None
+
+    def forward(self, td: TensorDict) -> TensorDict:
+        td = self.pilot(td)
+        a = td.get(ACTION)
+        if self.held is None:
+            self.held = self.bias * torch.randn(a.shape, generator=self.gen).to(a)
+        td.set(TEACHER, a)
+        return td.set(ACTION, a + self.held + self.noise * torch.randn(a.shape, generator=self.gen).to(a))
+
+
 class Teacher:
     def __init__(self, cfg: TeacherConfig, train_cfg, device, batch_size: int):
         """train_cfg: the run's TrainConfig (its scenario, wind, reward and onboard layers)."""
@@ -91,12 +111,18 @@ class Teacher:
         env, teacher = self._env(n), self.policies[n]
         pilot = teacher if k == 0 else actor if n == self.n_train else TensorDictModule(
             AnySize(actor.module, self.n_train), in_keys=actor.in_keys, out_keys=actor.out_keys)
+        noisy = self.cfg.noise > 0 or self.cfg.noise_bias > 0
+        if noisy:
+            pilot = Perturbed(pilot, self.cfg.noise, self.cfg.noise_bias, seed=self.train_cfg.seed + 7919 + k)
         t0 = time.perf_counter()
         with set_exploration_type(ExplorationType.DETERMINISTIC):
             td = env.rollout(env.base_env.max_steps, pilot, callback=lambda *_: self.tick(1),
                              break_when_any_done=False)
         t1 = time.perf_counter()
-        td.set(TEACHER, td.get(ACTION) if k == 0 else self.label(td, teacher))
+        if k == 0 and not noisy:
+            td.set(TEACHER, td.get(ACTION))
+        elif k > 0:  # the teacher's action on the states the actors reached (with a noisy k = 0: Perturbed's)
+            td.set(TEACHER, self.label(td, teacher))
         # s: the round's flight (with the conflict map and the geofence) and the teacher's labels, all clusters
         self.timing = {"perf/round_flight_s": t1 - t0, "perf/teacher_label_s": time.perf_counter() - t1,
                        "train/teacher_agents": float(n)}
