@@ -952,6 +952,32 @@ def test_unreachable_geometry_says_so():
         GliderClusterEnv(env={"z0": 300.0, "clusters": 1})
 
 
+def test_area_scale_stretches_the_space_across_the_flight_and_keeps_the_paths():
+    """env.area_scale=2: space_y and both boxes twice as wide in y, x unchanged, half the density; every draw inside
+    the stretched boxes, with path lengths in the same window and the same spacings."""
+    env = make_env(agents=24, clusters=4, area_scale=2.0, seed=5)
+    c = env.cfg
+    assert (c.space_x, c.space_y, c.start_y, c.target_y, c.area_scale) == (105000.0, 150000.0, [30000.0, 120000.0],
+                                                                          [10000.0, 140000.0], 1.0)
+    assert c.density == pytest.approx(24 / (105 * 150) * 1000) and c.laid_out() is c
+    scn = env.sample_scenario()
+    x0, y0, phi0, xf, yf = (scn[k].double() for k in ("x0", "y0", "phi0", "xf", "yf"))
+    assert torch.all((x0 >= 5000) & (x0 <= 35000) & (y0 >= 30000) & (y0 <= 120000))
+    assert torch.all((xf >= 30000) & (xf <= 100000) & (yf >= 10000) & (yf <= 140000))
+    lo, hi = path_window(c, env.wind_cfg)
+    L = dynamics.turn_then_straight_length(x0, y0, phi0, xf, yf, V_XY / R_MAX)
+    assert torch.all(L >= lo - 1.0) and torch.all(L <= hi + 1.0)
+    assert float(y0.max() - y0.min()) > 60000.0  # the launches use the stretched box, not the paper's 45 km
+
+
+def test_a_cluster_too_dense_to_place_is_refused_naming_size_area_and_rules():
+    with pytest.raises(ConfigError) as err:
+        GliderClusterEnv(env={"agents": 60, "clusters": 2, "min_start_separation": 6000.0})
+    msg = str(err.value)
+    for part in ("cannot place 60 aircraft", "agents=60", "km^2", "env.min_start_separation=6000 m", "env.area_scale"):
+        assert part in msg, (part, msg)
+
+
 @pytest.mark.parametrize("shape", [(2, 3, 2), (2, 3), (2, 2, 1)])
 def test_wrong_action_shape_is_rejected(shape):
     env = make_env(agents=3, clusters=2)

@@ -121,6 +121,8 @@ def test_tiny_checkpoint_evaluates_and_writes_everything(tiny_ckpt, tmp_path):
         assert rep["min_separation_km"] == pytest.approx(float(closest_km.min()), abs=2e-3)
         outside = (pos[..., 0] < 0) | (pos[..., 0] > 105000.0) | (pos[..., 1] < 0) | (pos[..., 1] > 75000.0)
         assert rep["out_of_area"] == int(outside.any(1).sum())
+        assert rep["density_per_1000km2"] == pytest.approx(3 / (105.0 * 75.0) * 1000.0)
+        assert rep["closest_approach_p1_km"] == pytest.approx(float(np.quantile(closest_km, 0.01)), abs=2e-3)
         assert rep["scenario"]["decisions"] == steps and rep["scenario"]["env"]["dt"] == 10.0
     learned, baseline = report["policies"]["learned"], report["policies"]["baseline"]
     # the checkpoint carries the recipe's onboard layers: the actors fly with them, the law without
@@ -242,6 +244,11 @@ def test_metrics_on_hand_made_values():
     assert m["hit_rate_ci95"] == pytest.approx([lo, hi])
     # a tighter hit threshold moves the hits
     assert summarize(miss, coll, out, sep, hit_km=1.0)["hit_rate"] == pytest.approx(2 / 6)
+    # the closest approach's percentiles: 101 aircraft at 0, 0.01, ..., 1 km
+    z = torch.zeros(1, 101)
+    m = summarize(z, z, z, torch.arange(101.0).view(1, 101) / 100)
+    assert (m["closest_approach_p1_km"], m["closest_approach_p5_km"], m["closest_approach_median_km"]) == \
+        pytest.approx((0.01, 0.05, 0.5))
 
 
 def _rollout(done_last: bool) -> TensorDict:

@@ -49,7 +49,7 @@ class GliderClusterEnv(EnvBase):
         """datalink: also emit ("agents", "datalink") (what the planner switch reads). lose: (k, t_s), k aircraft
         of each cluster, drawn per round from a generator of their own (the scenarios stay the seed's), are lost
         over the step that ends at or after t_s seconds."""
-        self.cfg = from_mapping(ScenarioConfig, env or {}).validate()
+        self.cfg = from_mapping(ScenarioConfig, env or {}).validate().laid_out()
         self.wind_cfg = from_mapping(WindConfig, wind or {}).validate()
         self.reward_cfg = from_mapping(RewardConfig, reward_cfg or {}).validate()
         c = self.cfg

@@ -74,7 +74,8 @@ def summarize(miss_km: torch.Tensor, collisions: torch.Tensor, out_of_area: torc
         "body_mean_km": float(m[~tail].mean()) if bool((~tail).any()) else None,
         "collisions": int(round(float(collisions.sum()) / 2)),
         "min_separation_km": float(min_separation_km.min()),
-        # each aircraft's closest approach to any other over the flight: its 5th percentile and median (km)
+        # each aircraft's closest approach to any other over the flight: its 1st and 5th percentiles and median (km)
+        "closest_approach_p1_km": float(torch.quantile(min_separation_km.reshape(-1).double(), 0.01)),
         "closest_approach_p5_km": float(torch.quantile(min_separation_km.reshape(-1).double(), 0.05)),
         "closest_approach_median_km": float(min_separation_km.reshape(-1).double().median()),
         "out_of_area": int(out_of_area.sum()),

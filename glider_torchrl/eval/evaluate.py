@@ -90,6 +90,7 @@ def fly(env: TransformedEnv, policy, seed: int) -> tuple[dict, dict]:
     traj["miss_km"] = miss
     hit_km = env.base_env.reward_cfg.hit_km
     metrics = summarize(**terminal, hit_km=hit_km)
+    metrics["density_per_1000km2"] = env.base_env.cfg.density
     metrics.update(mission_summary(traj["position"][-1, ..., :2], traj["lost"][-1], traj["target_set"],
                                    traj["target_values"], traj["target_index"], hit_km))
     if RETARGETED in td["next"].keys(True):  # in-flight reallocations (env.assignment=dynamic)

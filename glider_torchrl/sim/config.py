@@ -5,7 +5,7 @@ names the field and its allowed range. Units: m, s, rad (deg where a name says s
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from ..checks import check, check_interval
 
@@ -55,6 +55,9 @@ class ScenarioConfig:
     # value of each target of the set, in set order (len agents, each > 0); []: every target worth 1. The
     # allocation then maximises the value reached
     target_values: list = field(default_factory=list)
+    # stretches the task space and both boxes across the flight (y), every path's length kept: a larger cluster at a
+    # chosen density (96 aircraft at 2 fly at the density of 48 in the paper's space)
+    area_scale: float = 1.0
     record: bool = False  # keep whole trajectories (position, heading, yaw rate, action, wind)
     compile: bool = False  # torch.compile the step: faster at large B, costs a compile at start
 
@@ -79,9 +82,25 @@ class ScenarioConfig:
         """m, minimum turn radius v / r_max."""
         return self.v_xy / self.yaw_rate_max
 
+    @property
+    def density(self) -> float:
+        """Aircraft per 1000 km^2 of task space."""
+        return int(self.agents) / (self.space_x * self.space_y) * 1e9
+
+    def laid_out(self) -> "ScenarioConfig":
+        """This scenario with space_y, start_y and target_y times `area_scale`, and area_scale then 1: what the env
+        and every layer read. Idempotent."""
+        k = float(self.area_scale)
+        if k == 1.0:
+            return self
+        check(k > 0, "env.area_scale", k, "> 0")
+        return replace(self, area_scale=1.0, space_y=k * self.space_y, start_y=[k * float(v) for v in self.start_y],
+                       target_y=[k * float(v) for v in self.target_y])
+
     def validate(self) -> "ScenarioConfig":
         p = "env."
         check(int(self.agents) >= 1, "agents", self.agents, "integer >= 1")
+        check(self.area_scale > 0, p + "area_scale", self.area_scale, "> 0 (1: the paper's task space)")
         check(int(self.clusters) >= 1, p + "clusters", self.clusters, "integer >= 1")
         check(self.v_xy > 0, p + "v_xy", self.v_xy, "> 0 m/s")
         check(self.v_z > 0, p + "v_z", self.v_z, "> 0 m/s")

@@ -98,7 +98,17 @@ def sample(env: ScenarioConfig, wind: WindConfig, batch: int, gen: torch.Generat
         conflict &= ~torch.eye(n, dtype=torch.bool, device=device)
         blocking = acc.unsqueeze(1) | (redo.unsqueeze(1) & lower)  # j accepted, or redrawn with j < i
         acc = acc | (redo & found & ~(conflict & blocking).any(-1))
+    placed = acc.sum(-1)
     raise ConfigError(
-        f"env: could not draw a reachable scenario in {MAX_ATTEMPTS} rounds: no target in env.target_x/"
-        f"env.target_y within path lengths [{lo:.0f}, {hi:.0f}] m of a launch point in env.start_x/env.start_y "
-        f"with env.heading_deg, at env.min_start_separation/env.min_target_separation/env.launch_clear_m; widen the boxes")
+        f"env: cannot place {n} aircraft per cluster: after {MAX_ATTEMPTS} rounds {int((placed < n).sum())} of "
+        f"{batch} clusters hold only {int(placed.min())}-{int(placed.max())}. Size: agents={n}; area: launch box "
+        f"env.start_x x env.start_y {_km2(env.start_x, env.start_y):.0f} km^2, target box env.target_x x env.target_y "
+        f"{_km2(env.target_x, env.target_y):.0f} km^2, {env.density:.1f} aircraft per 1000 km^2 of task space; rules: "
+        f"launches env.min_start_separation={env.min_start_separation:.0f} m apart, targets "
+        f"env.min_target_separation={env.min_target_separation:.0f} m apart, straight launch tracks "
+        f"env.launch_clear_m={env.launch_clear_m:.0f} m apart for env.launch_clear_s={env.launch_clear_s:g} s, path "
+        f"lengths in [{lo:.0f}, {hi:.0f}] m. Fewer aircraft, a larger space (env.area_scale) or looser rules place them")
+
+
+def _km2(xs, ys) -> float:
+    return (float(xs[1]) - float(xs[0])) * (float(ys[1]) - float(ys[0])) / 1e6
