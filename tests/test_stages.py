@@ -213,6 +213,31 @@ def test_an_n_step_target_sums_the_flown_rewards_then_bootstraps(tmp_path):
     assert bool(b[:, 0].get(STEPS_TO_NEXT).eq(n).all()) and bool(b[:, T - 2].get(STEPS_TO_NEXT).eq(2).all())
 
 
+def test_a_pair_of_critics_is_fitted_to_the_minimum_of_their_targets(tmp_path):
+    """algo.critics=2: the critic loss is sum_i mean (Q_i(s, a) - y)^2 with y = r + g (1 - terminated)
+    min_j Q'_j(s', mu'(s')), computed here by hand from the pair's live and target parameters."""
+    tr = Trainer(tiny_config("algo.critics=2", "algo.q_lower_bound=false", "teacher=none"), tmp_path)
+    m, g = tr.maddpg, tr.cfg.algo.gamma
+    m.store(next(iter(m.collector)))
+    m.collector.shutdown()
+    b = m.buffer.sample()
+    loss = m.loss(b.clone())["loss_qvalue"]
+    nxt = b["next"].clone()
+    with m.loss.target_actor_network_params.to_module(m.loss.actor_network):
+        m.loss.actor_network(nxt)
+    q_next, q_now = [], []
+    for j in range(2):
+        with m.loss.target_qvalue_network_params[j].to_module(m.loss.qvalue_network):
+            q_next.append(m.loss.qvalue_network(nxt.clone()).get(Q_VALUE))
+        with m.loss.qvalue_network_params[j].to_module(m.loss.qvalue_network):
+            q_now.append(m.loss.qvalue_network(b.clone()).get(Q_VALUE))
+    assert not torch.allclose(q_next[0], q_next[1])  # two critics, not one twice
+    done = b.get(("next",) + TERMINATED).float()
+    y = b.get(("next",) + REWARD) + g * (1 - done) * torch.minimum(*q_next)
+    expected = sum((q - y).pow(2).mean() for q in q_now)
+    torch.testing.assert_close(loss, expected, rtol=1e-4, atol=1e-5)
+
+
 @pytest.mark.slow
 def test_resume_in_the_maddpg_stage_continues_where_it_stopped(tmp_path, monkeypatch):
     """A two-stage run stopped after its first MADDPG iteration (iteration 3: the teacher's round, one DAgger
