@@ -35,4 +35,3 @@ LOCAL_INPUT = (AGENTS, "local_obs_action")  # the local stream's input (critic_s
 Q_VALUE = (AGENTS, "state_action_value")
 REPLAYED_ACTION = (AGENTS, "replayed_action")  # the action stored in the buffer, beside the actor's own
 MC_RETURN = (AGENTS, "mc_return")  # the discounted return the episode flown gave from a transition on
-STEPS_TO_NEXT = (AGENTS, "steps_to_next_obs")  # decisions between a transition's state and its "next" (algo.n_step)

@@ -43,6 +43,7 @@ REMOVED = {
     "algo.actor_authority": Removed("with algo.actor_residual", 0.0),
     "algo.actor_update_every": Removed("no gain"),
     "algo.actor_warmup_updates": Removed("no gain"),
+    "algo.n_step": Removed("n-step targets did not stop the residual's tail growing", 1, "957fda8"),
 }
 RENAMED: dict[str, str] = {}
 

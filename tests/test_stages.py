@@ -7,7 +7,7 @@ from tensordict import TensorDict
 
 from glider_torchrl.config import compose, to_object
 from glider_torchrl.env.metrics import summarize
-from glider_torchrl.keys import ACTION, MAP, MC_RETURN, NEIGHBOR_INDEX, OBS, Q_VALUE, REWARD, STEPS_TO_NEXT, TERMINATED
+from glider_torchrl.keys import ACTION, MAP, MC_RETURN, NEIGHBOR_INDEX, OBS, Q_VALUE, REWARD, TERMINATED
 from glider_torchrl.rl.checkpoint import load_actors, safe_load
 from glider_torchrl.rl.maddpg import CalibratedTD0, monte_carlo_return
 from glider_torchrl.rl.models import actor_spec_dict, make_actor, make_critic, residual_on
@@ -186,31 +186,6 @@ def test_the_trainers_critic_target_is_bounded_by_the_flown_return(tmp_path):
     target = m.loss.value_estimator.value_estimate(b).squeeze(-1)
     assert bool((target >= b[MC_RETURN].squeeze(-1) - 1e-5).all())
     assert bool((target > b[MC_RETURN].squeeze(-1) + 1e-3).any())  # not the bound everywhere: TD(0) above it
-
-
-def test_an_n_step_target_sums_the_flown_rewards_then_bootstraps(tmp_path):
-    """algo.n_step=3: a stored transition's target is r_t + g r_t+1 + g^2 r_t+2 + g^3 Q'(s_t+3, mu'(s_t+3)), computed
-    here by hand from the episode flown and the target critic; near t_f the window shortens and Q' is not added."""
-    n, tr = 3, Trainer(tiny_config("algo.n_step=3", "teacher=none"), tmp_path)
-    m, g = tr.maddpg, tr.cfg.algo.gamma
-    data = next(iter(m.collector))
-    m.collector.shutdown()
-    T = data.shape[1]
-    m.store(data.clone())
-    b = m.buffer[:].reshape(data.shape)  # the buffer in the order stored: [B, T]
-    r = data.get(("next",) + REWARD)
-    targets = m.loss._cached_target_params  # the target actor and critic, as DDPGLoss's own loss_value passes them
-    target = m.loss.value_estimator.value_estimate(b.clone(), target_params=targets)
-    for t in (0, T - 2):
-        steps = min(n, T - t)
-        summed = sum(g ** k * r[:, t + k] for k in range(steps))
-        nxt = data[:, t + steps - 1]["next"].clone()
-        with targets.to_module(m.loss.actor_critic):
-            m.loss.actor_critic(nxt)
-        done = data[:, t + steps - 1].get(("next",) + TERMINATED).float()
-        expected = summed + g ** steps * (1 - done) * nxt.get(Q_VALUE)
-        torch.testing.assert_close(target[:, t], expected, rtol=1e-5, atol=1e-5)
-    assert bool(b[:, 0].get(STEPS_TO_NEXT).eq(n).all()) and bool(b[:, T - 2].get(STEPS_TO_NEXT).eq(2).all())
 
 
 def test_a_pair_of_critics_is_fitted_to_the_minimum_of_their_targets(tmp_path):

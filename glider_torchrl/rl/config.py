@@ -60,9 +60,6 @@ class AlgoConfig:
     critic_map: bool = False
     # Cal-QL: the critic's TD(0) target is at least the Monte-Carlo return of the episode flown (rl.maddpg)
     q_lower_bound: bool = False
-    # the critic's target sums this many rewards before it bootstraps (1: TD(0), Eqs. 15-17): a larger n carries the
-    # terminal miss (Eq. 9) back to the decisions that caused it in fewer backups
-    n_step: int = 1
     # critics per aircraft: 1, DDPGLoss; 2, TorchRL's TD3Loss with its target the minimum of the pair (clipped double
     # Q; RLPD's ensemble at E = 2) and no target-policy noise: a pessimistic target where the critics disagree
     critics: int = 1
@@ -92,7 +89,6 @@ class AlgoConfig:
         check(self.reward_scale > 0, p + "reward_scale", self.reward_scale, "> 0")
         check(self.actor_last_init >= 0, p + "actor_last_init", self.actor_last_init, ">= 0")
         check(self.critics in (1, 2), p + "critics", self.critics, "1 (DDPGLoss) or 2 (the minimum of a pair)")
-        check(self.n_step >= 1, p + "n_step", self.n_step, ">= 1 (1: TD(0))")
         check(self.actor_preact_reg >= 0, p + "actor_preact_reg", self.actor_preact_reg, ">= 0")
         check(0 <= self.residual_authority <= 1, p + "residual_authority", self.residual_authority,
               "[0, 1] (a share of the normalised action range; 0: no residual)")

@@ -19,8 +19,7 @@ from torchrl.modules import AdditiveGaussianModule
 from torchrl.objectives import DDPGLoss, SoftUpdate, TD3Loss, ValueEstimators
 from torchrl.objectives.value import TD0Estimator
 
-from ..keys import (ACTION, DONE, MAP, MC_RETURN, NEIGHBOR_INDEX, OBS, Q_VALUE, REPLAYED_ACTION, REWARD,
-                    STEPS_TO_NEXT, TERMINATED)
+from ..keys import ACTION, DONE, MAP, MC_RETURN, NEIGHBOR_INDEX, OBS, Q_VALUE, REPLAYED_ACTION, REWARD, TERMINATED
 from .models import make_critic, reads_neighbors
 
 BUFFER_KEYS = [OBS, ACTION, ("next",) + OBS, ("next",) + REWARD, ("next",) + DONE, ("next",) + TERMINATED]
@@ -35,7 +34,6 @@ def buffer_keys(algo, map_keys: list) -> list:
     it, the Monte-Carlo return where it bounds the critic's target, and, for the neighbour-action critic, which
     aircraft fill each neighbour slot, now and next."""
     return BUFFER_KEYS + map_keys + ([MC_RETURN] if algo.q_lower_bound else []) + (
-        [STEPS_TO_NEXT] if algo.n_step > 1 else []) + (
         [NEIGHBOR_INDEX, ("next",) + NEIGHBOR_INDEX] if reads_neighbors(algo.centralized_critic, algo.critic_scope) else [])
 
 
@@ -48,28 +46,6 @@ def monte_carlo_return(data: TensorDict, gamma: float) -> torch.Tensor:
     for t in range(r.shape[1] - 1, -1, -1):
         g = r[:, t] + gamma * g
         out[:, t] = g
-    return out
-
-
-def n_step_transitions(data: TensorDict, n: int, gamma: float) -> TensorDict:
-    """Each transition of whole episodes [B, T] made n-step: its "next" entries those of step min(t + n, T) - 1,
-    its reward sum_k<n' gamma^k r_t+k over the n' = min(n, T - t) steps to there, and n' under STEPS_TO_NEXT, which
-    TorchRL's TD(0) estimator reads as the discount's power: target = R + gamma^n' (1 - terminated) Q'(next).
-    Every aircraft's episode ends at t_f and only there (env/cluster.py), so a window never crosses a done."""
-    done = data.get(("next",) + DONE)  # [B, T, N, 1]
-    if bool(done[:, :-1].any()) or not bool(done[:, -1].all()):
-        raise ValueError("algo.n_step > 1 needs whole episodes that end at t_f and only there")
-    T = data.shape[1]
-    r = data.get(("next",) + REWARD)
-    summed = torch.zeros_like(r)
-    for k in range(min(n, T)):  # loop over the window's steps, never over transitions
-        summed[:, :T - k] += gamma ** k * r[:, k:]
-    t = torch.arange(T, device=r.device)
-    out = data.clone(False)
-    out.set("next", data.get("next")[:, (t + n - 1).clamp(max=T - 1)])
-    out.set(("next",) + REWARD, summed)
-    steps = (T - t).clamp(max=n).to(r.dtype).view(1, T, *([1] * (r.dim() - 2)))
-    out.set(STEPS_TO_NEXT, steps.expand_as(r).clone())
     return out
 
 
@@ -150,7 +126,6 @@ class Maddpg:
             # DDPGLoss builds only TorchRL's own estimators; its property setter is shadowed by nn.Module's
             # submodule registration, so the estimator goes where make_value_estimator puts its own
             self.loss._value_estimator = est
-        self.loss._value_estimator.set_keys(steps_to_next_obs=STEPS_TO_NEXT)
         self.target_updater = SoftUpdate(self.loss, tau=a.tau)
         hard_update(self.target_updater)  # the target actors start from the actors flown (the clone, or the init)
         # a residual actor's frozen clone gets no gradient: only what trains is optimised
@@ -177,8 +152,6 @@ class Maddpg:
         """One iteration's episodes [B, T] into the buffer, with their Monte-Carlo returns where they bound Q."""
         if self.algo.q_lower_bound:
             data.set(MC_RETURN, monte_carlo_return(data, self.algo.gamma))
-        if self.algo.n_step > 1:
-            data = n_step_transitions(data, self.algo.n_step, self.algo.gamma)
         self.buffer.extend(data.select(*self.keys).reshape(-1))
 
     def update(self, actor, extra_loss=None, actor_step: bool = True) -> dict:
