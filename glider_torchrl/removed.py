@@ -43,6 +43,9 @@ REMOVED = {
     "algo.actor_authority": Removed("with algo.actor_residual", 0.0),
     "algo.actor_update_every": Removed("no gain"),
     "algo.actor_warmup_updates": Removed("no gain"),
+    "algo.critics": Removed("a pair of critics and their minimum grew the residual's tail as one critic did", 1,
+                            "80b9d59"),
+    "teacher.noise_bias": Removed("a bias held per aircraft in the DAgger flights gave a worse clone", 0.0, "80b9d59"),
     "algo.n_step": Removed("n-step targets did not stop the residual's tail growing", 1, "957fda8"),
 }
 RENAMED: dict[str, str] = {}

@@ -7,7 +7,7 @@ from tensordict import TensorDict
 
 from glider_torchrl.config import compose, to_object
 from glider_torchrl.env.metrics import summarize
-from glider_torchrl.keys import ACTION, MAP, MC_RETURN, NEIGHBOR_INDEX, OBS, Q_VALUE, REWARD, TERMINATED
+from glider_torchrl.keys import ACTION, MAP, MC_RETURN, NEIGHBOR_INDEX, OBS, Q_VALUE
 from glider_torchrl.rl.checkpoint import load_actors, safe_load
 from glider_torchrl.rl.maddpg import CalibratedTD0, monte_carlo_return
 from glider_torchrl.rl.models import actor_spec_dict, make_actor, make_critic, residual_on
@@ -186,31 +186,6 @@ def test_the_trainers_critic_target_is_bounded_by_the_flown_return(tmp_path):
     target = m.loss.value_estimator.value_estimate(b).squeeze(-1)
     assert bool((target >= b[MC_RETURN].squeeze(-1) - 1e-5).all())
     assert bool((target > b[MC_RETURN].squeeze(-1) + 1e-3).any())  # not the bound everywhere: TD(0) above it
-
-
-def test_a_pair_of_critics_is_fitted_to_the_minimum_of_their_targets(tmp_path):
-    """algo.critics=2: the critic loss is sum_i mean (Q_i(s, a) - y)^2 with y = r + g (1 - terminated)
-    min_j Q'_j(s', mu'(s')), computed here by hand from the pair's live and target parameters."""
-    tr = Trainer(tiny_config("algo.critics=2", "algo.q_lower_bound=false", "teacher=none"), tmp_path)
-    m, g = tr.maddpg, tr.cfg.algo.gamma
-    m.store(next(iter(m.collector)))
-    m.collector.shutdown()
-    b = m.buffer.sample()
-    loss = m.loss(b.clone())["loss_qvalue"]
-    nxt = b["next"].clone()
-    with m.loss.target_actor_network_params.to_module(m.loss.actor_network):
-        m.loss.actor_network(nxt)
-    q_next, q_now = [], []
-    for j in range(2):
-        with m.loss.target_qvalue_network_params[j].to_module(m.loss.qvalue_network):
-            q_next.append(m.loss.qvalue_network(nxt.clone()).get(Q_VALUE))
-        with m.loss.qvalue_network_params[j].to_module(m.loss.qvalue_network):
-            q_now.append(m.loss.qvalue_network(b.clone()).get(Q_VALUE))
-    assert not torch.allclose(q_next[0], q_next[1])  # two critics, not one twice
-    done = b.get(("next",) + TERMINATED).float()
-    y = b.get(("next",) + REWARD) + g * (1 - done) * torch.minimum(*q_next)
-    expected = sum((q - y).pow(2).mean() for q in q_now)
-    torch.testing.assert_close(loss, expected, rtol=1e-4, atol=1e-5)
 
 
 @pytest.mark.slow

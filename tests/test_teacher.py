@@ -46,21 +46,30 @@ def test_the_actors_read_the_conflict_map_by_key(trainer):
 
 
 def test_round_zero_demonstrates_and_later_rounds_label_the_actors_states(trainer):
-    """Round 0 stores the teacher's own flown actions; a later round flies the actors and stores, for every
-    visited state, the teacher's action recomputed from that state alone (checked on a slice by hand)."""
-    t = trainer.teacher
+    """DART: round 0 flies the teacher, later rounds the actors, each pilot's action plus white noise of std
+    teacher.noise; every visited state is labelled with the teacher's action recomputed from that state alone
+    (checked on a slice by hand), never with the noisy action flown."""
+    t, noise = trainer.teacher, trainer.cfg.teacher.noise
+    assert noise == 0.2
     t.demos.empty()
-    demo = t.fly(0, trainer.actor)
-    assert torch.equal(demo.get(TEACHER), demo.get(ACTION))
-    rollout = t.fly(1, trainer.actor)
-    k = rollout.shape[1] // 2
-    by_hand = t.policy(rollout[:, k].select(OBS, ("agents", "datalink")).clone()).get(ACTION)
-    assert torch.equal(rollout.get(TEACHER)[:, k], by_hand)
-    with torch.no_grad():
-        flown = trainer.actor(rollout[:, k].select(OBS, MAP).clone()).get(ACTION)
-    assert torch.allclose(rollout.get(ACTION)[:, k], flown, atol=1e-6)  # the actors flew
-    assert not torch.allclose(by_hand, flown, atol=1e-3)
+    for k in (0, 1):
+        rollout = t.fly(k, trainer.actor)
+        j = rollout.shape[1] // 2
+        by_hand = t.policy(rollout[:, j].select(OBS, ("agents", "datalink")).clone()).get(ACTION)
+        assert torch.equal(rollout.get(TEACHER)[:, j], by_hand)
+        with torch.no_grad():
+            pilot = by_hand if k == 0 else trainer.actor(rollout[:, j].select(OBS, MAP).clone()).get(ACTION)
+        kick = (rollout.get(ACTION)[:, j] - pilot).reshape(-1)  # what the noise added to the pilot's action
+        assert abs(float(kick.mean())) < 0.1 and 0.6 * noise < float(kick.std()) < 1.4 * noise, (k, kick.std())
+        if k:
+            assert not torch.allclose(by_hand, pilot, atol=1e-3)  # the actors flew, not the teacher
     assert len(t.demos) == 2 * rollout.numel()
+
+
+def test_without_noise_round_zero_stores_the_teachers_flown_actions(tmp_path):
+    tr = Trainer(tiny_config("teacher.noise=0", "eval.interval=0"), tmp_path)
+    demo = tr.teacher.fly(0, tr.actor)
+    assert torch.equal(demo.get(TEACHER), demo.get(ACTION))
 
 
 def test_a_few_cloning_passes_bring_the_actors_toward_the_teacher(trainer):

@@ -60,9 +60,6 @@ class AlgoConfig:
     critic_map: bool = False
     # Cal-QL: the critic's TD(0) target is at least the Monte-Carlo return of the episode flown (rl.maddpg)
     q_lower_bound: bool = False
-    # critics per aircraft: 1, DDPGLoss; 2, TorchRL's TD3Loss with its target the minimum of the pair (clipped double
-    # Q; RLPD's ensemble at E = 2) and no target-policy noise: a pessimistic target where the critics disagree
-    critics: int = 1
 
     def validate(self) -> "AlgoConfig":
         p = "algo."
@@ -88,7 +85,6 @@ class AlgoConfig:
         check(self.warmup_episodes >= 0, p + "warmup_episodes", self.warmup_episodes, ">= 0")
         check(self.reward_scale > 0, p + "reward_scale", self.reward_scale, "> 0")
         check(self.actor_last_init >= 0, p + "actor_last_init", self.actor_last_init, ">= 0")
-        check(self.critics in (1, 2), p + "critics", self.critics, "1 (DDPGLoss) or 2 (the minimum of a pair)")
         check(self.actor_preact_reg >= 0, p + "actor_preact_reg", self.actor_preact_reg, ">= 0")
         check(0 <= self.residual_authority <= 1, p + "residual_authority", self.residual_authority,
               "[0, 1] (a share of the normalised action range; 0: no residual)")
@@ -124,11 +120,9 @@ class TeacherConfig:
     # an actors.pt (or run dir) of a teacher stage already trained, for this run's aircraft and map: its clone
     # starts the MADDPG stage and no DAgger round is flown (e.g. one clone under several reward weights)
     clone: Optional[str] = None
-    # DART (Laskey et al. 2017): the pilot of every round flies its action plus this noise (normalised units), and the
-    # teacher labels the states so reached: the clone learns to recover from the departures a residual makes.
-    # noise: std of white noise per decision; noise_bias: std of a bias held by each aircraft over its episode
-    noise: float = 0.0
-    noise_bias: float = 0.0
+    # DART (Laskey et al. 2017): every round's pilot flies its action plus white noise of this std (normalised action)
+    # at each decision, and the teacher labels the states so reached: the clone learns to recover from departures
+    noise: float = 0.2
 
     def validate(self) -> "TeacherConfig":
         p = "teacher."
@@ -139,7 +133,6 @@ class TeacherConfig:
         check(self.epochs >= 1, p + "epochs", self.epochs, ">= 1")
         check(self.lr > 0, p + "lr", self.lr, "> 0")
         check(0 <= self.noise <= 1, p + "noise", self.noise, "[0, 1] (std, normalised action)")
-        check(0 <= self.noise_bias <= 1, p + "noise_bias", self.noise_bias, "[0, 1] (std, normalised action)")
         check(0 < self.lr_decay <= 1, p + "lr_decay", self.lr_decay, "(0, 1]")
         check(self.batch >= 1, p + "batch", self.batch, ">= 1")
         check(self.bc_weight >= 0, p + "bc_weight", self.bc_weight, ">= 0")

@@ -12,11 +12,11 @@ import warnings
 
 import torch
 from tensordict import TensorDict
-from tensordict.nn import TensorDictModule, TensorDictSequential
+from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
 from torchrl.modules import AdditiveGaussianModule
-from torchrl.objectives import DDPGLoss, SoftUpdate, TD3Loss, ValueEstimators
+from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 from torchrl.objectives.value import TD0Estimator
 
 from ..keys import ACTION, DONE, MAP, MC_RETURN, NEIGHBOR_INDEX, OBS, Q_VALUE, REPLAYED_ACTION, REWARD, TERMINATED
@@ -107,21 +107,12 @@ class Maddpg:
             annealing_num_steps=max(1, int(a.anneal_frac * rl_iterations * frames_per_batch)),
             action_key=ACTION, device=device)
         # DDPG loss per aircraft with target actors and target critics; TD(0) on per-aircraft terminated
-        if a.critics == 1:
-            self.loss = DDPGLoss(actor_network=actor, value_network=self.critic, delay_actor=True, delay_value=True,
-                                 loss_function="l2")
-        else:  # the pair's minimum as the target; the actor follows the first critic (TD3Loss). TD3Loss hands its
-            # critics only what the actor reads and writes, so the actor passes on the neighbour slots they also read
-            slots = TensorDictModule(torch.nn.Identity(), in_keys=[NEIGHBOR_INDEX], out_keys=[NEIGHBOR_INDEX])
-            self.loss = TD3Loss(actor_network=TensorDictSequential(slots, actor), qvalue_network=self.critic, num_qvalue_nets=a.critics,
-                                action_spec=env.full_action_spec_unbatched[ACTION], policy_noise=0.0, noise_clip=0.0,
-                                loss_function="l2", delay_actor=True, delay_qvalue=True, deactivate_vmap=True)
-        self.loss.set_keys(state_action_value=Q_VALUE, reward=REWARD, done=DONE, terminated=TERMINATED,
-                           **({} if a.critics == 1 else {"action": ACTION}))
+        self.loss = DDPGLoss(actor_network=actor, value_network=self.critic, delay_actor=True, delay_value=True,
+                             loss_function="l2")
+        self.loss.set_keys(state_action_value=Q_VALUE, reward=REWARD, done=DONE, terminated=TERMINATED)
         self.loss.make_value_estimator(ValueEstimators.TD0, gamma=a.gamma)
         if a.q_lower_bound:
-            # TD3Loss hands the estimator the next value it computed; DDPGLoss lets it call the target actor-critic
-            est = CalibratedTD0(gamma=a.gamma, value_network=self.loss.actor_critic if a.critics == 1 else None)
+            est = CalibratedTD0(gamma=a.gamma, value_network=self.loss.actor_critic)
             est.set_keys(value=Q_VALUE, reward=REWARD, done=DONE, terminated=TERMINATED)
             # DDPGLoss builds only TorchRL's own estimators; its property setter is shadowed by nn.Module's
             # submodule registration, so the estimator goes where make_value_estimator puts its own
@@ -130,8 +121,7 @@ class Maddpg:
         hard_update(self.target_updater)  # the target actors start from the actors flown (the clone, or the init)
         # a residual actor's frozen clone gets no gradient: only what trains is optimised
         self.actor_params = [p for p in self.loss.actor_network_params.flatten_keys().values() if p.requires_grad]
-        critic_params = self.loss.value_network_params if a.critics == 1 else self.loss.qvalue_network_params
-        self.critic_params = list(critic_params.flatten_keys().values())
+        self.critic_params = list(self.loss.value_network_params.flatten_keys().values())
         self.opt_actor = torch.optim.Adam(self.actor_params, lr=a.lr_actor)
         self.opt_critic = torch.optim.Adam(self.critic_params, lr=a.lr_critic)
         self.rl_iterations = rl_iterations
@@ -159,7 +149,7 @@ class Maddpg:
         value}) replaces the actor loss (the teacher's cloning term); actor_step=False fits the critics only."""
         batch = as_learned(self.buffer.sample(), self.algo)
         losses = self.loss(batch)
-        actor_loss, critic_loss = losses["loss_actor"], losses["loss_value" if self.algo.critics == 1 else "loss_qvalue"]
+        actor_loss, critic_loss = losses["loss_actor"], losses["loss_value"]
         if self.algo.actor_preact_reg > 0:
             actor_loss = actor_loss + self.algo.actor_preact_reg * preact_penalty(actor, batch)
         extra = {}

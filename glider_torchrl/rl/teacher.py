@@ -31,23 +31,20 @@ from .models import AnySize
 
 
 class Perturbed(torch.nn.Module):
-    """A pilot whose action [.., N, 1] is perturbed (DART): plus white noise of std `noise` at each decision and a
-    bias of std `bias` drawn once per aircraft for the episode, from its own seeded generator; the pilot's own
-    action is kept under TEACHER (the label of a round the teacher flies). The env clamps what is flown."""
+    """A pilot whose action [.., N, 1] is perturbed (DART): plus white noise of std `noise` at each decision, from
+    its own seeded generator; the pilot's own action is kept under TEACHER (the label of a round the teacher
+    flies). The env clamps what is flown."""
 
-    def __init__(self, pilot, noise: float, bias: float, seed: int):
+    def __init__(self, pilot, noise: float, seed: int):
         super().__init__()
-        self.pilot, self.noise, self.bias = pilot, noise, bias
+        self.pilot, self.noise = pilot, noise
         self.gen = torch.Generator().manual_seed(seed)
-        self.held = None
 
     def forward(self, td: TensorDict) -> TensorDict:
         td = self.pilot(td)
         a = td.get(ACTION)
-        if self.held is None:
-            self.held = self.bias * torch.randn(a.shape, generator=self.gen).to(a)
         td.set(TEACHER, a)
-        return td.set(ACTION, a + self.held + self.noise * torch.randn(a.shape, generator=self.gen).to(a))
+        return td.set(ACTION, a + self.noise * torch.randn(a.shape, generator=self.gen).to(a))
 
 
 class Teacher:
@@ -111,9 +108,9 @@ class Teacher:
         env, teacher = self._env(n), self.policies[n]
         pilot = teacher if k == 0 else actor if n == self.n_train else TensorDictModule(
             AnySize(actor.module, self.n_train), in_keys=actor.in_keys, out_keys=actor.out_keys)
-        noisy = self.cfg.noise > 0 or self.cfg.noise_bias > 0
+        noisy = self.cfg.noise > 0
         if noisy:
-            pilot = Perturbed(pilot, self.cfg.noise, self.cfg.noise_bias, seed=self.train_cfg.seed + 7919 + k)
+            pilot = Perturbed(pilot, self.cfg.noise, seed=self.train_cfg.seed + 7919 + k)
         t0 = time.perf_counter()
         with set_exploration_type(ExplorationType.DETERMINISTIC):
             td = env.rollout(env.base_env.max_steps, pilot, callback=lambda *_: self.tick(1),
