@@ -27,4 +27,4 @@ reward:
   M: -250.0  # below the worst hit, 10 - 50 x 5 = -240, so Eq. 10 falls with the miss
 eval:
   interval: 2  # MADDPG iterations between evaluations: a point on the stage's curve every other iteration
-episodes: 1280  # the MADDPG stage, after the 640 DAgger episodes: 20 iterations of 64 clusters
+episodes: 640  # the MADDPG stage, after the 640 DAgger episodes: 5 iterations of burn-in, 5 of actor updates; longer, the tail grows
