@@ -47,6 +47,7 @@ env:
   arc_features: true
   assignment: preassigned
   target_values: []
+  area_scale: 1.0
   record: false
   compile: false
 wind:
@@ -125,8 +126,9 @@ teacher:
   critic_warmup_episodes: 320
   agents: []
   clone: null
+  noise: 0.2
 agents: 12
-episodes: 1280
+episodes: 640
 seed: 0
 device: auto
 resume: null
