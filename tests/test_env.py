@@ -923,6 +923,7 @@ def test_a_failed_compile_steps_eager_with_one_warning(monkeypatch):
     (dict(env={"z0": 300.0}), "env.min_path_frac"),
     # 30 m/s * 100 s + margin leaves [40.8, 16] km: empty
     (dict(wind={"max": 500.0}), "env.reach_margin"),
+    (dict(env={"area_scale": 0.0}), "env.area_scale"),
     # targets in the far corner, more than v_xy t_f from every launch point
     (dict(env={"start_x": [5000.0, 6000.0], "start_y": [5000.0, 6000.0], "target_x": [100000.0, 105000.0],
                "target_y": [70000.0, 75000.0]}), "env.target_x"),

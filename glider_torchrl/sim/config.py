@@ -93,7 +93,6 @@ class ScenarioConfig:
         k = float(self.area_scale)
         if k == 1.0:
             return self
-        check(k > 0, "env.area_scale", k, "> 0")
         return replace(self, area_scale=1.0, space_y=k * self.space_y, start_y=[k * float(v) for v in self.start_y],
                        target_y=[k * float(v) for v in self.target_y])
 

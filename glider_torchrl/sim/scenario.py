@@ -99,9 +99,10 @@ def sample(env: ScenarioConfig, wind: WindConfig, batch: int, gen: torch.Generat
         blocking = acc.unsqueeze(1) | (redo.unsqueeze(1) & lower)  # j accepted, or redrawn with j < i
         acc = acc | (redo & found & ~(conflict & blocking).any(-1))
     placed = acc.sum(-1)
+    short = placed[placed < n]  # the clusters left short
     raise ConfigError(
-        f"env: cannot place {n} aircraft per cluster: after {MAX_ATTEMPTS} rounds {int((placed < n).sum())} of "
-        f"{batch} clusters hold only {int(placed.min())}-{int(placed.max())}. Size: agents={n}; area: launch box "
+        f"env: cannot place {n} aircraft per cluster: after {MAX_ATTEMPTS} rounds {short.numel()} of "
+        f"{batch} clusters hold only {int(short.min())}-{int(short.max())}. Size: agents={n}; area: launch box "
         f"env.start_x x env.start_y {_km2(env.start_x, env.start_y):.0f} km^2, target box env.target_x x env.target_y "
         f"{_km2(env.target_x, env.target_y):.0f} km^2, {env.density:.1f} aircraft per 1000 km^2 of task space; rules: "
         f"launches env.min_start_separation={env.min_start_separation:.0f} m apart, targets "
