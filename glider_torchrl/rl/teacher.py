@@ -1,8 +1,10 @@
 """The classical planner as teacher: DAgger before MADDPG, then a Q-filtered cloning term beside it.
 
 1. DAgger (Ross et al. 2011). Round 0 flies the teacher itself; every later round flies the current actors
-   (deterministic, through the training stack) and the teacher labels each state they visited. The actors are
-   fitted by mean-squared error to the teacher's actions on every labelled state so far (the aggregate).
+   (deterministic, through the training stack) and the teacher labels each state they visited. With
+   `teacher.noise` every round's pilot flies its action plus white noise (DART, Laskey et al. 2017), and the label
+   stays the teacher's noise-free action. The actors are fitted by mean-squared error to the teacher's actions on
+   every labelled state so far (the aggregate).
 2. The MADDPG stage after it (the trainer's loop, rl.maddpg). With `teacher.bc_weight` > 0 the aggregate stays
    as a demonstration buffer (DDPGfD, Vecerik et al. 2017); on a batch of it the actor loss gains a cloning
    term that counts only where the critic rates the teacher's action higher than the actor's (the Q-filter of
