@@ -8,9 +8,11 @@
     python evaluate.py policy=both wind.max=40 rounds=200 seed=7
     python evaluate.py env.assignment=launch            # the cluster allocates a target set at launch
     python evaluate.py env.assignment=dynamic eval.lose_aircraft=1@30   # and in flight, one aircraft lost at 30 s
+    python evaluate.py onboard=models/default/onboard.pt2  # the exported onboard step flown in place of the stack
 """
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import hydra
@@ -24,17 +26,14 @@ from glider_torchrl.config import check_argv, register, to_object
 register()
 
 
-def _with_checkpoint_scenario(cfg: DictConfig, checkpoint: Path) -> DictConfig:
+def _with_checkpoint_scenario(cfg: DictConfig, env: dict) -> DictConfig:
     """Start from the env (scenario and onboard layers) the actors were trained to fly with, then re-apply
     the env.* and agents= given on the command line."""
-    from glider_torchrl.eval.evaluate import load_actors
-
-    _, payload = load_actors(checkpoint)
     given = list(HydraConfig.get().overrides.task)
-    saved = {k: v for k, v in payload["env"].items() if k in cfg.env}
+    saved = {k: v for k, v in env.items() if k in cfg.env}
     cfg.env = OmegaConf.merge(cfg.env, OmegaConf.create(saved | {"record": False}))
     if not any(o.startswith("agents=") for o in given):
-        cfg.agents = payload["env"]["agents"]
+        cfg.agents = env["agents"]
     cfg.env.agents = "${agents}"
     for o in given:
         key, _, value = o.partition("=")
@@ -50,14 +49,21 @@ def main(cfg: DictConfig) -> None:
     out_dir = Path(HydraConfig.get().runtime.output_dir)
     with exit_on_user_error():
         checkpoint = None
-        if cfg.policy in ("learned", "both"):
+        if cfg.policy in ("learned", "both") and cfg.onboard:  # the scenario the onboard step was exported with
+            from glider_torchrl.rl.onboard import load_step
+
+            cfg = _with_checkpoint_scenario(cfg, json.loads(load_step(cfg.onboard)[1]["scenario"]))
+        elif cfg.policy in ("learned", "both"):
+            from glider_torchrl.eval.evaluate import load_actors
+
             checkpoint = Path(cfg.checkpoint) if cfg.checkpoint else SHIPPED
-            cfg = _with_checkpoint_scenario(cfg, checkpoint)
+            cfg = _with_checkpoint_scenario(cfg, load_actors(checkpoint)[1]["env"])
         ec = to_object(cfg, fit_neighbors=checkpoint is None)  # actors keep the k they were trained with
         evaluate(ec.env, ec.wind, ec.reward, policy=ec.policy, checkpoint=checkpoint, rounds=ec.rounds,
                  seed=ec.seed, out_dir=out_dir, report_path=ec.report, figures=ec.figures,
                  trajectories=ec.trajectories, device=ec.device, baseline=ec.baseline,
-                 lose=ec.eval.loss(int(ec.env.agents), ec.env.t_f))
+                 lose=ec.eval.loss(int(ec.env.agents), ec.env.t_f),
+                 onboard_step=Path(ec.onboard) if ec.onboard else None)
     print(f"evaluation directory: {out_dir}")
 
 

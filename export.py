@@ -4,6 +4,7 @@ AOTInductor package, with the observation layout it expects in the file's metada
     python export.py                                              # models/default -> models/default/actor.onnx
     python export.py checkpoint=outputs/train/<run> format=pt2    # a run directory or an actors.pt
     python export.py checkpoint=models/dagger out=/tmp/actor.onnx
+    python export.py what=onboard                                 # the whole onboard step -> models/default/onboard.pt2
 ONNX needs the export extra (pip install -e ".[export]": onnx, onnxscript, onnxruntime); pt2 needs torch and a
 C++ compiler.
 """
@@ -27,6 +28,7 @@ def main(cfg: DictConfig) -> None:
         ec = OmegaConf.to_object(cfg).validate()
         from glider_torchrl.rl.checkpoint import load_actors
         from glider_torchrl.rl.export import export_actor, read_metadata
+        from glider_torchrl.rl.onboard import export_onboard
 
         source = Path(ec.checkpoint) if ec.checkpoint else SHIPPED
         load_actors(source)  # a missing, corrupt or foreign checkpoint is named before the format's needs
@@ -37,6 +39,10 @@ def main(cfg: DictConfig) -> None:
             except ImportError as e:
                 raise ConfigError(f"format=onnx needs the export extra ({e.name} is missing): "
                                   f"pip install -e \".[export]\"") from e
+        if ec.what == "onboard":
+            out = export_onboard(source, ec.out)
+            print(f"exported the onboard step (conflict map, actor, planner switch, geofence): {out}")
+            return
         out = export_actor(source, ec.format, ec.out)
     print(f"exported the actor ({read_metadata(out)['rows']}): {out}")
 

@@ -4,12 +4,15 @@ geofence), for a checkpoint's actors in the default flight, on the observations 
 the paper's test (not random ones).
 
     python benchmarks/onboard_latency.py [--checkpoint RUN_DIR|actors.pt] [--states 50] [--repeats 20]
+                                         [--onboard ARTEFACT.pt2]   # python export.py what=onboard
 
 The states are those the flight visits (the first --states decisions of round 0..); each part is timed
 over them (median of --repeats passes, each over all states, time.perf_counter). The reference is the
 actor alone, in the same run. Last line, JSON: {"ms_per_cluster_decision": {"actor": .., "geofence": ..,
-"switch_eager": .., "switch_compiled": .., ["conflict_map_compiled": ..,] "stack_compiled": ..},
-"stack_over_actor": ..}
+"switch_eager": .., "switch_compiled": .., ["conflict_map_compiled": ..,] "stack_compiled": .., "stack_eager": ..,
+["onboard_step": ..]}, "ms_per_aircraft_decision": {the same / N, and "onboard_step_one_row": one aircraft alone},
+"stack_over_actor": .., ["onboard_bytes": ..]}. With --onboard, the exported onboard step (rl.onboard) is timed on the
+same states as the stacks, in the same process.
 """
 from __future__ import annotations
 
@@ -18,6 +21,7 @@ import json
 import statistics
 import time
 from dataclasses import replace
+from pathlib import Path
 
 import torch
 from torchrl.envs.utils import ExplorationType, set_exploration_type
@@ -39,6 +43,7 @@ def main() -> None:
     p.add_argument("--states", type=int, default=50)
     p.add_argument("--repeats", type=int, default=20)
     p.add_argument("--checkpoint", default=str(REFERENCE))
+    p.add_argument("--onboard", default=None, help="an exported onboard step (python export.py what=onboard)")
     args = p.parse_args()
     torch.set_num_threads(1)
     actor, payload = load_actors(args.checkpoint)
@@ -60,6 +65,11 @@ def main() -> None:
     stacked = PlannerSwitch(base.layout, base.datalink, cfg.shield_switch_m, cfg.shield_switch_s, compile=True,
                             read_map=reads_map and same_gains(cfg.onboard()))
     dec = Decode(base.layout, base.datalink)
+    # the same stack with the eager predictor: what the onboard step (rl.onboard) computes, layer by layer
+    eager_map = ConflictMap(base.layout, base.datalink, BASELINES["planner"]) if reads_map else None
+    eager_stacked = PlannerSwitch(base.layout, base.datalink, cfg.shield_switch_m, cfg.shield_switch_s,
+                                  read_map=reads_map and same_gains(cfg.onboard()))
+    eager_features = (lambda td: eager_map(dec(td))) if reads_map else dec  # noqa: E731
     features = (lambda td: cmap(dec(td))) if reads_map else dec  # noqa: E731
     parts = {
         "actor": lambda td: actor(td),
@@ -68,7 +78,18 @@ def main() -> None:
         "switch_compiled": lambda td: fused(actor(dec(td))),
         **({"conflict_map_compiled": lambda td: cmap(dec(td))} if reads_map else {}),
         "stack_compiled": lambda td: fence(stacked(actor(features(td)))),
+        "stack_eager": lambda td: fence(eager_stacked(actor(eager_features(td)))),
     }
+    extra = {}
+    if args.onboard:
+        from glider_torchrl.rl.onboard import load_step
+
+        run, _ = load_step(args.onboard)
+        flat = lambda td, k: td.get(k).flatten(0, 1).contiguous()  # noqa: E731
+        parts["onboard_step"] = lambda td: run(flat(td, OBS), flat(td, DATALINK), flat(td, LATCH).squeeze(-1))
+        one = lambda td: run(flat(td, OBS)[:1], flat(td, DATALINK)[:1], flat(td, LATCH).squeeze(-1)[:1])  # noqa: E731
+        parts["onboard_step_one_row"] = one
+        extra["onboard_bytes"] = Path(args.onboard).stat().st_size
     ms = {}
     with torch.no_grad():
         for name, fn in parts.items():
@@ -85,7 +106,11 @@ def main() -> None:
     print(f"{'part':16s} {'ms per cluster decision':>24s}")
     for name, v in ms.items():
         print(f"{name:16s} {v:24.3f}")
-    print(json.dumps({"ms_per_cluster_decision": ms, "stack_over_actor": round(ms["stack_compiled"] / ms["actor"], 1),
+    n = base.n_agents
+    per_aircraft = {k: round(v if k.endswith("one_row") else v / n, 4) for k, v in ms.items()}
+    ms.pop("onboard_step_one_row", None)
+    print(json.dumps({"ms_per_cluster_decision": ms, "ms_per_aircraft_decision": per_aircraft, "agents": n,
+                      "stack_over_actor": round(ms["stack_compiled"] / ms["actor"], 1), **extra,
                       "states": len(tds), "threads": 1}))
 
 

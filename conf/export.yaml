@@ -1,5 +1,5 @@
-# python export.py [checkpoint=<run dir | actors.pt>] [format=onnx|pt2] [out=<file>]
-# The deterministic actor alone, for an onboard computer; the observation layout goes in the file's metadata.
+# python export.py [checkpoint=<run dir | actors.pt>] [what=actor|onboard] [format=onnx|pt2] [out=<file>]
+# The deterministic actor alone, or the whole onboard step, for an onboard computer; the layout goes in the metadata.
 defaults:
   - export_schema
   - _self_

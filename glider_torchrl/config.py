@@ -111,6 +111,9 @@ class EvaluateConfig:
     # "law", the range-excess law on the observation alone (no intent)
     baseline: str = "planner"
     checkpoint: Optional[str] = None  # run dir or actors.pt; None: the shipped actors of the default recipe (models/default)
+    # an exported onboard step (python export.py what=onboard): flown as the learned policy, in place of the
+    # checkpoint's actors and eager flight stack, on the scenario it was exported with
+    onboard: Optional[str] = None
     report: Optional[str] = None  # JSON report path; default <output dir>/report.json
     figures: bool = True
     trajectories: bool = True
@@ -121,6 +124,8 @@ class EvaluateConfig:
         check(self.rounds >= 1, "rounds", self.rounds, "integer >= 1")
         check(self.policy in ("learned", "baseline", "both"), "policy", self.policy, "learned, baseline or both")
         check(self.baseline in ("planner", "law"), "baseline", self.baseline, "planner or law")
+        check(self.onboard is None or self.policy != "baseline", "onboard", self.onboard,
+              "an onboard step file, with policy=learned or both")
         self.env.validate(), self.wind.validate(), self.reward.validate()
         self.eval.loss(int(self.env.agents), self.env.t_f)
         return self
@@ -129,11 +134,19 @@ class EvaluateConfig:
 @dataclass
 class ExportConfig:
     checkpoint: Optional[str] = None  # run dir or actors.pt; None: the shipped actors of the default recipe (models/default)
-    format: str = "onnx"  # onnx (torch.onnx.export, dynamo=True) | pt2 (torch.export + AOTInductor package)
-    out: Optional[str] = None  # file to write; default actor.onnx / actor.pt2 beside the checkpoint
+    # onnx (torch.onnx.export, dynamo=True) | pt2 (torch.export + AOTInductor package); None: onnx for the actor,
+    # pt2 for the onboard step
+    format: Optional[str] = None
+    # actor: the network alone; onboard: the whole onboard step (map, actor, switch, geofence), pt2 only
+    what: str = "actor"
+    out: Optional[str] = None  # file to write; default actor.onnx / actor.pt2 / onboard.pt2 beside the checkpoint
 
     def validate(self) -> "ExportConfig":
+        self.format = self.format or ("pt2" if self.what == "onboard" else "onnx")
         check(self.format in ("onnx", "pt2"), "format", self.format, "onnx or pt2")
+        check(self.what in ("actor", "onboard"), "what", self.what, "actor or onboard")
+        check(self.what == "actor" or self.format == "pt2", "format", self.format,
+              "pt2 with what=onboard (its time loops are torch while_loops, compiled by AOTInductor)")
         return self
 
 

@@ -110,22 +110,54 @@ def fly(env: TransformedEnv, policy, seed: int) -> tuple[dict, dict]:
     return metrics, traj
 
 
+def exported_flight(path: Path, scn: ScenarioConfig, wind_cfg, reward_cfg, seed: int, lose) -> tuple:
+    """(env, policy, info) that fly an exported onboard step (rl.onboard) on the CPU: the artefact decides every
+    aircraft's action, switch and geofence on its own inputs; the policy only fills the action key."""
+    from tensordict.nn import TensorDictModule
+
+    from ..keys import ACTION
+    from ..rl.onboard import ExportedStep, load_step
+
+    run, meta = load_step(path)
+    if scn.assignment != "preassigned":
+        raise CheckpointError(f"onboard={path}: the onboard step flies the preassigned targets; env.assignment="
+                              f"{scn.assignment} needs the eager flight stack")
+    base = GliderClusterEnv(scn, wind_cfg, reward_cfg, seed=seed, datalink=True, lose=lose)
+    if meta.get("layout_signature") != base.layout.signature():
+        raise CheckpointError(f"onboard={path} was exported for another observation layout "
+                              f"({meta.get('observation_layout')}) than this env's ({base.layout.to_list()})")
+    link = next(i for i in json.loads(meta["inputs"]) if i["name"] == "datalink")
+    if link["shape"][-1] != base.datalink.width:
+        raise CheckpointError(f"onboard={path} was exported for a datalink {link['shape'][-1]} wide (a cluster of "
+                              f"{json.loads(meta['scenario'])['agents']}); agents={scn.agents} gives "
+                              f"{base.datalink.width}: it flies clusters of its own size")
+    env = TransformedEnv(base, ExportedStep(run))
+    fill = TensorDictModule(lambda obs: torch.zeros(obs.shape[:-1] + (1,), dtype=obs.dtype), in_keys=[OBS],
+                            out_keys=[ACTION])
+    return env, fill, {"checkpoint": meta.get("source"), "onboard_step": str(path), "algo": meta.get("algo"),
+                       "trained_episodes": meta.get("episodes"), "onboard_shield": True}
+
+
 BASELINE_LABELS = {"planner": "classical planner: range-excess law, shared intent to t_f, pass sense, 1 km",
                    "law": "range-excess law on the observation (3 nearest neighbours), no intent"}
 
 
 def evaluate(env_cfg, wind_cfg: WindConfig, reward_cfg, *, policy: str, checkpoint, rounds: int, seed: int,
              out_dir: Path, report_path: Path | None = None, figures: bool = True, trajectories: bool = True,
-             device="cpu", baseline: str = "planner", lose: tuple[int, float] | None = None) -> dict:
+             device="cpu", baseline: str = "planner", lose: tuple[int, float] | None = None,
+             onboard_step: Path | None = None) -> dict:
     """env_cfg: a glider_torchrl.config.EnvConfig (the scenario and the onboard layers); baseline: the name of
     the classical baseline (guidance.policy.BASELINES); lose: (k, t_s), k aircraft of each cluster lost at t_s
-    (the same aircraft for every policy)."""
+    (the same aircraft for every policy); onboard_step: an exported onboard step (rl.onboard), flown as the
+    learned policy in place of the checkpoint's actors and flight stack."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     scn: ScenarioConfig = replace(env_cfg.scenario(), clusters=int(rounds), record=True)
     onboard: OnboardConfig = env_cfg.onboard()
     policies = {}
-    if policy in ("learned", "both"):
+    if policy in ("learned", "both") and onboard_step is not None:
+        policies["learned"] = exported_flight(onboard_step, scn, wind_cfg, reward_cfg, seed, lose)
+    elif policy in ("learned", "both"):
         actor, payload = load_actors(checkpoint, device, agents=scn.agents)
         # the actors fly with the conflict map where they were trained to read it, whatever env.conflict_map says
         onboard = replace(onboard, conflict_map=int(payload["actor"].get("map_plans", 0)) > 0)

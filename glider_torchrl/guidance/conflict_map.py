@@ -33,7 +33,7 @@ class ConflictMap(Transform):
         if gains.avoid_m <= 0:
             raise ValueError(f"ConflictMap: avoid_m={gains.avoid_m} is invalid: allowed range is > 0 m")
         self.layout, self.datalink, self.planner = layout, datalink, Planner(layout.cfg, gains)
-        self.nominal = int(self.planner.deltas.abs().argmin())  # the straight-on plan: the pass sense's reference
+        self.nominal = self.planner.straight
         if compile:
             self.planner.compile()
 
@@ -53,7 +53,7 @@ class ConflictMap(Transform):
         conflict depth in [0, 3] of each candidate turn-on, then its regret, its cost above the cheapest plan's
         (guidance.planner's cost: km of predicted miss and the penalties), capped at REGRET_CAP."""
         x = st["x"]
-        d = self.planner.deltas.to(x.device, x.dtype).expand(*x.shape, -1)
+        d = self.planner.turn_ons(x).expand(*x.shape, -1)
         *_, close, cost = self.planner.evaluate(st, nb, d, nominal_plan=self.nominal)
         regret = (cost - cost.amin(-1, keepdim=True)).clamp_max(self.REGRET_CAP)
         return torch.cat([close, regret], -1)

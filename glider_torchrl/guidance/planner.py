@@ -31,11 +31,22 @@ class Planner:
         self.cfg, self.g, self.law = cfg, gains.validate(), Law(cfg, law)
         st = float(gains.turn_step_deg)
         n = int(round(gains.max_turn_deg / st))
-        self.deltas = torch.arange(-n, n + 1, dtype=torch.float32) * math.radians(st)
+        self._grid = (n, math.radians(st))
+        self.deltas = self.turn_ons(torch.empty(0))
+        self.straight = n  # the index of the straight-on plan (delta = 0): the pass sense's reference
         fs = float(gains.fine_step_deg)
         nf = int(round(0.5 * st / fs - 1e-9)) if fs > 0 else 0
         self.fine = [i * math.radians(fs) for i in range(-nf, nf + 1) if i != 0]
         self.compiled = False
+        # traced: the prediction's time loop as a torch while_loop (a graph of one step, for torch.export:
+        # rl.onboard), not a Python loop
+        self.traced = False
+
+    def turn_ons(self, like: torch.Tensor) -> torch.Tensor:
+        """rad [J]: the coarse turn-ons, in `like`'s dtype and device, built afresh (a traced graph captures no
+        tensor constant)."""
+        n, step = self._grid
+        return torch.arange(-n, n + 1, dtype=torch.float32, device=like.device).to(like.dtype) * step
 
     def compile(self) -> "Planner":
         """Fuse the predictor's per-decision step with torch.compile: ~100 small operations on a few hundred
@@ -60,8 +71,8 @@ class Planner:
     def select(self, st: dict, nb: dict | None) -> torch.Tensor:
         """First action of the best plan per aircraft [...]: a coarse grid of turn-ons, then a finer one
         around the best."""
-        d = self.deltas.to(st["x"].device, st["x"].dtype).expand(*st["x"].shape, -1)
-        a, best = self.evaluate(st, nb, d, nominal_plan=int(self.deltas.abs().argmin()))[:2]
+        d = self.turn_ons(st["x"]).expand(*st["x"].shape, -1)
+        a, best = self.evaluate(st, nb, d, nominal_plan=self.straight)[:2]
         fine = torch.tensor(self.fine, dtype=d.dtype, device=d.device)
         if fine.numel() == 0:
             return a
@@ -73,7 +84,8 @@ class Planner:
     def with_first(self, st: dict, nb: dict, first: torch.Tensor) -> torch.Tensor:
         """The cheapest of: `first` [...] (another policy's action) for one decision then the law, and every
         coarse turn-on; its first action [...]."""
-        d = torch.cat([torch.zeros(1, dtype=self.deltas.dtype), self.deltas]).to(first.device, first.dtype)
+        d = self.turn_ons(first)
+        d = torch.cat([torch.zeros_like(d[:1]), d])
         return self.evaluate(st, nb, d.expand(*first.shape, -1), first=first)[0]
 
     def conflict(self, st: dict, nb: dict, first: torch.Tensor, chosen: torch.Tensor | None = None) -> torch.Tensor:
@@ -82,9 +94,9 @@ class Planner:
         deeper within avoid_m of a neighbour than the planner's own choice among its coarse turn-ons (the
         cheapest by its cost) does. `chosen` [...]: that choice's depth, where known (the conflict map's, of
         the same gains): only the recoveries, and the planner's straight plan for the pass sense, are flown."""
-        d = self.deltas.to(first.device, first.dtype).expand(*first.shape, -1)
+        d = self.turn_ons(first).expand(*first.shape, -1)
         J = d.shape[-1]
-        straight = int(self.deltas.abs().argmin())
+        straight = self.straight
         rec = first.unsqueeze(-1).expand_as(d)
         if chosen is None:
             own = torch.full_like(d, float("nan"))  # NaN: the law's own first action
@@ -177,12 +189,57 @@ class Planner:
             s["n_tgo"] = st["t_go"].unsqueeze(-1).expand_as(nx)
         return s, const, intent
 
+    def _predict(self, s: dict, const: dict, first, t_go: torch.Tensor, watch: bool, intent: bool, like: torch.Tensor):
+        """The plans' state s once every aircraft of the batch has landed (the latest t_go), and every plan's
+        first action. `traced`: the decisions after the first run as one torch while_loop of the same step."""
+        c, g = self.cfg, self.g
+        # tensors, not Python numbers, so that the compiled step is one graph for every later step
+        track_flags = (torch.tensor(False, device=like.device), torch.tensor(True, device=like.device))
+        radius = torch.tensor(g.avoid_m, dtype=like.dtype, device=like.device)
+        if not self.traced:
+            steps = int(math.ceil(float(t_go.max()) / c.dt - 1e-6)) if t_go.numel() else 0
+            if steps == 0:  # t_go = 0 everywhere
+                return torch.zeros_like(like), s
+        # the first decision (which may fly `first`) eager, the rest compiled with `compile`: one graph
+        a0, s = self._plan_step(s, const, first, track_flags[False], watch and c.dt <= g.avoid_horizon_s, intent,
+                                radius)
+        if not self.traced:
+            step = self._plan_step_compiled if self.compiled else self._plan_step
+            for k in range(1, steps):  # loop over predicted time steps, never over aircraft
+                near = watch and (k + 1) * c.dt <= g.avoid_horizon_s
+                s = step(s, const, None, track_flags[k >= 2], near, intent, radius)[1]
+            return a0, s
+        from torch._higher_order_ops.while_loop import while_loop
+
+        keys = sorted(s)
+        # a loop's inputs may not alias each other (the decoded state is views of one observation)
+        const = {n: v.clone(memory_format=torch.contiguous_format) for n, v in const.items()}
+        s = {n: v.clone(memory_format=torch.contiguous_format) for n, v in s.items()}
+        horizon = torch.tensor(g.avoid_horizon_s, dtype=like.dtype, device=like.device)
+        watched = ("close", "dmin_k", "sense", "nx", "ny", "n_psi", "n_r", "n_tgo")
+
+        def body(k, *vals):
+            old = dict(zip(keys, vals))
+            new = self._plan_step(old, const, None, k >= 2, watch, intent, radius)[1]
+            near = (k + 1).to(like.dtype) * c.dt <= horizon  # past the horizon nothing watched moves: the eager loop's `near`
+            new = {n: torch.where(near, v, old[n]) if n in watched else v for n, v in new.items()}
+            # a loop's outputs may not alias its inputs, and keep their layout
+            new = {n: v.clone(memory_format=torch.contiguous_format) if v is old[n] else v.contiguous()
+                   for n, v in new.items()}
+            return (k + 1, *(new[n] for n in keys))
+
+        # as the Python loop, in double precision as Python's float: to the latest landing
+        steps = torch.ceil(t_go.amax().double() / c.dt - 1e-6).long()
+        k0 = torch.ones((), dtype=torch.int64, device=like.device)
+        out = while_loop(lambda k, *vals: k < steps, body, (k0, *(s[n] for n in keys)))
+        return torch.where(steps > 0, a0, torch.zeros_like(a0)), dict(zip(keys, out[1:]))
+
     def evaluate(self, st: dict, nb: dict | None, d: torch.Tensor, first=None, nominal_plan=0):
         """Simulate the plans "turn on by d [..., J] (rad), then the law" to t_f; returns the first action of
         the cheapest plan, its turn-on, its cost, every plan's approach to the neighbours [..., J] (0 =
         clear of avoid_m) and every plan's cost [..., J]. With `first` [...], plan 0 flies that action for the first decision instead; with
         `first` [..., J], every plan does."""
-        c, g = self.cfg, self.g
+        g = self.g
         J = d.shape[-1]
         e = lambda t: t.unsqueeze(-1).expand(*t.shape, J)  # noqa: E731
         x = e(st["x"])
@@ -199,18 +256,7 @@ class Planner:
             if g.sense:
                 s["dmin_k"] = torch.full(x.shape + (ns["nx"].shape[-1],), float("inf"), dtype=x.dtype, device=x.device)
                 s["sense"] = torch.zeros_like(s["dmin_k"])
-        steps = int(math.ceil(float(st["t_go"].max()) / c.dt - 1e-6)) if st["t_go"].numel() else 0
-        a0 = None
-        # tensors, not Python numbers, so that the compiled step is one graph for every later step
-        track_flags = (torch.tensor(False, device=x.device), torch.tensor(True, device=x.device))
-        radius = torch.tensor(g.avoid_m, dtype=x.dtype, device=x.device)
-        for k in range(steps):  # loop over predicted time steps, never over aircraft
-            near = watch and (k + 1) * c.dt <= g.avoid_horizon_s
-            # the first decision (which may fly `first`) eager, the rest compiled with `compile`: one graph
-            step = self._plan_step_compiled if (self.compiled and k > 0) else self._plan_step
-            a, s = step(s, const, first if k == 0 else None, track_flags[k >= 2], near, intent, radius)
-            if a0 is None:
-                a0 = a
+        a0, s = self._predict(s, const, first, st["t_go"], watch, intent, x)
         close = s["close"]
         if watch and g.sense:
             dmin_k, sense = s["dmin_k"], s["sense"]
@@ -227,7 +273,5 @@ class Planner:
         cost = (miss / 1000.0 + g.w_boundary * (g.boundary_m - s["margin"]).clamp_min(0.0) / 1000.0
                 + g.w_avoid * close + g.w_turn * d.abs() + g.w_curv * (s["demand"] - g.curv_soft).clamp_min(0.0))
         best = torch.argmin(cost, -1, keepdim=True)
-        if a0 is None:  # t_go = 0 everywhere
-            a0 = torch.zeros_like(x)
         pick = lambda t: torch.gather(t, -1, best).squeeze(-1)  # noqa: E731
         return pick(a0), pick(d), pick(cost), close, cost

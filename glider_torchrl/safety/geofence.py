@@ -32,8 +32,14 @@ class Geofence(ActionLayer):
         self.layout, self.cfg, self.fence_m, self.fence_s = layout, layout.cfg, float(fence_m), float(fence_s)
 
     def rewrite(self, td, a):
-        new = self.fence(view(td, self.layout, None)[OWN], a)
-        return new, {FENCE: (new - a).abs() > 1e-6}
+        new, override = self.decide(view(td, self.layout, None)[OWN], a)
+        return new, {FENCE: override}
+
+    def decide(self, st: dict, a: torch.Tensor):
+        """The action flown [...] and whether the geofence changed it [...] bool (the transform's and the
+        exported onboard step's, rl.onboard)."""
+        new = self.fence(st, a)
+        return new, (new - a).abs() > 1e-6
 
     def fence(self, st: dict, a: torch.Tensor) -> torch.Tensor:
         """The normalised action [...] after the geofence, from the decoded own state (env.decoded: OWN)."""

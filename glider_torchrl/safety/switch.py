@@ -25,43 +25,10 @@ from ..keys import LATCH, LINK, MAP, OWN, SWITCH_ACTIVE
 from .layer import ActionLayer
 
 
-class PlannerSwitch(ActionLayer):
+class SwitchLatch(ActionLayer):
+    """The switch's flag and its latch (module docstring: keys), for any layer that decides the switch."""
+
     flag_keys = (SWITCH_ACTIVE,)
-
-    def __init__(self, layout: Layout, datalink: Layout, switch_m: float, switch_s: float, compile: bool = False,
-                 read_map: bool = False):
-        """read_map: take the planner's own choice from ("agents", "conflict_map") (a ConflictMap of the same
-        gains in the stack) instead of predicting it again: the same decisions, half the plans."""
-        super().__init__()
-        self.read_map = read_map
-        if datalink is None:
-            raise ValueError("PlannerSwitch needs the datalink: build the env with GliderClusterEnv(datalink=True)")
-        self.layout, self.datalink = layout, datalink
-        # neighbours flown to their own targets (intent) and each conflict kept on its nominal side (sense)
-        self.planner = Planner(layout.cfg, PlannerGains(avoid_m=switch_m, avoid_horizon_s=switch_s, intent=True,
-                                                        sense=True), LawGains())
-        if compile:
-            self.planner.compile()
-
-    def rewrite(self, td, a):
-        v = view(td, self.layout, self.datalink)
-        st, nb = v[OWN], v[LINK]
-        fly = td.get(LATCH).squeeze(-1)
-        if self.datalink.k > 0:
-            # two stages: the recoveries from the policy's action for every aircraft, then the whole predictor
-            # only for the aircraft without one or latched (a few percent of decisions), in one flat batch
-            chosen = None
-            if self.read_map:  # depths, then regrets: the chosen plan is the one of zero regret
-                cmap = td.get(MAP).to(a.dtype)
-                depth, regret = cmap.chunk(2, -1)
-                chosen = torch.gather(depth, -1, regret.argmin(-1, keepdim=True)).squeeze(-1)
-            fly = fly | self.planner.conflict(st, nb, a, chosen)
-        out = a
-        if bool(fly.any()):
-            out = a.clone()
-            out[fly] = self.planner.with_first({k: v[fly] for k, v in st.items()},
-                                               {k: v[fly] for k, v in nb.items()}, a[fly])
-        return out, {SWITCH_ACTIVE: fly}
 
     def _step(self, tensordict, next_tensordict):
         next_tensordict = super()._step(tensordict, next_tensordict)
@@ -83,3 +50,51 @@ class PlannerSwitch(ActionLayer):
         observation_spec = super().transform_observation_spec(observation_spec)
         observation_spec[LATCH] = observation_spec[SWITCH_ACTIVE].clone()
         return observation_spec
+
+
+class PlannerSwitch(SwitchLatch):
+    def __init__(self, layout: Layout, datalink: Layout, switch_m: float, switch_s: float, compile: bool = False,
+                 read_map: bool = False):
+        """read_map: take the planner's own choice from ("agents", "conflict_map") (a ConflictMap of the same
+        gains in the stack) instead of predicting it again: the same decisions, half the plans."""
+        super().__init__()
+        self.read_map = read_map
+        if datalink is None:
+            raise ValueError("PlannerSwitch needs the datalink: build the env with GliderClusterEnv(datalink=True)")
+        self.layout, self.datalink = layout, datalink
+        # neighbours flown to their own targets (intent) and each conflict kept on its nominal side (sense)
+        self.planner = Planner(layout.cfg, PlannerGains(avoid_m=switch_m, avoid_horizon_s=switch_s, intent=True,
+                                                        sense=True), LawGains())
+        if compile:
+            self.planner.compile()
+
+    def rewrite(self, td, a):
+        v = view(td, self.layout, self.datalink)
+        out, fly = self.decide(v[OWN], v[LINK], a, td.get(LATCH).squeeze(-1),
+                               td.get(MAP).to(a.dtype) if self.read_map else None)
+        return out, {SWITCH_ACTIVE: fly}
+
+    def decide(self, st: dict, nb: dict, a: torch.Tensor, latch: torch.Tensor, cmap: torch.Tensor | None = None):
+        """The action flown [...] and whether the planner flew it [...] bool, from the decoded own state and
+        datalink tracks (env.decoded), the policy's action, the latch, and with `read_map` the conflict map. The
+        one decision of the transform and of the exported onboard step (rl.onboard)."""
+        fly = latch
+        if self.datalink.k > 0:
+            # two stages: the recoveries from the policy's action for every aircraft, then the whole predictor
+            # only for the aircraft without one or latched (a few percent of decisions)
+            chosen = None
+            if cmap is not None:  # depths, then regrets: the chosen plan is the one of zero regret
+                depth, regret = cmap.chunk(2, -1)
+                chosen = torch.gather(depth, -1, regret.argmin(-1, keepdim=True)).squeeze(-1)
+            fly = fly | self.planner.conflict(st, nb, a, chosen)
+        if self.planner.traced:  # a graph (rl.onboard): the recovery predicted for every row, flown where needed;
+            # where no row flies, predicted to t_go = 0 (its time loop runs no step, and its result is not flown)
+            idle = dict(st, t_go=torch.where(fly.any(), st["t_go"], torch.zeros_like(st["t_go"])))
+            return torch.where(fly, self.planner.with_first(idle, nb, a), a), fly
+        out = a
+        if bool(fly.any()):  # in one flat batch
+            out = a.clone()
+            out[fly] = self.planner.with_first({k: v[fly] for k, v in st.items()},
+                                               {k: v[fly] for k, v in nb.items()}, a[fly])
+        return out, fly
+

@@ -1,0 +1,97 @@
+"""The whole onboard step (rl.onboard) flies the flight stack's decisions: eager, traced (the planner's time loop
+as a torch while_loop) and exported by torch.export, each flown inside the env in place of the stack, on the
+same scenarios. The AOTInductor package (a C++ build of minutes) is checked in the slow tests."""
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+import torch
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from glider_torchrl.env import GliderClusterEnv
+from glider_torchrl.keys import ACTION, DATALINK, FENCE, LATCH, OBS, SWITCH_ACTIVE
+from glider_torchrl.rl.checkpoint import load_actors
+from glider_torchrl.rl.onboard import example_step_inputs, export_program, onboard_step
+from glider_torchrl.safety.stack import flight_stack
+
+ROOT = Path(__file__).resolve().parents[1]
+SHIPPED = ROOT / "models" / "default"  # reads the conflict map; residual actor
+
+
+def _decisions(run, rounds: int, seed: int, agents: int = 12):
+    """Every decision of an eager flight-stack flight of the shipped actors (`rounds` scenarios of `agents`), made
+    again by `run` (an onboard step) on the same inputs: the stack's and the step's actions, switch flags and
+    geofence flags [B, T, N]. The states are the stack's own, so a float-rounding difference does not grow
+    along the flight."""
+    step, payload, base = onboard_step(SHIPPED)
+    actor, _ = load_actors(SHIPPED, agents=agents)
+    from glider_torchrl.config import EnvConfig
+
+    onboard = replace(EnvConfig(**payload["env"]).onboard(), shield_compile=False, conflict_map=True)
+    env = flight_stack(GliderClusterEnv(replace(base.cfg, clusters=rounds, agents=agents), seed=seed,
+                                        datalink=True), onboard)
+    env.set_seed(seed)
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        td = env.rollout(env.base_env.max_steps, actor, break_when_any_done=False)
+        ref, got = [], []
+        for t in range(td.shape[1]):
+            x = td[:, t].clone()
+            x.get(LATCH)[:, 0] |= t >= 25  # aircraft 0 latched from mid-flight: the planner's recovery is compared
+            now = env.transform.inv(actor(x.clone()))
+            ref.append(torch.stack([now.get(ACTION).squeeze(-1), now.get(SWITCH_ACTIVE).squeeze(-1).float(),
+                                    now.get(FENCE).squeeze(-1).float()]))
+            rows = lambda k: x.get(k).flatten(0, 1).contiguous()  # noqa: E731
+            out = run(rows(OBS), rows(DATALINK), rows(LATCH).squeeze(-1))
+            got.append(torch.stack([o.reshape(rounds, agents).float() for o in out[:3]]))
+    return torch.stack(ref, 2), torch.stack(got, 2)  # [3, B, T, N]
+
+
+def _same_decisions(ref, got):
+    """The same switch and geofence decisions, and the same actions to 1e-5 but where float rounding moves the
+    conflict map across a step of its pass-sense rule (docs/results.md: under 1% of decisions)."""
+    assert torch.equal(ref[1], got[1]) and torch.equal(ref[2], got[2])  # the switch's and the geofence's
+    assert float(ref[1].sum()) > 0  # these rounds switch some decisions: the switch is compared
+    diff = (ref[0] - got[0]).abs()
+    assert float((diff > 1e-5).float().mean()) <= 0.01
+    assert float(diff[ref[1] > 0].max()) <= 1e-5  # where the planner flies, its action
+
+
+def test_the_eager_onboard_step_flies_the_flight_stack():
+    step, _, _ = onboard_step(SHIPPED)
+    _same_decisions(*_decisions(step, rounds=2, seed=2024))
+
+
+def test_the_exported_program_flies_the_flight_stack():
+    """torch.export of the traced step (one while_loop per prediction), run as its graph module."""
+    step, _, base = onboard_step(SHIPPED)
+    program = export_program(step, example_step_inputs(base))
+    ops = {str(n.target) for n in program.graph.nodes if n.op == "call_function"}
+    assert any("while_loop" in o for o in ops)  # the time loop is a graph operator, not unrolled
+    run = program.module()
+    _same_decisions(*_decisions(lambda *xs: run(*xs), rounds=2, seed=2024))
+
+
+def test_rows_are_independent_aircraft():
+    """Each row decides on its own inputs: one aircraft alone gets the decision it gets in a batch."""
+    step, _, base = onboard_step(SHIPPED)
+    obs, link, latch = example_step_inputs(base)
+    latch[2] = True
+    with torch.no_grad():
+        batch = step(obs, link, latch)
+        for i in (0, 2, 5):
+            one = step(obs[i:i + 1], link[i:i + 1], latch[i:i + 1])
+            assert float((one[0] - batch[0][i]).abs().max()) <= 1e-6
+            assert all(bool(o[0] == b[i]) for o, b in zip(one[1:], batch[1:]))
+    assert bool(batch[1][2]) and bool(batch[3][2])  # a latched aircraft stays with the planner
+
+
+@pytest.mark.slow
+def test_the_aotinductor_package_flies_the_flight_stack(tmp_path):
+    from glider_torchrl.rl.onboard import export_onboard, load_step
+
+    path = export_onboard(SHIPPED, tmp_path / "onboard.pt2")
+    run, meta = load_step(path)
+    assert meta["format"] == "glider-torchrl/onboard-step/v1"
+    _same_decisions(*_decisions(run, rounds=2, seed=2024))
