@@ -5,6 +5,7 @@ AOTInductor package, with the observation layout it expects in the file's metada
     python export.py checkpoint=outputs/train/<run> format=pt2    # a run directory or an actors.pt
     python export.py checkpoint=models/dagger out=/tmp/actor.onnx
     python export.py what=onboard                                 # the whole onboard step -> models/default/onboard.pt2
+    python export.py what=onboard rows=1 out=/tmp/one.pt2         # for one aircraft's computer (static shapes)
 ONNX needs the export extra (pip install -e ".[export]": onnx, onnxscript, onnxruntime); pt2 needs torch and a
 C++ compiler.
 """
@@ -40,7 +41,7 @@ def main(cfg: DictConfig) -> None:
                 raise ConfigError(f"format=onnx needs the export extra ({e.name} is missing): "
                                   f"pip install -e \".[export]\"") from e
         if ec.what == "onboard":
-            out = export_onboard(source, ec.out)
+            out = export_onboard(source, ec.out, ec.rows)
             print(f"exported the onboard step (conflict map, actor, planner switch, geofence): {out}")
             return
         out = export_actor(source, ec.format, ec.out)

@@ -84,11 +84,16 @@ def main() -> None:
     if args.onboard:
         from glider_torchrl.rl.onboard import load_step
 
-        run, _ = load_step(args.onboard)
+        run, meta = load_step(args.onboard)
         flat = lambda td, k: td.get(k).flatten(0, 1).contiguous()  # noqa: E731
-        parts["onboard_step"] = lambda td: run(flat(td, OBS), flat(td, DATALINK), flat(td, LATCH).squeeze(-1))
-        one = lambda td: run(flat(td, OBS)[:1], flat(td, DATALINK)[:1], flat(td, LATCH).squeeze(-1)[:1])  # noqa: E731
+        one = lambda td, i=0: run(*(flat(td, k)[i:i + 1] for k in (OBS, DATALINK)),  # noqa: E731
+                                  flat(td, LATCH).squeeze(-1)[i:i + 1])
+        if meta["rows"].startswith("exactly"):  # one aircraft per call: the cluster's aircraft one after another
+            parts["onboard_step"] = lambda td: [one(td, i) for i in range(base.n_agents)]
+        else:
+            parts["onboard_step"] = lambda td: run(flat(td, OBS), flat(td, DATALINK), flat(td, LATCH).squeeze(-1))
         parts["onboard_step_one_row"] = one
+        extra["onboard_rows"] = meta["rows"]
         extra["onboard_bytes"] = Path(args.onboard).stat().st_size
     ms = {}
     with torch.no_grad():

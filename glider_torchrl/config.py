@@ -139,12 +139,17 @@ class ExportConfig:
     format: Optional[str] = None
     # actor: the network alone; onboard: the whole onboard step (map, actor, switch, geofence), pt2 only
     what: str = "actor"
+    # what=onboard: None, any number of aircraft per call; a number, exactly that many (static shapes: 1 is one
+    # aircraft's computer)
+    rows: Optional[int] = None
     out: Optional[str] = None  # file to write; default actor.onnx / actor.pt2 / onboard.pt2 beside the checkpoint
 
     def validate(self) -> "ExportConfig":
         self.format = self.format or ("pt2" if self.what == "onboard" else "onnx")
         check(self.format in ("onnx", "pt2"), "format", self.format, "onnx or pt2")
         check(self.what in ("actor", "onboard"), "what", self.what, "actor or onboard")
+        check(self.rows is None or (self.what == "onboard" and 1 <= self.rows <= 4096), "rows", self.rows,
+              "an integer in [1, 4096], with what=onboard")
         check(self.what == "actor" or self.format == "pt2", "format", self.format,
               "pt2 with what=onboard (its time loops are torch while_loops, compiled by AOTInductor)")
         return self

@@ -95,3 +95,38 @@ def test_the_aotinductor_package_flies_the_flight_stack(tmp_path):
     run, meta = load_step(path)
     assert meta["format"] == "glider-torchrl/onboard-step/v1"
     _same_decisions(*_decisions(run, rounds=2, seed=2024))
+
+
+def test_the_harness_flies_a_step_in_place_of_the_stack_with_the_stacks_report():
+    """ExportedStep (what `python evaluate.py onboard=<artefact>` flies) with the eager step: the flight's report
+    is the stack's (same scenarios), and its switch latch is the stack's bookkeeping."""
+    from tensordict.nn import TensorDictModule
+    from torchrl.envs import TransformedEnv
+
+    from glider_torchrl.config import EnvConfig
+    from glider_torchrl.eval.evaluate import fly
+    from glider_torchrl.rl.onboard import ExportedStep
+
+    step, payload, base = onboard_step(SHIPPED)
+    actor, _ = load_actors(SHIPPED)
+    scn = replace(base.cfg, clusters=3, record=True)
+    onboard = replace(EnvConfig(**payload["env"]).onboard(), shield_compile=False, conflict_map=True)
+    ref, _ = fly(flight_stack(GliderClusterEnv(scn, seed=11, datalink=True), onboard), actor, 11)
+    fill = TensorDictModule(lambda obs: torch.zeros(obs.shape[:-1] + (1,)), in_keys=[OBS], out_keys=[ACTION])
+    got, traj = fly(TransformedEnv(GliderClusterEnv(scn, seed=11, datalink=True), ExportedStep(step)), fill, 11)
+    for k in ("hit_rate", "collisions", "out_of_area", "switched_aircraft"):
+        assert got[k] == ref[k], k
+    assert abs(got["mean_miss_km"] - ref["mean_miss_km"]) <= 0.01  # km: float rounding, grown along the flight
+    assert float(abs(traj["action"]).max()) > 0.5  # the step, not the zero-filling policy, flew the aircraft
+
+
+def test_export_options_are_checked():
+    from glider_torchrl.checks import ConfigError
+    from glider_torchrl.config import ExportConfig
+
+    assert ExportConfig(what="onboard").validate().format == "pt2"
+    assert ExportConfig().validate().format == "onnx"
+    with pytest.raises(ConfigError, match="format"):
+        ExportConfig(what="onboard", format="onnx").validate()
+    with pytest.raises(ConfigError, match="rows"):
+        ExportConfig(rows=1).validate()

@@ -97,15 +97,21 @@ def example_step_inputs(env: GliderClusterEnv) -> tuple[torch.Tensor, ...]:
     return obs, link, torch.zeros(obs.shape[0], dtype=torch.bool)
 
 
-def export_program(step: OnboardStep, args) -> torch.export.ExportedProgram:
-    rows = torch.export.Dim("n", min=1, max=4096)
+def export_program(step: OnboardStep, args, rows: int | None = None) -> torch.export.ExportedProgram:
+    """rows: None, any number of rows (a dynamic dimension); a number, exactly that many (static shapes)."""
+    if rows is not None:
+        args = tuple(a[:1].expand(rows, *a.shape[1:]).contiguous() for a in args)
+        with torch.no_grad():
+            return torch.export.export(step.traced(), args)
+    n = torch.export.Dim("n", min=1, max=4096)
     with torch.no_grad():
-        return torch.export.export(step.traced(), args, dynamic_shapes=tuple({0: rows} for _ in args))
+        return torch.export.export(step.traced(), args, dynamic_shapes=tuple({0: n} for _ in args))
 
 
-def step_metadata(payload: dict, source: str, step: OnboardStep) -> dict[str, str]:
+def step_metadata(payload: dict, source: str, step: OnboardStep, rows: int | None = None) -> dict[str, str]:
     meta = metadata(payload, source, "pt2")
-    meta.update(format=STEP_FORMAT, rows="any number of aircraft, each on its own inputs",
+    meta.update(format=STEP_FORMAT, rows="any number of aircraft, each on its own inputs" if rows is None else
+                f"exactly {rows} (static shapes)",
                 inputs=json.dumps([{"name": "observation", "shape": ["n", step.layout.width], "dtype": "float32"},
                                    {"name": "datalink", "shape": ["n", step.datalink.width], "dtype": "float32",
                                     "layout": step.datalink.to_list()},
@@ -117,21 +123,21 @@ def step_metadata(payload: dict, source: str, step: OnboardStep) -> dict[str, st
     return meta
 
 
-def export_onboard(checkpoint, out: Path | None = None) -> Path:
+def export_onboard(checkpoint, out: Path | None = None, rows: int | None = None) -> Path:
     """Write the checkpoint's whole onboard step as an AOTInductor package (onboard.pt2 beside the checkpoint
-    by default); it appears whole or not at all."""
+    by default), for any number of rows or (`rows`) exactly that many; it appears whole or not at all."""
     from torch._inductor import aoti_compile_and_package
 
     file = resolve_checkpoint(checkpoint)
     step, payload, env = onboard_step(file)
-    program = export_program(step, example_step_inputs(env))
+    program = export_program(step, example_step_inputs(env), rows)
     out = Path(out) if out else file.parent / "onboard.pt2"
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp_dir = Path(tempfile.mkdtemp(dir=out.parent, prefix=".export-"))
     try:
         tmp = tmp_dir / out.name
         aoti_compile_and_package(program, package_path=str(tmp),
-                                 inductor_configs={"aot_inductor.metadata": step_metadata(payload, str(file), step)})
+                                 inductor_configs={"aot_inductor.metadata": step_metadata(payload, str(file), step, rows)})
         tmp.replace(out)
     finally:
         shutil.rmtree(tmp_dir, ignore_errors=True)
