@@ -60,25 +60,28 @@ def main() -> None:
     fence = Geofence(base.layout, cfg.shield_fence_m, cfg.shield_fence_s)
     eager = PlannerSwitch(base.layout, base.datalink, cfg.shield_switch_m, cfg.shield_switch_s)
     fused = PlannerSwitch(base.layout, base.datalink, cfg.shield_switch_m, cfg.shield_switch_s, compile=True)
-    cmap = ConflictMap(base.layout, base.datalink, BASELINES["planner"], compile=True) if reads_map else None
-    # in the stack the switch takes the planner's choice from the map the actors read (safety.stack.flight_stack)
-    stacked = PlannerSwitch(base.layout, base.datalink, cfg.shield_switch_m, cfg.shield_switch_s, compile=True,
-                            read_map=reads_map and same_gains(cfg.onboard()))
     dec = Decode(base.layout, base.datalink)
-    # the same stack with the eager predictor: what the onboard step (rl.onboard) computes, layer by layer
-    eager_map = ConflictMap(base.layout, base.datalink, BASELINES["planner"]) if reads_map else None
-    eager_stacked = PlannerSwitch(base.layout, base.datalink, cfg.shield_switch_m, cfg.shield_switch_s,
-                                  read_map=reads_map and same_gains(cfg.onboard()))
-    eager_features = (lambda td: eager_map(dec(td))) if reads_map else dec  # noqa: E731
-    features = (lambda td: cmap(dec(td))) if reads_map else dec  # noqa: E731
+
+    def stack(compile: bool):
+        """The whole stack (the map where the actors read one, the actor, the switch, the geofence); the switch
+        takes the planner's choice from the map the actors read (safety.stack.flight_stack). Eager: what the
+        onboard step (rl.onboard) computes, layer by layer. Returns it and its map."""
+        cmap = ConflictMap(base.layout, base.datalink, BASELINES["planner"], compile=compile) if reads_map else None
+        switch = PlannerSwitch(base.layout, base.datalink, cfg.shield_switch_m, cfg.shield_switch_s, compile=compile,
+                               read_map=reads_map and same_gains(cfg.onboard()))
+        features = (lambda td: cmap(dec(td))) if reads_map else dec  # noqa: E731
+        return (lambda td: fence(switch(actor(features(td))))), cmap
+
+    stack_compiled, cmap = stack(compile=True)
+    stack_eager, _ = stack(compile=False)
     parts = {
         "actor": lambda td: actor(td),
         "geofence": lambda td: fence(actor(dec(td))),
         "switch_eager": lambda td: eager(actor(dec(td))),
         "switch_compiled": lambda td: fused(actor(dec(td))),
         **({"conflict_map_compiled": lambda td: cmap(dec(td))} if reads_map else {}),
-        "stack_compiled": lambda td: fence(stacked(actor(features(td)))),
-        "stack_eager": lambda td: fence(eager_stacked(actor(eager_features(td)))),
+        "stack_compiled": stack_compiled,
+        "stack_eager": stack_eager,
     }
     extra = {}
     if args.onboard:

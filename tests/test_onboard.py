@@ -8,44 +8,21 @@ from pathlib import Path
 
 import pytest
 import torch
-from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from glider_torchrl.env import GliderClusterEnv
-from glider_torchrl.keys import ACTION, DATALINK, FENCE, LATCH, OBS, SWITCH_ACTIVE
+from glider_torchrl.keys import ACTION, OBS
 from glider_torchrl.rl.checkpoint import load_actors
-from glider_torchrl.rl.onboard import example_step_inputs, export_program, onboard_step
+from glider_torchrl.rl.onboard import eager_onboard, example_step_inputs, export_program, onboard_step, redecide
 from glider_torchrl.safety.stack import flight_stack
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ROOT / "models" / "default"  # reads the conflict map; residual actor
 
 
-def _decisions(run, rounds: int, seed: int, agents: int = 12):
-    """Every decision of an eager flight-stack flight of the shipped actors (`rounds` scenarios of `agents`), made
-    again by `run` (an onboard step) on the same inputs: the stack's and the step's actions, switch flags and
-    geofence flags [B, T, N]. The states are the stack's own, so a float-rounding difference does not grow
-    along the flight."""
-    step, payload, base = onboard_step(SHIPPED)
-    actor, _ = load_actors(SHIPPED, agents=agents)
-    from glider_torchrl.config import EnvConfig
-
-    onboard = replace(EnvConfig(**payload["env"]).onboard(), shield_compile=False, conflict_map=True)
-    env = flight_stack(GliderClusterEnv(replace(base.cfg, clusters=rounds, agents=agents), seed=seed,
-                                        datalink=True), onboard)
-    env.set_seed(seed)
-    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-        td = env.rollout(env.base_env.max_steps, actor, break_when_any_done=False)
-        ref, got = [], []
-        for t in range(td.shape[1]):
-            x = td[:, t].clone()
-            x.get(LATCH)[:, 0] |= t >= 25  # aircraft 0 latched from mid-flight: the planner's recovery is compared
-            now = env.transform.inv(actor(x.clone()))
-            ref.append(torch.stack([now.get(ACTION).squeeze(-1), now.get(SWITCH_ACTIVE).squeeze(-1).float(),
-                                    now.get(FENCE).squeeze(-1).float()]))
-            rows = lambda k: x.get(k).flatten(0, 1).contiguous()  # noqa: E731
-            out = run(rows(OBS), rows(DATALINK), rows(LATCH).squeeze(-1))
-            got.append(torch.stack([o.reshape(rounds, agents).float() for o in out[:3]]))
-    return torch.stack(ref, 2), torch.stack(got, 2)  # [3, B, T, N]
+def _decisions(run, rounds: int, seed: int):
+    """The shipped actors' eager flight, every decision made again by `run`; aircraft 0 latched from mid-flight,
+    so the planner's recovery is compared."""
+    return redecide(SHIPPED, run, rounds, seed, latched_from=25)
 
 
 def _same_decisions(ref, got, share: float = 0.01, exact_planner: bool = True):
@@ -106,15 +83,13 @@ def test_the_harness_flies_a_step_in_place_of_the_stack_with_the_stacks_report()
     from tensordict.nn import TensorDictModule
     from torchrl.envs import TransformedEnv
 
-    from glider_torchrl.config import EnvConfig
     from glider_torchrl.eval.evaluate import fly
     from glider_torchrl.rl.onboard import ExportedStep
 
     step, payload, base = onboard_step(SHIPPED)
     actor, _ = load_actors(SHIPPED)
     scn = replace(base.cfg, clusters=3, record=True)
-    onboard = replace(EnvConfig(**payload["env"]).onboard(), shield_compile=False, conflict_map=True)
-    ref, _ = fly(flight_stack(GliderClusterEnv(scn, seed=11, datalink=True), onboard), actor, 11)
+    ref, _ = fly(flight_stack(GliderClusterEnv(scn, seed=11, datalink=True), eager_onboard(payload)), actor, 11)
     fill = TensorDictModule(lambda obs: torch.zeros(obs.shape[:-1] + (1,)), in_keys=[OBS], out_keys=[ACTION])
     got, traj = fly(TransformedEnv(GliderClusterEnv(scn, seed=11, datalink=True), ExportedStep(step)), fill, 11)
     for k in ("hit_rate", "collisions", "out_of_area", "switched_aircraft"):

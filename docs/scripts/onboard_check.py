@@ -18,15 +18,11 @@ from dataclasses import replace
 from pathlib import Path
 
 import torch
-from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from glider_torchrl.config import EnvConfig
-from glider_torchrl.env import GliderClusterEnv
 from glider_torchrl.eval.evaluate import evaluate
-from glider_torchrl.keys import ACTION, DATALINK, FENCE, LATCH, OBS, SWITCH_ACTIVE
 from glider_torchrl.rl.checkpoint import load_actors
-from glider_torchrl.rl.onboard import load_step
-from glider_torchrl.safety.stack import flight_stack
+from glider_torchrl.rl.onboard import load_step, redecide
 from glider_torchrl.env.reward import RewardConfig
 from glider_torchrl.sim.config import WindConfig
 
@@ -34,28 +30,13 @@ KEYS = ("mean_miss_km", "hit_rate", "collisions", "out_of_area", "switch_share",
         "geofence_override_share", "tail_share", "decision_latency_ms")
 
 
-@torch.no_grad()
 def decisions(checkpoint, run, rounds: int, seed: int) -> dict:
-    actor, payload = load_actors(checkpoint)
-    cfg = EnvConfig(**payload["env"])
-    onboard = replace(cfg.onboard(), shield_compile=False, conflict_map=True)
-    env = flight_stack(GliderClusterEnv(replace(cfg.scenario(), clusters=rounds), seed=seed, datalink=True), onboard)
-    env.set_seed(seed)
-    with set_exploration_type(ExplorationType.DETERMINISTIC):
-        td = env.rollout(env.base_env.max_steps, actor, break_when_any_done=False)
-        diffs, switch_same, fence_same, n = [], 0, 0, 0
-        for t in range(td.shape[1]):
-            x = td[:, t]
-            now = env.transform.inv(actor(x.clone()))
-            rows = lambda k: x.get(k).flatten(0, 1).contiguous()  # noqa: E731
-            a, fly, fenced, _ = run(rows(OBS), rows(DATALINK), rows(LATCH).squeeze(-1))
-            diffs.append((now.get(ACTION).flatten() - a.flatten()).abs())
-            switch_same += int((now.get(SWITCH_ACTIVE).flatten() == fly.flatten()).sum())
-            fence_same += int((now.get(FENCE).flatten() == fenced.flatten()).sum())
-            n += a.numel()
-    d = torch.cat(diffs)
-    return {"decisions": n, "action_diff_max": float(d.max()), "action_diff_over_1e-5_share": float((d > 1e-5).float().mean()),
-            "action_diff_p99": float(d.quantile(0.99)), "switch_same_share": switch_same / n, "fence_same_share": fence_same / n}
+    ref, got = redecide(checkpoint, run, rounds, seed)
+    d = (ref[0] - got[0]).abs().flatten()
+    return {"decisions": d.numel(), "action_diff_max": float(d.max()),
+            "action_diff_over_1e-5_share": float((d > 1e-5).float().mean()), "action_diff_p99": float(d.quantile(0.99)),
+            "switch_same_share": float((ref[1] == got[1]).float().mean()),
+            "fence_same_share": float((ref[2] == got[2]).float().mean())}
 
 
 def main() -> None:

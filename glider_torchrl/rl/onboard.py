@@ -9,9 +9,9 @@ neighbours), the datalink it receives, and its latch; the target it flies to is 
 step is the flight stack's own code in the flight stack's order, not a copy: env.decoded.decode, then
 ConflictMap.conflict_map (where the actors read it), the actor, PlannerSwitch.decide and Geofence.decide, each
 from the layers `safety.stack.flight_stack` builds for the checkpoint. Traced (`Planner.traced`), the planner's
-time loops are torch while_loops and its recovery a torch.cond branch, so that torch.export sees one step of
-the prediction once, and AOTInductor compiles it to C++ (`export_onboard`). `ExportedStep` flies such an
-artefact inside the env in place of the eager stack (`python evaluate.py onboard=<artefact>`).
+time loops are torch while_loops, so that torch.export sees one step of the prediction once, and AOTInductor
+compiles it to C++ (`export_onboard`). `ExportedStep` flies such an artefact inside the env in place of the eager
+stack (`python evaluate.py onboard=<artefact>`); `redecide` makes an eager flight's decisions again with a step.
 """
 from __future__ import annotations
 
@@ -23,12 +23,13 @@ from pathlib import Path
 
 import torch
 from torch import nn
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from ..checks import from_mapping
 from ..env.cluster import GliderClusterEnv
 from ..env.decoded import decode
 from ..guidance.conflict_map import ConflictMap
-from ..keys import DATALINK, FENCE, LATCH, LINK, OBS, OWN, SWITCH_ACTIVE
+from ..keys import ACTION, DATALINK, FENCE, LATCH, LINK, OBS, OWN, SWITCH_ACTIVE
 from ..safety.geofence import Geofence
 from ..safety.stack import OnboardConfig, flight_stack
 from ..safety.switch import PlannerSwitch, SwitchLatch
@@ -37,7 +38,6 @@ from .checkpoint import CheckpointError, load_actors, resolve_checkpoint
 from .export import OnboardActor, metadata
 
 STEP_FORMAT = "glider-torchrl/onboard-step/v1"
-STEP_INPUTS = ("observation", "datalink", "switched")
 STEP_OUTPUTS = ("action", "switch_active", "geofence_override", "switched")
 
 
@@ -71,22 +71,55 @@ class OnboardStep(nn.Module):
         return self
 
 
+def eager_onboard(payload: dict) -> OnboardConfig:
+    """The onboard layers a checkpoint flies (the conflict map where its actors read one), with the eager
+    predictor: what its onboard step computes."""
+    return replace(from_mapping(OnboardConfig, payload["env"], ignore_unknown=True), shield_compile=False,
+                   conflict_map=int(payload["actor"].get("map_plans", 0)) > 0)
+
+
 def onboard_step(checkpoint) -> tuple[OnboardStep, dict, GliderClusterEnv]:
     """The checkpoint's onboard step, its payload, and a one-cluster env of its scenario (the layers are the
     ones flight_stack builds for it, eager)."""
     actor, payload = load_actors(checkpoint)
-    saved = dict(payload["env"]) | {"clusters": 1, "record": False}
-    onboard = replace(from_mapping(OnboardConfig, saved, ignore_unknown=True), shield_compile=False,
-                      conflict_map=int(payload["actor"].get("map_plans", 0)) > 0)
+    onboard = eager_onboard(payload)
     if not onboard.datalink:
         raise CheckpointError(f"{checkpoint}: its flight stack reads no datalink (no switch, no map); export the "
                               f"network alone (python export.py)")
+    saved = dict(payload["env"]) | {"clusters": 1, "record": False}
     base = GliderClusterEnv(from_mapping(ScenarioConfig, saved, ignore_unknown=True), seed=0, datalink=True)
     layers = list(flight_stack(base, onboard).transform)
     pick = lambda kind: next((t for t in layers if isinstance(t, kind)), None)  # noqa: E731
     step = OnboardStep(base.layout, base.datalink, OnboardActor(actor.module).eval(), pick(ConflictMap),
                        pick(PlannerSwitch), pick(Geofence))
     return step, payload, base
+
+
+@torch.no_grad()
+def redecide(checkpoint, run, rounds: int, seed: int, latched_from: int | None = None):
+    """Every decision of an eager flight-stack flight of the checkpoint's actors (`rounds` scenarios of its size),
+    made again by `run` (an onboard step) on the same inputs: the stack's and the step's actions, switch flags and
+    geofence flags, each [3, B, T, N]. The states are the stack's own, so a float-rounding difference does not grow
+    along the flight. latched_from: aircraft 0 of each cluster latched from that decision on (the planner's
+    recovery is compared where the flight would not switch)."""
+    actor, payload = load_actors(checkpoint)
+    scn = from_mapping(ScenarioConfig, dict(payload["env"]) | {"clusters": rounds, "record": False},
+                       ignore_unknown=True)
+    env = flight_stack(GliderClusterEnv(scn, seed=seed, datalink=True), eager_onboard(payload))
+    env.set_seed(seed)
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        td = env.rollout(env.base_env.max_steps, actor, break_when_any_done=False)
+        ref, got = [], []
+        for t in range(td.shape[1]):
+            x = td[:, t].clone()
+            if latched_from is not None:
+                x.get(LATCH)[:, 0] |= t >= latched_from
+            now = env.transform.inv(actor(x.clone()))
+            ref.append(torch.stack([now.get(k).squeeze(-1).float() for k in (ACTION, SWITCH_ACTIVE, FENCE)]))
+            rows = lambda k: x.get(k).flatten(0, 1).contiguous()  # noqa: E731
+            out = run(rows(OBS), rows(DATALINK), rows(LATCH).squeeze(-1))
+            got.append(torch.stack([o.reshape(x.get(OBS).shape[:-1]).float() for o in out[:3]]))
+    return torch.stack(ref, 2), torch.stack(got, 2)
 
 
 def example_step_inputs(env: GliderClusterEnv) -> tuple[torch.Tensor, ...]:
@@ -101,11 +134,10 @@ def export_program(step: OnboardStep, args, rows: int | None = None) -> torch.ex
     """rows: None, any number of rows (a dynamic dimension); a number, exactly that many (static shapes)."""
     if rows is not None:
         args = tuple(a[:1].expand(rows, *a.shape[1:]).contiguous() for a in args)
-        with torch.no_grad():
-            return torch.export.export(step.traced(), args)
     n = torch.export.Dim("n", min=1, max=4096)
     with torch.no_grad():
-        return torch.export.export(step.traced(), args, dynamic_shapes=tuple({0: n} for _ in args))
+        return torch.export.export(step.traced(), args,
+                                   dynamic_shapes=None if rows is not None else tuple({0: n} for _ in args))
 
 
 def step_metadata(payload: dict, source: str, step: OnboardStep, rows: int | None = None) -> dict[str, str]:
