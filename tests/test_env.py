@@ -1307,3 +1307,43 @@ def test_a_miss_that_pays_more_than_a_hit_is_refused():
     RewardConfig(terminal_gain=50.0, M=-240.0).validate()
     with pytest.raises(ConfigError, match=r"reward\.M"):
         RewardConfig(M=-14.0).validate()  # 10 - 5 x 5 = -15
+
+
+def test_the_flight_is_differentiable_in_the_actions_and_through_the_observation():
+    """The return of a whole gusty flight, its actions fed back from the observation, has a finite gradient (the
+    self-pairs' distances and the arc features at t_go = 0 are where a sqrt sits at 0), and the final position's
+    derivative in the first action agrees with a central finite difference of the same flight."""
+    torch.manual_seed(0)
+    w = torch.zeros(observation_layout(ScenarioConfig(agents=3, neighbors=2)).width, requires_grad=True)
+    base = (torch.rand(T_STEPS, 2, 3) - 0.5) * 0.6
+
+    def flight(first: torch.Tensor):
+        env = make_env(agents=3, clusters=2, wind={"mode": "gusty", "max": 30.0}, datalink=True)
+        env.set_seed(3)
+        td, ret = env.reset(), 0.0
+        for t in range(T_STEPS):
+            feedback = 0.1 * torch.tanh(td.get(("agents", "observation")) @ w)
+            a = (base[t] + (first if t == 0 else 0.0) + feedback).unsqueeze(-1)
+            nxt, td = act_with_grad(env, td, a)
+            ret = ret + nxt.get(("agents", "reward")).sum()
+        return ret, env.y[0, 1]
+
+    first = torch.zeros(2, 3, requires_grad=True)
+    ret, y_end = flight(first)
+    (g_w,) = torch.autograd.grad(ret, w, retain_graph=True)
+    (g_first,) = torch.autograd.grad(y_end, first)
+    assert torch.isfinite(g_w).all() and g_w.abs().sum() > 0
+    h = 0.05
+    with torch.no_grad():
+        e = torch.zeros(2, 3)
+        e[0, 1] = h
+        fd = (flight(e)[1] - flight(-e)[1]) / (2 * h)
+    assert abs(float(g_first[0, 1]) - float(fd)) <= 0.02 * abs(float(fd)), (float(g_first[0, 1]), float(fd))
+
+
+def act_with_grad(env, td, action):
+    """act() without the clone of the action, so the step keeps its graph."""
+    td = td.clone(False)
+    td.set(("agents", "action"), action)
+    out = env.step(td)
+    return out["next"], step_mdp(out)

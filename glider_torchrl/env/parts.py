@@ -26,14 +26,15 @@ def closest_pairs(x, y, diag_inf, radius: float, x0=None, y0=None, lost=None):
     park = (lambda r: torch.where(gone, LOST_OFFSET_M, r)) if gone is not None else (lambda r: r)  # noqa: E731
     rx = park(x.t().unsqueeze(-1) - x.unsqueeze(0))  # [j, b, i]: x_j - x_i
     ry = park(y.t().unsqueeze(-1) - y.unsqueeze(0))
-    pd = torch.hypot(rx, ry) + diag_inf
+    self_pair = (diag_inf > 0).to(x.dtype)  # 1 m on an aircraft's own pair: a finite gradient where it is inf anyway
+    pd = torch.hypot(rx + self_pair, ry) + diag_inf
     if x0 is None:
         return rx, ry, pd, pd.amin(0), pd < radius
     rx0 = park(x0.t().unsqueeze(-1) - x0.unsqueeze(0))
     ry0 = park(y0.t().unsqueeze(-1) - y0.unsqueeze(0))
     drx, dry = rx - rx0, ry - ry0
     s = (-(rx0 * drx + ry0 * dry) / (drx * drx + dry * dry).clamp_min(1e-6)).clamp(0.0, 1.0)
-    closest = torch.hypot(rx0 + s * drx, ry0 + s * dry) + diag_inf
+    closest = torch.hypot(rx0 + s * drx + self_pair, ry0 + s * dry) + diag_inf
     return rx, ry, pd, closest.amin(0), closest < radius
 
 
