@@ -8,7 +8,7 @@
     python evaluate.py policy=both wind.max=40 rounds=200 seed=7
     python evaluate.py env.assignment=launch            # the cluster allocates a target set at launch
     python evaluate.py env.assignment=dynamic eval.lose_aircraft=1@30   # and in flight, one aircraft lost at 30 s
-    python evaluate.py onboard=models/default/onboard.pt2  # the exported onboard step flown in place of the stack
+    python evaluate.py onboard_step=models/default/onboard.pt2  # the exported onboard step flown in place of the stack
 """
 from __future__ import annotations
 
@@ -22,22 +22,25 @@ from omegaconf import DictConfig, OmegaConf
 
 from glider_torchrl.cli import SHIPPED, exit_on_user_error
 from glider_torchrl.config import check_argv, register, to_object
+from glider_torchrl.removed import renamed
 
 register()
 
 
-def _with_checkpoint_scenario(cfg: DictConfig, env: dict) -> DictConfig:
-    """Start from the env (scenario and onboard layers) the actors were trained to fly with, then re-apply
-    the env.* and agents= given on the command line."""
+def _with_checkpoint_scenario(cfg: DictConfig, env: dict, onboard: dict | None) -> DictConfig:
+    """Start from the scenario and the onboard layers the actors were trained to fly with, then re-apply the
+    env.*, onboard.* and agents= given on the command line."""
     given = list(HydraConfig.get().overrides.task)
-    saved = {k: v for k, v in env.items() if k in cfg.env}
-    cfg.env = OmegaConf.merge(cfg.env, OmegaConf.create(saved | {"record": False}))
+    saved = renamed({"env": env, "onboard": onboard or {}})  # an exported step's metadata from before the rename
+    cfg.env = OmegaConf.merge(cfg.env, OmegaConf.create({k: v for k, v in saved["env"].items() if k in cfg.env}
+                                                        | {"record": False}))
+    cfg.onboard = OmegaConf.merge(cfg.onboard, OmegaConf.create(saved["onboard"]))
     if not any(o.startswith("agents=") for o in given):
         cfg.agents = env["agents"]
     cfg.env.agents = "${agents}"
     for o in given:
         key, _, value = o.partition("=")
-        if key.startswith("env."):
+        if key.startswith(("env.", "onboard.")):
             OmegaConf.update(cfg, key, yaml.safe_load(value) if value else None, merge=True)
     return cfg
 
@@ -49,21 +52,23 @@ def main(cfg: DictConfig) -> None:
     out_dir = Path(HydraConfig.get().runtime.output_dir)
     with exit_on_user_error():
         checkpoint = None
-        if cfg.policy in ("learned", "both") and cfg.onboard:  # the scenario the onboard step was exported with
+        if cfg.policy in ("learned", "both") and cfg.onboard_step:  # the scenario the step was exported with
             from glider_torchrl.rl.onboard import load_step
 
-            cfg = _with_checkpoint_scenario(cfg, json.loads(load_step(cfg.onboard)[1]["scenario"]))
+            meta = load_step(cfg.onboard_step)[1]
+            cfg = _with_checkpoint_scenario(cfg, json.loads(meta["scenario"]), json.loads(meta.get("onboard", "null")))
         elif cfg.policy in ("learned", "both"):
             from glider_torchrl.eval.evaluate import load_actors
 
             checkpoint = Path(cfg.checkpoint) if cfg.checkpoint else SHIPPED
-            cfg = _with_checkpoint_scenario(cfg, load_actors(checkpoint)[1]["env"])
+            payload = load_actors(checkpoint)[1]
+            cfg = _with_checkpoint_scenario(cfg, payload["env"], payload["onboard"])
         ec = to_object(cfg, fit_neighbors=checkpoint is None)  # actors keep the k they were trained with
         evaluate(ec.env, ec.wind, ec.reward, policy=ec.policy, checkpoint=checkpoint, rounds=ec.rounds,
                  seed=ec.seed, out_dir=out_dir, report_path=ec.report, figures=ec.figures,
                  trajectories=ec.trajectories, device=ec.device, baseline=ec.baseline,
                  lose=ec.eval.loss(int(ec.env.agents), ec.env.t_f),
-                 onboard_step=Path(ec.onboard) if ec.onboard else None)
+                 onboard_step=Path(ec.onboard_step) if ec.onboard_step else None, onboard_cfg=ec.onboard)
     print(f"evaluation directory: {out_dir}")
 
 

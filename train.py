@@ -16,7 +16,7 @@ from omegaconf import DictConfig, OmegaConf
 from glider_torchrl.checks import ConfigError
 from glider_torchrl.cli import exit_on_user_error
 from glider_torchrl.config import check_argv, register, to_object
-from glider_torchrl.removed import removed_field
+from glider_torchrl.removed import removed_field, renamed
 
 register()
 
@@ -34,6 +34,7 @@ def _resume_config(cfg: DictConfig) -> DictConfig:
     if stale:
         raise ConfigError(f"resume={cfg.resume!r}: the run was started before its options {sorted(stale)} were "
                           f"removed; resume it at commit {max(set(stale.values()))} (docs/results.md, 'What was tried')")
+    old = OmegaConf.create(renamed(OmegaConf.to_container(old)))  # a run saved before the onboard node's rename
     overrides = {o.split("=", 1)[0].lstrip("+~") for o in HydraConfig.get().overrides.task}
     for key in ("episodes", "device", "threads", "progress"):
         if key in overrides:

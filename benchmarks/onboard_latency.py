@@ -34,7 +34,7 @@ from glider_torchrl.env.decoded import Decode
 from glider_torchrl.guidance.conflict_map import ConflictMap
 from glider_torchrl.keys import DATALINK, LATCH, MAP, NEIGHBOR_INDEX, OBS
 from glider_torchrl.guidance.policy import BASELINES
-from glider_torchrl.safety import Geofence, PlannerSwitch, flight_stack
+from glider_torchrl.safety import Geofence, OnboardConfig, PlannerSwitch, flight_stack
 from glider_torchrl.safety.stack import same_gains
 
 
@@ -47,19 +47,19 @@ def main() -> None:
     args = p.parse_args()
     torch.set_num_threads(1)
     actor, payload = load_actors(args.checkpoint)
-    cfg = EnvConfig(**payload["env"])
+    cfg, onboard = EnvConfig(**payload["env"]), OnboardConfig(**payload["onboard"])
     reads_map = int(payload["actor"].get("map_plans", 0)) > 0
     env = flight_stack(GliderClusterEnv(replace(cfg.scenario(), clusters=1), seed=2024, datalink=True),
-                       replace(cfg.onboard(), shield_compile=False, conflict_map=reads_map))
+                       replace(onboard, compile=False, conflict_map=reads_map))
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         states = env.rollout(args.states, actor, break_when_any_done=False)  # [1, T]: the visited states
     # what an aircraft has at each decision (the decoded view is rebuilt inside each timed part, once)
     tds = [states[:, t].select(OBS, DATALINK, NEIGHBOR_INDEX, LATCH, *([MAP] if reads_map else [])).clone()
            for t in range(states.shape[1])]
     base = env.base_env
-    fence = Geofence(base.layout, cfg.shield_fence_m, cfg.shield_fence_s)
-    eager = PlannerSwitch(base.layout, base.datalink, cfg.shield_switch_m, cfg.shield_switch_s)
-    fused = PlannerSwitch(base.layout, base.datalink, cfg.shield_switch_m, cfg.shield_switch_s, compile=True)
+    fence = Geofence(base.layout, onboard.fence_m, onboard.fence_s)
+    eager = PlannerSwitch(base.layout, base.datalink, onboard.switch_m, onboard.switch_s)
+    fused = PlannerSwitch(base.layout, base.datalink, onboard.switch_m, onboard.switch_s, compile=True)
     dec = Decode(base.layout, base.datalink)
 
     def stack(compile: bool):
@@ -67,8 +67,8 @@ def main() -> None:
         takes the planner's choice from the map the actors read (safety.stack.flight_stack). Eager: what the
         onboard step (rl.onboard) computes, layer by layer. Returns it and its map."""
         cmap = ConflictMap(base.layout, base.datalink, BASELINES["planner"], compile=compile) if reads_map else None
-        switch = PlannerSwitch(base.layout, base.datalink, cfg.shield_switch_m, cfg.shield_switch_s, compile=compile,
-                               read_map=reads_map and same_gains(cfg.onboard()))
+        switch = PlannerSwitch(base.layout, base.datalink, onboard.switch_m, onboard.switch_s, compile=compile,
+                               read_map=reads_map and same_gains(onboard))
         features = (lambda td: cmap(dec(td))) if reads_map else dec  # noqa: E731
         return (lambda td: fence(switch(actor(features(td))))), cmap
 

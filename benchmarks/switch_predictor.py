@@ -1,4 +1,4 @@
-"""Cost of the onboard planner switch per decision: eager against compiled (`env.shield_compile=true`).
+"""Cost of the onboard planner switch per decision: eager against compiled (`onboard.compile=true`).
 
     python benchmarks/switch_predictor.py [--clusters 16] [--episodes 2] [--threads 0]
 
@@ -68,8 +68,8 @@ def main() -> None:
         torch.set_num_threads(args.threads)
     env = GliderClusterEnv({"clusters": args.clusters}, seed=0, datalink=True)
     o = OnboardConfig()
-    eager = PlannerSwitch(env.layout, env.datalink, o.shield_switch_m, o.shield_switch_s)
-    fused = PlannerSwitch(env.layout, env.datalink, o.shield_switch_m, o.shield_switch_s, compile=True)
+    eager = PlannerSwitch(env.layout, env.datalink, o.switch_m, o.switch_s)
+    fused = PlannerSwitch(env.layout, env.datalink, o.switch_m, o.switch_s, compile=True)
     plain = ClassicalPolicy(env.layout, PlannerGains(avoid_m=0.0), OFF)
     streams = {
         "law": lambda td, gen: plain.act(td["agents", "observation"]),

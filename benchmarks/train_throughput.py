@@ -1,7 +1,7 @@
 """Training throughput of the default config: environment frames/s (collection with the exploring
 actors) and gradient steps/s (DDPGLoss + optimisers + SoftUpdate), and where one update's time goes;
 the same for the whole-cluster critic (`algo.critic_scope=cluster`) as the reference, in the same run,
-and the collection rate without the onboard geofence (`env.shield=false`).
+and the collection rate without the onboard geofence (`onboard.layers=false`).
 
     python benchmarks/train_throughput.py [--updates 50] [--overrides agents=12 algo.critic_hidden=256]
 
@@ -86,8 +86,8 @@ def main() -> None:
     # (without the conflict map: the recipe's critic reads it only with critic_scope=neighbors)
     ref = bench([*args.overrides, "algo.critic_scope=cluster", "algo.critic_map=false"], args.iterations, args.updates,
                 show_profile=False)
-    # and collection without the recipe's onboard geofence (env.shield=false), for its cost
-    bare = bench([*args.overrides, "env.shield=false"], args.iterations, 5, show_profile=False)
+    # and collection without the recipe's onboard geofence (onboard.layers=false), for its cost
+    bare = bench([*args.overrides, "onboard.layers=false"], args.iterations, 5, show_profile=False)
     print("phases of one update:", json.dumps({k: v for k, v in out.items() if k.endswith("_ms")}))
     print("reference (algo.critic_scope=cluster):", json.dumps(ref))
     out.update(reference_grad_steps_per_s=ref["grad_steps_per_s"], reference_critic_scope="cluster",

@@ -26,19 +26,11 @@ CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
 
 
 @dataclass
-class EnvConfig(ScenarioConfig, OnboardConfig):
-    """The `env` group: the scenario (read by the env) and the onboard layers (composed around it)."""
-
-    def validate(self) -> "EnvConfig":
-        ScenarioConfig.validate(self)
-        OnboardConfig.validate(self)
-        return self
+class EnvConfig(ScenarioConfig):
+    """The `env` group: the scenario, read by the env (the onboard layers around it are the `onboard` node)."""
 
     def scenario(self) -> ScenarioConfig:
         return from_mapping(ScenarioConfig, self, ignore_unknown=True)
-
-    def onboard(self) -> OnboardConfig:
-        return from_mapping(OnboardConfig, self, ignore_unknown=True)
 
 
 @dataclass
@@ -49,6 +41,7 @@ class TrainConfig:
     algo: AlgoConfig = MISSING
     logger: LoggerConfig = MISSING
     teacher: TeacherConfig = MISSING
+    onboard: OnboardConfig = field(default_factory=OnboardConfig)
     agents: int = PAPER_AGENTS  # aircraft per cluster; env.agents follows it
     # episodes in all (one cluster flown from launch to t_f each), the teacher's included where it teaches
     # (teacher=dagger sets its own): Table 1 says 3000; from scratch more episodes still lift the hit rate
@@ -72,7 +65,8 @@ class TrainConfig:
         check(self.threads >= 0, "threads", self.threads, ">= 0")
         check(self.device == "auto" or self.device == "cpu" or self.device.startswith("cuda"), "device",
               self.device, "auto, cpu, cuda or cuda:N")
-        for part in (self.env, self.wind, self.reward, self.algo, self.logger, self.teacher, self.eval, self.checkpoint):
+        for part in (self.env, self.onboard, self.wind, self.reward, self.algo, self.logger, self.teacher, self.eval,
+                     self.checkpoint):
             part.validate()
         return self
 
@@ -103,6 +97,7 @@ class EvaluateConfig:
     env: EnvConfig = MISSING
     wind: WindConfig = MISSING
     reward: RewardConfig = MISSING
+    onboard: OnboardConfig = field(default_factory=OnboardConfig)  # with a checkpoint, the layers it was trained with
     agents: int = PAPER_AGENTS
     rounds: int = 100  # paper Sec. 5: 100 test rounds
     seed: int = 2024  # scenarios of the test, distinct from the training and in-training evaluation seeds
@@ -113,7 +108,7 @@ class EvaluateConfig:
     checkpoint: Optional[str] = None  # run dir or actors.pt; None: the shipped actors of the default recipe (models/default)
     # an exported onboard step (python export.py what=onboard): flown as the learned policy, in place of the
     # checkpoint's actors and eager flight stack, on the scenario it was exported with
-    onboard: Optional[str] = None
+    onboard_step: Optional[str] = None
     report: Optional[str] = None  # JSON report path; default <output dir>/report.json
     figures: bool = True
     trajectories: bool = True
@@ -124,9 +119,9 @@ class EvaluateConfig:
         check(self.rounds >= 1, "rounds", self.rounds, "integer >= 1")
         check(self.policy in ("learned", "baseline", "both"), "policy", self.policy, "learned, baseline or both")
         check(self.baseline in ("planner", "law"), "baseline", self.baseline, "planner or law")
-        check(self.onboard is None or self.policy != "baseline", "onboard", self.onboard,
+        check(self.onboard_step is None or self.policy != "baseline", "onboard_step", self.onboard_step,
               "an onboard step file, with policy=learned or both")
-        self.env.validate(), self.wind.validate(), self.reward.validate()
+        self.env.validate(), self.onboard.validate(), self.wind.validate(), self.reward.validate()
         self.eval.loss(int(self.env.agents), self.env.t_f)
         return self
 

@@ -48,7 +48,15 @@ REMOVED = {
     "teacher.noise_bias": Removed("a bias held per aircraft in the DAgger flights gave a worse clone", 0.0, "80b9d59"),
     "algo.n_step": Removed("n-step targets did not stop the residual's tail growing", 1, "957fda8"),
 }
-RENAMED: dict[str, str] = {}
+# old key -> new key: the onboard layers' options left the env group for their own node (`onboard`), under one
+# name; evaluate.py's exported step is `onboard_step`
+RENAMED: dict[str, str] = {
+    "env.shield": "onboard.layers", "env.shield_fence_m": "onboard.fence_m", "env.shield_fence_s": "onboard.fence_s",
+    "env.shield_switch_m": "onboard.switch_m", "env.shield_switch_s": "onboard.switch_s",
+    "env.shield_compile": "onboard.compile", "env.conflict_map": "onboard.conflict_map",
+    "env.assign_every_s": "onboard.assign_every_s", "env.assign_switch_km": "onboard.assign_switch_km",
+    "onboard": "onboard_step",
+}
 
 # where an actors.pt keeps a config section under another name: its "actor" entry holds algo.actor_* fields
 SAVED_AS = {"actor": ("algo", "actor_")}
@@ -58,3 +66,17 @@ def removed_field(part: str, name: str) -> Removed | None:
     """The table's entry for a field `name` of a saved section `part` (a config's or an actors.pt's)."""
     section, prefix = SAVED_AS.get(part, (part, ""))
     return REMOVED.get(f"{section}.{prefix}{name}")
+
+
+def renamed(sections: dict) -> dict:
+    """A saved config's sections ({"env": {...}, "reward": {...}, ...}) with every renamed key moved to its new
+    name and section, its value kept (a checkpoint's or a run's config from before the rename)."""
+    out = {k: dict(v) if isinstance(v, dict) else v for k, v in sections.items()}
+    for old, new in RENAMED.items():
+        if "." not in old:
+            continue
+        (part, name), (new_part, new_name) = old.split(".", 1), new.split(".", 1)
+        if isinstance(out.get(part), dict) and name in out[part]:
+            value = out[part].pop(name)
+            out[new_part] = {**(out.get(new_part) or {}), new_name: value}
+    return out

@@ -258,8 +258,8 @@ def test_loss_option_errors_name_the_field():
         to_object(compose("evaluate", ["env.assignment=launch", "env.target_values=[1,2]"]))
     with pytest.raises(ConfigError, match="env.target_values"):
         to_object(compose("evaluate", ["env.target_values=[1,1,1,1,1,1,1,1,1,1,1,1]"]))  # preassigned
-    with pytest.raises(ConfigError, match="env.assign_switch_km"):
-        to_object(compose("evaluate", ["env.assign_switch_km=-1"]))
+    with pytest.raises(ConfigError, match="onboard.assign_switch_km"):
+        to_object(compose("evaluate", ["onboard.assign_switch_km=-1"]))
 
 
 # ------------------------------------------------------------------------- the mission's figures

@@ -17,7 +17,9 @@ from omegaconf import OmegaConf
 from glider_torchrl.checks import ConfigError
 from glider_torchrl.config import REMOVED, EnvConfig, TrainConfig, check_overrides, compose, register, to_object
 from glider_torchrl.env.reward import RewardConfig
+from glider_torchrl.removed import RENAMED, renamed
 from glider_torchrl.rl.config import AlgoConfig, LoggerConfig, TeacherConfig
+from glider_torchrl.safety import OnboardConfig
 from glider_torchrl.sim.config import WindConfig
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -202,7 +204,8 @@ def test_the_composed_default_is_the_schema_and_agents_is_written_once():
     dagger = to_object(compose("train", []))
     recipe = yaml.safe_load((ROOT / "conf" / "teacher" / "dagger.yaml").read_text())  # the one place it is set
     assert dagger.teacher == TeacherConfig() and dagger.episodes == recipe["episodes"] > 0  # both stages
-    assert dagger.env == EnvConfig(agents=12, **recipe["env"]) and recipe["env"]["conflict_map"] is True
+    assert dagger.env == EnvConfig(agents=12, **recipe["env"]) and dagger.onboard == OnboardConfig(**recipe["onboard"])
+    assert dagger.onboard.conflict_map is True
     assert dagger.algo == AlgoConfig(**recipe["algo"]) and dagger.algo.residual_authority > 0
     assert dagger.reward == RewardConfig(**recipe.get("reward", {}))
     small = to_object(compose("train", ["agents=6"]))
@@ -211,7 +214,7 @@ def test_the_composed_default_is_the_schema_and_agents_is_written_once():
     assert (paper.algo.lr_actor, paper.algo.share_actor_params, paper.algo.share_critic_params) == (1e-3, False, False)
     assert paper.algo.critic_scope == "cluster_local"  # every critic on the whole cluster (Eqs. 18-20)
     assert (paper.teacher.name, paper.episodes, paper.algo.actor_gradient) == ("none", 3000, "own")  # Table 1, Eq. 18
-    assert paper.env.conflict_map is False and paper.algo.actor_hidden == AlgoConfig().actor_hidden
+    assert paper.onboard.conflict_map is False and paper.algo.actor_hidden == AlgoConfig().actor_hidden
     # the command line still wins; the recipe's critic reads the map, which the paper's whole-cluster critic cannot
     with pytest.raises(ConfigError, match="algo.critic_map"):
         to_object(compose("train", ["algo=maddpg_paper", "teacher=dagger"]))
@@ -227,8 +230,8 @@ def test_cfg_job_shows_what_the_code_runs_with():
     shown = yaml.safe_load(r.stdout)
     assert shown["env"]["agents"] == 6 and shown["wind"]["max"] == 40.0 and shown["episodes"] > 0  # the MADDPG stage
     recipe = yaml.safe_load((ROOT / "conf" / "teacher" / "dagger.yaml").read_text())
-    assert shown["env"]["shield_switch_m"] == 1000.0 and shown["algo"]["lr_actor"] == recipe["algo"]["lr_actor"]
-    assert shown["teacher"]["name"] == "dagger" and shown["env"]["conflict_map"] is True
+    assert shown["onboard"]["switch_m"] == 1000.0 and shown["algo"]["lr_actor"] == recipe["algo"]["lr_actor"]
+    assert shown["teacher"]["name"] == "dagger" and shown["onboard"]["conflict_map"] is True
     assert shown["algo"]["actor_hidden"] == 256
 
 
@@ -237,4 +240,24 @@ def test_removed_options_fail_naming_why():
     for key in REMOVED:
         with pytest.raises(ConfigError, match=f"{key} was removed"):
             check_overrides([f"{key}=1"])
-    check_overrides(["env.shield=false", "env.shield_switch_m=0", "agents=6", "wind.max=40", "wind=constant"])
+    check_overrides(["onboard.layers=false", "onboard.switch_m=0", "agents=6", "wind.max=40", "wind=constant"])
+
+
+def test_old_onboard_names_fail_giving_the_new_one():
+    """The onboard layers' options left env.*: each old name on the command line fails with the new name and the
+    value to pass; the shell's exit status is 2, as for any bad value."""
+    for old, new in RENAMED.items():
+        with pytest.raises(ConfigError, match=re.escape(f"{old} is now {new}: pass {new}=7")):
+            check_overrides([f"{old}=7"])
+    r = subprocess.run([sys.executable, "evaluate.py", "env.shield_switch_m=0"], cwd=ROOT, capture_output=True,
+                       text=True, timeout=120)
+    assert r.returncode == 2 and "pass onboard.switch_m=0" in r.stderr, r.stderr[-2000:]
+
+
+def test_a_saved_config_of_the_old_names_reads_as_the_new():
+    """A run's config.yaml from before the rename (resume reads it): the old env.* keys move to onboard.* with
+    their values, the rest stays where it was."""
+    old = {"env": {"agents": 12, "shield": False, "shield_switch_m": 800.0, "conflict_map": True},
+           "reward": {"K1": 0.5}}
+    assert renamed(old) == {"env": {"agents": 12}, "reward": {"K1": 0.5},
+                            "onboard": {"layers": False, "switch_m": 800.0, "conflict_map": True}}

@@ -917,8 +917,8 @@ def test_a_failed_compile_steps_eager_with_one_warning(monkeypatch):
     (dict(env={"neighbor_intent": True}), "neighbor_intent"),
     (dict(env={"shield_dc_m": 800.0}), "shield_dc_m"),
     (dict(reward_cfg={"w_conflict": 2.0}), "w_conflict"),
-    # the onboard layers are no scenario fields: the env refuses them (they configure the safety stack)
-    (dict(env={"shield_switch_m": 1000.0}), "shield_switch_m"),
+    # the onboard layers are no scenario fields: the env refuses them (they configure the onboard node)
+    (dict(env={"switch_m": 1000.0}), "switch_m"),
     # t_f = 2 s: 1.36 km of path, less than the wind drift plus margin
     (dict(env={"z0": 300.0}), "env.min_path_frac"),
     # 30 m/s * 100 s + margin leaves [40.8, 16] km: empty
@@ -937,15 +937,15 @@ def test_bad_configuration_names_the_field(kwargs, field):
     assert issubclass(ConfigError, ValueError)
 
 
-@pytest.mark.parametrize("field,value", [("shield_switch_m", -1.0), ("shield_switch_s", 0.0),
-                                         ("shield_fence_m", -5.0), ("shield_fence_s", 0.5)])
+@pytest.mark.parametrize("field,value", [("switch_m", -1.0), ("switch_s", 0.0), ("fence_m", -5.0), ("fence_s", 0.5),
+                                         ("assign_every_s", 0.0), ("assign_switch_km", -1.0)])
 def test_bad_onboard_configuration_names_the_field(field, value):
-    """The switch and geofence ranges are checked by the env group's config (EnvConfig = ScenarioConfig +
-    OnboardConfig), with the field's env.* name."""
-    with pytest.raises(ConfigError, match=re.escape(f"env.{field}=")):
-        EnvConfig(**{field: value}).validate()
-    with pytest.raises(ConfigError, match=re.escape(f"env.{field}=")):
+    """The onboard layers' ranges are checked by their own node's config, with the field's onboard.* name; the
+    env group has no such field."""
+    with pytest.raises(ConfigError, match=re.escape(f"onboard.{field}=")):
         OnboardConfig(**{field: value}).validate()
+    with pytest.raises(TypeError):
+        EnvConfig(**{field: value})
 
 
 def test_unreachable_geometry_says_so():

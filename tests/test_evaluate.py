@@ -29,6 +29,7 @@ from glider_torchrl.keys import ACTION, OBS
 from glider_torchrl.rl.checkpoint import (
     ACTORS_FORMAT,
     ACTORS_V1,
+    ACTORS_V2,
     CheckpointError,
     atomic_save,
     migrate_actors,
@@ -46,7 +47,7 @@ REPORT_KEYS = ["rounds", "agents", "mean_miss_km", "median_miss_km", "p95_miss_k
                "mean_miss_km_ci95", "hit_rate_ci95", "policy", "scenario"]
 SWITCH_KEYS = ["switched_aircraft", "switch_share", "switch_decision_share", "switched_mean_miss_km",
                "unswitched_mean_miss_km"]
-NO_COMPILE = OnboardConfig(shield_compile=False)  # the recipe's layers, without the switch's one-off compile
+NO_COMPILE = OnboardConfig(compile=False)  # the recipe's layers, without the switch's one-off compile
 
 
 def run(script, *args, timeout=300):
@@ -126,8 +127,8 @@ def test_tiny_checkpoint_evaluates_and_writes_everything(tiny_ckpt, tmp_path):
         assert rep["scenario"]["decisions"] == steps and rep["scenario"]["env"]["dt"] == 10.0
     learned, baseline = report["policies"]["learned"], report["policies"]["baseline"]
     # the checkpoint carries the recipe's onboard layers: the actors fly with them, the law without
-    assert learned["onboard_shield"] is True and baseline["onboard_shield"] is False
-    assert learned["scenario"]["env"]["shield_switch_m"] == 1000.0
+    assert learned["onboard_layers"] is True and baseline["onboard_layers"] is False
+    assert learned["scenario"]["onboard"]["switch_m"] == 1000.0 and "switch_m" not in learned["scenario"]["env"]
     assert "geofence_override_share" in learned and "geofence_override_share" not in baseline
     assert all(k not in baseline for k in SWITCH_KEYS)
     switched = z["learned/switched"]
@@ -421,9 +422,23 @@ V1_ENV = {"substeps": 1, "conflict_features": False, "conflict_scale": 2000.0, "
 V1_REWARD = {"w_conflict": 0.0, "conflict_m": 1000.0, "conflict_s": 10.0, "w_edge": 0.0, "edge_m": 2000.0}
 
 
+V2_NAMES = {"layers": "shield", "fence_m": "shield_fence_m", "fence_s": "shield_fence_s", "switch_m": "shield_switch_m",
+            "switch_s": "shield_switch_s", "compile": "shield_compile", "conflict_map": "conflict_map",
+            "assign_every_s": "assign_every_s", "assign_switch_km": "assign_switch_km"}  # written out by hand
+
+
+def as_v2(payload: dict) -> dict:
+    """The actors.pt that the code before the onboard node wrote for the same actors: the onboard layers' options
+    in "env", under their old names."""
+    old = {V2_NAMES[k]: v for k, v in payload["onboard"].items()}
+    out = {k: v for k, v in payload.items() if k != "onboard"}
+    return dict(out, format=ACTORS_V2, env=dict(payload["env"]) | old)
+
+
 def as_v1(payload: dict) -> dict:
     """The actors.pt that the code before the datalink wrote for the same actors: the intent blocks at the
     end of the layout (after what the actor reads), and the fields of the options removed since."""
+    payload = as_v2(payload)
     k = int(payload["env"]["neighbors"])
     layout = [list(e) for e in payload["layout"]] + [["neighbor_target_xy", 2 * k], ["neighbor_precedes", k]]
     return dict(payload, format=ACTORS_V1, layout=layout, layout_signature=layout_signature(layout),
@@ -432,14 +447,14 @@ def as_v1(payload: dict) -> dict:
 
 
 def _flight(payload: dict, rounds: int = 2, seed: int = 0):
-    env_cfg = EnvConfig(**(dict(payload["env"]) | {"clusters": rounds, "record": True, "shield_compile": False}))
-    onboard = env_cfg.onboard()
+    env_cfg = EnvConfig(**(dict(payload["env"]) | {"clusters": rounds, "record": True}))
+    onboard = OnboardConfig(**(dict(payload["onboard"]) | {"compile": False}))
     env = GliderClusterEnv(env_cfg.scenario(), payload["wind"], RewardConfig(), seed=seed, datalink=onboard.switch)
     return flight_stack(env, onboard)
 
 
-def test_v1_actors_are_migrated_and_fly_as_the_v2_file(tiny_ckpt, tmp_path):
-    actor2, v2 = load_actors(tiny_ckpt)
+def test_v1_actors_are_migrated_and_fly_as_the_v3_file(tiny_ckpt, tmp_path):
+    actor2, v2 = load_actors(tiny_ckpt)  # v3, the current format
     v1 = as_v1(v2)
     assert sum(s for _, s in v1["layout"]) == v2["actor"]["obs_dim"] + 3 * int(v2["env"]["neighbors"])
     m = migrate_actors(v1, "v1")
@@ -447,6 +462,7 @@ def test_v1_actors_are_migrated_and_fly_as_the_v2_file(tiny_ckpt, tmp_path):
     assert m["layout"] == v2["layout"] and m["layout_signature"] == v2["layout_signature"]
     # only the current fields are left: they build the current configs
     assert set(m["env"]) == {f.name for f in fields(EnvConfig)}
+    assert m["onboard"] == v2["onboard"]
     assert set(m["reward"]) == {f.name for f in fields(RewardConfig)}
     assert m["actor"] == v2["actor"]
     EnvConfig(**m["env"]).validate()
@@ -462,8 +478,22 @@ def test_v1_actors_are_migrated_and_fly_as_the_v2_file(tiny_ckpt, tmp_path):
     metrics2, traj2 = fly(_flight(v2), actor2, seed=3)
     assert torch.equal(traj1["position"], traj2["position"])
     assert metrics1 == metrics2
-    # v2 is passed through as it is
-    assert migrate_actors(v2, "v2") == v2
+    # the current format is passed through as it is
+    assert migrate_actors(v2, "v3") == v2
+
+
+def test_v2_actors_get_their_onboard_node():
+    """v2 kept the onboard layers' options in "env" under their old names: migrated, each value is under its new
+    name in "onboard" (written out by hand), and "env" holds the scenario alone."""
+    env = dict(ScenarioConfig().__dict__)
+    old = {"shield": False, "shield_fence_m": 400.0, "shield_fence_s": 50.0, "shield_switch_m": 800.0,
+           "shield_switch_s": 90.0, "shield_compile": False, "conflict_map": True, "assign_every_s": 20.0,
+           "assign_switch_km": 2.0}
+    m = migrate_actors({"format": ACTORS_V2, "env": env | old, "reward": {}}, "v2")
+    assert m["format"] == ACTORS_FORMAT and m["env"] == env
+    assert OnboardConfig(**m["onboard"]) == OnboardConfig(layers=False, fence_m=400.0, fence_s=50.0, switch_m=800.0,
+                                                          switch_s=90.0, compile=False, conflict_map=True,
+                                                          assign_every_s=20.0, assign_switch_km=2.0)
 
 
 @pytest.mark.parametrize("part,name,value", [("env", "shield_escape_m", 600.0), ("env", "substeps", 4),
@@ -525,8 +555,8 @@ def test_reference_actors_are_v1_and_fly_after_migration():
 # ---------------------------------------------------------------------- the planner switch's figures
 def _switch_env(fence_m: float, switch_m: float, datalink: bool):
     env = GliderClusterEnv({"agents": 6, "clusters": 4, "record": True}, {"mode": "none"}, seed=0, datalink=datalink)
-    return flight_stack(env, OnboardConfig(shield=True, shield_fence_m=fence_m, shield_switch_m=switch_m,
-                                           shield_compile=False))
+    return flight_stack(env, OnboardConfig(layers=True, fence_m=fence_m, switch_m=switch_m,
+                                           compile=False))
 
 
 def test_fly_reports_the_aircraft_the_planner_switch_flew():
@@ -549,7 +579,7 @@ def test_fly_reports_the_aircraft_the_planner_switch_flew():
     total = 24 * metrics["mean_miss_km"]
     recombined = n * metrics["switched_mean_miss_km"] + (24 - n) * metrics["unswitched_mean_miss_km"]
     assert abs(total - recombined) < 1e-4
-    assert "geofence_override_share" not in metrics  # the geofence is off (shield_fence_m = 0)
+    assert "geofence_override_share" not in metrics  # the geofence is off (fence_m = 0)
     # without the switch: no switch figures, the geofence's share where the geofence flies
     no_switch = _switch_env(fence_m=500.0, switch_m=0.0, datalink=False)
     assert [type(t).__name__ for t in no_switch.transform] == ["Decode", "Geofence"]

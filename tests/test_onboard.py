@@ -78,7 +78,7 @@ def test_the_aotinductor_package_flies_the_flight_stack(tmp_path):
 
 
 def test_the_harness_flies_a_step_in_place_of_the_stack_with_the_stacks_report():
-    """ExportedStep (what `python evaluate.py onboard=<artefact>` flies) with the eager step: the flight's report
+    """ExportedStep (what `python evaluate.py onboard_step=<artefact>` flies) with the eager step: the flight's report
     is the stack's (same scenarios), and its switch latch is the stack's bookkeeping."""
     from tensordict.nn import TensorDictModule
     from torchrl.envs import TransformedEnv

@@ -1,7 +1,7 @@
 """Regression: the shipped reference actors fly the figures they flew before the redesign.
 
 The expected values were produced by the code before the redesign (commit fcbd66f, its `python evaluate.py
-rounds=6 env.shield_compile=false env.shield_switch_m=0`, evaluation seed 2024): the actors behind the
+rounds=6 onboard.compile=false onboard.switch_m=0`, evaluation seed 2024): the actors behind the
 geofence alone must give them again, to 1e-4 relative: another CPU's float kernels move the figures (1.2e-6
 relative on the mean miss on an AMD EPYC with AVX2); the counts must be exact. (The planner switch's check has changed since, on purpose: it now asks
 for a recovery from the action, docs/results.md.) (The classical
@@ -18,7 +18,7 @@ REFERENCE = {  # rounds 0-5 of the paper's test, 72 aircraft
 
 @pytest.fixture(scope="module")
 def report():
-    """The pinned rounds flown as evaluate.py flies them with env.shield_switch_m=0: the actors through the
+    """The pinned rounds flown as evaluate.py flies them with onboard.switch_m=0: the actors through the
     geofence saved with them (eager)."""
     from dataclasses import replace
 
@@ -26,16 +26,15 @@ def report():
     from glider_torchrl.config import EnvConfig
     from glider_torchrl.env import GliderClusterEnv
     from glider_torchrl.eval.evaluate import check_compatible, fly, load_actors
-    from glider_torchrl.safety import flight_stack
+    from glider_torchrl.safety import OnboardConfig, flight_stack
 
     actor, payload = load_actors(SHIPPED_REFERENCE)
     env_cfg = EnvConfig(**payload["env"])
-    env_cfg.shield_compile = False
-    env_cfg.shield_switch_m = 0.0
-    env_cfg.conflict_map = False  # the reference actors read the observation alone
+    # the reference actors read the observation alone
+    onboard = OnboardConfig(**(payload["onboard"] | {"compile": False, "switch_m": 0.0, "conflict_map": False}))
     scn = replace(env_cfg.scenario(), clusters=6, record=True)
     ec = to_object(compose("evaluate", []))
-    learned = flight_stack(GliderClusterEnv(scn, ec.wind, ec.reward, seed=2024, datalink=True), env_cfg.onboard())
+    learned = flight_stack(GliderClusterEnv(scn, ec.wind, ec.reward, seed=2024, datalink=True), onboard)
     check_compatible(payload, learned.base_env, "reference")
     return {"learned": fly(learned, actor, 2024)[0]}
 

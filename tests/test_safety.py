@@ -13,7 +13,7 @@ from glider_torchrl.guidance.gains import OFF
 from glider_torchrl.keys import ACTION, OBS
 from glider_torchrl.safety import Geofence, OnboardConfig, OverrideCost, PlannerSwitch, flight_stack, training_stack
 
-ONBOARD = OnboardConfig(shield_compile=False)
+ONBOARD = OnboardConfig(compile=False)
 
 
 def _pair_scenario(env, x0, y0, phi0, xf, yf):
@@ -46,7 +46,7 @@ def _edge_env(stack, onboard=ONBOARD, **reward):
 def test_geofence_turns_back_before_the_edge(shield):
     """One aircraft 20 km from the east edge flying straight at it: with zero commands it leaves the task
     space within 30 s; with the geofence it is turned back and stays inside."""
-    env, scn = _edge_env(training_stack, OnboardConfig(shield=shield, shield_compile=False))
+    env, scn = _edge_env(training_stack, OnboardConfig(layers=shield, compile=False))
     rollout = _fly(env, scn, lambda td: torch.zeros(1, 1), 25)
     out = rollout["next", "agents", "info", "out_of_area"][:, -1]
     assert float(out.max()) == (0.0 if shield else 1.0)
@@ -151,7 +151,7 @@ def test_planner_switch_resolves_a_crossing_40_s_ahead_and_latches_to_t_f():
     straight = _fly(TransformedEnv(base), scn, _straight_law(base), base.max_steps)
     assert float(straight["next", "agents", "info", "min_separation_km"].min()) < 0.5
     base, scn = _crossing_45()
-    onboard = OnboardConfig(shield_fence_m=0.0, shield_switch_m=800.0, shield_compile=False)
+    onboard = OnboardConfig(fence_m=0.0, switch_m=800.0, compile=False)
     env = flight_stack(base, onboard)
     flown = _fly(env, scn, _straight_law(base), base.max_steps)
     active = flown["next", "agents", "switch_active"].squeeze(-1)[0]  # [T, 2]
@@ -170,7 +170,7 @@ def test_planner_switch_leaves_clear_traffic_alone():
     """The same crossing with aircraft 1 4 km behind (closest approach over 2 km): the switch changes no
     action at any decision."""
     base, scn = _crossing_45(lag_m=4000.0)
-    env = flight_stack(base, OnboardConfig(shield_fence_m=0.0, shield_switch_m=800.0, shield_compile=False))
+    env = flight_stack(base, OnboardConfig(fence_m=0.0, switch_m=800.0, compile=False))
     flown = _fly(env, scn, lambda td: torch.zeros(1, 2), base.max_steps)
     assert float(flown["next", "agents", "info", "min_separation_km"].min()) > 2.0
     assert not bool(flown["next", "agents", "switch_active"].any())
@@ -236,7 +236,7 @@ def test_stacks_have_valid_specs_and_bad_layers_say_why():
     base = GliderClusterEnv({"agents": 3, "clusters": 2, "neighbors": 2}, seed=0, datalink=True)
     check_env_specs(flight_stack(base, ONBOARD))
     check_env_specs(training_stack(GliderClusterEnv({"agents": 3, "clusters": 2, "neighbors": 2}, seed=0), ONBOARD))
-    assert len(flight_stack(base, OnboardConfig(shield=False)).transform) == 0
+    assert len(flight_stack(base, OnboardConfig(layers=False)).transform) == 0
     assert [type(t) for t in flight_stack(base, ONBOARD).transform] == [Decode, Geofence, PlannerSwitch]
     assert [type(t) for t in training_stack(base, ONBOARD).transform] == [Decode, Geofence, OverrideCost]
     with pytest.raises(ValueError, match="datalink"):
@@ -253,7 +253,7 @@ def test_the_latch_is_reset_per_cluster():
     one, scn = _crossing_45()
     base = GliderClusterEnv({"agents": 2, "clusters": 2, "neighbors": 1}, {"mode": "none"}, seed=0, datalink=True)
     both = {k: torch.cat([v, v]) if torch.is_tensor(v) and v.shape[:1] == (1,) else v for k, v in scn.items()}
-    env = flight_stack(base, OnboardConfig(shield_fence_m=0.0, shield_switch_m=800.0, shield_compile=False))
+    env = flight_stack(base, OnboardConfig(fence_m=0.0, switch_m=800.0, compile=False))
     flown = _fly(env, both, _straight_law(base), 19)  # up to 38 s, before the crossing at 40 s
     td = flown[:, -1]
     latch = td["agents", "switched"].squeeze(-1).clone()
@@ -284,5 +284,5 @@ def test_switch_reading_the_map_decides_as_predicting_it_again():
     assert switched > 0
     stack = flight_stack(base, OnboardConfig(conflict_map=True))
     assert [t.read_map for t in stack.transform if isinstance(t, PlannerSwitch)] == [True]
-    other = flight_stack(base, OnboardConfig(conflict_map=True, shield_switch_m=800.0))
+    other = flight_stack(base, OnboardConfig(conflict_map=True, switch_m=800.0))
     assert [t.read_map for t in other.transform if isinstance(t, PlannerSwitch)] == [False]

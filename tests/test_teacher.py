@@ -144,13 +144,13 @@ def test_actors_stay_decentralised_with_the_map(trainer):
 
 
 def _evaluation_flies_the_map(cfg, run_dir, tmp_path) -> None:
-    """evaluate() of the actors in run_dir with env.conflict_map=false gives the report of the same actors flown by
+    """evaluate() of the actors in run_dir with onboard.conflict_map=false gives the report of the same actors flown by
     hand with the map on the same 3 scenarios; without the map these actors cannot fly at all."""
     actor, payload = load_actors(run_dir)
-    onboard = cfg.env.onboard()
-    env = replace(cfg.env, conflict_map=False)
-    rep = evaluate(env, cfg.wind, cfg.reward, policy="learned", checkpoint=run_dir, rounds=3, seed=5,
-                   out_dir=tmp_path / "eval", figures=False, trajectories=False)
+    onboard = cfg.onboard
+    rep = evaluate(cfg.env, cfg.wind, cfg.reward, policy="learned", checkpoint=run_dir, rounds=3, seed=5,
+                   out_dir=tmp_path / "eval", figures=False, trajectories=False,
+                   onboard_cfg=replace(onboard, conflict_map=False))
     scn = replace(cfg.env.scenario(), clusters=3, record=True)
     with_map = replace(onboard, conflict_map=True)
     flown, _ = fly(flight_stack(GliderClusterEnv(scn, cfg.wind, cfg.reward, seed=5, datalink=with_map.datalink),
@@ -176,7 +176,7 @@ def test_actors_reading_the_map_fly_it_in_evaluation(trainer, tmp_path):
 @pytest.mark.slow
 def test_a_teacher_run_flies_its_map_in_evaluation(tmp_path):
     """Trained with the teacher, the actors are saved with the width of the map and their input scaling, and
-    evaluate.py flies them with the map whatever env.conflict_map says."""
+    evaluate.py flies them with the map whatever onboard.conflict_map says."""
     cfg = tiny_config("eval.interval=0", "episodes=4")
     tr = Trainer(cfg, tmp_path / "run")
     tr.train()
@@ -189,17 +189,17 @@ def test_a_teacher_run_flies_its_map_in_evaluation(tmp_path):
 
 
 def test_conflict_map_gains_are_the_teachers():
-    env_cfg = tiny_config().env
+    cfg = tiny_config()
     from glider_torchrl.safety.stack import training_stack
 
-    env = training_stack(GliderClusterEnv(env_cfg.scenario(), seed=0, datalink=True), env_cfg.onboard())
+    env = training_stack(GliderClusterEnv(cfg.env.scenario(), seed=0, datalink=True), cfg.onboard)
     cmap = env.transform[1]  # after the decoded view
     assert isinstance(cmap, ConflictMap) and cmap.planner.g == BASELINES["planner"]
 
 
 @pytest.mark.parametrize("extra", [
     # the default run's version: DAgger alone, evaluated without the planner switch (the costly part)
-    ["eval.interval=0", "episodes=0", "env.shield_switch_m=0"],
+    ["eval.interval=0", "episodes=0", "onboard.switch_m=0"],
     pytest.param(["eval.interval=0", "episodes=8"], marks=pytest.mark.slow),
     pytest.param(["eval.interval=0", "episodes=0", "teacher.agents=[2,4]"], marks=pytest.mark.slow)],
     ids=["dagger", "maddpg", "mixed"])

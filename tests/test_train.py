@@ -91,7 +91,7 @@ def test_progress_and_final_carry_the_actors_alone_and_the_switch_share(tiny_run
     from glider_torchrl.config import EnvConfig
     from glider_torchrl.env import GliderClusterEnv
     from glider_torchrl.eval.evaluate import fly
-    from glider_torchrl.safety import flight_stack
+    from glider_torchrl.safety import OnboardConfig, flight_stack
 
     with open(tiny_run / "progress.csv", newline="") as f:
         rows = [r for r in csv.DictReader(f) if r["eval/mean_miss_km"]]
@@ -99,14 +99,13 @@ def test_progress_and_final_carry_the_actors_alone_and_the_switch_share(tiny_run
     final = json.loads((tiny_run / "final.json").read_text())
     actor, payload = load_actors(tiny_run / "actors.pt")
     cfg = tiny_config()
-    env_cfg = EnvConfig(**payload["env"])
+    env_cfg, onboard = EnvConfig(**payload["env"]), OnboardConfig(**payload["onboard"])
     env = flight_stack(GliderClusterEnv(replace(env_cfg.scenario(), clusters=4, record=True), cfg.wind, cfg.reward,
-                                        seed=10000), replace(env_cfg.onboard(), shield_switch_m=0.0))
+                                        seed=10000), replace(onboard, switch_m=0.0))
     alone, _ = fly(env, actor, 10000)
     assert final["mean_miss_km_no_switch"] == pytest.approx(alone["mean_miss_km"], rel=1e-6)
     assert final["collisions_no_switch"] == alone["collisions"] and "switch_share" not in alone
-    onboard = env_cfg.onboard()
-    assert onboard.shield_switch_m > 0  # the recipe's switch, saved with the actors
+    assert onboard.switch_m > 0  # the recipe's switch, saved with the actors
     switched = flight_stack(GliderClusterEnv(replace(env_cfg.scenario(), clusters=4, record=True), cfg.wind,
                                              cfg.reward, seed=10000, datalink=onboard.datalink), onboard)
     flown, traj = fly(switched, actor, 10000)
@@ -301,7 +300,7 @@ def test_ray_sweep_runs_two_jobs_and_writes_summary(tmp_path):
 
 BAD_VALUES = [("agents=0", "agents=0"), ("algo.gamma=1.5", "algo.gamma=1.5"), ("wind.max=-3", "wind.max=-3.0"),
               ("env.v_z=0", "env.v_z=0.0"), ("algo.lr_end_frac=0", "algo.lr_end_frac=0.0"),
-              ("env.shield_fence_s=0", "env.shield_fence_s=0.0")]
+              ("onboard.fence_s=0", "onboard.fence_s=0.0")]
 
 
 @pytest.mark.parametrize("override,field", BAD_VALUES)
@@ -458,15 +457,16 @@ def test_training_and_flight_get_their_stacks_by_composition(tmp_path):
     """The training episodes fly the geofence and pay its override cost; the periodic evaluations fly the
     planner switch, then the geofence, as saved with the actors (so evaluate.py flies the same); actors
     and critics read the observation, never the datalink."""
-    tr = Trainer(tiny_config("env.shield_switch_m=800"), tmp_path / "a")
+    tr = Trainer(tiny_config("onboard.switch_m=800"), tmp_path / "a")
     assert [type(t) for t in tr.env.transform] == [Decode, Geofence, OverrideCost]
     assert [type(t) for t in tr.eval_env.transform] == [Decode, Geofence, PlannerSwitch]
     assert tr.env.base_env.datalink is None and tr.eval_env.base_env.datalink is not None
-    env = tr.actors_payload()["env"]
-    assert env["shield_switch_m"] == 800.0 and env["clusters"] == 4 and env["agents"] == 3
+    payload = tr.actors_payload()
+    env, onboard = payload["env"], payload["onboard"]
+    assert onboard["switch_m"] == 800.0 and env["clusters"] == 4 and env["agents"] == 3 and "switch_m" not in env
     assert tr.actor.in_keys == [OBS]
     assert ("agents", "datalink") not in tr.critic.in_keys
-    bare = Trainer(tiny_config("env.shield=false"), tmp_path / "b")
+    bare = Trainer(tiny_config("onboard.layers=false"), tmp_path / "b")
     assert len(bare.env.transform) == 0 and len(bare.eval_env.transform) == 0
 
 

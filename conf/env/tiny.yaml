@@ -5,4 +5,3 @@ defaults:
 clusters: 4
 dt: 10.0
 neighbors: 2
-shield_compile: false  # a tiny batch: the compile would cost more than it saves

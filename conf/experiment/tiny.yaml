@@ -7,6 +7,8 @@ agents: 3
 episodes: 16
 env:
   clusters: 4  # the recipe's MADDPG stage flies 64
+onboard:
+  compile: false  # a tiny batch: the compile would cost more than it saves
 algo:
   buffer_size: 5000
   batch_size: 32

@@ -6,8 +6,9 @@
 # past the teacher" and "Actors taught by the planner"):
 defaults:
   - /teacher/teacher_schema@teacher
-env:
+onboard:
   conflict_map: true  # the actors read the planner's conflict map: its avoidance is learnable from it
+env:
   clusters: 64  # MADDPG stage: 64 episodes per iteration, so each update draws from many scenarios
 algo:
   actor_hidden: 256  # the clone needs the width: a 2 x 64 actor imitates the planner far less precisely

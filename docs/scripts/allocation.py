@@ -6,15 +6,15 @@ after a reassignment, from the evaluation directories that these commands wrote 
     python evaluate.py policy=both hydra.run.dir=outputs/issue18/preassigned
     python evaluate.py policy=both env.assignment=random hydra.run.dir=outputs/issue18/random
     python evaluate.py policy=both env.assignment=launch hydra.run.dir=outputs/issue18/launch
-    python evaluate.py env.assignment=random env.shield_switch_m=0 hydra.run.dir=outputs/issue18/random_alone
-    python evaluate.py env.assignment=launch env.shield_switch_m=0 hydra.run.dir=outputs/issue18/launch_alone
+    python evaluate.py env.assignment=random onboard.switch_m=0 hydra.run.dir=outputs/issue18/random_alone
+    python evaluate.py env.assignment=launch onboard.switch_m=0 hydra.run.dir=outputs/issue18/launch_alone
     python evaluate.py policy=both wind.max=40 eval.lose_aircraft=1@30 hydra.run.dir=outputs/issue18/preassigned40_lost
     python evaluate.py policy=both env.assignment=launch wind.max=40 eval.lose_aircraft=1@30 "$V" \
         hydra.run.dir=outputs/issue18/launch40_lost
     python evaluate.py policy=both env.assignment=dynamic wind.max=40 eval.lose_aircraft=1@30 "$V" \
         hydra.run.dir=outputs/issue18/dynamic40_lost
     python evaluate.py policy=baseline env.assignment=dynamic wind.max=40 eval.lose_aircraft=1@30 "$V" \
-        env.assign_switch_km=S hydra.run.dir=outputs/issue18/dynamic40_lost_switchS      # S = 0, 3
+        onboard.assign_switch_km=S hydra.run.dir=outputs/issue18/dynamic40_lost_switchS      # S = 0, 3
     python evaluate.py policy=both env.assignment=launch wind.max=40 hydra.run.dir=outputs/issue18/launch40
     python evaluate.py policy=both env.assignment=dynamic wind.max=40 hydra.run.dir=outputs/issue18/dynamic40
 

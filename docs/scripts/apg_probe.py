@@ -32,7 +32,7 @@ from glider_torchrl.keys import ACTION, REWARD
 from glider_torchrl.rl.checkpoint import load_actors
 from glider_torchrl.rl.models import ResidualActor, make_actor, residual_on
 from glider_torchrl.safety.layer import ActionLayer
-from glider_torchrl.safety.stack import flight_stack, training_stack
+from glider_torchrl.safety.stack import OnboardConfig, flight_stack, training_stack
 from glider_torchrl.sim.config import WindConfig
 
 STATE = ("x", "y", "phi", "r", "z", "min_sep", "d_prev", "a_prev")  # the env's differentiable state
@@ -80,7 +80,7 @@ def main() -> None:
     actor, spec = residual_on(base, spec)
     env_cfg = from_mapping(EnvConfig, payload["env"], ignore_unknown=True)
     scn = replace(env_cfg.scenario(), clusters=a.clusters, compile=False)
-    onboard, rc, wind = env_cfg.onboard(), from_mapping(RewardConfig, payload["reward"], ignore_unknown=True), \
+    onboard, rc, wind = from_mapping(OnboardConfig, payload["onboard"]), from_mapping(RewardConfig, payload["reward"], ignore_unknown=True), \
         WindConfig(**payload["wind"])
     env = training_stack(GliderClusterEnv(scn, wind, rc, seed=a.seed + 1, datalink=True), onboard)
     world = env.base_env
@@ -121,7 +121,7 @@ def main() -> None:
         return
 
     ev = flight_stack(GliderClusterEnv(replace(scn, clusters=a.eval_rounds), wind, rc, seed=10000, datalink=True),
-                      replace(onboard, shield_switch_m=0.0))
+                      replace(onboard, switch_m=0.0))
 
     def fixed_eval() -> dict:  # the actors alone behind the geofence, the same rounds every time
         ev.set_seed(10000)

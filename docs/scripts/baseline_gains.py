@@ -25,7 +25,7 @@ GAINS = {
     # shared intent (the datalink): neighbours flown on this law to their own targets, to t_f
     "intent to t_f": (PlannerGains(intent=True, avoid_horizon_s=100), ReflexGains()),
     "intent to t_f, pass sense": (PlannerGains(intent=True, avoid_horizon_s=100, sense=True), ReflexGains()),
-    # the planner that the latched switch (env.shield_switch_m=1000) hands an aircraft to
+    # the planner that the latched switch (onboard.switch_m=1000) hands an aircraft to
     "intent to t_f, pass sense, 1 km": (PlannerGains(avoid_m=1000, intent=True, avoid_horizon_s=100, sense=True),
                                         ReflexGains()),
 }

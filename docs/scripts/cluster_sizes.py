@@ -4,7 +4,7 @@ trained at one cluster size, flown at others on the paper's test (100 rounds, gu
 scenarios; one JSON line each. It does in one process (one compile of the planner) what these do:
 
     python evaluate.py checkpoint=RUN agents=N                        # default flight
-    python evaluate.py checkpoint=RUN agents=N env.shield_switch_m=0  # the actors alone
+    python evaluate.py checkpoint=RUN agents=N onboard.switch_m=0  # the actors alone
     python evaluate.py policy=baseline agents=N                       # the classical planner
 
 usage: python docs/scripts/cluster_sizes.py --sizes 3 6 12 24 48 --runs models/reference [--baseline] [--out F]
@@ -23,6 +23,7 @@ import torch
 
 from glider_torchrl.config import EnvConfig, compose, to_object
 from glider_torchrl.eval.evaluate import evaluate, load_actors
+from glider_torchrl.safety import OnboardConfig
 
 KEYS = ("mean_miss_km", "hit_rate", "collisions", "out_of_area", "switch_share", "min_separation_km")
 
@@ -51,16 +52,17 @@ def main() -> None:
         for run, flight in jobs:
             if run == "baseline":
                 env_cfg = replace(to_object(compose("evaluate", [f"agents={n}"])).env, record=False)
-                policy, ckpt = "baseline", None
+                onboard, policy, ckpt = ec.onboard, "baseline", None
             else:
                 _, payload = load_actors(run)
                 saved = {k: v for k, v in payload["env"].items() if k in EnvConfig.__dataclass_fields__}
                 env_cfg = EnvConfig(**(saved | {"agents": n, "record": False}))  # the k neighbours it was trained with
-                env_cfg = replace(env_cfg, **({"shield_switch_m": 0.0} if flight == "alone" else {}))
+                onboard = replace(OnboardConfig(**payload["onboard"]), **({"switch_m": 0.0} if flight == "alone" else {}))
                 policy, ckpt = "learned", run
             t0 = time.perf_counter()
             rep = evaluate(env_cfg.validate(), ec.wind, ec.reward, policy=policy, checkpoint=ckpt, rounds=args.rounds,
-                           seed=args.seed, out_dir=tmp, figures=False, trajectories=False, baseline="planner")
+                           seed=args.seed, out_dir=tmp, figures=False, trajectories=False, baseline="planner",
+                           onboard_cfg=onboard)
             row = {"agents": n, "run": run, "flight": flight, **{k: rep.get(k) for k in KEYS},
                    "eval_s": round(time.perf_counter() - t0, 1)}
             line = json.dumps(row)

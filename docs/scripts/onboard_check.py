@@ -3,8 +3,8 @@ step"): every decision of the eager stack's flight (100 rounds x 12 aircraft, gu
 made again by the artefact on the same inputs (the action's difference, the switch's and the geofence's decisions),
 then both flights' reports; one JSON line. The reports are those of
 
-    python evaluate.py checkpoint=RUN env.shield_compile=false      # the eager flight stack
-    python evaluate.py onboard=ARTEFACT                             # the artefact flown in its place
+    python evaluate.py checkpoint=RUN onboard.compile=false      # the eager flight stack
+    python evaluate.py onboard_step=ARTEFACT                             # the artefact flown in its place
 
 usage: python docs/scripts/onboard_check.py --onboard models/default/onboard.pt2 [--checkpoint models/default]
        [--rounds 100] [--seed 2024]
@@ -20,6 +20,7 @@ from pathlib import Path
 import torch
 
 from glider_torchrl.config import EnvConfig
+from glider_torchrl.safety import OnboardConfig
 from glider_torchrl.eval.evaluate import evaluate
 from glider_torchrl.rl.checkpoint import load_actors
 from glider_torchrl.rl.onboard import load_step, redecide
@@ -50,12 +51,12 @@ def main() -> None:
     run, meta = load_step(args.onboard)
     out = {"onboard": args.onboard, "checkpoint": args.checkpoint, **decisions(args.checkpoint, run, args.rounds, args.seed)}
     _, payload = load_actors(args.checkpoint)
-    env_cfg = replace(EnvConfig(**payload["env"]), shield_compile=False)
+    env_cfg, onboard = EnvConfig(**payload["env"]), replace(OnboardConfig(**payload["onboard"]), compile=False)
     with tempfile.TemporaryDirectory() as tmp:
         for name, kw in (("eager", {"checkpoint": args.checkpoint}), ("exported", {"checkpoint": args.checkpoint,
                                                                                   "onboard_step": Path(args.onboard)})):
             r = evaluate(env_cfg, WindConfig(), RewardConfig(), policy="learned", rounds=args.rounds, seed=args.seed,
-                         out_dir=Path(tmp) / name, figures=False, trajectories=False, **kw)
+                         out_dir=Path(tmp) / name, figures=False, trajectories=False, onboard_cfg=onboard, **kw)
             out[name] = {k: r.get(k) for k in KEYS}
     print(json.dumps(out))
 

@@ -16,6 +16,7 @@ import torch
 import glider_torchrl.env.observation as observation
 from glider_torchrl.config import EnvConfig, compose, to_object
 from glider_torchrl.eval.evaluate import evaluate, load_actors
+from glider_torchrl.safety import OnboardConfig
 
 RUN = "models/reference"
 ABSENT = (("neighbor_rel_pos", 2, (-3.0, 0.0)), ("neighbor_rel_vel", 2, (0.0, 0.0)), ("neighbor_distance", 1, (3.0,)),
@@ -43,8 +44,10 @@ def main() -> None:
     for mode, encode in (("repeat", repeat), ("absent", absent)):
         observation.encode = encode
         for n in (2, 3):
-            env_cfg = EnvConfig(**(saved | {"agents": n, "record": False, "shield_switch_m": 0.0})).validate()
+            env_cfg = EnvConfig(**(saved | {"agents": n, "record": False})).validate()
+            onboard = OnboardConfig(**(payload["onboard"] | {"switch_m": 0.0}))
             rep = evaluate(env_cfg, ec.wind, ec.reward, policy="learned", checkpoint=RUN, rounds=100, seed=2024,
+                           onboard_cfg=onboard,
                            out_dir=Path(tempfile.mkdtemp()), figures=False, trajectories=False)
             print(json.dumps({"fill": mode, "agents": n, **{k: rep[k] for k in ("mean_miss_km", "hit_rate", "collisions")}}))
     observation.encode = repeat

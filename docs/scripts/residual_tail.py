@@ -20,7 +20,7 @@ from glider_torchrl.env.cluster import GliderClusterEnv
 from glider_torchrl.env.reward import RewardConfig
 from glider_torchrl.eval.evaluate import fly, load_actors
 from glider_torchrl.keys import ACTION
-from glider_torchrl.safety.stack import flight_stack
+from glider_torchrl.safety.stack import OnboardConfig, flight_stack
 from glider_torchrl.sim.config import WindConfig
 
 _spec = importlib.util.spec_from_file_location("tt", Path(__file__).with_name("teacher_tests.py"))
@@ -39,9 +39,8 @@ def main() -> None:
     for name, ckpt in (("final", a.run), ("clone", clone_path)):
         actor, payload = load_actors(ckpt)
         env_cfg = from_mapping(EnvConfig, payload["env"], ignore_unknown=True)
-        env_cfg = replace(env_cfg, shield_switch_m=0.0)
         scn = replace(env_cfg.scenario(), clusters=a.rounds, record=True)
-        onboard = replace(env_cfg.onboard(), conflict_map=True)
+        onboard = replace(from_mapping(OnboardConfig, payload["onboard"]), switch_m=0.0, conflict_map=True)
         env = flight_stack(GliderClusterEnv(scn, WindConfig(), RewardConfig(), seed=a.seed, datalink=True), onboard)
         _, traj = fly(env, actor, a.seed)
         misses[name] = traj["miss_km"]

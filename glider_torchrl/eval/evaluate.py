@@ -17,6 +17,7 @@ from tensordict import TensorDict
 from torchrl.envs import Compose, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from ..checks import from_mapping
 from ..env.cluster import GliderClusterEnv
 from ..env.decoded import Decode
 from ..env.metrics import mission_summary, summarize, terminal_info
@@ -120,22 +121,22 @@ def exported_flight(path: Path, scn: ScenarioConfig, wind_cfg, reward_cfg, seed:
 
     run, meta = load_step(path)
     if scn.assignment != "preassigned":
-        raise CheckpointError(f"onboard={path}: the onboard step flies the preassigned targets; env.assignment="
+        raise CheckpointError(f"onboard_step={path}: the onboard step flies the preassigned targets; env.assignment="
                               f"{scn.assignment} needs the eager flight stack")
     base = GliderClusterEnv(scn, wind_cfg, reward_cfg, seed=seed, datalink=True, lose=lose)
     if meta.get("layout_signature") != base.layout.signature():
-        raise CheckpointError(f"onboard={path} was exported for another observation layout "
+        raise CheckpointError(f"onboard_step={path} was exported for another observation layout "
                               f"({meta.get('observation_layout')}) than this env's ({base.layout.to_list()})")
     link = next(i for i in json.loads(meta["inputs"]) if i["name"] == "datalink")
     if link["shape"][-1] != base.datalink.width:
-        raise CheckpointError(f"onboard={path} was exported for a datalink {link['shape'][-1]} wide (a cluster of "
+        raise CheckpointError(f"onboard_step={path} was exported for a datalink {link['shape'][-1]} wide (a cluster of "
                               f"{json.loads(meta['scenario'])['agents']}); agents={scn.agents} gives "
                               f"{base.datalink.width}: it flies clusters of its own size")
     env = TransformedEnv(base, ExportedStep(run))
     fill = TensorDictModule(lambda obs: torch.zeros(obs.shape[:-1] + (1,), dtype=obs.dtype), in_keys=[OBS],
                             out_keys=[ACTION])
     return env, fill, {"checkpoint": meta.get("source"), "onboard_step": str(path), "algo": meta.get("algo"),
-                       "trained_episodes": meta.get("episodes"), "onboard_shield": True}
+                       "trained_episodes": meta.get("episodes"), "onboard_layers": True}
 
 
 BASELINE_LABELS = {"planner": "classical planner: range-excess law, shared intent to t_f, pass sense, 1 km",
@@ -145,21 +146,23 @@ BASELINE_LABELS = {"planner": "classical planner: range-excess law, shared inten
 def evaluate(env_cfg, wind_cfg: WindConfig, reward_cfg, *, policy: str, checkpoint, rounds: int, seed: int,
              out_dir: Path, report_path: Path | None = None, figures: bool = True, trajectories: bool = True,
              device="cpu", baseline: str = "planner", lose: tuple[int, float] | None = None,
-             onboard_step: Path | None = None) -> dict:
-    """env_cfg: a glider_torchrl.config.EnvConfig (the scenario and the onboard layers); baseline: the name of
+             onboard_step: Path | None = None, onboard_cfg: OnboardConfig | None = None) -> dict:
+    """env_cfg: a glider_torchrl.config.EnvConfig (the scenario); onboard_cfg: the onboard layers (default: the
+    checkpoint's, those its actors were trained to fly with; OnboardConfig() without one); baseline: the name of
     the classical baseline (guidance.policy.BASELINES); lose: (k, t_s), k aircraft of each cluster lost at t_s
     (the same aircraft for every policy); onboard_step: an exported onboard step (rl.onboard), flown as the
     learned policy in place of the checkpoint's actors and flight stack."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     scn: ScenarioConfig = replace(env_cfg.scenario(), clusters=int(rounds), record=True)
-    onboard: OnboardConfig = env_cfg.onboard()
+    onboard: OnboardConfig = onboard_cfg if onboard_cfg is not None else OnboardConfig()
     policies = {}
     if policy in ("learned", "both") and onboard_step is not None:
         policies["learned"] = exported_flight(onboard_step, scn, wind_cfg, reward_cfg, seed, lose)
     elif policy in ("learned", "both"):
         actor, payload = load_actors(checkpoint, device, agents=scn.agents)
-        # the actors fly with the conflict map where they were trained to read it, whatever env.conflict_map says
+        onboard = onboard if onboard_cfg is not None else from_mapping(OnboardConfig, payload["onboard"])
+        # the actors fly with the conflict map where they were trained to read it, whatever onboard.conflict_map says
         onboard = replace(onboard, conflict_map=int(payload["actor"].get("map_plans", 0)) > 0)
         env = flight_stack(GliderClusterEnv(scn, wind_cfg, reward_cfg, device=device, seed=seed,
                                             datalink=onboard.datalink, lose=lose), onboard)
@@ -167,7 +170,7 @@ def evaluate(env_cfg, wind_cfg: WindConfig, reward_cfg, *, policy: str, checkpoi
         policies["learned"] = (env, actor, {"checkpoint": str(resolve_checkpoint(checkpoint)),
                                             "algo": payload.get("algo"), "trained_episodes": payload.get("episodes"),
                                             "trained_agents": payload.get("trained_agents", scn.agents),
-                                            "onboard_shield": onboard.shield})
+                                            "onboard_layers": onboard.layers})
     if policy in ("baseline", "both"):  # the classical law flies its own layers, not the learned policy's
         # it observes every other aircraft of a cluster smaller than the actors' k, never a repeated one
         base_scn = replace(scn, neighbors=min(int(scn.neighbors), max(int(scn.agents) - 1, 0)))
@@ -175,8 +178,8 @@ def evaluate(env_cfg, wind_cfg: WindConfig, reward_cfg, *, policy: str, checkpoi
                                 datalink=baseline == "planner", lose=lose)
         env = TransformedEnv(base, Compose(*allocation(base, onboard)))  # it allocates as the actors do
         policies["baseline"] = (env, baseline_policy(env, baseline), {"baseline": baseline, "law": BASELINE_LABELS[baseline],
-                                                                      "onboard_shield": False})
-    scenario = {"env": asdict(env_cfg), "wind": vars(wind_cfg),
+                                                                      "onboard_layers": False})
+    scenario = {"env": asdict(env_cfg), "onboard": asdict(onboard), "wind": vars(wind_cfg),
                 "reward": vars(reward_cfg), "seed": seed, "t_f_s": scn.t_f, "decisions": scn.steps,
                 "yaw_rate_max_rad_s": scn.yaw_rate_max, "lose_aircraft": None if lose is None else list(lose)}
     reports, trajs = {}, {}

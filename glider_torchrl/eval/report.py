@@ -51,7 +51,7 @@ def save_trajectories(path: Path, trajs: dict[str, dict], env) -> None:
     """trajectories.npz: for each policy P, arrays P/position [R, T+1, N, 3] (m), P/heading (rad),
     P/yaw_rate (rad/s), P/action (normalised, [-1, 1]; entry t led to state t), P/wind [R, T+1, N, 2]
     (m/s at each aircraft), P/miss_km [R, N], P/switched [R, N] (the planner switch flew it at one decision or
-    more; with env.shield_switch_m > 0), P/assigned_target [R, T+1, N, 2] (m, the target each flies to from
+    more; with onboard.switch_m > 0), P/assigned_target [R, T+1, N, 2] (m, the target each flies to from
     state t), P/lost [R, T+1, N], P/target [R, N, 2] (m, the final assignment's); plus target [R, N, 2] (m, the
     first policy's), target_set [R, M, 2] (m), target_values [R, M], dt (s) and the scenario."""
     out = {}

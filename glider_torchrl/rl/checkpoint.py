@@ -15,10 +15,11 @@ from pathlib import Path
 import torch
 from tensordict.nn import TensorDictModule
 
-from ..removed import removed_field
+from ..removed import removed_field, renamed
 from .models import make_actor
 
-ACTORS_FORMAT = "glider-torchrl/actors/v2"  # actors.pt: actor weights and how to rebuild them, no critic
+ACTORS_FORMAT = "glider-torchrl/actors/v3"  # actors.pt: actor weights and how to rebuild them, no critic
+ACTORS_V2 = "glider-torchrl/actors/v2"  # before the onboard layers' options left "env" for "onboard" (migrated)
 ACTORS_V1 = "glider-torchrl/actors/v1"  # before the datalink left the observation (migrated on load)
 
 
@@ -77,13 +78,20 @@ def _drop_removed(out: dict, source: str, parts=("env", "reward")) -> None:
 
 
 def migrate_actors(payload: dict, source: str) -> dict:
-    """actors.pt of any earlier format, as the current one (v2). v1 -> v2: the datalink entries leave the
-    observation layout (the actors always read the features before them), and the fields of removed
+    """actors.pt of any earlier format, as the current one (v3). v2 -> v3: the onboard layers' options move from
+    "env" to "onboard" under their new names (removed.RENAMED). v1 -> v2: the datalink entries leave the
+    observation layout (the actors always read the features before them). Every step: the fields of removed
     options go, where they hold the value the current code flies; otherwise the file is refused."""
     fmt = payload.get("format") if isinstance(payload, dict) else None
     if fmt == ACTORS_FORMAT:
         out = dict(payload)
         _drop_removed(out, source)
+        return out
+    if fmt == ACTORS_V2:
+        out = dict(payload)
+        _drop_removed(out, source)
+        moved = renamed({"env": out["env"], "onboard": out.get("onboard") or {}})
+        out.update(format=ACTORS_FORMAT, env=moved["env"], onboard=moved["onboard"])
         return out
     if fmt != ACTORS_V1:
         raise CheckpointError(f"{source} is not an actors.pt of this project (format {fmt!r}; expected {ACTORS_FORMAT!r})")
@@ -95,8 +103,8 @@ def migrate_actors(payload: dict, source: str) -> dict:
     if sum(int(s) for _, s in layout) != int(out["actor"]["obs_dim"]):
         raise CheckpointError(f"{source}: its layout {layout} does not match its actor's obs_dim "
                               f"{out['actor']['obs_dim']}")
-    out.update(format=ACTORS_FORMAT, layout=layout, layout_signature=layout_signature(layout))
-    return out
+    out.update(format=ACTORS_V2, layout=layout, layout_signature=layout_signature(layout))
+    return migrate_actors(out, source)
 
 
 # ---------------------------------------------------------------------- the actors alone, rebuilt

@@ -56,7 +56,7 @@ class AlgoConfig:
     residual_authority: float = 0.0
     residual_hidden: int = 128  # the residual network, per aircraft (shared with share_actor_params)
     residual_depth: int = 2
-    # the neighbour-action critic also reads its aircraft's conflict map, what the actor reads (needs env.conflict_map)
+    # the neighbour-action critic also reads its aircraft's conflict map, what the actor reads (needs onboard.conflict_map)
     critic_map: bool = False
     # Cal-QL: the critic's TD(0) target is at least the Monte-Carlo return of the episode flown (rl.maddpg)
     q_lower_bound: bool = False

@@ -105,6 +105,7 @@ def metadata(payload: dict, source: str, fmt: str) -> dict[str, str]:
         "action": json.dumps({"name": "action", "shape": ["n", 1], "meaning": "normalised yaw acceleration u/u_max in "
                               "[-1, 1]", "u_max_rad_s2": env.get("u_max"), "decision_interval_s": env.get("dt")}),
         "scenario": json.dumps(env),
+        "onboard": json.dumps(payload.get("onboard")),
     }
 
 
@@ -201,8 +202,8 @@ def recorded_inputs(checkpoint, agents: int | None = None, clusters: int = 2, se
     if agents is not None:
         saved["agents"] = int(agents)
     scn = from_mapping(ScenarioConfig, saved, ignore_unknown=True)
-    onboard = from_mapping(OnboardConfig, saved, ignore_unknown=True)
-    onboard = replace(onboard, conflict_map=int(payload["actor"].get("map_plans", 0)) > 0, shield_compile=compile)
+    onboard = replace(from_mapping(OnboardConfig, payload["onboard"]),
+                      conflict_map=int(payload["actor"].get("map_plans", 0)) > 0, compile=compile)
     env = flight_stack(GliderClusterEnv(scn, WindConfig(), RewardConfig(), seed=seed, datalink=onboard.datalink),
                        onboard)
     td = env.rollout(env.base_env.max_steps, actor, break_when_any_done=False)

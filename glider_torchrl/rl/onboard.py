@@ -11,7 +11,7 @@ ConflictMap.conflict_map (where the actors read it), the actor, PlannerSwitch.de
 from the layers `safety.stack.flight_stack` builds for the checkpoint. Traced (`Planner.traced`), the planner's
 time loops are torch while_loops, so that torch.export sees one step of the prediction once, and AOTInductor
 compiles it to C++ (`export_onboard`). `ExportedStep` flies such an artefact inside the env in place of the eager
-stack (`python evaluate.py onboard=<artefact>`); `redecide` makes an eager flight's decisions again with a step.
+stack (`python evaluate.py onboard_step=<artefact>`); `redecide` makes an eager flight's decisions again with a step.
 """
 from __future__ import annotations
 
@@ -74,7 +74,7 @@ class OnboardStep(nn.Module):
 def eager_onboard(payload: dict) -> OnboardConfig:
     """The onboard layers a checkpoint flies (the conflict map where its actors read one), with the eager
     predictor: what its onboard step computes."""
-    return replace(from_mapping(OnboardConfig, payload["env"], ignore_unknown=True), shield_compile=False,
+    return replace(from_mapping(OnboardConfig, payload["onboard"]), compile=False,
                    conflict_map=int(payload["actor"].get("map_plans", 0)) > 0)
 
 
@@ -199,11 +199,11 @@ def load_step(path):
     """An exported onboard step: (run, metadata); run(observation, datalink, switched) -> the four outputs."""
     path = Path(path)
     if not path.is_file():
-        raise CheckpointError(f"onboard={path}: no such file (write one with python export.py what=onboard)")
+        raise CheckpointError(f"onboard_step={path}: no such file (write one with python export.py what=onboard)")
     package = torch._inductor.aoti_load_package(str(path))
     meta = dict(package.get_metadata())
     if meta.get("format") != STEP_FORMAT:
-        raise CheckpointError(f"onboard={path}: not an onboard step (format {meta.get('format')!r}, expected "
+        raise CheckpointError(f"onboard_step={path}: not an onboard step (format {meta.get('format')!r}, expected "
                               f"{STEP_FORMAT!r})")
     loader = package.loader
     return (lambda *xs: loader.run(list(xs))), meta

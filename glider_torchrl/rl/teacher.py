@@ -76,9 +76,9 @@ class Teacher:
             scn = replace(tc.env.scenario(), clusters=self._clusters(n), agents=n)  # the k neighbours trained with
             # its own scenarios: a seed apart from the MADDPG episodes' and the evaluations'
             env = training_stack(GliderClusterEnv(scn, tc.wind, tc.reward, device=self.device, seed=tc.seed + 7919 + n
-                                                  - self.n_train, datalink=True), tc.env.onboard())
+                                                  - self.n_train, datalink=True), tc.onboard)
             self.envs[n], self.policies[n] = env, baseline_policy(env, c.baseline)
-            if tc.env.shield_compile:
+            if tc.onboard.compile:
                 self.policies[n].planner.compile()
         return self.envs[n]
 

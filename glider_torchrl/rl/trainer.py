@@ -42,7 +42,7 @@ def make_envs(cfg, device):
     stack: planner switch, then geofence) on fixed scenarios of their own seed, and, where the switch flies,
     the same scenarios with the actors alone behind the geofence (what the actors keep apart themselves)."""
     scn = cfg.env.scenario()
-    onboard = cfg.env.onboard()
+    onboard = cfg.onboard
     train_scn = replace(scn, clusters=max(1, min(scn.clusters, cfg.episodes)))  # no more clusters than episodes asked for
     train = training_stack(GliderClusterEnv(train_scn, cfg.wind, cfg.reward, device=device, seed=cfg.seed,
                                             datalink=onboard.conflict_map), onboard)
@@ -52,7 +52,7 @@ def make_envs(cfg, device):
                                 seed=cfg.eval.seed, datalink=datalink)
 
     evaluation = flight_stack(fixed_scenarios(onboard.datalink), onboard)
-    alone_onboard = replace(onboard, shield_switch_m=0.0)
+    alone_onboard = replace(onboard, switch_m=0.0)
     alone = flight_stack(fixed_scenarios(alone_onboard.datalink), alone_onboard) if onboard.switch else None
     return train, evaluation, alone
 
@@ -296,7 +296,7 @@ class Trainer:
                 "state_dict": {k: v.detach().cpu() for k, v in self.actor.state_dict().items()},
                 "layout": self.env.base_env.layout.to_list(),
                 "layout_signature": self.env.base_env.layout.signature(),
-                "env": asdict(self.cfg.env),  # the scenario and the onboard layers it flies with
+                "env": asdict(self.cfg.env), "onboard": asdict(self.cfg.onboard),  # the scenario, the layers it flies with
                 "wind": asdict(self.cfg.wind),
                 "reward": asdict(self.cfg.reward), "algo": self.cfg.algo.name,
                 "episodes": self.counters["episodes"], "seed": self.cfg.seed}

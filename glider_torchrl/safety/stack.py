@@ -2,10 +2,10 @@
 
     training:            policy -> Geofence -> env, and OverrideCost on the reward
     flight / evaluation: policy -> PlannerSwitch -> Geofence -> env
-and, with `env.conflict_map`, the ConflictMap after each reset and step, which the actors read beside their
+and, with `onboard.conflict_map`, the ConflictMap after each reset and step, which the actors read beside their
 observation; with env.assignment=launch | dynamic, first of all the onboard TargetAllocation (mission), so every
-later layer and the actors see the allocated targets. `env.shield=false` flies the bare env (the paper's setting); `env.shield_switch_m=0` flies no
-switch.
+later layer and the actors see the allocated targets. `onboard.layers=false` flies the bare env (the paper's setting);
+`onboard.switch_m=0` flies no switch.
 """
 from __future__ import annotations
 
@@ -27,16 +27,16 @@ from .switch import PlannerSwitch
 
 @dataclass
 class OnboardConfig:
-    """The aircraft's onboard layers (configured under env.*, flown around the env, never inside it)."""
-    # the onboard layers on every learned policy's action (false: the paper's setting, the policy alone): the
-    # actors learn neither the boundary from r_a nor separation from any penalty tried
-    shield: bool = True
-    shield_fence_m: float = 500.0  # m, geofence margin: the recovery after the held action is checked up to t_f
-    shield_fence_s: float = 60.0  # s, geofence look-ahead: long enough for a 150 deg turn to see a corner coming
+    """The aircraft's onboard layers (the `onboard` config node), flown around the env, never inside it."""
+    # the layers that rewrite a learned policy's action, geofence and planner switch (false: the paper's setting,
+    # the policy alone): the actors learn neither the boundary from r_a nor separation from any penalty tried
+    layers: bool = True
+    fence_m: float = 500.0  # m, geofence margin: the recovery after the held action is checked up to t_f
+    fence_s: float = 60.0  # s, geofence look-ahead: long enough for a 150 deg turn to see a corner coming
     # m, planner switch (0 = off), flight only: the smallest radius that leaves no colliding pair on the paper's test
-    shield_switch_m: float = 1000.0
-    shield_switch_s: float = 100.0  # s, the switch's look-ahead: to t_f
-    shield_compile: bool = True  # torch.compile the switch's and the map's predictor step: its ops dominate a decision
+    switch_m: float = 1000.0
+    switch_s: float = 100.0  # s, the switch's look-ahead: to t_f
+    compile: bool = True  # torch.compile the switch's and the map's predictor step: its ops dominate a decision
     # the planner's conflict map beside each actor's observation (guidance.conflict_map): from it a network
     # learns the planner's avoidance; on with teacher=dagger (conf/teacher/dagger.yaml)
     conflict_map: bool = False
@@ -46,17 +46,17 @@ class OnboardConfig:
     assign_switch_km: float = 1.0
 
     def validate(self) -> "OnboardConfig":
-        for f in ("shield_fence_m", "shield_switch_m"):
-            check(getattr(self, f) >= 0, "env." + f, getattr(self, f), ">= 0 m (0 = that layer off)")
-        for f in ("shield_fence_s", "shield_switch_s"):
-            check(getattr(self, f) >= 1, "env." + f, getattr(self, f), ">= 1 s")
-        check(self.assign_every_s > 0, "env.assign_every_s", self.assign_every_s, "> 0 s")
-        check(self.assign_switch_km >= 0, "env.assign_switch_km", self.assign_switch_km, ">= 0 km")
+        for f in ("fence_m", "switch_m"):
+            check(getattr(self, f) >= 0, "onboard." + f, getattr(self, f), ">= 0 m (0 = that layer off)")
+        for f in ("fence_s", "switch_s"):
+            check(getattr(self, f) >= 1, "onboard." + f, getattr(self, f), ">= 1 s")
+        check(self.assign_every_s > 0, "onboard.assign_every_s", self.assign_every_s, "> 0 s")
+        check(self.assign_switch_km >= 0, "onboard.assign_switch_km", self.assign_switch_km, ">= 0 km")
         return self
 
     @property
     def switch(self) -> bool:
-        return self.shield and self.shield_switch_m > 0
+        return self.layers and self.switch_m > 0
 
     @property
     def datalink(self) -> bool:
@@ -66,13 +66,13 @@ class OnboardConfig:
 
 def same_gains(onboard: OnboardConfig) -> bool:
     """The switch's planner is the map's (BASELINES["planner"]): the switch can read its choice from the map."""
-    return PlannerGains(avoid_m=onboard.shield_switch_m, avoid_horizon_s=onboard.shield_switch_s, intent=True,
+    return PlannerGains(avoid_m=onboard.switch_m, avoid_horizon_s=onboard.switch_s, intent=True,
                         sense=True) == BASELINES["planner"]
 
 
 def conflict_map(env: GliderClusterEnv, onboard: OnboardConfig) -> list:
     """The conflict map in the planner's terms: the strongest classical planner's gains (its teacher's)."""
-    return [ConflictMap(env.layout, env.datalink, BASELINES["planner"], compile=onboard.shield_compile)] \
+    return [ConflictMap(env.layout, env.datalink, BASELINES["planner"], compile=onboard.compile)] \
         if onboard.conflict_map else []
 
 
@@ -94,8 +94,8 @@ def decoded(env: GliderClusterEnv, layers: list) -> list:
 def training_stack(env: GliderClusterEnv, onboard: OnboardConfig) -> TransformedEnv:
     """The env of the training episodes: the geofence on every action, and its override cost."""
     layers = conflict_map(env, onboard)
-    if onboard.shield and onboard.shield_fence_m > 0:
-        layers += [Geofence(env.layout, onboard.shield_fence_m, onboard.shield_fence_s),
+    if onboard.layers and onboard.fence_m > 0:
+        layers += [Geofence(env.layout, onboard.fence_m, onboard.fence_s),
                    OverrideCost(env.reward_cfg.w_override)]
     return TransformedEnv(env, Compose(*allocation(env, onboard), *decoded(env, layers)))
 
@@ -104,9 +104,9 @@ def flight_stack(env: GliderClusterEnv, onboard: OnboardConfig) -> TransformedEn
     """The env of flight and evaluation: the planner switch, then the geofence (the inverse pass runs the
     last transform first). The switch and the map need the env built with `datalink=onboard.datalink`."""
     layers = conflict_map(env, onboard)
-    if onboard.shield and onboard.shield_fence_m > 0:
-        layers.append(Geofence(env.layout, onboard.shield_fence_m, onboard.shield_fence_s))
+    if onboard.layers and onboard.fence_m > 0:
+        layers.append(Geofence(env.layout, onboard.fence_m, onboard.fence_s))
     if onboard.switch:
-        layers.append(PlannerSwitch(env.layout, env.datalink, onboard.shield_switch_m, onboard.shield_switch_s,
-                                    compile=onboard.shield_compile, read_map=onboard.conflict_map and same_gains(onboard)))
+        layers.append(PlannerSwitch(env.layout, env.datalink, onboard.switch_m, onboard.switch_s,
+                                    compile=onboard.compile, read_map=onboard.conflict_map and same_gains(onboard)))
     return TransformedEnv(env, Compose(*allocation(env, onboard), *decoded(env, layers)))

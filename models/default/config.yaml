@@ -1,13 +1,4 @@
 env:
-  shield: true
-  shield_fence_m: 500.0
-  shield_fence_s: 60.0
-  shield_switch_m: 1000.0
-  shield_switch_s: 100.0
-  shield_compile: true
-  conflict_map: true
-  assign_every_s: 10.0
-  assign_switch_km: 1.0
   agents: 12
   clusters: 64
   v_xy: 680.0
@@ -50,6 +41,16 @@ env:
   area_scale: 1.0
   record: false
   compile: false
+onboard:
+  layers: true
+  fence_m: 500.0
+  fence_s: 60.0
+  switch_m: 1000.0
+  switch_s: 100.0
+  compile: true
+  conflict_map: true
+  assign_every_s: 10.0
+  assign_switch_km: 1.0
 wind:
   mode: gusty
   max: 30.0

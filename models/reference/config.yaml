@@ -1,10 +1,4 @@
 env:
-  shield: true
-  shield_fence_m: 500.0
-  shield_fence_s: 60.0
-  shield_switch_m: 1000.0
-  shield_switch_s: 100.0
-  shield_compile: true
   agents: 12
   clusters: 16
   v_xy: 680.0
@@ -44,6 +38,13 @@ env:
   arc_features: true
   record: false
   compile: false
+onboard:
+  layers: true
+  fence_m: 500.0
+  fence_s: 60.0
+  switch_m: 1000.0
+  switch_s: 100.0
+  compile: true
 wind:
   mode: gusty
   max: 30.0
