@@ -7,7 +7,7 @@
     python evaluate.py policy=baseline baseline=law     # the range-excess law without intent
     python evaluate.py policy=both wind.max=40 rounds=200 seed=7
     python evaluate.py env.assignment=launch            # the cluster allocates a target set at launch
-    python evaluate.py env.assignment=dynamic eval.lose_aircraft=1@30   # and in flight, one aircraft lost at 30 s
+    python evaluate.py env.assignment=dynamic events.lose_aircraft=1@30   # and in flight, one aircraft lost at 30 s
     python evaluate.py onboard_step=models/default/onboard.pt2  # the exported onboard step flown in place of the stack
 """
 from __future__ import annotations
@@ -67,7 +67,7 @@ def main(cfg: DictConfig) -> None:
         evaluate(ec.env, ec.wind, ec.reward, policy=ec.policy, checkpoint=checkpoint, rounds=ec.rounds,
                  seed=ec.seed, out_dir=out_dir, report_path=ec.report, figures=ec.figures,
                  trajectories=ec.trajectories, device=ec.device, baseline=ec.baseline,
-                 lose=ec.eval.loss(int(ec.env.agents), ec.env.t_f),
+                 lose=ec.events.loss(int(ec.env.agents), ec.env.t_f),
                  onboard_step=Path(ec.onboard_step) if ec.onboard_step else None, onboard_cfg=ec.onboard)
     print(f"evaluation directory: {out_dir}")
 

@@ -73,7 +73,7 @@ class TrainConfig:
 
 @dataclass
 class FlightEvents:
-    """What happens to the cluster during the evaluation's flights (`eval.*` of evaluate.py)."""
+    """What happens to the cluster during the evaluation's flights (`events.*` of evaluate.py)."""
     # "k@t_s": k aircraft of each cluster (drawn per round, the same for every policy) are lost at t_s seconds;
     # None: none. Under env.assignment=dynamic the survivors reallocate; under launch the lost targets stay uncovered
     lose_aircraft: Optional[str] = None
@@ -87,7 +87,7 @@ class FlightEvents:
         try:
             k, t = int(k), float(t)
         except ValueError:
-            raise ConfigError(f"eval.lose_aircraft={self.lose_aircraft!r} is invalid: allowed range is k@t_s with "
+            raise ConfigError(f"events.lose_aircraft={self.lose_aircraft!r} is invalid: allowed range is k@t_s with "
                               f"1 <= k < agents={agents} aircraft and 0 <= t_s < t_f={t_f:g} s, e.g. 1@30")
         return loss_event((k, t), agents, t_f)
 
@@ -113,7 +113,7 @@ class EvaluateConfig:
     figures: bool = True
     trajectories: bool = True
     device: str = "cpu"
-    eval: FlightEvents = field(default_factory=FlightEvents)
+    events: FlightEvents = field(default_factory=FlightEvents)
 
     def validate(self) -> "EvaluateConfig":
         check(self.rounds >= 1, "rounds", self.rounds, "integer >= 1")
@@ -122,7 +122,7 @@ class EvaluateConfig:
         check(self.onboard_step is None or self.policy != "baseline", "onboard_step", self.onboard_step,
               "an onboard step file, with policy=learned or both")
         self.env.validate(), self.onboard.validate(), self.wind.validate(), self.reward.validate()
-        self.eval.loss(int(self.env.agents), self.env.t_f)
+        self.events.loss(int(self.env.agents), self.env.t_f)
         return self
 
 

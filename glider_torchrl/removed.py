@@ -56,6 +56,7 @@ RENAMED: dict[str, str] = {
     "env.shield_compile": "onboard.compile", "env.conflict_map": "onboard.conflict_map",
     "env.assign_every_s": "onboard.assign_every_s", "env.assign_switch_km": "onboard.assign_switch_km",
     "onboard": "onboard_step",
+    "eval.lose_aircraft": "events.lose_aircraft",  # evaluate.py: what happens in flight; eval.* is training's evaluation
 }
 
 # where an actors.pt keeps a config section under another name: its "actor" entry holds algo.actor_* fields

@@ -250,7 +250,7 @@ def test_loss_option_errors_name_the_field():
     assert ev.loss(12, 100.0) == (1, 30.0)
     assert FlightEvents().loss(12, 100.0) is None
     for bad in ("12@30", "0@30", "1@100", "1@-1", "x@3", "1"):
-        with pytest.raises(ConfigError, match="eval.lose_aircraft"):
+        with pytest.raises(ConfigError, match="events.lose_aircraft"):
             FlightEvents(lose_aircraft=bad).loss(12, 100.0)
     with pytest.raises(ConfigError, match="env.assignment"):
         to_object(compose("evaluate", ["env.assignment=nearest"]))
@@ -282,8 +282,8 @@ def test_mission_figures_by_hand():
 
 def test_evaluate_reports_the_mission_for_both_policies(tmp_path):
     cfg = to_object(compose("evaluate", ["env=tiny", "agents=3", "env.assignment=dynamic", "rounds=3",
-                                         "env.target_values=[3,2,1]", "eval.lose_aircraft=1@20"]), fit_neighbors=True)
-    lose = cfg.eval.loss(3, cfg.env.t_f)
+                                         "env.target_values=[3,2,1]", "events.lose_aircraft=1@20"]), fit_neighbors=True)
+    lose = cfg.events.loss(3, cfg.env.t_f)
     report = evaluate(cfg.env, cfg.wind, cfg.reward, policy="baseline", checkpoint=None, rounds=3, seed=5,
                       out_dir=tmp_path, figures=False, trajectories=True, lose=lose, baseline="law")
     for key in ("mission_success", "value_success", "value_uncovered", "covered_mean_miss_km",

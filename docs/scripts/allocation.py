@@ -8,12 +8,12 @@ after a reassignment, from the evaluation directories that these commands wrote 
     python evaluate.py policy=both env.assignment=launch hydra.run.dir=outputs/issue18/launch
     python evaluate.py env.assignment=random onboard.switch_m=0 hydra.run.dir=outputs/issue18/random_alone
     python evaluate.py env.assignment=launch onboard.switch_m=0 hydra.run.dir=outputs/issue18/launch_alone
-    python evaluate.py policy=both wind.max=40 eval.lose_aircraft=1@30 hydra.run.dir=outputs/issue18/preassigned40_lost
-    python evaluate.py policy=both env.assignment=launch wind.max=40 eval.lose_aircraft=1@30 "$V" \
+    python evaluate.py policy=both wind.max=40 events.lose_aircraft=1@30 hydra.run.dir=outputs/issue18/preassigned40_lost
+    python evaluate.py policy=both env.assignment=launch wind.max=40 events.lose_aircraft=1@30 "$V" \
         hydra.run.dir=outputs/issue18/launch40_lost
-    python evaluate.py policy=both env.assignment=dynamic wind.max=40 eval.lose_aircraft=1@30 "$V" \
+    python evaluate.py policy=both env.assignment=dynamic wind.max=40 events.lose_aircraft=1@30 "$V" \
         hydra.run.dir=outputs/issue18/dynamic40_lost
-    python evaluate.py policy=baseline env.assignment=dynamic wind.max=40 eval.lose_aircraft=1@30 "$V" \
+    python evaluate.py policy=baseline env.assignment=dynamic wind.max=40 events.lose_aircraft=1@30 "$V" \
         onboard.assign_switch_km=S hydra.run.dir=outputs/issue18/dynamic40_lost_switchS      # S = 0, 3
     python evaluate.py policy=both env.assignment=launch wind.max=40 hydra.run.dir=outputs/issue18/launch40
     python evaluate.py policy=both env.assignment=dynamic wind.max=40 hydra.run.dir=outputs/issue18/dynamic40

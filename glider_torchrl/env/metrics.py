@@ -25,7 +25,7 @@ def terminal_info(rollout: TensorDictBase) -> dict:
         "collisions": info["collisions"].squeeze(-1),
         "out_of_area": info["out_of_area"].squeeze(-1),
         "min_separation_km": info["min_separation_km"].squeeze(-1),
-        # the aircraft lost in flight (eval.lose_aircraft); none in a rollout that carries no flag
+        # the aircraft lost in flight (events.lose_aircraft); none in a rollout that carries no flag
         "lost": (info["lost"].squeeze(-1) > 0.5) if "lost" in info.keys() else
         torch.zeros(info["distance_km"].shape[:-1], dtype=torch.bool, device=info.device),
     }
@@ -48,7 +48,7 @@ def summarize(miss_km: torch.Tensor, collisions: torch.Tensor, out_of_area: torc
 
     collisions: per aircraft, the number of other aircraft it came within the collision radius of;
     the report counts pairs (sum / 2). out_of_area: 1 where an aircraft ever left the task space. lost: the
-    aircraft lost in flight (eval.lose_aircraft), left out of the miss figures.
+    aircraft lost in flight (events.lose_aircraft), left out of the miss figures.
     """
     m = (miss_km if lost is None else miss_km[~lost]).reshape(-1).double()
     n = m.numel()

@@ -26,7 +26,8 @@ def closest_pairs(x, y, diag_inf, radius: float, x0=None, y0=None, lost=None):
     park = (lambda r: torch.where(gone, LOST_OFFSET_M, r)) if gone is not None else (lambda r: r)  # noqa: E731
     rx = park(x.t().unsqueeze(-1) - x.unsqueeze(0))  # [j, b, i]: x_j - x_i
     ry = park(y.t().unsqueeze(-1) - y.unsqueeze(0))
-    self_pair = (diag_inf > 0).to(x.dtype)  # 1 m on an aircraft's own pair: a finite gradient where it is inf anyway
+    # 1 m on an aircraft's own pair where a gradient flows: finite there, and the distance is inf anyway
+    self_pair = (diag_inf > 0).to(x.dtype) if x.requires_grad else 0.0
     pd = torch.hypot(rx + self_pair, ry) + diag_inf
     if x0 is None:
         return rx, ry, pd, pd.amin(0), pd < radius
@@ -44,7 +45,7 @@ def loss_event(lose, n: int, t_f: float):
         return None
     k, t = int(lose[0]), float(lose[1])
     if not (1 <= k < n and 0 <= t < t_f):
-        raise ConfigError(f"eval.lose_aircraft={k}@{t:g} is invalid: allowed range is 1 <= k < agents={n} aircraft, "
+        raise ConfigError(f"events.lose_aircraft={k}@{t:g} is invalid: allowed range is 1 <= k < agents={n} aircraft, "
                          f"0 <= t < t_f={t_f:g} s")
     return k, t
 

@@ -96,8 +96,10 @@ def arc_half_angle(q: torch.Tensor, iters: int = 6) -> torch.Tensor:
     above the root (the function is convex there, so the iterates decrease monotonically)."""
     q = q.clamp_min(1.0)
     e = 6.0 * (q - 1.0)
-    # sqrt only where e > 0 (0 elsewhere, as sqrt(0)): a finite gradient through the observation at q <= 1
-    th = torch.where(e > 0, torch.sqrt(torch.where(e > 0, e, 1.0)), 0.0).clamp(max=math.pi - 1e-3)
+    if q.requires_grad:  # sqrt only where e > 0 (0 elsewhere, as sqrt(0)): a finite gradient at q <= 1, same values
+        th = torch.where(e > 0, torch.sqrt(torch.where(e > 0, e, 1.0)), 0.0).clamp(max=math.pi - 1e-3)
+    else:
+        th = torch.sqrt(e).clamp(max=math.pi - 1e-3)
     for _ in range(iters):  # loop over Newton steps, not over aircraft
         h = th - q * torch.sin(th)
         dh = (1.0 - q * torch.cos(th)).clamp_min(1e-6)
