@@ -49,17 +49,22 @@ class TargetAllocation(Transform):
         """[B, N, N] -> [B, N]: each aircraft's own row of its own copy."""
         return copies.diagonal(dim1=-2, dim2=-1)
 
-    def _env(self):
-        return self.parent.base_env
+    def _retarget(self, index: torch.Tensor):
+        """The env's command (its public `retarget`): the entries of the step that change with the targets."""
+        return self.parent.base_env.retarget(index)
+
+    def flown(self, mission: torch.Tensor) -> torch.Tensor:
+        """[B, N, W] -> [B, N]: the assignment flown now, as the broadcast carries it (every copy holds it)."""
+        return self.layout.mission(mission[:, 0])["target"]
 
     def _reset(self, tensordict, tensordict_reset):
-        env = self._env()
-        mask = reset_mask(tensordict, env.batch_size[0], env.device)
-        copies, _, _ = self.decide(tensordict_reset.get(MISSION)[mask])  # the clusters that reset only
-        index = env.target_index.clone()
+        mission = tensordict_reset.get(MISSION)
+        mask = reset_mask(tensordict, mission.shape[0], mission.device)
+        copies, _, _ = self.decide(mission[mask])  # the clusters that reset only
+        index = self.flown(mission)
         index[mask] = self.own(copies)
-        tensordict_reset.update(env.retarget(index))
-        flag = torch.zeros(tensordict_reset.get(OBS).shape[:-1] + (1,), dtype=torch.bool, device=env.device)
+        tensordict_reset.update(self._retarget(index))
+        flag = torch.zeros(tensordict_reset.get(OBS).shape[:-1] + (1,), dtype=torch.bool, device=mission.device)
         tensordict_reset.set(RETARGETED, flag)
         return tensordict_reset
 
@@ -73,15 +78,14 @@ class TargetAllocation(Transform):
             due = ((decision % self.every == 0) | newly_lost) & (m["t_go"] > 0.5 * self.cfg.dt)
             clusters = due.any(-1)
             if bool(clusters.any()):
-                env = self._env()
-                current = env.target_index.clone()
+                current = self.flown(mission)
                 copies, cost, now = self.decide(mission[clusters], in_flight=True)
                 take = due[clusters] & (cost < now - 1e-6)  # each aircraft's own decision on its own copy
                 index = current.clone()
                 index[clusters] = torch.where(take, self.own(copies), current[clusters])
                 flag = index != current
                 if bool(flag.any()):
-                    next_tensordict.update(env.retarget(index))
+                    next_tensordict.update(self._retarget(index))
         next_tensordict.set(RETARGETED, flag.unsqueeze(-1))
         return next_tensordict
 
