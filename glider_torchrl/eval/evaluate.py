@@ -17,14 +17,13 @@ from tensordict import TensorDict
 from torchrl.envs import Compose, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from ..checks import from_mapping
 from ..env.cluster import GliderClusterEnv
 from ..env.decoded import Decode
 from ..env.metrics import mission_summary, summarize, terminal_info
 from ..guidance.conflict_map import ConflictMap
 from ..guidance.policy import baseline_policy
 from ..keys import DATALINK, FENCE, LATCH, MAP, OBS, RETARGETED, SWITCH_ACTIVE
-from ..rl.checkpoint import CheckpointError, load_actors, resolve_checkpoint
+from ..rl.checkpoint import CheckpointError, flown_onboard, load_actors, resolve_checkpoint
 from ..safety.stack import OnboardConfig, allocation, flight_stack
 from ..sim.config import ScenarioConfig, WindConfig
 from .report import markdown_table, save_trajectories
@@ -161,9 +160,7 @@ def evaluate(env_cfg, wind_cfg: WindConfig, reward_cfg, *, policy: str, checkpoi
         policies["learned"] = exported_flight(onboard_step, scn, wind_cfg, reward_cfg, seed, lose)
     elif policy in ("learned", "both"):
         actor, payload = load_actors(checkpoint, device, agents=scn.agents)
-        onboard = onboard if onboard_cfg is not None else from_mapping(OnboardConfig, payload["onboard"])
-        # the actors fly with the conflict map where they were trained to read it, whatever onboard.conflict_map says
-        onboard = replace(onboard, conflict_map=int(payload["actor"].get("map_plans", 0)) > 0)
+        onboard = flown_onboard(payload, onboard_cfg)
         env = flight_stack(GliderClusterEnv(scn, wind_cfg, reward_cfg, device=device, seed=seed,
                                             datalink=onboard.datalink, lose=lose), onboard)
         check_compatible(payload, env, str(resolve_checkpoint(checkpoint)))

@@ -10,12 +10,15 @@ from __future__ import annotations
 import os
 import pickle
 import tempfile
+from dataclasses import replace
 from pathlib import Path
 
 import torch
 from tensordict.nn import TensorDictModule
 
+from ..checks import from_mapping
 from ..removed import removed_field, renamed
+from ..safety.stack import OnboardConfig
 from .models import make_actor
 
 ACTORS_FORMAT = "glider-torchrl/actors/v3"  # actors.pt: actor weights and how to rebuild them, no critic
@@ -105,6 +108,13 @@ def migrate_actors(payload: dict, source: str) -> dict:
                               f"{out['actor']['obs_dim']}")
     out.update(format=ACTORS_V2, layout=layout, layout_signature=layout_signature(layout))
     return migrate_actors(out, source)
+
+
+def flown_onboard(payload: dict, base: OnboardConfig | None = None, **changes) -> OnboardConfig:
+    """The onboard layers an actors.pt's actors fly with: `base` (default: the ones saved with them), with the
+    conflict map where the actors read one, whatever base says, and `changes`."""
+    base = from_mapping(OnboardConfig, payload["onboard"]) if base is None else base
+    return replace(base, conflict_map=int(payload["actor"].get("map_plans", 0)) > 0, **changes)
 
 
 # ---------------------------------------------------------------------- the actors alone, rebuilt

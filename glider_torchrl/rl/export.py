@@ -13,7 +13,6 @@ from __future__ import annotations
 import json
 import shutil
 import tempfile
-from dataclasses import replace
 from pathlib import Path
 
 import torch
@@ -23,9 +22,9 @@ from ..checks import from_mapping
 from ..env.cluster import GliderClusterEnv
 from ..env.reward import RewardConfig
 from ..keys import MAP, OBS
-from ..safety.stack import OnboardConfig, flight_stack
+from ..safety.stack import flight_stack
 from ..sim.config import ScenarioConfig, WindConfig
-from .checkpoint import CheckpointError, load_actors, resolve_checkpoint
+from .checkpoint import CheckpointError, flown_onboard, load_actors, resolve_checkpoint
 from .models import Actor, ResidualActor
 
 FORMATS = {"onnx": ".onnx", "pt2": ".pt2"}
@@ -202,8 +201,7 @@ def recorded_inputs(checkpoint, agents: int | None = None, clusters: int = 2, se
     if agents is not None:
         saved["agents"] = int(agents)
     scn = from_mapping(ScenarioConfig, saved, ignore_unknown=True)
-    onboard = replace(from_mapping(OnboardConfig, payload["onboard"]),
-                      conflict_map=int(payload["actor"].get("map_plans", 0)) > 0, compile=compile)
+    onboard = flown_onboard(payload, compile=compile)
     env = flight_stack(GliderClusterEnv(scn, WindConfig(), RewardConfig(), seed=seed, datalink=onboard.datalink),
                        onboard)
     td = env.rollout(env.base_env.max_steps, actor, break_when_any_done=False)

@@ -18,7 +18,6 @@ from __future__ import annotations
 import json
 import shutil
 import tempfile
-from dataclasses import replace
 from pathlib import Path
 
 import torch
@@ -34,7 +33,7 @@ from ..safety.geofence import Geofence
 from ..safety.stack import OnboardConfig, flight_stack
 from ..safety.switch import PlannerSwitch, SwitchLatch
 from ..sim.config import ScenarioConfig
-from .checkpoint import CheckpointError, load_actors, resolve_checkpoint
+from .checkpoint import CheckpointError, flown_onboard, load_actors, resolve_checkpoint
 from .export import OnboardActor, metadata
 
 STEP_FORMAT = "glider-torchrl/onboard-step/v1"
@@ -74,8 +73,7 @@ class OnboardStep(nn.Module):
 def eager_onboard(payload: dict) -> OnboardConfig:
     """The onboard layers a checkpoint flies (the conflict map where its actors read one), with the eager
     predictor: what its onboard step computes."""
-    return replace(from_mapping(OnboardConfig, payload["onboard"]), compile=False,
-                   conflict_map=int(payload["actor"].get("map_plans", 0)) > 0)
+    return flown_onboard(payload, compile=False)
 
 
 def onboard_step(checkpoint) -> tuple[OnboardStep, dict, GliderClusterEnv]:
