@@ -62,8 +62,6 @@ class TrainConfig:
             check(self.episodes == 0, "episodes", self.episodes, "0 with teacher.agents (mixed cluster sizes)")
             check(self.algo.share_actor_params, "algo.share_actor_params", self.algo.share_actor_params,
                   "true with teacher.agents (one shared actor flies every size)")
-        check(not list(self.algo.residual_gate) or self.env.arc_features, "algo.residual_gate",
-              list(self.algo.residual_gate), "[] with env.arc_features=false (the gate reads the arc's turn rate)")
         check(self.threads >= 0, "threads", self.threads, ">= 0")
         check(self.device == "auto" or self.device == "cpu" or self.device.startswith("cuda"), "device",
               self.device, "auto, cpu, cuda or cuda:N")

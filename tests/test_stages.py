@@ -63,32 +63,6 @@ def test_the_residual_starts_at_the_clone_and_stays_within_its_authority():
     assert not any(p.requires_grad for p in wrapped.module.base.parameters())
 
 
-def test_the_gated_residual_keeps_the_clone_where_the_arc_needs_the_turn_rate():
-    """algo.residual_gate = [lo, hi] on the observation's arc turn rate (units of r_max, at gate_index): the
-    action is the clone's where |rate| >= hi, clone + the whole residual where |rate| <= lo, and the residual's
-    share falls linearly between (hand-computed at the midpoint)."""
-    torch.manual_seed(0)
-    spec = actor_spec_dict(7, 3, 16, 2, True, "relu", map_plans=4, input_norm=True)
-    clone = make_actor(spec)
-    plain, _ = residual_on(clone, {**spec, "residual": {"hidden": 8, "depth": 2, "authority": 0.1}})
-    gated, gspec = residual_on(clone, actor_spec_dict(7, 3, 16, 2, True, "relu", map_plans=4, input_norm=True,
-                                                      residual={"hidden": 8, "depth": 2, "authority": 0.1,
-                                                                "gate": [0.5, 0.6], "gate_index": 2}))
-    assert gspec["residual"]["gate"] == [0.5, 0.6] and make_actor(gspec).module.gate == (0.5, 0.6)
-    with torch.no_grad():
-        for p in plain.module.residual.parameters():
-            p.normal_(0, 0.3)
-    gated.module.residual.load_state_dict(plain.module.residual.state_dict())
-    obs = torch.randn(4, 3, 7)
-    obs[0, :, 2], obs[1, :, 2], obs[2, :, 2], obs[3, :, 2] = 0.7, -0.6, 0.3, 0.55
-    td = TensorDict({OBS: obs, MAP: torch.rand(4, 3, 4)}, [4])
-    c, p, g = (m(td.clone())[ACTION] for m in (clone, plain, gated))
-    assert float((p - c).abs().min()) > 0  # a residual that moves every action (none clamped at +-1 here)
-    assert torch.equal(g[:2], c[:2])  # |rate| >= hi: the clone
-    assert torch.allclose(g[2], p[2])  # |rate| <= lo: the whole residual
-    assert torch.allclose(g[3] - c[3], 0.5 * (p[3] - c[3]), atol=1e-6)  # halfway: half of it
-
-
 def test_monte_carlo_return_by_hand():
     r = torch.tensor([1.0, 2.0, 3.0]).view(1, 3, 1, 1)
     td = TensorDict({"next": {"agents": {"reward": r}}}, [1, 3])

@@ -300,9 +300,7 @@ def test_ray_sweep_runs_two_jobs_and_writes_summary(tmp_path):
 
 BAD_VALUES = [("agents=0", "agents=0"), ("algo.gamma=1.5", "algo.gamma=1.5"), ("wind.max=-3", "wind.max=-3.0"),
               ("env.v_z=0", "env.v_z=0.0"), ("algo.lr_end_frac=0", "algo.lr_end_frac=0.0"),
-              ("onboard.fence_s=0", "onboard.fence_s=0.0"),
-              ("algo.residual_gate=[0.6,0.5]", "algo.residual_gate=[0.6, 0.5]"),
-              ("algo.residual_gate=[0.5]", "algo.residual_gate=[0.5]")]
+              ("onboard.fence_s=0", "onboard.fence_s=0.0")]
 
 
 @pytest.mark.parametrize("override,field", BAD_VALUES)

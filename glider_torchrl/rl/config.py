@@ -54,9 +54,6 @@ class AlgoConfig:
     # after a teacher stage: the MADDPG stage trains a residual on the frozen clone (models.ResidualActor), which
     # moves each action by at most this share of [-1, 1]; 0: MADDPG trains the clone's own weights
     residual_authority: float = 0.0
-    # [lo, hi], units of r_max: the residual's authority falls from full where the aircraft's excess-burning arc
-    # turns at lo of the yaw-rate bound to 0 at hi (models.ResidualActor); []: no gate
-    residual_gate: list = field(default_factory=list)
     residual_hidden: int = 128  # the residual network, per aircraft (shared with share_actor_params)
     residual_depth: int = 2
     # the neighbour-action critic also reads its aircraft's conflict map, what the actor reads (needs onboard.conflict_map)
@@ -91,9 +88,6 @@ class AlgoConfig:
         check(self.actor_preact_reg >= 0, p + "actor_preact_reg", self.actor_preact_reg, ">= 0")
         check(0 <= self.residual_authority <= 1, p + "residual_authority", self.residual_authority,
               "[0, 1] (a share of the normalised action range; 0: no residual)")
-        gate = [float(v) for v in self.residual_gate]
-        check(not gate or (len(gate) == 2 and 0 <= gate[0] < gate[1]), p + "residual_gate", list(self.residual_gate),
-              "[] or [lo, hi] with 0 <= lo < hi (units of r_max)")
         for n in ("residual_hidden", "residual_depth"):
             check(getattr(self, n) >= 1, p + n, getattr(self, n), ">= 1")
         check(not self.critic_map or not self.centralized_critic or self.critic_scope == "neighbors",

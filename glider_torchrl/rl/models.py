@@ -31,9 +31,6 @@ def actor_spec_dict(obs_dim: int, n_agents: int, hidden: int, depth: int, share_
     if residual:
         spec["residual"] = {"hidden": int(residual["hidden"]), "depth": int(residual["depth"]),
                             "authority": float(residual["authority"])}
-        if residual.get("gate"):  # [lo, hi] (units of r_max) and the arc turn rate's index in the observation
-            spec["residual"]["gate"] = [float(v) for v in residual["gate"]]
-            spec["residual"]["gate_index"] = int(residual["gate_index"])
     return spec
 
 
@@ -72,30 +69,16 @@ class Actor(nn.Module):
 
 
 class ResidualActor(nn.Module):
-    """a_i = clamp(c_i + g_i * authority * tanh(r_i), -1, 1) (Silver et al. 2018, residual policy learning): c_i
-    the frozen base actor's action (the teacher stage's clone), r_i a residual network on the same standardised
+    """a_i = clamp(c_i + authority * tanh(r_i), -1, 1) (Silver et al. 2018, residual policy learning): c_i the
+    frozen base actor's action (the teacher stage's clone), r_i a residual network on the same standardised
     inputs whose output layer starts at zero, so the first MADDPG updates start exactly at the clone and can move
-    each action by at most `authority` (a share of the normalised yaw-acceleration range [-1, 1]).
+    each action by at most `authority` (a share of the normalised yaw-acceleration range [-1, 1])."""
 
-    g_i, with `gate` = (lo, hi): 1 where the turn rate of aircraft i's excess-burning arc (its observation's
-    `arc_turn_rate`, units of r_max, at `gate_index`) is at most lo, falling linearly to 0 at hi; else 1. Above
-    hi the clone's burn leaves no turn-rate margin, and the residual's changes there lengthen the miss tail."""
-
-    def __init__(self, base: Actor, residual: MultiAgentMLP, authority: float, gate: tuple | None = None,
-                 gate_index: int = 0):
+    def __init__(self, base: Actor, residual: MultiAgentMLP, authority: float):
         super().__init__()
         self.base, self.residual, self.authority = base, residual, float(authority)
-        self.gate, self.gate_index = (None if not gate else (float(gate[0]), float(gate[1]))), int(gate_index)
         for p in self.base.parameters():  # the clone is not trained here: MADDPG moves the residual only
             p.requires_grad_(False)
-
-    def share(self, obs: torch.Tensor) -> torch.Tensor:
-        """g_i [..., N, 1] (the class docstring)."""
-        if self.gate is None:
-            return torch.ones_like(obs[..., :1])
-        lo, hi = self.gate
-        rate = obs[..., self.gate_index:self.gate_index + 1].abs()
-        return ((hi - rate) / (hi - lo)).clamp(0.0, 1.0)
 
     @property
     def norm(self) -> bool:
@@ -111,8 +94,7 @@ class ResidualActor(nn.Module):
     def forward(self, obs: torch.Tensor, conflict_map: torch.Tensor | None = None) -> torch.Tensor:
         with torch.no_grad():
             clone = self.base(obs, conflict_map)
-        residual = self.share(obs) * self.authority * torch.tanh(self.preact(obs, conflict_map))
-        return (clone + residual).clamp(-1.0, 1.0)
+        return (clone + self.authority * torch.tanh(self.preact(obs, conflict_map))).clamp(-1.0, 1.0)
 
 
 class AnySize(nn.Module):
@@ -167,7 +149,7 @@ def make_actor(spec: dict, device="cpu") -> TensorDictModule:
     if res:
         residual = mlp(res["hidden"], res["depth"], False)
         init_last_layer(residual, 0.0)
-        actor = ResidualActor(actor, residual, res["authority"], res.get("gate"), res.get("gate_index", 0))
+        actor = ResidualActor(actor, residual, res["authority"])
     return TensorDictModule(actor.to(device), in_keys=[OBS, MAP] if plans else [OBS], out_keys=[ACTION])
 
 

@@ -144,9 +144,7 @@ class Trainer:
         if self.cfg.teacher.active and a.residual_authority > 0 and not self.actor_spec.get("residual"):
             spec = actor_spec_dict(**{k: v for k, v in self.actor_spec.items() if k != "residual"},
                                    residual={"hidden": a.residual_hidden, "depth": a.residual_depth,
-                                             "authority": a.residual_authority, "gate": list(a.residual_gate),
-                                             "gate_index": self.env.base_env.layout.slices["arc_turn_rate"].start
-                                             if a.residual_gate else 0})
+                                             "authority": a.residual_authority})
             self.actor, self.actor_spec = residual_on(self.actor, spec, self.device)
         m = self.maddpg = Maddpg(self.cfg, self.env, self.actor, self.device, self.rl_iterations, self.buffer_keys)
         if state is not None and "maddpg" in state:
