@@ -15,6 +15,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import II, MISSING, DictConfig, OmegaConf
 
 from .checks import ConfigError, check, from_mapping
+from .guidance.gains import BASELINE_NAMES
 from .env.parts import loss_event
 from .env.reward import RewardConfig
 from .removed import REMOVED, RENAMED
@@ -103,7 +104,8 @@ class EvaluateConfig:
     seed: int = 2024  # scenarios of the test, distinct from the training and in-training evaluation seeds
     policy: str = "learned"  # learned | baseline | both
     # the classical baseline: "planner", the strongest (shared intent on the datalink, the pass sense, 1 km);
-    # "law", the range-excess law on the observation alone (no intent)
+    # "broadcast", the planner planning again on its neighbours' broadcast plans; "law", the range-excess law on
+    # the observation alone (no intent)
     baseline: str = "planner"
     checkpoint: Optional[str] = None  # run dir or actors.pt; None: the shipped actors of the default recipe (models/default)
     # an exported onboard step (python export.py what=onboard): flown as the learned policy, in place of the
@@ -118,7 +120,7 @@ class EvaluateConfig:
     def validate(self) -> "EvaluateConfig":
         check(self.rounds >= 1, "rounds", self.rounds, "integer >= 1")
         check(self.policy in ("learned", "baseline", "both"), "policy", self.policy, "learned, baseline or both")
-        check(self.baseline in ("planner", "law"), "baseline", self.baseline, "planner or law")
+        check(self.baseline in BASELINE_NAMES, "baseline", self.baseline, " or ".join(BASELINE_NAMES))
         check(self.onboard_step is None or self.policy != "baseline", "onboard_step", self.onboard_step,
               "an onboard step file, with policy=learned or both")
         self.env.validate(), self.onboard.validate(), self.wind.validate(), self.reward.validate()

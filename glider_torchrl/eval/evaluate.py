@@ -139,6 +139,7 @@ def exported_flight(path: Path, scn: ScenarioConfig, wind_cfg, reward_cfg, seed:
 
 
 BASELINE_LABELS = {"planner": "classical planner: range-excess law, shared intent to t_f, pass sense, 1 km",
+                   "broadcast": "classical planner, planning again on the broadcast plans of the neighbours before it",
                    "law": "range-excess law on the observation (3 nearest neighbours), no intent"}
 
 
@@ -172,7 +173,7 @@ def evaluate(env_cfg, wind_cfg: WindConfig, reward_cfg, *, policy: str, checkpoi
         # it observes every other aircraft of a cluster smaller than the actors' k, never a repeated one
         base_scn = replace(scn, neighbors=min(int(scn.neighbors), max(int(scn.agents) - 1, 0)))
         base = GliderClusterEnv(base_scn, wind_cfg, reward_cfg, device=device, seed=seed,
-                                datalink=baseline == "planner", lose=lose)
+                                datalink=baseline != "law", lose=lose)
         env = TransformedEnv(base, Compose(*allocation(base, onboard)))  # it allocates as the actors do
         policies["baseline"] = (env, baseline_policy(env, baseline), {"baseline": baseline, "law": BASELINE_LABELS[baseline],
                                                                       "onboard_layers": False})

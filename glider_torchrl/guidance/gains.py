@@ -23,6 +23,10 @@ class LawGains:
         return self
 
 
+# the named classical baselines (guidance.policy.BASELINES holds their gains), the strongest first
+BASELINE_NAMES = ("planner", "broadcast", "law")
+
+
 @dataclass(frozen=True)
 class PlannerGains:
     """The predictor over turn-ons (guidance.planner.Planner): grid, and the cost of a plan."""
@@ -41,6 +45,10 @@ class PlannerGains:
     # a plan must pass each neighbour in the sense the nominal plan does: both aircraft of a pair then
     # widen the gap on the same side
     sense: bool = False
+    # rounds of planning per decision (ClassicalPolicy): from the second on, each aircraft predicts its neighbours
+    # on the turn-ons they chose in the round before (broadcast on the datalink; needs intent)
+    exchanges: int = 1
+    give_way: bool = False  # in those rounds, only the plans of neighbours whose callsign comes first
     w_turn: float = 0.3  # plan cost (km) per rad of turn-on
     curv_soft: float = 0.6  # plans whose arcs need more than this fraction of the yaw-rate bound ...
     w_curv: float = 1.0  # ... cost this much (km per unit beyond it): a margin for later corrections
@@ -51,6 +59,7 @@ class PlannerGains:
         for n in ("fine_step_deg", "reach_deg", "boundary_m", "w_boundary", "avoid_m", "w_avoid", "w_turn",
                   "curv_soft", "w_curv"):
             check(getattr(self, n) >= 0, n, getattr(self, n), ">= 0")
+        check(self.exchanges >= 1, "exchanges", self.exchanges, ">= 1 (rounds of planning per decision)")
         check(self.avoid_horizon_s > 0, "avoid_horizon_s", self.avoid_horizon_s, "> 0 s")
         return self
 

@@ -23,7 +23,7 @@ import torch
 
 from ..sim.config import ScenarioConfig
 from .gains import LawGains, PlannerGains
-from .law import Law, swept_closest
+from .law import Law, swept_closest, wrap
 
 
 class Planner:
@@ -68,18 +68,18 @@ class Planner:
         return self
 
     # ------------------------------------------------------------------ the plans
-    def select(self, st: dict, nb: dict | None) -> torch.Tensor:
-        """First action of the best plan per aircraft [...]: a coarse grid of turn-ons, then a finer one
-        around the best."""
+    def plan(self, st: dict, nb: dict | None) -> tuple[torch.Tensor, torch.Tensor]:
+        """The best plan per aircraft, its first action and its turn-on (rad) [...]: a coarse grid of turn-ons,
+        then a finer one around the best."""
         d = self.turn_ons(st["x"]).expand(*st["x"].shape, -1)
         a, best = self.evaluate(st, nb, d, nominal_plan=self.straight)[:2]
         fine = torch.tensor(self.fine, dtype=d.dtype, device=d.device)
         if fine.numel() == 0:
-            return a
+            return a, best
         lim = math.radians(self.g.max_turn_deg)
         d2 = torch.cat([best.unsqueeze(-1), (best.unsqueeze(-1) + fine).clamp(-lim, lim)], -1)
         # the fine grid's column 0 is the best coarse plan: with `sense` the pass sense is taken from it
-        return self.evaluate(st, nb, d2, nominal_plan=0)[0]
+        return tuple(self.evaluate(st, nb, d2, nominal_plan=0)[:2])
 
     def with_first(self, st: dict, nb: dict, first: torch.Tensor) -> torch.Tensor:
         """The cheapest of: `first` [...] (another policy's action) for one decision then the law, and every
@@ -142,8 +142,7 @@ class Planner:
             # a straight line between instants
             if intent:
                 n_tgo = s["n_tgo"]
-                na, _, _ = law.command(nx, ny, n_psi, n_r, n_tgo, const["nxf"], const["nyf"], wxk, wyk, n_psi,
-                                       const["no_turn"])
+                na = neighbour_action(law, s, const, math.radians(self.g.reach_deg))
                 qx, qy, n_psi_next, n_r = law.advance(nx, ny, n_psi, n_r, na, wxk, wyk, n_tgo > 1e-6)
                 s["n_tgo"] = (n_tgo - c.dt).clamp_min(0.0)
             else:  # a chord of its circle
@@ -187,6 +186,8 @@ class Planner:
             tgt = nb["target"].nan_to_num(0.0)
             const.update(nxf=tgt[..., 0], nyf=tgt[..., 1], no_turn=torch.zeros_like(nx, dtype=torch.bool))
             s["n_tgo"] = st["t_go"].unsqueeze(-1).expand_as(nx)
+            if "plan" in nb:  # each neighbour's broadcast turn-on heading (rad, world frame; NaN: none)
+                s.update(broadcast_plan(nb["plan"], ok, s["n_psi"], math.radians(self.g.reach_deg)))
         return s, const, intent
 
     def _predict(self, s: dict, const: dict, first, t_go: torch.Tensor, watch: bool, intent: bool, like: torch.Tensor):
@@ -216,7 +217,7 @@ class Planner:
         const = {n: v.clone(memory_format=torch.contiguous_format) for n, v in const.items()}
         s = {n: v.clone(memory_format=torch.contiguous_format) for n, v in s.items()}
         horizon = torch.tensor(g.avoid_horizon_s, dtype=like.dtype, device=like.device)
-        watched = ("close", "dmin_k", "sense", "nx", "ny", "n_psi", "n_r", "n_tgo")
+        watched = ("close", "dmin_k", "sense", "nx", "ny", "n_psi", "n_r", "n_tgo", "n_head", "n_turning")
 
         def body(k, *vals):
             old = dict(zip(keys, vals))
@@ -275,3 +276,23 @@ class Planner:
         best = torch.argmin(cost, -1, keepdim=True)
         pick = lambda t: torch.gather(t, -1, best).squeeze(-1)  # noqa: E731
         return pick(a0), pick(d), pick(cost), close, cost
+
+
+def broadcast_plan(plan: torch.Tensor, ok: torch.Tensor, psi: torch.Tensor, reach: float) -> dict:
+    """The neighbours' prediction state for their broadcast turn-ons `plan` [..., k] (rad, world frame; NaN:
+    none heard, the law's own heading psi): the heading each turns to, and whether it is still turning."""
+    known = torch.isfinite(plan) & ok
+    head = torch.where(known, plan, psi)
+    return {"n_head": head, "n_turning": known & (wrap(head - psi).abs() > reach)}
+
+
+def neighbour_action(law: Law, s: dict, const: dict, reach: float) -> torch.Tensor:
+    """The neighbours' action [..., k] flying the law to their own targets; where a neighbour's broadcast turn-on
+    was heard (s["n_head"]), turning to it first (its `n_turning` updated in s)."""
+    planned = "n_head" in s
+    head, turning = (s["n_head"], s["n_turning"]) if planned else (s["n_psi"], const["no_turn"])
+    na, err, _ = law.command(s["nx"], s["ny"], s["n_psi"], s["n_r"], s["n_tgo"], const["nxf"], const["nyf"],
+                             const["wxk"], const["wyk"], head, turning)
+    if planned:
+        s["n_turning"] = turning & (err.abs() > reach)
+    return na

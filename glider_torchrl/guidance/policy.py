@@ -44,7 +44,14 @@ class ClassicalPolicy(TensorDictModuleBase):
         """The decoded view (env.decoded) -> normalised action [..., N]."""
         st, seen = dec[OWN], dec.get(SEEN)
         planned = dec[LINK] if self.datalink is not None else seen
-        return self.reflexes(st, seen, self.planner.select(st, planned))
+        a, turn = self.planner.plan(st, planned)
+        g = self.planner.g
+        for _ in range(1, g.exchanges):  # each aircraft broadcasts its chosen turn-on and plans again
+            plan = broadcast_heading(st, planned, st["phi"] + turn)
+            if g.give_way:  # only the plans of the neighbours whose callsign comes first: the later one gives way
+                plan = torch.where(planned["precedes"] > 0.5, plan, torch.full_like(plan, float("nan")))
+            a, turn = self.planner.plan(st, {**planned, "plan": plan})
+        return self.reflexes(st, seen, a)
 
     @torch.no_grad()
     def forward(self, td: TensorDictBase) -> TensorDictBase:
@@ -53,11 +60,30 @@ class ClassicalPolicy(TensorDictModuleBase):
         return td
 
 
+def broadcast_heading(st: dict, nb: dict, heading: torch.Tensor) -> torch.Tensor:
+    """[..., N, k]: the heading each aircraft broadcast ([..., N], callsign order), at the datalink slot that
+    carries its track: a receiver pairs a message with the track at the sender's position (the datalink's slots
+    are ordered by distance, not by callsign)."""
+    c0, s0 = torch.cos(st["phi"]).unsqueeze(-1), torch.sin(st["phi"]).unsqueeze(-1)
+    rel = nb["rel"]
+    nx = st["x"].unsqueeze(-1) + c0 * rel[..., 0] - s0 * rel[..., 1]  # [..., N, k], world frame (m)
+    ny = st["y"].unsqueeze(-1) + s0 * rel[..., 0] + c0 * rel[..., 1]
+    gap = torch.hypot(nx.unsqueeze(-1) - st["x"].unsqueeze(-2).unsqueeze(-2),
+                      ny.unsqueeze(-1) - st["y"].unsqueeze(-2).unsqueeze(-2))  # [..., N, k, N]
+    sender = gap.nan_to_num(float("inf")).argmin(-1)  # [..., N, k]
+    got = torch.gather(heading.unsqueeze(-2).expand(*sender.shape[:-1], heading.shape[-1]), -1, sender)
+    return torch.where(torch.isfinite(nx), got, torch.full_like(got, float("nan")))
+
+
 # the named classical baselines of `python evaluate.py policy=baseline baseline=<name>`
 BASELINES = {
     # the strongest: each neighbour, from the datalink, predicted flying the law to its own target (its
     # intent) to t_f, a 1 km check, and each conflict passed on the side the nominal paths pass
     "planner": PlannerGains(avoid_m=1000.0, avoid_horizon_s=100.0, intent=True, sense=True),
+    # the planner, planning twice per decision: the second time on the turn-ons broadcast by the neighbours whose
+    # callsign comes first (they keep their plan, the later aircraft gives way)
+    "broadcast": PlannerGains(avoid_m=1000.0, avoid_horizon_s=100.0, intent=True, sense=True, exchanges=2,
+                              give_way=True),
     # the range-excess law on the observation alone: its 3 nearest neighbours on their yaw rates, 20 s ahead
     "law": PlannerGains(),
 }
@@ -65,7 +91,7 @@ BASELINES = {
 
 def baseline_policy(env, name: str = "law") -> ClassicalPolicy:
     """A named classical baseline (BASELINES) for `env` (a GliderClusterEnv or a TransformedEnv around one;
-    "planner" needs the env built with datalink=True). Both fly the law's reflex layers."""
+    "planner" and "broadcast" need the env built with datalink=True). All fly the law's reflex layers."""
     if name not in BASELINES:
         raise ValueError(f"baseline={name!r} is invalid: allowed range is one of {sorted(BASELINES)}")
     base = getattr(env, "base_env", env)

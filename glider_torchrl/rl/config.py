@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 from typing import Optional
 
 from ..checks import check
+from ..guidance.gains import BASELINE_NAMES
 
 ACTIVATIONS = ("tanh", "relu", "elu", "silu")
 
@@ -127,7 +128,7 @@ class TeacherConfig:
     def validate(self) -> "TeacherConfig":
         p = "teacher."
         check(self.name in ("dagger", "none"), p + "name", self.name, "dagger or none")
-        check(self.baseline in ("planner", "law"), p + "baseline", self.baseline, "planner or law")
+        check(self.baseline in BASELINE_NAMES, p + "baseline", self.baseline, " or ".join(BASELINE_NAMES))
         check(self.rounds >= 0, p + "rounds", self.rounds, ">= 0")
         check(self.clusters >= 1, p + "clusters", self.clusters, ">= 1")
         check(self.epochs >= 1, p + "epochs", self.epochs, ">= 1")
