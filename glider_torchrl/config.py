@@ -15,9 +15,9 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import II, MISSING, DictConfig, OmegaConf
 
 from .checks import ConfigError, check, from_mapping
-from .guidance.gains import BASELINE_NAMES
 from .env.parts import loss_event
 from .env.reward import RewardConfig
+from .guidance.gains import BASELINE_NAMES
 from .removed import REMOVED, RENAMED
 from .rl.config import AlgoConfig, CheckpointConfig, EvalConfig, LoggerConfig, TeacherConfig
 from .safety.stack import OnboardConfig

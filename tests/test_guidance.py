@@ -207,6 +207,8 @@ def test_named_baselines_and_their_inputs():
     planner, law = baseline_policy(env, "planner"), baseline_policy(env, "law")
     assert ("agents", "datalink") in planner.in_keys and law.in_keys == [OBS]
     assert ("agents", "datalink") in baseline_policy(env, "broadcast").in_keys
+    with pytest.raises(ValueError, match="exchanges=2 is invalid: allowed range is 1 without intent"):
+        PlannerGains(exchanges=2).validate()  # the plans ride the datalink
     assert BASELINES["planner"].intent and BASELINES["planner"].sense and BASELINES["planner"].avoid_m == 1000.0
     with pytest.raises(ValueError, match="baseline='nope' is invalid: allowed range is one of"):
         baseline_policy(env, "nope")

@@ -23,7 +23,7 @@ class LawGains:
         return self
 
 
-# the named classical baselines (guidance.policy.BASELINES holds their gains), the strongest first
+# the named classical baselines (guidance.policy.BASELINES holds their gains), the default first
 BASELINE_NAMES = ("planner", "broadcast", "law")
 
 
@@ -60,6 +60,8 @@ class PlannerGains:
                   "curv_soft", "w_curv"):
             check(getattr(self, n) >= 0, n, getattr(self, n), ">= 0")
         check(self.exchanges >= 1, "exchanges", self.exchanges, ">= 1 (rounds of planning per decision)")
+        check(self.exchanges == 1 or self.intent, "exchanges", self.exchanges, "1 without intent (the plans are "
+              "broadcast on the datalink)")
         check(self.avoid_horizon_s > 0, "avoid_horizon_s", self.avoid_horizon_s, "> 0 s")
         return self
 
