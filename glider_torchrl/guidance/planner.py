@@ -170,8 +170,7 @@ class Planner:
         """The neighbours in the world frame, ready for the prediction: state s and constants const."""
         c0, s0 = torch.cos(st["phi"]).unsqueeze(-1), torch.sin(st["phi"]).unsqueeze(-1)
         rel, relv, gv = nb["rel"], nb["relv"], nb["gv"]
-        nx = st["x"].unsqueeze(-1) + c0 * rel[..., 0] - s0 * rel[..., 1]  # [..., k]
-        ny = st["y"].unsqueeze(-1) + s0 * rel[..., 0] + c0 * rel[..., 1]
+        nx, ny = track_positions(st, rel)
         nvx = gv[..., 0:1] + c0 * relv[..., 0] - s0 * relv[..., 1]
         nvy = gv[..., 1:2] + s0 * relv[..., 0] + c0 * relv[..., 1]
         ok = torch.isfinite(nx) & torch.isfinite(nvx)
@@ -296,3 +295,11 @@ def neighbour_action(law: Law, s: dict, const: dict, reach: float) -> torch.Tens
     if planned:
         s["n_turning"] = turning & (err.abs() > reach)
     return na
+
+
+def track_positions(st: dict, rel: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """World-frame positions (m) [..., k] of the neighbour tracks at `rel` [..., k, 2] (m, in each aircraft's
+    body frame)."""
+    c0, s0 = torch.cos(st["phi"]).unsqueeze(-1), torch.sin(st["phi"]).unsqueeze(-1)
+    return (st["x"].unsqueeze(-1) + c0 * rel[..., 0] - s0 * rel[..., 1],
+            st["y"].unsqueeze(-1) + s0 * rel[..., 0] + c0 * rel[..., 1])

@@ -15,7 +15,7 @@ from ..env.decoded import decode, view
 from ..env.observation import Layout
 from ..keys import ACTION, DATALINK, LINK, OBS, OWN, SEEN
 from .gains import LawGains, PlannerGains, ReflexGains
-from .planner import Planner
+from .planner import Planner, track_positions
 from .reflexes import Reflexes
 
 
@@ -64,10 +64,7 @@ def broadcast_heading(st: dict, nb: dict, heading: torch.Tensor) -> torch.Tensor
     """[..., N, k]: the heading each aircraft broadcast ([..., N], callsign order), at the datalink slot that
     carries its track: a receiver pairs a message with the track at the sender's position (the datalink's slots
     are ordered by distance, not by callsign)."""
-    c0, s0 = torch.cos(st["phi"]).unsqueeze(-1), torch.sin(st["phi"]).unsqueeze(-1)
-    rel = nb["rel"]
-    nx = st["x"].unsqueeze(-1) + c0 * rel[..., 0] - s0 * rel[..., 1]  # [..., N, k], world frame (m)
-    ny = st["y"].unsqueeze(-1) + s0 * rel[..., 0] + c0 * rel[..., 1]
+    nx, ny = track_positions(st, nb["rel"])  # [..., N, k]
     gap = torch.hypot(nx.unsqueeze(-1) - st["x"].unsqueeze(-2).unsqueeze(-2),
                       ny.unsqueeze(-1) - st["y"].unsqueeze(-2).unsqueeze(-2))  # [..., N, k, N]
     sender = gap.nan_to_num(float("inf")).argmin(-1)  # [..., N, k]
