@@ -25,7 +25,9 @@ from glider_torchrl.config import EnvConfig, compose, to_object
 from glider_torchrl.eval.evaluate import evaluate, load_actors
 from glider_torchrl.safety import OnboardConfig
 
-KEYS = ("mean_miss_km", "hit_rate", "collisions", "out_of_area", "switch_share", "min_separation_km")
+KEYS = ("mean_miss_km", "hit_rate", "collisions", "out_of_area", "switch_share", "min_separation_km",
+        "decision_latency_ms", "density_per_1000km2", "closest_approach_p1_km", "closest_approach_p5_km",
+        "closest_approach_median_km")
 
 
 def main() -> None:
@@ -37,6 +39,8 @@ def main() -> None:
     p.add_argument("--rounds", type=int, default=100)
     p.add_argument("--seed", type=int, default=2024)
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--dense-at", type=int, default=48,
+                   help="sizes above this fly a task space scaled to its density (env.area_scale = N / this)")
     p.add_argument("--out", type=Path, help="also append the JSON lines to this file")
     p.add_argument("--table", type=Path, nargs="+", help="print the markdown table of these JSON-line files, and stop")
     args = p.parse_args()
@@ -47,23 +51,24 @@ def main() -> None:
     ec = to_object(compose("evaluate", []))
     tmp = Path(tempfile.mkdtemp())
     for n in args.sizes:
+        scale = max(1.0, n / args.dense_at)
         jobs = [(run, flight) for run in args.runs for flight in args.flights]
         jobs += [("baseline", "baseline")] if args.baseline else []
         for run, flight in jobs:
             if run == "baseline":
-                env_cfg = replace(to_object(compose("evaluate", [f"agents={n}"])).env, record=False)
+                env_cfg = replace(to_object(compose("evaluate", [f"agents={n}", f"env.area_scale={scale:g}"])).env, record=False)
                 onboard, policy, ckpt = ec.onboard, "baseline", None
             else:
                 _, payload = load_actors(run)
                 saved = {k: v for k, v in payload["env"].items() if k in EnvConfig.__dataclass_fields__}
-                env_cfg = EnvConfig(**(saved | {"agents": n, "record": False}))  # the k neighbours it was trained with
+                env_cfg = EnvConfig(**(saved | {"agents": n, "record": False, "area_scale": scale}))  # the k neighbours it was trained with
                 onboard = replace(OnboardConfig(**payload["onboard"]), **({"switch_m": 0.0} if flight == "alone" else {}))
                 policy, ckpt = "learned", run
             t0 = time.perf_counter()
             rep = evaluate(env_cfg.validate(), ec.wind, ec.reward, policy=policy, checkpoint=ckpt, rounds=args.rounds,
                            seed=args.seed, out_dir=tmp, figures=False, trajectories=False, baseline="planner",
                            onboard_cfg=onboard)
-            row = {"agents": n, "run": run, "flight": flight, **{k: rep.get(k) for k in KEYS},
+            row = {"agents": n, "area_scale": scale, "run": run, "flight": flight, **{k: rep.get(k) for k in KEYS},
                    "eval_s": round(time.perf_counter() - t0, 1)}
             line = json.dumps(row)
             print(line, flush=True)
@@ -73,10 +78,17 @@ def main() -> None:
 
 
 def table(rows: list[dict]) -> str:
-    """One line per (policy, flight), one column group per cluster size: miss km / hit % / pairs / out / switch %."""
+    """One line per (policy, flight), one column group per cluster size: miss km / hit % / pairs / out / switch % /
+    closest approach p1 km / decision latency per aircraft (ms: the cluster decision's median over N)."""
     sizes = sorted({r["agents"] for r in rows})
-    head = "| policy | flight | " + " | ".join(f"N'={n}" for n in sizes) + " |"
-    lines = [head, "|---|---|" + "---|" * len(sizes)]
+
+    def head(n):
+        r = next(r for r in rows if r["agents"] == n)
+        scale = r.get("area_scale", 1.0)
+        dens = r.get("density_per_1000km2")
+        return f"N'={n}" + (f" (area x{scale:g})" if scale != 1.0 else "") + (f", {dens:.1f}/1000 km^2" if dens else "")
+
+    lines = ["| policy | flight | " + " | ".join(head(n) for n in sizes) + " |", "|---|---|" + "---|" * len(sizes)]
     for key in dict.fromkeys((r["run"], r["flight"]) for r in rows):
         cells = []
         for n in sizes:
@@ -85,8 +97,10 @@ def table(rows: list[dict]) -> str:
                 cells.append("")
                 continue
             sw = "" if r["switch_share"] is None else f" / sw {100 * r['switch_share']:.1f}%"
+            p1 = "" if r.get("closest_approach_p1_km") is None else f" / p1 {r['closest_approach_p1_km']:.2f} km"
+            ms = "" if r.get("decision_latency_ms") is None else f" / {r['decision_latency_ms'] / n:.1f} ms"
             cells.append(f"{r['mean_miss_km']:.3f} km / {100 * r['hit_rate']:.2f}% / {r['collisions']} pairs / "
-                         f"{r['out_of_area']} out{sw}")
+                         f"{r['out_of_area']} out{sw}{p1}{ms}")
         lines.append(f"| {key[0]} | {key[1]} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
