@@ -1,8 +1,10 @@
 """A probe (not kept, docs/results.md "What was tried"): `python evaluate.py ARGS` with a two-stage run's residual
-gated after training by the arc's turn rate in each aircraft's observation: its authority full at |rate| <= GATE_LO
-(units of r_max), falling linearly to 0 at GATE_HI, where the clone flies alone.
+gated after training by one feature of each aircraft's observation (GATE_ON: `arc_turn_rate`, units of r_max, or
+`time_to_go`, units of t_f): its authority full at |feature| <= GATE_LO, falling linearly to 0 at GATE_HI, where the
+clone flies alone.
 
     GATE_LO=0.5 GATE_HI=0.55 python docs/scripts/gate_probe.py checkpoint=RUN onboard.switch_m=0 ...
+    GATE_ON=time_to_go GATE_LO=0.3 GATE_HI=0.35 python docs/scripts/gate_probe.py checkpoint=RUN ...
 """
 import os
 import runpy
@@ -15,7 +17,7 @@ from glider_torchrl.rl import models
 from glider_torchrl.sim.config import ScenarioConfig
 
 LO, HI = float(os.environ.get("GATE_LO", 0.50)), float(os.environ.get("GATE_HI", 0.55))
-RATE = observation_layout(ScenarioConfig()).slices["arc_turn_rate"].start  # the observation's arc turn rate
+RATE = observation_layout(ScenarioConfig()).slices[os.environ.get("GATE_ON", "arc_turn_rate")].start
 
 
 def forward(self, obs, conflict_map=None):
