@@ -64,11 +64,12 @@ def main() -> None:
                 env_cfg = EnvConfig(**(saved | {"agents": n, "record": False, "area_scale": scale}))  # the k neighbours it was trained with
                 onboard = replace(OnboardConfig(**payload["onboard"]), **({"switch_m": 0.0} if flight == "alone" else {}))
                 policy, ckpt = "learned", run
+            torch._dynamo.reset()  # a fresh compile per cell: past dynamo's recompile limit it runs eager, and latency with it
             t0 = time.perf_counter()
             rep = evaluate(env_cfg.validate(), ec.wind, ec.reward, policy=policy, checkpoint=ckpt, rounds=args.rounds,
                            seed=args.seed, out_dir=tmp, figures=False, trajectories=False, baseline="planner",
                            onboard_cfg=onboard)
-            row = {"agents": n, "area_scale": scale, "run": run, "flight": flight, **{k: rep.get(k) for k in KEYS},
+            row = {"agents": n, "area_scale": scale, "rounds": args.rounds, "run": run, "flight": flight, **{k: rep.get(k) for k in KEYS},
                    "eval_s": round(time.perf_counter() - t0, 1)}
             line = json.dumps(row)
             print(line, flush=True)
@@ -86,7 +87,9 @@ def table(rows: list[dict]) -> str:
         r = next(r for r in rows if r["agents"] == n)
         scale = r.get("area_scale", 1.0)
         dens = r.get("density_per_1000km2")
-        return f"N'={n}" + (f" (area x{scale:g})" if scale != 1.0 else "") + (f", {dens:.1f}/1000 km^2" if dens else "")
+        rounds = r.get("rounds", 100)
+        return (f"N'={n}" + (f" (area x{scale:g})" if scale != 1.0 else "") + (f", {dens:.1f}/1000 km^2" if dens else "")
+                + (f", {rounds} rounds" if rounds != 100 else ""))
 
     lines = ["| policy | flight | " + " | ".join(head(n) for n in sizes) + " |", "|---|---|" + "---|" * len(sizes)]
     for key in dict.fromkeys((r["run"], r["flight"]) for r in rows):
