@@ -64,7 +64,7 @@ def main() -> None:
                 env_cfg = EnvConfig(**(saved | {"agents": n, "record": False, "area_scale": scale}))  # the k neighbours it was trained with
                 onboard = replace(OnboardConfig(**payload["onboard"]), **({"switch_m": 0.0} if flight == "alone" else {}))
                 policy, ckpt = "learned", run
-            torch._dynamo.reset()  # a fresh compile per cell: past dynamo's recompile limit it runs eager, and latency with it
+            torch._dynamo.reset()  # a fresh compile per cell: the earlier sizes' compiled code slowed the latency measured
             t0 = time.perf_counter()
             rep = evaluate(env_cfg.validate(), ec.wind, ec.reward, policy=policy, checkpoint=ckpt, rounds=args.rounds,
                            seed=args.seed, out_dir=tmp, figures=False, trajectories=False, baseline="planner",
