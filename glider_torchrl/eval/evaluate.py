@@ -21,7 +21,7 @@ from ..env.cluster import GliderClusterEnv
 from ..env.decoded import Decode
 from ..env.metrics import mission_summary, summarize, terminal_info
 from ..guidance.conflict_map import ConflictMap
-from ..guidance.policy import baseline_policy
+from ..guidance.policy import BASELINES, baseline_policy
 from ..keys import DATALINK, FENCE, LATCH, MAP, OBS, RETARGETED, SWITCH_ACTIVE
 from ..rl.checkpoint import CheckpointError, flown_onboard, load_actors, resolve_checkpoint
 from ..safety.stack import OnboardConfig, allocation, flight_stack
@@ -149,7 +149,7 @@ def evaluate(env_cfg, wind_cfg: WindConfig, reward_cfg, *, policy: str, checkpoi
              onboard_step: Path | None = None, onboard_cfg: OnboardConfig | None = None) -> dict:
     """env_cfg: a glider_torchrl.config.EnvConfig (the scenario); onboard_cfg: the onboard layers (default: the
     checkpoint's, those its actors were trained to fly with; OnboardConfig() without one); baseline: the name of
-    the classical baseline (guidance.policy.BASELINES); lose: (k, t_s), k aircraft of each cluster lost at t_s
+    the classical baseline (guidance.gains.BASELINES); lose: (k, t_s), k aircraft of each cluster lost at t_s
     (the same aircraft for every policy); onboard_step: an exported onboard step (rl.onboard), flown as the
     learned policy in place of the checkpoint's actors and flight stack."""
     out_dir = Path(out_dir)
@@ -173,7 +173,7 @@ def evaluate(env_cfg, wind_cfg: WindConfig, reward_cfg, *, policy: str, checkpoi
         # it observes every other aircraft of a cluster smaller than the actors' k, never a repeated one
         base_scn = replace(scn, neighbors=min(int(scn.neighbors), max(int(scn.agents) - 1, 0)))
         base = GliderClusterEnv(base_scn, wind_cfg, reward_cfg, device=device, seed=seed,
-                                datalink=baseline != "law", lose=lose)
+                                datalink=BASELINES[baseline].intent, lose=lose)
         env = TransformedEnv(base, Compose(*allocation(base, onboard)))  # it allocates as the actors do
         policies["baseline"] = (env, baseline_policy(env, baseline), {"baseline": baseline, "law": BASELINE_LABELS[baseline],
                                                                       "onboard_layers": False})

@@ -23,10 +23,6 @@ class LawGains:
         return self
 
 
-# the named classical baselines (guidance.policy.BASELINES holds their gains), the default first
-BASELINE_NAMES = ("planner", "broadcast", "law")
-
-
 @dataclass(frozen=True)
 class PlannerGains:
     """The predictor over turn-ons (guidance.planner.Planner): grid, and the cost of a plan."""
@@ -64,6 +60,21 @@ class PlannerGains:
               "broadcast on the datalink)")
         check(self.avoid_horizon_s > 0, "avoid_horizon_s", self.avoid_horizon_s, "> 0 s")
         return self
+
+
+# the named classical baselines of `python evaluate.py policy=baseline baseline=<name>`, the default first
+BASELINES = {
+    # the strongest: each neighbour, from the datalink, predicted flying the law to its own target (its
+    # intent) to t_f, a 1 km check, and each conflict passed on the side the nominal paths pass
+    "planner": PlannerGains(avoid_m=1000.0, avoid_horizon_s=100.0, intent=True, sense=True),
+    # the planner, planning twice per decision: the second time on the turn-ons broadcast by the neighbours whose
+    # callsign comes first (they keep their plan, the later aircraft gives way)
+    "broadcast": PlannerGains(avoid_m=1000.0, avoid_horizon_s=100.0, intent=True, sense=True, exchanges=2,
+                              give_way=True),
+    # the range-excess law on the observation alone: its 3 nearest neighbours on their yaw rates, 20 s ahead
+    "law": PlannerGains(),
+}
+BASELINE_NAMES = tuple(BASELINES)
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,7 @@ from tensordict.nn import TensorDictModuleBase
 from ..env.decoded import decode, view
 from ..env.observation import Layout
 from ..keys import ACTION, DATALINK, LINK, OBS, OWN, SEEN
-from .gains import LawGains, PlannerGains, ReflexGains
+from .gains import BASELINES, LawGains, PlannerGains, ReflexGains
 from .planner import Planner, track_positions
 from .reflexes import Reflexes
 
@@ -70,20 +70,6 @@ def broadcast_heading(st: dict, nb: dict, heading: torch.Tensor) -> torch.Tensor
     sender = gap.nan_to_num(float("inf")).argmin(-1)  # [..., N, k]
     got = torch.gather(heading.unsqueeze(-2).expand(*sender.shape[:-1], heading.shape[-1]), -1, sender)
     return torch.where(torch.isfinite(nx), got, torch.full_like(got, float("nan")))
-
-
-# the named classical baselines of `python evaluate.py policy=baseline baseline=<name>`
-BASELINES = {
-    # the strongest: each neighbour, from the datalink, predicted flying the law to its own target (its
-    # intent) to t_f, a 1 km check, and each conflict passed on the side the nominal paths pass
-    "planner": PlannerGains(avoid_m=1000.0, avoid_horizon_s=100.0, intent=True, sense=True),
-    # the planner, planning twice per decision: the second time on the turn-ons broadcast by the neighbours whose
-    # callsign comes first (they keep their plan, the later aircraft gives way)
-    "broadcast": PlannerGains(avoid_m=1000.0, avoid_horizon_s=100.0, intent=True, sense=True, exchanges=2,
-                              give_way=True),
-    # the range-excess law on the observation alone: its 3 nearest neighbours on their yaw rates, 20 s ahead
-    "law": PlannerGains(),
-}
 
 
 def baseline_policy(env, name: str = "law") -> ClassicalPolicy:

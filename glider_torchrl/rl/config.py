@@ -101,7 +101,7 @@ class AlgoConfig:
 class TeacherConfig:
     """The `teacher` group: `teacher=dagger` (the recipe) or `teacher=none` (MADDPG from scratch)."""
     name: str = "dagger"  # dagger | none
-    baseline: str = "planner"  # the teacher: the strongest classical planner (guidance.policy.BASELINES)
+    baseline: str = "planner"  # the teacher: the strongest classical planner (guidance.gains.BASELINES)
     rounds: int = 4  # DAgger rounds on the actors' own states after the teacher's round
     clusters: int = 128  # clusters flown per round: 6400 labelled decisions of 12 aircraft
     epochs: int = 20  # passes over the aggregate after each round
