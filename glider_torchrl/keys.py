@@ -25,6 +25,7 @@ MAP = (AGENTS, "conflict_map")  # guidance.ConflictMap: the planner's regret of 
 SWITCH_ACTIVE = (AGENTS, "switch_active")  # safety.PlannerSwitch flew this decision
 LATCH = (AGENTS, "switched")  # safety.PlannerSwitch has flown this aircraft since its cluster's reset
 FENCE = (AGENTS, "geofence_override")  # safety.Geofence changed this aircraft's action
+SEPARATED = (AGENTS, "separation_override")  # safety.Separation changed this aircraft's action
 R_OVERRIDE = INFO + ("r_override",)  # safety.OverrideCost's penalty term
 RETARGETED = (AGENTS, "retargeted")  # mission.TargetAllocation changed this aircraft's target
 

@@ -32,6 +32,7 @@ from glider_torchrl.rl.checkpoint import (
     ACTORS_V2,
     CheckpointError,
     atomic_save,
+    flown_onboard,
     migrate_actors,
     safe_load,
 )
@@ -429,8 +430,8 @@ V2_NAMES = {"layers": "shield", "fence_m": "shield_fence_m", "fence_s": "shield_
 
 def as_v2(payload: dict) -> dict:
     """The actors.pt that the code before the onboard node wrote for the same actors: the onboard layers' options
-    in "env", under their old names."""
-    old = {V2_NAMES[k]: v for k, v in payload["onboard"].items()}
+    in "env", under their old names (the options added since, such as the separation layer's, it did not have)."""
+    old = {V2_NAMES[k]: v for k, v in payload["onboard"].items() if k in V2_NAMES}
     out = {k: v for k, v in payload.items() if k != "onboard"}
     return dict(out, format=ACTORS_V2, env=dict(payload["env"]) | old)
 
@@ -462,7 +463,9 @@ def test_v1_actors_are_migrated_and_fly_as_the_v3_file(tiny_ckpt, tmp_path):
     assert m["layout"] == v2["layout"] and m["layout_signature"] == v2["layout_signature"]
     # only the current fields are left: they build the current configs
     assert set(m["env"]) == {f.name for f in fields(EnvConfig)}
-    assert m["onboard"] == v2["onboard"]
+    # the options of then, moved; those added since come from the defaults at flight (flown_onboard)
+    assert m["onboard"] == {k: v for k, v in v2["onboard"].items() if k in V2_NAMES}
+    assert flown_onboard(m) == flown_onboard(v2)
     assert set(m["reward"]) == {f.name for f in fields(RewardConfig)}
     assert m["actor"] == v2["actor"]
     EnvConfig(**m["env"]).validate()
@@ -563,7 +566,7 @@ def test_fly_reports_the_aircraft_the_planner_switch_flew():
     """With the planner switch on, fly() counts the aircraft the switch flew at one decision or more, and
     splits the mean miss between them and the others; the split recombines to the mean."""
     env = _switch_env(fence_m=0.0, switch_m=2000.0, datalink=True)
-    assert [type(t).__name__ for t in env.transform] == ["Decode", "PlannerSwitch"]
+    assert [type(t).__name__ for t in env.transform] == ["Decode", "Separation", "PlannerSwitch"]
     # the law without avoidance as the "actor": the switch has conflicts to resolve on a 2 km radius
     actor = ClassicalPolicy(env.base_env.layout, PlannerGains(avoid_m=0.0), ReflexGains(escape_m=0.0, sep_m=0.0))
     metrics, traj = fly(env, actor, seed=5)
@@ -580,11 +583,13 @@ def test_fly_reports_the_aircraft_the_planner_switch_flew():
     recombined = n * metrics["switched_mean_miss_km"] + (24 - n) * metrics["unswitched_mean_miss_km"]
     assert abs(total - recombined) < 1e-4
     assert "geofence_override_share" not in metrics  # the geofence is off (fence_m = 0)
+    # the separation layer's share beside the switch's: a share of decisions, at most its share of aircraft
+    assert 0 <= metrics["separation_decision_share"] <= metrics["separation_share"] <= 1
     # without the switch: no switch figures, the geofence's share where the geofence flies
     no_switch = _switch_env(fence_m=500.0, switch_m=0.0, datalink=False)
     assert [type(t).__name__ for t in no_switch.transform] == ["Decode", "Geofence"]
     m0, traj0 = fly(no_switch, actor, seed=5)
-    assert all(k not in m0 for k in SWITCH_KEYS) and "switched" not in traj0
+    assert all(k not in m0 for k in SWITCH_KEYS) and "switched" not in traj0 and "separation_share" not in m0
     assert "geofence_override_share" in m0
     # the two stacks flew the same scenarios
     assert torch.equal(traj0["position"][0], traj["position"][0])

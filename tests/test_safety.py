@@ -11,7 +11,9 @@ from glider_torchrl.env.decoded import Decode
 from glider_torchrl.guidance import ClassicalPolicy, PlannerGains
 from glider_torchrl.guidance.gains import OFF
 from glider_torchrl.keys import ACTION, OBS
-from glider_torchrl.safety import Geofence, OnboardConfig, OverrideCost, PlannerSwitch, flight_stack, training_stack
+from glider_torchrl.keys import SEPARATED
+from glider_torchrl.safety import (Geofence, OnboardConfig, OverrideCost, PlannerSwitch, Separation, flight_stack,
+                                   training_stack)
 
 ONBOARD = OnboardConfig(compile=False)
 
@@ -176,6 +178,21 @@ def test_planner_switch_leaves_clear_traffic_alone():
     assert not bool(flown["next", "agents", "switch_active"].any())
 
 
+def test_separation_layer_turns_the_crossing_pair_apart_within_its_horizon_only():
+    """The 45 deg crossing flown straight passes through the 500 m radius at 40 s. Under the separation layer alone
+    (no switch, no geofence), nothing changes before the pair's straight-line closest approach is 10 s ahead (30 s
+    in); from then both aircraft turn and the pair keeps 500 m. Clear traffic (4 km behind) is never touched."""
+    base, scn = _crossing_45()
+    flown = _fly(TransformedEnv(base, Separation(base.layout, 600.0, 10.0)), scn, _straight_law(base), base.max_steps)
+    sep = flown["next"][SEPARATED].squeeze(-1)[0]  # [T, 2]
+    first = sep.float().argmax(0) * base.cfg.dt  # s, each aircraft's first override
+    assert bool(sep.any(0).all()) and bool((first >= 28.0).all()) and bool((first < 40.0).all())
+    assert float(flown["next", "agents", "info", "min_separation_km"].min()) > 0.5
+    base, scn = _crossing_45(lag_m=4000.0)
+    clear = _fly(TransformedEnv(base, Separation(base.layout, 600.0, 10.0)), scn, _straight_law(base), base.max_steps)
+    assert not bool(clear["next"][SEPARATED].any())
+
+
 def _crowded_env() -> GliderClusterEnv:
     """3 clusters of 8 aircraft in gusty wind, with the datalink: the switch has work to do."""
     return GliderClusterEnv({"agents": 8, "clusters": 3, "neighbors": 3}, {"mode": "gusty", "max": 30}, seed=3,
@@ -237,7 +254,15 @@ def test_stacks_have_valid_specs_and_bad_layers_say_why():
     check_env_specs(flight_stack(base, ONBOARD))
     check_env_specs(training_stack(GliderClusterEnv({"agents": 3, "clusters": 2, "neighbors": 2}, seed=0), ONBOARD))
     assert len(flight_stack(base, OnboardConfig(layers=False)).transform) == 0
-    assert [type(t) for t in flight_stack(base, ONBOARD).transform] == [Decode, Geofence, PlannerSwitch]
+    assert [type(t) for t in flight_stack(base, ONBOARD).transform] == [Decode, Geofence, Separation, PlannerSwitch]
+    # the actors alone (no switch) fly no separation layer either; the layer off leaves the switch
+    assert [type(t) for t in flight_stack(base, OnboardConfig(switch_m=0.0)).transform] == [Decode, Geofence]
+    assert [type(t) for t in flight_stack(base, OnboardConfig(separation_m=0.0, compile=False)).transform] == \
+        [Decode, Geofence, PlannerSwitch]
+    with pytest.raises(ValueError, match="separation_m"):
+        OnboardConfig(separation_m=-1.0).validate()
+    with pytest.raises(ValueError, match="neighbors"):
+        Separation(GliderClusterEnv({"agents": 3, "clusters": 1, "neighbors": 0}, seed=0).layout, 600.0, 10.0)
     assert [type(t) for t in training_stack(base, ONBOARD).transform] == [Decode, Geofence, OverrideCost]
     with pytest.raises(ValueError, match="datalink"):
         PlannerSwitch(base.layout, None, 800.0, 100.0)

@@ -25,7 +25,7 @@ from glider_torchrl.config import EnvConfig, compose, to_object
 from glider_torchrl.eval.evaluate import evaluate, load_actors
 from glider_torchrl.safety import OnboardConfig
 
-KEYS = ("mean_miss_km", "hit_rate", "collisions", "out_of_area", "switch_share", "min_separation_km",
+KEYS = ("mean_miss_km", "hit_rate", "collisions", "out_of_area", "switch_share", "separation_share", "min_separation_km",
         "decision_latency_ms", "density_per_1000km2", "closest_approach_p1_km", "closest_approach_p5_km",
         "closest_approach_median_km")
 
@@ -80,7 +80,7 @@ def main() -> None:
 
 def table(rows: list[dict]) -> str:
     """One line per (policy, flight), one column group per cluster size: miss km / hit % / pairs / out / switch % /
-    closest approach p1 km / decision latency per aircraft (ms: the cluster decision's median over N)."""
+    separation layer % (of the aircraft) / closest approach p1 km / decision latency per aircraft (ms: the cluster decision's median over N)."""
     sizes = sorted({r["agents"] for r in rows})
 
     def head(n):
@@ -100,6 +100,7 @@ def table(rows: list[dict]) -> str:
                 cells.append("")
                 continue
             sw = "" if r["switch_share"] is None else f" / sw {100 * r['switch_share']:.1f}%"
+            sw += "" if r.get("separation_share") is None else f" / sep {100 * r['separation_share']:.1f}%"
             p1 = "" if r.get("closest_approach_p1_km") is None else f" / p1 {r['closest_approach_p1_km']:.2f} km"
             ms = "" if r.get("decision_latency_ms") is None else f" / {r['decision_latency_ms'] / n:.1f} ms"
             cells.append(f"{r['mean_miss_km']:.3f} km / {100 * r['hit_rate']:.2f}% / {r['collisions']} pairs / "

@@ -3,6 +3,7 @@ policy=baseline baseline=NAME agents=N seed=S` flies (the same scenarios), witho
 
     python docs/scripts/planner_density.py --agents 48 --baseline broadcast [--rounds 100] [--seed 2024]
     python docs/scripts/planner_density.py --agents 48 --gains '{"avoid_horizon_s": 60}'   (gains over NAME's)
+    python docs/scripts/planner_density.py --agents 24 --reflexes '{"escape_m": 0, "sep_m": 0}'   (the planner alone)
 
 Also prints, for each aircraft that came within the collision radius, the decision at which it first did and
 its distance to its target then (km).
@@ -31,19 +32,20 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=2024)
     p.add_argument("--baseline", default="planner", choices=sorted(BASELINES))
     p.add_argument("--gains", default="{}", help="JSON: PlannerGains fields over the baseline's")
+    p.add_argument("--reflexes", default="{}", help="JSON: ReflexGains fields over the defaults")
     a = p.parse_args()
     torch.set_num_threads(1)
     env = TransformedEnv(GliderClusterEnv({"clusters": a.rounds, "agents": a.agents, "neighbors": min(3, a.agents - 1)},
                                           {}, {}, seed=a.seed, datalink=True))
     gains = replace(BASELINES[a.baseline], **json.loads(a.gains))
-    policy = ClassicalPolicy(env.base_env.layout, gains, ReflexGains(), datalink=env.base_env.datalink)
+    policy = ClassicalPolicy(env.base_env.layout, gains, ReflexGains(**json.loads(a.reflexes)), datalink=env.base_env.datalink)
     env.set_seed(a.seed)
     t0 = time.perf_counter()
     with torch.no_grad():
         td = env.rollout(env.base_env.max_steps, policy, break_when_any_done=False)
     m = rollout_metrics(td)
     print(json.dumps({"agents": a.agents, "rounds": a.rounds, "seed": a.seed, "baseline": a.baseline,
-                      "gains": json.loads(a.gains), "wall_s": round(time.perf_counter() - t0, 1),
+                      "gains": json.loads(a.gains), "reflexes": json.loads(a.reflexes), "wall_s": round(time.perf_counter() - t0, 1),
                       **{k: round(m[k], 4) if isinstance(m[k], float) else m[k] for k in KEYS}}), flush=True)
     info = td["next", "agents", "info"]
     close = info["min_separation_km"].squeeze(-1) < 0.5  # [B, T, N]: the running closest approach

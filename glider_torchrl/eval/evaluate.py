@@ -22,7 +22,7 @@ from ..env.decoded import Decode
 from ..env.metrics import mission_summary, summarize, terminal_info
 from ..guidance.conflict_map import ConflictMap
 from ..guidance.policy import BASELINES, baseline_policy
-from ..keys import DATALINK, FENCE, LATCH, MAP, OBS, RETARGETED, SWITCH_ACTIVE
+from ..keys import DATALINK, FENCE, LATCH, MAP, OBS, RETARGETED, SEPARATED, SWITCH_ACTIVE
 from ..rl.checkpoint import CheckpointError, flown_onboard, load_actors, resolve_checkpoint
 from ..safety.stack import OnboardConfig, allocation, flight_stack
 from ..sim.config import ScenarioConfig, WindConfig
@@ -99,6 +99,10 @@ def fly(env: TransformedEnv, policy, seed: int) -> tuple[dict, dict]:
         metrics["retargeted_aircraft_per_round"] = float(flags.sum()) / flags.shape[0]
     if FENCE in td["next"].keys(True):
         metrics["geofence_override_share"] = float(td.get(("next",) + FENCE).float().mean())
+    if SEPARATED in td["next"].keys(True):  # the separation layer's share of the flight, beside the switch's
+        sep = td.get(("next",) + SEPARATED).squeeze(-1)  # [B, T, N]
+        metrics["separation_decision_share"] = float(sep.float().mean())
+        metrics["separation_share"] = float(sep.any(1).float().mean())
     if LATCH in td["next"].keys(True):  # aircraft the planner switch flew at one decision or more
         switched = td.get(("next",) + LATCH)[:, -1].squeeze(-1).cpu()
         traj["switched"] = switched

@@ -21,6 +21,8 @@ REPORT_ROWS = [("mean miss (km)", "mean_miss_km"), ("median miss (km)", "median_
                ("aircraft the planner switch flew", "switched_aircraft"), ("  share of aircraft", "switch_share"),
                ("  share of decisions", "switch_decision_share"),
                ("  their mean miss (km)", "switched_mean_miss_km"), ("  the others' mean miss (km)", "unswitched_mean_miss_km"),
+               ("separation layer overrides (share of decisions)", "separation_decision_share"),
+               ("  share of aircraft", "separation_share"),
                ("mission success (targets reached <= 5 km)", "mission_success"),
                ("target value reached", "value_success"), ("target value uncovered", "value_uncovered"),
                ("mean miss of the covered targets (km)", "covered_mean_miss_km"), ("aircraft lost", "lost_aircraft"),

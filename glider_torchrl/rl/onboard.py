@@ -7,7 +7,8 @@
 Each row is one aircraft on what it has: its observation (own state, sensed wind, target and its nearest
 neighbours), the datalink it receives, and its latch; the target it flies to is the one in its observation. The
 step is the flight stack's own code in the flight stack's order, not a copy: env.decoded.decode, then
-ConflictMap.conflict_map (where the actors read it), the actor, PlannerSwitch.decide and Geofence.decide, each
+ConflictMap.conflict_map (where the actors read it), the actor, PlannerSwitch.decide, Separation.decide and
+Geofence.decide, each
 from the layers `safety.stack.flight_stack` builds for the checkpoint. Traced (`Planner.traced`), the planner's
 time loops are torch while_loops, so that torch.export sees one step of the prediction once, and AOTInductor
 compiles it to C++ (`export_onboard`). `ExportedStep` flies such an artefact inside the env in place of the eager
@@ -28,8 +29,9 @@ from ..checks import from_mapping
 from ..env.cluster import GliderClusterEnv
 from ..env.decoded import decode
 from ..guidance.conflict_map import ConflictMap
-from ..keys import ACTION, DATALINK, FENCE, LATCH, LINK, OBS, OWN, SWITCH_ACTIVE
+from ..keys import ACTION, DATALINK, FENCE, LATCH, LINK, OBS, OWN, SEEN, SWITCH_ACTIVE
 from ..safety.geofence import Geofence
+from ..safety.separation import Separation
 from ..safety.stack import OnboardConfig, flight_stack
 from ..safety.switch import PlannerSwitch, SwitchLatch
 from ..sim.config import ScenarioConfig
@@ -44,10 +46,10 @@ class OnboardStep(nn.Module):
     """One decision of the flight stack for n aircraft, each row on its own inputs (module docstring)."""
 
     def __init__(self, layout, datalink, actor: nn.Module, cmap: ConflictMap | None, switch: PlannerSwitch | None,
-                 fence: Geofence | None):
+                 fence: Geofence | None, sep: Separation | None = None):
         super().__init__()
         self.layout, self.datalink, self.actor = layout, datalink, actor
-        self.cmap, self.switch, self.fence = cmap, switch, fence
+        self.cmap, self.switch, self.fence, self.sep = cmap, switch, fence, sep
 
     def forward(self, observation: torch.Tensor, datalink: torch.Tensor, switched: torch.Tensor):
         v = decode(self.layout, self.datalink, observation, datalink)
@@ -57,6 +59,8 @@ class OnboardStep(nn.Module):
         fly = torch.zeros_like(switched)
         if self.switch is not None:
             a, fly = self.switch.decide(st, nb, a, switched, cmap if self.switch.read_map else None)
+        if self.sep is not None:  # its flag is not a step output: the flight stack reports the layer's share
+            a = self.sep.decide(st, v[SEEN], a)[0]
         fenced = torch.zeros_like(switched)
         if self.fence is not None:
             a, fenced = self.fence.decide(st, a)
@@ -89,7 +93,7 @@ def onboard_step(checkpoint) -> tuple[OnboardStep, dict, GliderClusterEnv]:
     layers = list(flight_stack(base, onboard).transform)
     pick = lambda kind: next((t for t in layers if isinstance(t, kind)), None)  # noqa: E731
     step = OnboardStep(base.layout, base.datalink, OnboardActor(actor.module).eval(), pick(ConflictMap),
-                       pick(PlannerSwitch), pick(Geofence))
+                       pick(PlannerSwitch), pick(Geofence), pick(Separation))
     return step, payload, base
 
 
@@ -149,7 +153,7 @@ def step_metadata(payload: dict, source: str, step: OnboardStep, rows: int | Non
                                     "meaning": "the planner switch's latch: False at launch, then the last output"}]),
                 outputs=json.dumps(list(STEP_OUTPUTS)),
                 layers=json.dumps({"conflict_map": step.cmap is not None, "switch": step.switch is not None,
-                                   "geofence": step.fence is not None}))
+                                   "geofence": step.fence is not None, "separation": step.sep is not None}))
     return meta
 
 

@@ -1,11 +1,11 @@
 """The onboard layers, composed around the env: one stack for training, one for flight and evaluation.
 
     training:            policy -> Geofence -> env, and OverrideCost on the reward
-    flight / evaluation: policy -> PlannerSwitch -> Geofence -> env
+    flight / evaluation: policy -> PlannerSwitch -> Separation -> Geofence -> env
 and, with `onboard.conflict_map`, the ConflictMap after each reset and step, which the actors read beside their
 observation; with env.assignment=launch | dynamic, first of all the onboard TargetAllocation (mission), so every
 later layer and the actors see the allocated targets. `onboard.layers=false` flies the bare env (the paper's setting);
-`onboard.switch_m=0` flies no switch.
+`onboard.switch_m=0` flies neither the switch nor the separation layer: the actors alone.
 """
 from __future__ import annotations
 
@@ -22,6 +22,7 @@ from ..guidance.policy import BASELINES
 from ..mission.transform import TargetAllocation
 from .cost import OverrideCost
 from .geofence import Geofence
+from .separation import Separation
 from .switch import PlannerSwitch
 
 
@@ -36,6 +37,10 @@ class OnboardConfig:
     # m, planner switch (0 = off), flight only: the smallest radius that leaves no colliding pair on the paper's test
     switch_m: float = 1000.0
     switch_s: float = 100.0  # s, the switch's look-ahead: to t_f
+    # m, separation layer (0 = off), flown with the switch: the baseline's short-range layer on every aircraft; the
+    # switch's planner predicts actor-flown neighbours on the law, wrong in a dense launch box (docs/results.md)
+    separation_m: float = 600.0
+    separation_s: float = 10.0  # s, its look-ahead (both aircraft on their current turn rates): the baseline's
     compile: bool = True  # torch.compile the switch's and the map's predictor step: its ops dominate a decision
     # the planner's conflict map beside each actor's observation (guidance.conflict_map): from it a network
     # learns the planner's avoidance; on with teacher=dagger (conf/teacher/dagger.yaml)
@@ -46,9 +51,9 @@ class OnboardConfig:
     assign_switch_km: float = 1.0
 
     def validate(self) -> "OnboardConfig":
-        for f in ("fence_m", "switch_m"):
+        for f in ("fence_m", "switch_m", "separation_m"):
             check(getattr(self, f) >= 0, "onboard." + f, getattr(self, f), ">= 0 m (0 = that layer off)")
-        for f in ("fence_s", "switch_s"):
+        for f in ("fence_s", "switch_s", "separation_s"):
             check(getattr(self, f) >= 1, "onboard." + f, getattr(self, f), ">= 1 s")
         check(self.assign_every_s > 0, "onboard.assign_every_s", self.assign_every_s, "> 0 s")
         check(self.assign_switch_km >= 0, "onboard.assign_switch_km", self.assign_switch_km, ">= 0 km")
@@ -57,6 +62,10 @@ class OnboardConfig:
     @property
     def switch(self) -> bool:
         return self.layers and self.switch_m > 0
+
+    @property
+    def separation(self) -> bool:
+        return self.switch and self.separation_m > 0
 
     @property
     def datalink(self) -> bool:
@@ -101,11 +110,14 @@ def training_stack(env: GliderClusterEnv, onboard: OnboardConfig) -> Transformed
 
 
 def flight_stack(env: GliderClusterEnv, onboard: OnboardConfig) -> TransformedEnv:
-    """The env of flight and evaluation: the planner switch, then the geofence (the inverse pass runs the
-    last transform first). The switch and the map need the env built with `datalink=onboard.datalink`."""
+    """The env of flight and evaluation: the planner switch, then the separation layer, then the geofence (the
+    inverse pass runs the last transform first). The switch and the map need the env built with
+    `datalink=onboard.datalink`."""
     layers = conflict_map(env, onboard)
     if onboard.layers and onboard.fence_m > 0:
         layers.append(Geofence(env.layout, onboard.fence_m, onboard.fence_s))
+    if onboard.separation:
+        layers.append(Separation(env.layout, onboard.separation_m, onboard.separation_s))
     if onboard.switch:
         layers.append(PlannerSwitch(env.layout, env.datalink, onboard.switch_m, onboard.switch_s,
                                     compile=onboard.compile, read_map=onboard.conflict_map and same_gains(onboard)))
