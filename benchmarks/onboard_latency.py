@@ -1,6 +1,6 @@
 """Latency of one cluster decision on one CPU thread: the actor network alone, each onboard layer, and the
-whole onboard stack (the conflict map where the actors read one, the actor, then the planner switch, then the
-geofence), for a checkpoint's actors in the default flight, on the observations and datalink of real states of
+whole onboard stack (the conflict map where the actors read one, the actor, then the planner switch, the
+separation layer, then the geofence), for a checkpoint's actors in the default flight, on the observations and datalink of real states of
 the paper's test (not random ones).
 
     python benchmarks/onboard_latency.py [--checkpoint RUN_DIR|actors.pt] [--states 50] [--repeats 20]
@@ -9,7 +9,7 @@ the paper's test (not random ones).
 The states are those the flight visits (the first --states decisions of round 0..); each part is timed
 over them (median of --repeats passes, each over all states, time.perf_counter). The reference is the
 actor alone, in the same run. Last line, JSON: {"ms_per_cluster_decision": {"actor": .., "geofence": ..,
-"switch_eager": .., "switch_compiled": .., ["conflict_map_compiled": ..,] "stack_compiled": .., "stack_eager": ..,
+"switch_eager": .., "switch_compiled": .., ["separation": ..,] ["conflict_map_compiled": ..,] "stack_compiled": .., "stack_eager": ..,
 ["onboard_step": ..]}, "ms_per_aircraft_decision": {the same / N, and "onboard_step_one_row": one aircraft alone},
 "stack_over_actor": .., ["onboard_bytes": ..]}. With --onboard, the exported onboard step (rl.onboard) is timed on the
 same states as the stacks, in the same process.
@@ -34,7 +34,7 @@ from glider_torchrl.env.decoded import Decode
 from glider_torchrl.guidance.conflict_map import ConflictMap
 from glider_torchrl.keys import DATALINK, LATCH, MAP, NEIGHBOR_INDEX, OBS
 from glider_torchrl.guidance.policy import BASELINES
-from glider_torchrl.safety import Geofence, OnboardConfig, PlannerSwitch, flight_stack
+from glider_torchrl.safety import Geofence, OnboardConfig, PlannerSwitch, Separation, flight_stack
 from glider_torchrl.safety.stack import same_gains
 
 
@@ -61,16 +61,18 @@ def main() -> None:
     eager = PlannerSwitch(base.layout, base.datalink, onboard.switch_m, onboard.switch_s)
     fused = PlannerSwitch(base.layout, base.datalink, onboard.switch_m, onboard.switch_s, compile=True)
     dec = Decode(base.layout, base.datalink)
+    sep = Separation(base.layout, onboard.separation_m, onboard.separation_s) if onboard.separation else (lambda td: td)
 
     def stack(compile: bool):
-        """The whole stack (the map where the actors read one, the actor, the switch, the geofence); the switch
+        """The whole stack (the map where the actors read one, the actor, the switch, the separation layer, the
+        geofence); the switch
         takes the planner's choice from the map the actors read (safety.stack.flight_stack). Eager: what the
         onboard step (rl.onboard) computes, layer by layer. Returns it and its map."""
         cmap = ConflictMap(base.layout, base.datalink, BASELINES["planner"], compile=compile) if reads_map else None
         switch = PlannerSwitch(base.layout, base.datalink, onboard.switch_m, onboard.switch_s, compile=compile,
                                read_map=reads_map and same_gains(onboard))
         features = (lambda td: cmap(dec(td))) if reads_map else dec  # noqa: E731
-        return (lambda td: fence(switch(actor(features(td))))), cmap
+        return (lambda td: fence(sep(switch(actor(features(td)))))), cmap
 
     stack_compiled, cmap = stack(compile=True)
     stack_eager, _ = stack(compile=False)
@@ -79,6 +81,7 @@ def main() -> None:
         "geofence": lambda td: fence(actor(dec(td))),
         "switch_eager": lambda td: eager(actor(dec(td))),
         "switch_compiled": lambda td: fused(actor(dec(td))),
+        **({"separation": lambda td: sep(actor(dec(td)))} if onboard.separation else {}),
         **({"conflict_map_compiled": lambda td: cmap(dec(td))} if reads_map else {}),
         "stack_compiled": stack_compiled,
         "stack_eager": stack_eager,

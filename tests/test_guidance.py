@@ -196,7 +196,8 @@ def test_the_baseline_policy_is_a_tensordict_module_with_its_keys():
 
 
 def test_named_baselines_and_their_inputs():
-    """policy=baseline's names: "planner" reads the datalink (intent), "law" the observation alone; a wrong
+    """policy=baseline's names: "planner" reads the datalink (intent), "law" the observation alone, "dense" is the
+    planner with other reflexes; a wrong
     name is refused naming the field and the allowed names."""
     from glider_torchrl.guidance.policy import BASELINES
 
@@ -207,6 +208,11 @@ def test_named_baselines_and_their_inputs():
     planner, law = baseline_policy(env, "planner"), baseline_policy(env, "law")
     assert ("agents", "datalink") in planner.in_keys and law.in_keys == [OBS]
     assert ("agents", "datalink") in baseline_policy(env, "broadcast").in_keys
+    # "dense": the planner's own plans, with the separation layer at 0.6 km as its only reflex
+    dense = baseline_policy(env, "dense")
+    assert dense.planner.g == planner.planner.g and ("agents", "datalink") in dense.in_keys
+    assert (dense.reflexes.g.escape_m, dense.reflexes.g.sep_m) == (0.0, 600.0)
+    assert (planner.reflexes.g.escape_m, planner.reflexes.g.sep_m) == (600.0, 800.0)
     with pytest.raises(ValueError, match="exchanges=2 is invalid: allowed range is 1 without intent"):
         PlannerGains(exchanges=2).validate()  # the plans ride the datalink
     assert BASELINES["planner"].intent and BASELINES["planner"].sense and BASELINES["planner"].avoid_m == 1000.0

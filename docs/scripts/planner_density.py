@@ -3,7 +3,7 @@ policy=baseline baseline=NAME agents=N seed=S` flies (the same scenarios), witho
 
     python docs/scripts/planner_density.py --agents 48 --baseline broadcast [--rounds 100] [--seed 2024]
     python docs/scripts/planner_density.py --agents 48 --gains '{"avoid_horizon_s": 60}'   (gains over NAME's)
-    python docs/scripts/planner_density.py --agents 24 --reflexes '{"escape_m": 0, "sep_m": 0}'   (the planner alone)
+    python docs/scripts/planner_density.py --agents 24 --reflexes '{"escape_m": 0, "sep_m": 0}'   (reflexes over NAME's)
 
 Also prints, for each aircraft that came within the collision radius, the decision at which it first did and
 its distance to its target then (km).
@@ -19,6 +19,7 @@ from torchrl.envs import TransformedEnv
 from glider_torchrl.env import GliderClusterEnv
 from glider_torchrl.env.metrics import rollout_metrics
 from glider_torchrl.guidance import ClassicalPolicy, ReflexGains
+from glider_torchrl.guidance.gains import BASELINE_REFLEXES
 from glider_torchrl.guidance.policy import BASELINES
 
 KEYS = ("mean_miss_km", "hit_rate", "tail_share", "body_mean_km", "collisions", "out_of_area", "min_separation_km",
@@ -30,21 +31,24 @@ def main() -> None:
     p.add_argument("--agents", type=int, default=48)
     p.add_argument("--rounds", type=int, default=100)
     p.add_argument("--seed", type=int, default=2024)
+    p.add_argument("--area-scale", type=float, default=1.0, help="env.area_scale: the task space stretched across")
     p.add_argument("--baseline", default="planner", choices=sorted(BASELINES))
     p.add_argument("--gains", default="{}", help="JSON: PlannerGains fields over the baseline's")
     p.add_argument("--reflexes", default="{}", help="JSON: ReflexGains fields over the defaults")
     a = p.parse_args()
     torch.set_num_threads(1)
-    env = TransformedEnv(GliderClusterEnv({"clusters": a.rounds, "agents": a.agents, "neighbors": min(3, a.agents - 1)},
+    env = TransformedEnv(GliderClusterEnv({"clusters": a.rounds, "agents": a.agents, "neighbors": min(3, a.agents - 1),
+                                           "area_scale": a.area_scale},
                                           {}, {}, seed=a.seed, datalink=True))
     gains = replace(BASELINES[a.baseline], **json.loads(a.gains))
-    policy = ClassicalPolicy(env.base_env.layout, gains, ReflexGains(**json.loads(a.reflexes)), datalink=env.base_env.datalink)
+    reflexes = replace(BASELINE_REFLEXES.get(a.baseline, ReflexGains()), **json.loads(a.reflexes))
+    policy = ClassicalPolicy(env.base_env.layout, gains, reflexes, datalink=env.base_env.datalink)
     env.set_seed(a.seed)
     t0 = time.perf_counter()
     with torch.no_grad():
         td = env.rollout(env.base_env.max_steps, policy, break_when_any_done=False)
     m = rollout_metrics(td)
-    print(json.dumps({"agents": a.agents, "rounds": a.rounds, "seed": a.seed, "baseline": a.baseline,
+    print(json.dumps({"agents": a.agents, "rounds": a.rounds, "seed": a.seed, "area_scale": a.area_scale, "baseline": a.baseline,
                       "gains": json.loads(a.gains), "reflexes": json.loads(a.reflexes), "wall_s": round(time.perf_counter() - t0, 1),
                       **{k: round(m[k], 4) if isinstance(m[k], float) else m[k] for k in KEYS}}), flush=True)
     info = td["next", "agents", "info"]

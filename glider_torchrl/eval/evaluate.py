@@ -144,7 +144,8 @@ def exported_flight(path: Path, scn: ScenarioConfig, wind_cfg, reward_cfg, seed:
 
 BASELINE_LABELS = {"planner": "classical planner: range-excess law, shared intent to t_f, pass sense, 1 km",
                    "broadcast": "classical planner, planning again on the broadcast plans of the neighbours before it",
-                   "law": "range-excess law on the observation (3 nearest neighbours), no intent"}
+                   "law": "range-excess law on the observation (3 nearest neighbours), no intent",
+                   "dense": "classical planner, with the 0.6 km separation layer as its only reflex"}
 
 
 def evaluate(env_cfg, wind_cfg: WindConfig, reward_cfg, *, policy: str, checkpoint, rounds: int, seed: int,

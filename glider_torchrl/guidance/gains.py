@@ -73,6 +73,8 @@ BASELINES = {
                               give_way=True),
     # the range-excess law on the observation alone: its 3 nearest neighbours on their yaw rates, 20 s ahead
     "law": PlannerGains(),
+    # the planner with the separation layer alone as its reflexes (BASELINE_REFLEXES): for dense clusters
+    "dense": PlannerGains(avoid_m=1000.0, avoid_horizon_s=100.0, intent=True, sense=True),
 }
 BASELINE_NAMES = tuple(BASELINES)
 
@@ -96,3 +98,6 @@ class ReflexGains:
 
 
 OFF = ReflexGains(escape_m=0.0, sep_m=0.0)  # no reflex layer: the planner alone
+# each named baseline's reflexes, where not ReflexGains(): "dense" flies the separation layer alone at 0.6 km, which
+# at 24 and 48 aircraft beat the escape reflex with the 0.8 km layer on miss, hits and pairs (docs/results.md)
+BASELINE_REFLEXES = {"dense": ReflexGains(escape_m=0.0, sep_m=600.0)}

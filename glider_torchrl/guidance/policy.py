@@ -14,7 +14,7 @@ from tensordict.nn import TensorDictModuleBase
 from ..env.decoded import decode, view
 from ..env.observation import Layout
 from ..keys import ACTION, DATALINK, LINK, OBS, OWN, SEEN
-from .gains import BASELINES, LawGains, PlannerGains, ReflexGains
+from .gains import BASELINE_REFLEXES, BASELINES, LawGains, PlannerGains, ReflexGains
 from .planner import Planner, track_positions
 from .reflexes import Reflexes
 
@@ -74,8 +74,9 @@ def broadcast_heading(st: dict, nb: dict, heading: torch.Tensor) -> torch.Tensor
 
 def baseline_policy(env, name: str = "law") -> ClassicalPolicy:
     """A named classical baseline (BASELINES) for `env` (a GliderClusterEnv or a TransformedEnv around one;
-    "planner" and "broadcast" need the env built with datalink=True). All fly the law's reflex layers."""
+    "planner", "broadcast" and "dense" need the env built with datalink=True). All fly the law's reflex layers, with
+    the gains BASELINE_REFLEXES gives them."""
     if name not in BASELINES:
         raise ValueError(f"baseline={name!r} is invalid: allowed range is one of {sorted(BASELINES)}")
     base = getattr(env, "base_env", env)
-    return ClassicalPolicy(base.layout, BASELINES[name], datalink=base.datalink)
+    return ClassicalPolicy(base.layout, BASELINES[name], BASELINE_REFLEXES.get(name, ReflexGains()), datalink=base.datalink)
