@@ -3,7 +3,7 @@ whole onboard stack (the conflict map where the actors read one, the actor, then
 separation layer, then the geofence), for a checkpoint's actors in the default flight, on the observations and datalink of real states of
 the paper's test (not random ones).
 
-    python benchmarks/onboard_latency.py [--checkpoint RUN_DIR|actors.pt] [--states 50] [--repeats 20]
+    python benchmarks/onboard_latency.py [--checkpoint RUN_DIR|actors.pt] [--states 50] [--repeats 20] [--agents N]
                                          [--onboard ARTEFACT.pt2]   # python export.py what=onboard
 
 The states are those the flight visits (the first --states decisions of round 0..); each part is timed
@@ -43,11 +43,14 @@ def main() -> None:
     p.add_argument("--states", type=int, default=50)
     p.add_argument("--repeats", type=int, default=20)
     p.add_argument("--checkpoint", default=str(REFERENCE))
+    p.add_argument("--agents", type=int, default=None, help="the cluster size flown (default: the trained one)")
     p.add_argument("--onboard", default=None, help="an exported onboard step (python export.py what=onboard)")
     args = p.parse_args()
     torch.set_num_threads(1)
-    actor, payload = load_actors(args.checkpoint)
+    actor, payload = load_actors(args.checkpoint, agents=args.agents)
     cfg, onboard = EnvConfig(**payload["env"]), OnboardConfig(**payload["onboard"])
+    if args.agents is not None:
+        cfg = replace(cfg, agents=args.agents)
     reads_map = int(payload["actor"].get("map_plans", 0)) > 0
     env = flight_stack(GliderClusterEnv(replace(cfg.scenario(), clusters=1), seed=2024, datalink=True),
                        replace(onboard, compile=False, conflict_map=reads_map))
