@@ -1,8 +1,8 @@
 """Decentralised evaluation on the paper's test (Sec. 5): trained actors and/or the classical baseline.
 
 Only the actors are rebuilt, from `actors.pt`; each aircraft's action comes from its own actor on its own
-observation, through the flight stack (planner switch, then geofence) the checkpoint was trained to fly
-with. Every policy flies the same scenarios (same seed, one cluster per round).
+observation, through the flight stack (planner switch, separation layer, then geofence) the checkpoint was trained
+to fly with. Every policy flies the same scenarios (same seed, one cluster per round).
 """
 from __future__ import annotations
 

@@ -39,8 +39,8 @@ STATE_FORMAT = "glider-torchrl/train_state/v2"
 
 def make_envs(cfg, device):
     """The training env (the geofence and its override cost around the world), the evaluation env (the flight
-    stack: planner switch, then geofence) on fixed scenarios of their own seed, and, where the switch flies,
-    the same scenarios with the actors alone behind the geofence (what the actors keep apart themselves)."""
+    stack: planner switch, separation layer, then geofence) on fixed scenarios of their own seed, and, where the
+    switch flies, the same scenarios with the actors alone behind the geofence (what the actors keep apart themselves)."""
     scn = cfg.env.scenario()
     onboard = cfg.onboard
     train_scn = replace(scn, clusters=max(1, min(scn.clusters, cfg.episodes)))  # no more clusters than episodes asked for
