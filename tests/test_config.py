@@ -230,7 +230,7 @@ def test_cfg_job_shows_what_the_code_runs_with():
     shown = yaml.safe_load(r.stdout)
     assert shown["env"]["agents"] == 6 and shown["wind"]["max"] == 40.0 and shown["episodes"] > 0  # the MADDPG stage
     recipe = yaml.safe_load((ROOT / "conf" / "teacher" / "dagger.yaml").read_text())
-    assert shown["onboard"]["switch_m"] == 1000.0 and shown["algo"]["lr_actor"] == recipe["algo"]["lr_actor"]
+    assert shown["onboard"]["switch_m"] == OnboardConfig().switch_m and shown["algo"]["lr_actor"] == recipe["algo"]["lr_actor"]
     assert shown["teacher"]["name"] == "dagger" and shown["onboard"]["conflict_map"] is True
     assert shown["algo"]["actor_hidden"] == 256
 

@@ -307,7 +307,7 @@ def test_switch_reading_the_map_decides_as_predicting_it_again():
             torch.testing.assert_close(a[ACTION], b[ACTION], rtol=0, atol=1e-6)
             switched += int(a["agents", "switch_active"].sum())
     assert switched > 0
-    stack = flight_stack(base, OnboardConfig(conflict_map=True))
+    stack = flight_stack(base, OnboardConfig(conflict_map=True, switch_m=1000.0))
     assert [t.read_map for t in stack.transform if isinstance(t, PlannerSwitch)] == [True]
     other = flight_stack(base, OnboardConfig(conflict_map=True, switch_m=800.0))
     assert [t.read_map for t in other.transform if isinstance(t, PlannerSwitch)] == [False]

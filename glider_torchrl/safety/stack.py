@@ -34,8 +34,9 @@ class OnboardConfig:
     layers: bool = True
     fence_m: float = 500.0  # m, geofence margin: the recovery after the held action is checked up to t_f
     fence_s: float = 60.0  # s, geofence look-ahead: long enough for a 150 deg turn to see a corner coming
-    # m, planner switch (0 = off), flight only: the smallest radius that leaves no colliding pair on the paper's test
-    switch_m: float = 1000.0
+    # m, planner switch (0 = off), flight only: with the separation layer, 0.6 km keeps 0 pairs at 12 (three test seeds)
+    # and 24 aircraft with the switch on 0.4-0.9% of 12 (1 km: 2.3-3.5%, and then it reads its choice from the map)
+    switch_m: float = 600.0
     switch_s: float = 100.0  # s, the switch's look-ahead: to t_f
     # m, separation layer (0 = off), flown with the switch: the baseline's short-range layer on every aircraft; the
     # switch's planner predicts actor-flown neighbours on the law, wrong in a dense launch box (docs/results.md)
