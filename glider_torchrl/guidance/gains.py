@@ -4,7 +4,7 @@ Units: m, s, rad (deg where a name says so); plan costs in km. Each default carr
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from ..checks import check
 
@@ -62,19 +62,19 @@ class PlannerGains:
         return self
 
 
+# the strongest: each neighbour, from the datalink, predicted flying the law to its own target (its intent) to t_f,
+# a 1 km check, and each conflict passed on the side the nominal paths pass
+PLANNER = PlannerGains(avoid_m=1000.0, avoid_horizon_s=100.0, intent=True, sense=True)
 # the named classical baselines of `python evaluate.py policy=baseline baseline=<name>`, the default first
 BASELINES = {
-    # the strongest: each neighbour, from the datalink, predicted flying the law to its own target (its
-    # intent) to t_f, a 1 km check, and each conflict passed on the side the nominal paths pass
-    "planner": PlannerGains(avoid_m=1000.0, avoid_horizon_s=100.0, intent=True, sense=True),
+    "planner": PLANNER,
     # the planner, planning twice per decision: the second time on the turn-ons broadcast by the neighbours whose
     # callsign comes first (they keep their plan, the later aircraft gives way)
-    "broadcast": PlannerGains(avoid_m=1000.0, avoid_horizon_s=100.0, intent=True, sense=True, exchanges=2,
-                              give_way=True),
+    "broadcast": replace(PLANNER, exchanges=2, give_way=True),
     # the range-excess law on the observation alone: its 3 nearest neighbours on their yaw rates, 20 s ahead
     "law": PlannerGains(),
-    # the planner with the separation layer alone as its reflexes (BASELINE_REFLEXES): for dense clusters
-    "dense": PlannerGains(avoid_m=1000.0, avoid_horizon_s=100.0, intent=True, sense=True),
+    # the planner's plans with the separation layer alone as its reflexes (BASELINE_REFLEXES): for dense clusters
+    "dense": PLANNER,
 }
 BASELINE_NAMES = tuple(BASELINES)
 
