@@ -1,7 +1,7 @@
 """Latency of one cluster decision on one CPU thread: the actor network alone, each onboard layer, and the
 whole onboard stack (the conflict map where the actors read one, the actor, then the planner switch, the
-separation layer, then the geofence), for a checkpoint's actors in the default flight, on the observations and datalink of real states of
-the paper's test (not random ones).
+separation layer, then the geofence), for a checkpoint's actors in the default flight, on the observations and
+datalink of real states of the paper's test (not random ones).
 
     python benchmarks/onboard_latency.py [--checkpoint RUN_DIR|actors.pt] [--states 50] [--repeats 20] [--agents N]
                                          [--onboard ARTEFACT.pt2]   # python export.py what=onboard
@@ -9,8 +9,8 @@ the paper's test (not random ones).
 The states are those the flight visits (the first --states decisions of round 0..); each part is timed
 over them (median of --repeats passes, each over all states, time.perf_counter). The reference is the
 actor alone, in the same run. Last line, JSON: {"ms_per_cluster_decision": {"actor": .., "geofence": ..,
-"switch_eager": .., "switch_compiled": .., ["separation": ..,] ["conflict_map_compiled": ..,] "stack_compiled": .., "stack_eager": ..,
-["onboard_step": ..]}, "ms_per_aircraft_decision": {the same / N, and "onboard_step_one_row": one aircraft alone},
+"switch_eager": .., "switch_compiled": .., ["separation": ..,] ["conflict_map_compiled": ..,] "stack_compiled": ..,
+"stack_eager": .., ["onboard_step": ..]}, "ms_per_aircraft_decision": {the same / N, and "onboard_step_one_row": one aircraft alone},
 "stack_over_actor": .., ["onboard_bytes": ..]}. With --onboard, the exported onboard step (rl.onboard) is timed on the
 same states as the stacks, in the same process.
 """
@@ -68,9 +68,9 @@ def main() -> None:
 
     def stack(compile: bool):
         """The whole stack (the map where the actors read one, the actor, the switch, the separation layer, the
-        geofence); the switch
-        takes the planner's choice from the map the actors read (safety.stack.flight_stack). Eager: what the
-        onboard step (rl.onboard) computes, layer by layer. Returns it and its map."""
+        geofence); the switch takes the planner's choice from the map the actors read where its radius is the
+        map's (safety.stack.flight_stack). Eager: what the onboard step (rl.onboard) computes, layer by layer.
+        Returns it and its map."""
         cmap = ConflictMap(base.layout, base.datalink, BASELINES["planner"], compile=compile) if reads_map else None
         switch = PlannerSwitch(base.layout, base.datalink, onboard.switch_m, onboard.switch_s, compile=compile,
                                read_map=reads_map and same_gains(onboard))
