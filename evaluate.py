@@ -68,7 +68,8 @@ def main(cfg: DictConfig) -> None:
                  seed=ec.seed, out_dir=out_dir, report_path=ec.report, figures=ec.figures,
                  trajectories=ec.trajectories, device=ec.device, baseline=ec.baseline,
                  lose=ec.events.loss(int(ec.env.agents), ec.env.t_f),
-                 onboard_step=Path(ec.onboard_step) if ec.onboard_step else None, onboard_cfg=ec.onboard)
+                 onboard_step=Path(ec.onboard_step) if ec.onboard_step else None, onboard_cfg=ec.onboard,
+                 latency_repeats=ec.latency_repeats)
     print(f"evaluation directory: {out_dir}")
 
 

@@ -114,11 +114,15 @@ class EvaluateConfig:
     report: Optional[str] = None  # JSON report path; default <output dir>/report.json
     figures: bool = True
     trajectories: bool = True
+    # cluster decisions timed for the report's decision latency (0: not timed): at 48 aircraft the 200 take
+    # 10-15 minutes of a large evaluation on this CPU, more than the flight itself (docs/results.md)
+    latency_repeats: int = 200
     device: str = "cpu"
     events: FlightEvents = field(default_factory=FlightEvents)
 
     def validate(self) -> "EvaluateConfig":
         check(self.rounds >= 1, "rounds", self.rounds, "integer >= 1")
+        check(self.latency_repeats >= 0, "latency_repeats", self.latency_repeats, "integer >= 0 (0: not timed)")
         check(self.policy in ("learned", "baseline", "both"), "policy", self.policy, "learned, baseline or both")
         check(self.baseline in BASELINE_NAMES, "baseline", self.baseline, " or ".join(BASELINE_NAMES))
         check(self.onboard_step is None or self.policy != "baseline", "onboard_step", self.onboard_step,

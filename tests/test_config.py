@@ -261,3 +261,9 @@ def test_a_saved_config_of_the_old_names_reads_as_the_new():
            "reward": {"K1": 0.5}}
     assert renamed(old) == {"env": {"agents": 12}, "reward": {"K1": 0.5},
                             "onboard": {"layers": False, "switch_m": 800.0, "conflict_map": True}}
+
+
+def test_latency_repeats_below_zero_fails_naming_the_field():
+    with pytest.raises(ConfigError, match="latency_repeats"):
+        to_object(compose("evaluate", ["latency_repeats=-1"]))
+    assert to_object(compose("evaluate", ["latency_repeats=0"])).latency_repeats == 0

@@ -159,8 +159,10 @@ def test_evaluate_writes_both_policies_figures_of_the_recorded_tracks(tiny_ckpt,
     env_cfg = EnvConfig(**(dict(payload["env"]) | {"record": False}))
     out, rep_path = tmp_path / "eval", tmp_path / "elsewhere" / "r.json"
     report = evaluate(env_cfg, cfg.wind, cfg.reward, policy="both", checkpoint=tiny_ckpt, rounds=2, seed=2024,
-                      out_dir=out, report_path=rep_path, figures=True, trajectories=True)
+                      out_dir=out, report_path=rep_path, figures=True, trajectories=True, latency_repeats=0)
     written = json.loads(rep_path.read_text())
+    assert all("decision_latency_ms" not in r for r in written["policies"].values())  # latency_repeats=0: not timed
+    assert "decision latency" not in (out / "report.md").read_text()
     assert written["rounds"] == 2 and set(written["policies"]) == {"learned", "baseline"}
     assert written["policies"]["learned"]["mean_miss_km"] == report["policies"]["learned"]["mean_miss_km"]
     assert not (out / "report.json").exists()

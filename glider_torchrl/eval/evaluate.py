@@ -151,12 +151,14 @@ BASELINE_LABELS = {"planner": "classical planner: range-excess law, shared inten
 def evaluate(env_cfg, wind_cfg: WindConfig, reward_cfg, *, policy: str, checkpoint, rounds: int, seed: int,
              out_dir: Path, report_path: Path | None = None, figures: bool = True, trajectories: bool = True,
              device="cpu", baseline: str = "planner", lose: tuple[int, float] | None = None,
-             onboard_step: Path | None = None, onboard_cfg: OnboardConfig | None = None) -> dict:
+             onboard_step: Path | None = None, onboard_cfg: OnboardConfig | None = None,
+             latency_repeats: int = 200) -> dict:
     """env_cfg: a glider_torchrl.config.EnvConfig (the scenario); onboard_cfg: the onboard layers (default: the
     checkpoint's, those its actors were trained to fly with; OnboardConfig() without one); baseline: the name of
     the classical baseline (guidance.gains.BASELINES); lose: (k, t_s), k aircraft of each cluster lost at t_s
     (the same aircraft for every policy); onboard_step: an exported onboard step (rl.onboard), flown as the
-    learned policy in place of the checkpoint's actors and flight stack."""
+    learned policy in place of the checkpoint's actors and flight stack; latency_repeats: cluster decisions timed
+    for `decision_latency_ms` (0: not timed, no latency in the report)."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     scn: ScenarioConfig = replace(env_cfg.scenario(), clusters=int(rounds), record=True)
@@ -188,7 +190,9 @@ def evaluate(env_cfg, wind_cfg: WindConfig, reward_cfg, *, policy: str, checkpoi
     reports, trajs = {}, {}
     for name, (env, pol, info) in policies.items():
         metrics, traj = fly(env, pol, seed)
-        metrics["decision_latency_ms"] = decision_latency_ms(pol.to("cpu") if device == "cpu" else pol, env)
+        if latency_repeats > 0:
+            metrics["decision_latency_ms"] = decision_latency_ms(pol.to("cpu") if device == "cpu" else pol, env,
+                                                                 repeats=latency_repeats)
         reports[name] = {**metrics, "policy": name, **info, "scenario": scenario}
         trajs[name] = traj
     first = reports[next(iter(reports))]
