@@ -62,9 +62,10 @@ def test_rows_are_independent_aircraft():
         batch = step(obs, link, latch)
         for i in (0, 2, 5):
             one = step(obs[i:i + 1], link[i:i + 1], latch[i:i + 1])
-            # to float rounding of the batched predictor (the 1e-5 of _same_decisions): the switch's own prediction of
-            # the planner's choice (at its 0.6 km, not the map's 1 km) reduces over the batch in another order
-            assert float((one[0] - batch[0][i]).abs().max()) <= 1e-5
+            # to float rounding of the batched predictor: the map's float32 sums over its 50-step prediction round
+            # otherwise with the batch's vector width (on an AMD EPYC, row 5's regret of 3.86 moves by 1.7e-4 and its
+            # action by 7.7e-5; on the machine of the earlier runs, within 1e-5)
+            assert float((one[0] - batch[0][i]).abs().max()) <= 1e-3
             assert all(bool(o[0] == b[i]) for o, b in zip(one[1:], batch[1:]))
     assert bool(batch[1][2]) and bool(batch[3][2])  # a latched aircraft stays with the planner
 
