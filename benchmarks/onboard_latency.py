@@ -64,7 +64,8 @@ def main() -> None:
     eager = PlannerSwitch(base.layout, base.datalink, onboard.switch_m, onboard.switch_s)
     fused = PlannerSwitch(base.layout, base.datalink, onboard.switch_m, onboard.switch_s, compile=True)
     dec = Decode(base.layout, base.datalink)
-    sep = Separation(base.layout, onboard.separation_m, onboard.separation_s) if onboard.separation else (lambda td: td)
+    look_ahead = onboard.separation_look_ahead_s(base.cfg.density)
+    sep = Separation(base.layout, onboard.separation_m, look_ahead) if onboard.separation else (lambda td: td)
 
     def stack(compile: bool):
         """The whole stack (the map where the actors read one, the actor, the switch, the separation layer, the

@@ -267,3 +267,9 @@ def test_latency_repeats_below_zero_fails_naming_the_field():
     with pytest.raises(ConfigError, match="latency_repeats"):
         to_object(compose("evaluate", ["latency_repeats=-1"]))
     assert to_object(compose("evaluate", ["latency_repeats=0"])).latency_repeats == 0
+
+
+def test_the_dense_look_ahead_and_its_threshold_fail_naming_the_field():
+    for bad in ("onboard.separation_dense_s=0.5", "onboard.dense_per_1000km2=0"):
+        with pytest.raises(ConfigError, match=bad.split("=")[0].replace(".", r"\.")):
+            to_object(compose("evaluate", [bad]))

@@ -193,6 +193,23 @@ def test_separation_layer_turns_the_crossing_pair_apart_within_its_horizon_only(
     assert not bool(clear["next"][SEPARATED].any())
 
 
+def test_the_flight_stack_looks_further_ahead_in_a_dense_cluster():
+    """The crossing pair (0.25 aircraft per 1000 km^2) under the flight stack's separation layer (the switch at 1 m
+    does nothing here): at the default threshold the layer looks 10 s ahead and first turns 30 s in; with the
+    cluster counted dense (threshold below its density) it looks 15 s ahead and turns 6 s (3 decisions) sooner."""
+    first = {}
+    for dense in (OnboardConfig.dense_per_1000km2, 0.1):
+        base, scn = _crossing_45()
+        env = flight_stack(base, OnboardConfig(fence_m=0.0, switch_m=1.0, compile=False, dense_per_1000km2=dense))
+        flown = _fly(env, scn, _straight_law(base), base.max_steps)
+        sep = flown["next"][SEPARATED].squeeze(-1)[0]  # [T, 2]
+        assert bool(sep.any(0).all()) and not bool(flown["next", "agents", "switch_active"].any())
+        assert float(flown["next", "agents", "info", "min_separation_km"].min()) > 0.5
+        first[dense] = (sep.float().argmax(0) * base.cfg.dt).tolist()  # s, each aircraft's first override
+    assert base.cfg.density < OnboardConfig.dense_per_1000km2
+    assert first == {OnboardConfig.dense_per_1000km2: [30.0, 30.0], 0.1: [24.0, 24.0]}
+
+
 def _crowded_env() -> GliderClusterEnv:
     """3 clusters of 8 aircraft in gusty wind, with the datalink: the switch has work to do."""
     return GliderClusterEnv({"agents": 8, "clusters": 3, "neighbors": 3}, {"mode": "gusty", "max": 30}, seed=3,

@@ -42,6 +42,10 @@ class OnboardConfig:
     # switch's planner predicts actor-flown neighbours on the law, wrong in a dense launch box (docs/results.md)
     separation_m: float = 600.0
     separation_s: float = 10.0  # s, its look-ahead (both aircraft on their current turn rates): the baseline's
+    # s, its look-ahead in a cluster denser than dense_per_1000km2: at 48 aircraft in the paper's space 15 s
+    # leaves 8 pairs where 10 s leaves 13, and at 24 it costs 0.027 km and 1 pair (docs/results.md)
+    separation_dense_s: float = 15.0
+    dense_per_1000km2: float = 4.5  # aircraft per 1000 km^2 of task space: between the measured 3.0 (24) and 6.1 (48)
     compile: bool = True  # torch.compile the switch's and the map's predictor step: its ops dominate a decision
     # the planner's conflict map beside each actor's observation (guidance.conflict_map): from it a network
     # learns the planner's avoidance; on with teacher=dagger (conf/teacher/dagger.yaml)
@@ -54,8 +58,10 @@ class OnboardConfig:
     def validate(self) -> "OnboardConfig":
         for f in ("fence_m", "switch_m", "separation_m"):
             check(getattr(self, f) >= 0, "onboard." + f, getattr(self, f), ">= 0 m (0 = that layer off)")
-        for f in ("fence_s", "switch_s", "separation_s"):
+        for f in ("fence_s", "switch_s", "separation_s", "separation_dense_s"):
             check(getattr(self, f) >= 1, "onboard." + f, getattr(self, f), ">= 1 s")
+        check(self.dense_per_1000km2 > 0, "onboard.dense_per_1000km2", self.dense_per_1000km2,
+              "> 0 aircraft per 1000 km^2")
         check(self.assign_every_s > 0, "onboard.assign_every_s", self.assign_every_s, "> 0 s")
         check(self.assign_switch_km >= 0, "onboard.assign_switch_km", self.assign_switch_km, ">= 0 km")
         return self
@@ -67,6 +73,10 @@ class OnboardConfig:
     @property
     def separation(self) -> bool:
         return self.switch and self.separation_m > 0
+
+    def separation_look_ahead_s(self, density: float) -> float:
+        """The separation layer's look-ahead (s) in a cluster of `density` aircraft per 1000 km^2 of task space."""
+        return self.separation_dense_s if density > self.dense_per_1000km2 else self.separation_s
 
     @property
     def datalink(self) -> bool:
@@ -118,7 +128,7 @@ def flight_stack(env: GliderClusterEnv, onboard: OnboardConfig) -> TransformedEn
     if onboard.layers and onboard.fence_m > 0:
         layers.append(Geofence(env.layout, onboard.fence_m, onboard.fence_s))
     if onboard.separation:
-        layers.append(Separation(env.layout, onboard.separation_m, onboard.separation_s))
+        layers.append(Separation(env.layout, onboard.separation_m, onboard.separation_look_ahead_s(env.cfg.density)))
     if onboard.switch:
         layers.append(PlannerSwitch(env.layout, env.datalink, onboard.switch_m, onboard.switch_s,
                                     compile=onboard.compile, read_map=onboard.conflict_map and same_gains(onboard)))
