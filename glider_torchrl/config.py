@@ -114,8 +114,8 @@ class EvaluateConfig:
     report: Optional[str] = None  # JSON report path; default <output dir>/report.json
     figures: bool = True
     trajectories: bool = True
-    # cluster decisions timed for the report's decision latency (0: not timed): at 48 aircraft the 200 took 10-15
-    # of the about 48 minutes of the paper's test on the 2-core CPU machine
+    # cluster decisions timed for the report's decision latency (0: not timed): at 48 aircraft and more the
+    # timing is a large share of an evaluation on a CPU
     latency_repeats: int = 200
     device: str = "cpu"
     events: FlightEvents = field(default_factory=FlightEvents)

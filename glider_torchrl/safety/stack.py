@@ -42,10 +42,10 @@ class OnboardConfig:
     # switch's planner predicts actor-flown neighbours on the law, wrong in a dense launch box (docs/results.md)
     separation_m: float = 600.0
     separation_s: float = 10.0  # s, its look-ahead (both aircraft on their current turn rates): the baseline's
-    # s, its look-ahead in a cluster denser than dense_per_1000km2: at 48 aircraft in the paper's space 15 s
-    # leaves 8 pairs where 10 s leaves 13, and at 24 it costs 0.027 km and 1 pair (docs/results.md)
+    # s, its look-ahead in a cluster denser than dense_per_1000km2: fewer pairs at 48 aircraft in the paper's
+    # space, where full-rate turns converge slowly, and more miss and pairs at 24 (docs/results.md)
     separation_dense_s: float = 15.0
-    dense_per_1000km2: float = 4.5  # aircraft per 1000 km^2 of task space: between the measured 3.0 (24) and 6.1 (48)
+    dense_per_1000km2: float = 4.5  # aircraft per 1000 km^2 of task space: between the densities of 24 and 48 there
     compile: bool = True  # torch.compile the switch's and the map's predictor step: its ops dominate a decision
     # the planner's conflict map beside each actor's observation (guidance.conflict_map): from it a network
     # learns the planner's avoidance; on with teacher=dagger (conf/teacher/dagger.yaml)
