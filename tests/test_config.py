@@ -263,13 +263,11 @@ def test_a_saved_config_of_the_old_names_reads_as_the_new():
                             "onboard": {"layers": False, "switch_m": 800.0, "conflict_map": True}}
 
 
-def test_latency_repeats_below_zero_fails_naming_the_field():
-    with pytest.raises(ConfigError, match="latency_repeats"):
-        to_object(compose("evaluate", ["latency_repeats=-1"]))
+@pytest.mark.parametrize("bad", ["latency_repeats=-1", "onboard.separation_dense_s=0.5", "onboard.dense_per_1000km2=0"])
+def test_evaluate_options_out_of_range_fail_naming_the_field(bad):
+    with pytest.raises(ConfigError, match=re.escape(bad.split("=")[0])):
+        to_object(compose("evaluate", [bad]))
+
+
+def test_latency_repeats_zero_is_accepted():
     assert to_object(compose("evaluate", ["latency_repeats=0"])).latency_repeats == 0
-
-
-def test_the_dense_look_ahead_and_its_threshold_fail_naming_the_field():
-    for bad in ("onboard.separation_dense_s=0.5", "onboard.dense_per_1000km2=0"):
-        with pytest.raises(ConfigError, match=bad.split("=")[0].replace(".", r"\.")):
-            to_object(compose("evaluate", [bad]))
