@@ -59,6 +59,11 @@ RENAMED: dict[str, str] = {
     "eval.lose_aircraft": "events.lose_aircraft",  # evaluate.py: what happens in flight; eval.* is training's evaluation
 }
 
+# fields added since: the value that a saved config or actors.pt without them was made with
+ADDED: dict[str, object] = {
+    "env.wind_estimate": "sensed",  # before it, the wind cue was the wind sensed at the decision
+}
+
 # where an actors.pt keeps a config section under another name: its "actor" entry holds algo.actor_* fields
 SAVED_AS = {"actor": ("algo", "actor_")}
 
@@ -71,7 +76,8 @@ def removed_field(part: str, name: str) -> Removed | None:
 
 def renamed(sections: dict) -> dict:
     """A saved config's sections ({"env": {...}, "reward": {...}, ...}) with every renamed key moved to its new
-    name and section, its value kept (a checkpoint's or a run's config from before the rename)."""
+    name and section, its value kept (a checkpoint's or a run's config from before the rename), and every field
+    added since (ADDED) set, where its section is there, to the value it was saved with."""
     out = {k: dict(v) if isinstance(v, dict) else v for k, v in sections.items()}
     for old, new in RENAMED.items():
         if "." not in old:
@@ -80,4 +86,8 @@ def renamed(sections: dict) -> dict:
         if isinstance(out.get(part), dict) and name in out[part]:
             value = out[part].pop(name)
             out[new_part] = {**(out.get(new_part) or {}), new_name: value}
+    for key, value in ADDED.items():
+        part, name = key.split(".", 1)
+        if isinstance(out.get(part), dict):
+            out[part].setdefault(name, value)
     return out

@@ -26,6 +26,7 @@ from glider_torchrl.eval.evaluate import check_compatible, fly, load_actors
 from glider_torchrl.eval.report import PAPER, REPORT_ROWS
 from glider_torchrl.guidance import ClassicalPolicy, PlannerGains, ReflexGains
 from glider_torchrl.keys import ACTION, OBS
+from glider_torchrl.removed import ADDED
 from glider_torchrl.rl.checkpoint import (
     ACTORS_FORMAT,
     ACTORS_V1,
@@ -435,7 +436,15 @@ def as_v2(payload: dict) -> dict:
     in "env", under their old names (the options added since, such as the separation layer's, it did not have)."""
     old = {V2_NAMES[k]: v for k, v in payload["onboard"].items() if k in V2_NAMES}
     out = {k: v for k, v in payload.items() if k != "onboard"}
-    return dict(out, format=ACTORS_V2, env=dict(payload["env"]) | old)
+    env = {k: v for k, v in payload["env"].items() if f"env.{k}" not in ADDED}  # fields it did not have
+    return dict(out, format=ACTORS_V2, env=env | old)
+
+
+def as_sensed(payload: dict) -> dict:
+    """The same actors saved as trained on the wind cue of the code before env.wind_estimate: the wind sensed at
+    the decision (what every v1 and v2 file flew)."""
+    return dict(payload, env=dict(payload["env"], wind_estimate="sensed"),
+                layout_signature=layout_signature(payload["layout"]))
 
 
 def as_v1(payload: dict) -> dict:
@@ -458,6 +467,7 @@ def _flight(payload: dict, rounds: int = 2, seed: int = 0):
 
 def test_v1_actors_are_migrated_and_fly_as_the_v3_file(tiny_ckpt, tmp_path):
     actor2, v2 = load_actors(tiny_ckpt)  # v3, the current format
+    v2 = as_sensed(v2)
     v1 = as_v1(v2)
     assert sum(s for _, s in v1["layout"]) == v2["actor"]["obs_dim"] + 3 * int(v2["env"]["neighbors"])
     m = migrate_actors(v1, "v1")

@@ -87,6 +87,7 @@ class GliderClusterEnv(EnvBase):
         self.lost = torch.zeros(B, N, dtype=torch.bool, device=self.device)
         self.doomed = torch.zeros(B, N, dtype=torch.bool, device=self.device)  # lost at lose[1] s
         self.a_prev, self.d_prev = z(B, N), z(B, N)
+        self.wind_mean = z(2, B, N)  # m/s, the sensed wind averaged over the decisions since launch
         self.min_sep = z(B, N)  # m, running minimum distance to the nearest other aircraft (over time)
         # pair matrices [other j, cluster b, aircraft i]: the others on the leading axis (fast reductions on CPU)
         self.pair_hit = torch.zeros(N, B, N, dtype=torch.bool, device=self.device)
@@ -149,6 +150,7 @@ class GliderClusterEnv(EnvBase):
         zero = torch.zeros(B, self.n_agents, device=self.device)
         terms = {"r_d": zero, "r_u": zero, "r_f": zero, "r_a": zero}
         wind = self._wind_now()
+        self.wind_mean = torch.where(mask.view(1, B, 1), torch.stack(wind), self.wind_mean)  # launch: the first reading
         self._wind_cache = (wind_key(self.x, self.y, self.t, self.wind.version), wind)
         return self._pack(self._outputs(terms, dist_km, d, zero.bool(), wind=wind), with_reward=False)
 
@@ -205,6 +207,8 @@ class GliderClusterEnv(EnvBase):
         self.d_prev, self.a_prev = d, a
         total = rc.K1 * r_d + rc.K2 * r_u + r_f + r_a  # Eq. 8 plus r_f and r_a
         wind = self._wind_now()
+        k = self.t.to(self.x.dtype).view(1, B, 1)  # decisions since launch: the mean of k + 1 readings
+        self.wind_mean = self.wind_mean + (torch.stack(wind) - self.wind_mean) / (k + 1)
         terms = {"r_d": r_d, "r_u": r_u, "r_f": r_f, "r_a": r_a}
         return self._outputs(terms, dist_km, d, done, total, wind), wind
 
@@ -250,8 +254,10 @@ class GliderClusterEnv(EnvBase):
         """What the aircraft sense and broadcast at the current state: observation, datalink, mission."""
         wx, wy = self._wind_now() if wind is None else wind
         cphi, sphi = torch.cos(self.phi), torch.sin(self.phi)  # once per step, for every feature
+        wcx, wcy = (wx, wy) if self.cfg.wind_estimate == "sensed" else self.wind_mean.unbind(0)  # the wind cue
         s = dict(x=self.x, y=self.y, z=self.z, phi=self.phi, r=self.r, xf=self.xf, yf=self.yf, a_prev=self.a_prev,
-                 cphi=cphi, sphi=sphi, gvx=self.cfg.v_xy * cphi + wx, gvy=self.cfg.v_xy * sphi + wy, dist_km=dist_km)
+                 wcx=wcx, wcy=wcy, cphi=cphi, sphi=sphi, gvx=self.cfg.v_xy * cphi + wx, gvy=self.cfg.v_xy * sphi + wy,
+                 dist_km=dist_km)
         pairs = dict(rx=self._rx, ry=self._ry, pd=self._pd, slot=self._slot)
         obs, self._neighbor_index = observation.encode(self.cfg, s, pairs, self.r_max)
         out = {"observation": obs}

@@ -54,12 +54,16 @@ class Layout:
         return [[n, s] for n, s in self.entries]
 
     def signature(self) -> str:
-        return layout_signature(self.entries)
+        """The layout's entries and, where it is not the sensed wind, what the wind cue estimates: actors trained
+        on one cue are refused on the other."""
+        sensed = "wind_cue" not in self or self.cfg.wind_estimate == "sensed"
+        mark = [] if sensed else [("wind_estimate", self.cfg.wind_estimate)]
+        return layout_signature(list(self.entries) + mark)
 
     # ------------------------------------------------------------------ decoders (SI units)
     def own_state(self, obs: torch.Tensor) -> dict:
         """The aircraft's own state from its observation: x, y, xf, yf (m), phi (rad), r (rad/s), t_go (s)
-        and the sensed wind wx, wy (m/s: the wind cue, else ground velocity less air velocity)."""
+        and the wind wx, wy (m/s: the wind cue, env.wind_estimate, else ground velocity less air velocity)."""
         c, v = self.cfg, self.cfg.v_xy
         pos, hd, tgt = self.get(obs, "position_xyz"), self.get(obs, "heading_cos_sin"), self.get(obs, "target_xy")
         st = dict(x=(pos[..., 0] + 1) * 0.5 * c.space_x, y=(pos[..., 1] + 1) * 0.5 * c.space_y,
@@ -95,7 +99,7 @@ class Layout:
 
 
     def mission(self, x: torch.Tensor) -> dict:
-        """The mission broadcast (mission_layout) in SI units: x, y (m), phi (rad), the wind each senses wx, wy
+        """The mission broadcast (mission_layout) in SI units: x, y (m), phi (rad), the wind cue each has wx, wy
         (m/s), lost (bool), target (index) [..., N] of every aircraft in callsign order; tx, ty (m), value [..., M] of the target set; t_go (s) [...]."""
         g = lambda n: self.get(x, n)  # noqa: E731
         return dict(x=g("cluster_x"), y=g("cluster_y"), phi=g("cluster_heading"), wx=g("cluster_wind_x"),
@@ -196,7 +200,8 @@ def _track_blocks(cfg, s: dict, pairs: dict, k: int, r_max: float, intent: bool)
 def encode(cfg: ScenarioConfig, s: dict, pairs: dict, r_max: float):
     """Each aircraft's observation [B, N, width] in the order of `observation_layout`, and the indices of
     the neighbours it shows [B, N, k] (None without neighbours). s: the cluster's state [B, N] (x, y, z,
-    xf, yf in m; phi rad, cphi, sphi its cosine and sine; r rad/s; a_prev; gvx, gvy ground velocity m/s; dist_km); pairs: the [j, b, i]
+    xf, yf in m; phi rad, cphi, sphi its cosine and sine; r rad/s; a_prev; gvx, gvy ground velocity m/s; wcx, wcy
+    the wind cue m/s, env.wind_estimate; dist_km); pairs: the [j, b, i]
     offsets rx, ry and distances pd (m) and the slot index."""
     v = cfg.v_xy
     x, y, z, phi, r = s["x"], s["y"], s["z"], s["phi"], s["r"]
@@ -215,8 +220,7 @@ def encode(cfg: ScenarioConfig, s: dict, pairs: dict, r_max: float):
          (cphi * dx + sphi * dy) / total, (-sphi * dx + cphi * dy) / total,  # target in the body frame
          dist / total, torch.cos(los), torch.sin(los),
          (path_left - dist) / EXCESS_SCALE, t_go / cfg.t_f, s["a_prev"]]
-    # wind estimate from onboard sensing: ground velocity minus air velocity
-    ex, ey = gvx - v * cphi, gvy - v * sphi
+    ex, ey = s["wcx"], s["wcy"]  # m/s, the wind cue (env.wind_estimate)
     ax, ay = dx - ex * t_go, dy - ey * t_go  # m, aim point that cancels the estimated drift
     aim = torch.hypot(ax, ay)
     if cfg.wind_cue:
@@ -262,7 +266,7 @@ def encode_mission(cfg: ScenarioConfig, s: dict) -> torch.Tensor:
     and sine cphi, sphi, ground velocity gvx, gvy (m/s), lost (bool),
     target (index) [B, N]; targets [B, M, 2] (m), values [B, M]; z (m) [B, N]."""
     B, N = s["x"].shape
-    wx, wy = s["gvx"] - cfg.v_xy * s["cphi"], s["gvy"] - cfg.v_xy * s["sphi"]  # sensed: ground less air velocity
+    wx, wy = s["wcx"], s["wcy"]  # m/s, the wind cue (env.wind_estimate)
     row = torch.cat([s["x"], s["y"], s["phi"], wx, wy, s["lost"].to(s["x"].dtype), s["target"].to(s["x"].dtype),
                      s["targets"][..., 0], s["targets"][..., 1], s["values"], s["z"][:, :1] / cfg.v_z], -1)
     return row.unsqueeze(1).expand(B, N, row.shape[-1]).clone()

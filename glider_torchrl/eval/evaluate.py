@@ -46,7 +46,7 @@ def check_compatible(payload: dict, env, source: str) -> None:
     if payload.get("layout_signature") != env.layout.signature():
         raise CheckpointError(
             f"{source} was trained on another observation layout ({payload.get('layout')}) than this env's "
-            f"({env.layout.to_list()}); match env.neighbors/env.wind_cue/env.arc_features to the training config")
+            f"({env.layout.to_list()}); match env.neighbors/env.wind_cue/env.wind_estimate/env.arc_features to the training config")
 
 
 @torch.no_grad()

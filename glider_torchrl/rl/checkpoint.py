@@ -84,11 +84,13 @@ def migrate_actors(payload: dict, source: str) -> dict:
     """actors.pt of any earlier format, as the current one (v3). v2 -> v3: the onboard layers' options move from
     "env" to "onboard" under their new names (removed.RENAMED). v1 -> v2: the datalink entries leave the
     observation layout (the actors always read the features before them). Every step: the fields of removed
-    options go, where they hold the value the current code flies; otherwise the file is refused."""
+    options go, where they hold the value the current code flies; otherwise the file is refused; the fields added
+    since take the value it was saved with (removed.ADDED)."""
     fmt = payload.get("format") if isinstance(payload, dict) else None
     if fmt == ACTORS_FORMAT:
         out = dict(payload)
         _drop_removed(out, source)
+        out["env"] = renamed({"env": out["env"]})["env"]  # the fields added since it was saved
         return out
     if fmt == ACTORS_V2:
         out = dict(payload)

@@ -45,6 +45,10 @@ class ScenarioConfig:
     neighbors: int = 3  # k nearest neighbours in each actor's observation
     neighbor_scale: float = 20000.0  # m, relative neighbour positions are divided by this
     wind_cue: bool = True  # observe ground velocity minus air velocity (onboard air data + GNSS)
+    # the wind cue (and the aim point and arcs built on it): "sensed", ground velocity less air velocity now;
+    # "mean", that sensed wind averaged over the decisions since launch: the gusts average out over the drift still
+    # to come, and the planner's miss falls by a fifth (docs/results.md, "The wind cue")
+    wind_estimate: str = "mean"
     arc_features: bool = True  # observe the two excess-burning arcs to the aim point and their flight director
     # who flies to which target (the paper's future work): "preassigned" draws one reachable target per aircraft
     # (the paper's setting); "random", "launch" and "dynamic" give each cluster a set of N targets (that draw,
@@ -62,6 +66,7 @@ class ScenarioConfig:
     compile: bool = False  # torch.compile the step: faster at large B, costs a compile at start
 
     ASSIGNMENTS = ("preassigned", "random", "launch", "dynamic")
+    WIND_ESTIMATES = ("sensed", "mean")
 
     @property
     def t_f(self) -> float:
@@ -126,6 +131,8 @@ class ScenarioConfig:
         check(int(self.neighbors) >= 0 and (int(self.agents) >= 2 or int(self.neighbors) == 0),
               p + "neighbors", self.neighbors, "integer >= 0, and 0 for a single aircraft")
         check(self.neighbor_scale > 0, p + "neighbor_scale", self.neighbor_scale, "> 0 m")
+        check(self.wind_estimate in self.WIND_ESTIMATES, p + "wind_estimate", self.wind_estimate,
+              f"one of {list(self.WIND_ESTIMATES)}")
         check(self.assignment in self.ASSIGNMENTS, p + "assignment", self.assignment, f"one of {list(self.ASSIGNMENTS)}")
         values = list(self.target_values)
         check(not values or (len(values) == int(self.agents) and all(float(v) > 0 for v in values)),
