@@ -1244,6 +1244,50 @@ def test_wind_enters_the_observation_only_through_the_sensed_features():
                                rtol=0, atol=1e-5)
 
 
+def test_wind_cue_is_the_sensed_wind_averaged_since_launch():
+    """env.wind_estimate=mean: after k decisions the cue is the mean of the k + 1 winds at the aircraft at the
+    decision instants (evaluated here from the field itself), a cluster reset mid-flight starts its mean afresh,
+    and env.wind_estimate=sensed gives the wind at the decision."""
+    gusty = {"mode": "gusty", "max": 30}
+    env = make_env(agents=3, clusters=2, wind=gusty)
+    now = make_env(agents=3, clusters=2, wind=gusty, wind_estimate="sensed")
+    scn = env.sample_scenario()
+    td, td_now = env.load_scenario(scn), now.load_scenario(scn)  # one scenario, wind field included
+    DT = env.cfg.dt  # s
+    readings = []
+    for k, a in enumerate(action_stream(6, 2, 3, seed=4, scale=1.0)):
+        t = torch.full((2, 1), k * DT)
+        readings.append(torch.stack(env.wind(env.x, env.y, t), -1))  # m/s, [B, N, 2]
+        cue = env.layout.get(td["agents", "observation"], "wind_cue") * 30.0
+        torch.testing.assert_close(cue, torch.stack(readings).mean(0), rtol=0, atol=1e-4)
+        _, td = act(env, td, a)
+    assert not torch.allclose(readings[0], readings[-1], atol=0.5)  # the gusts moved the wind: the mean is not it
+    keep = torch.tensor([True, False])
+    td_in = td.clone()
+    td_in.set("_reset", (~keep).unsqueeze(-1))
+    td = env.reset(td_in)
+    cue = env.layout.get(td["agents", "observation"], "wind_cue") * 30.0
+    fresh = torch.stack(env.wind(env.x, env.y, (env.t.to(env.x.dtype) * DT).unsqueeze(-1)), -1)
+    torch.testing.assert_close(cue[1], fresh[1], rtol=0, atol=1e-4)  # the reset cluster: its first reading
+    assert not torch.allclose(cue[0], fresh[0], atol=1e-3)  # the kept one: still its mean since launch
+    # sensed: the wind at each decision
+    for a in action_stream(3, 2, 3, seed=5, scale=1.0):
+        _, td_now = act(now, td_now, a)
+        wind = torch.stack(now.wind(now.x, now.y, (now.t.to(now.x.dtype) * DT).unsqueeze(-1)), -1)
+        torch.testing.assert_close(now.layout.get(td_now["agents", "observation"], "wind_cue") * 30.0, wind,
+                                   rtol=0, atol=1e-4)
+
+
+def test_the_wind_estimate_is_checked_and_in_the_layout_signature():
+    with pytest.raises(ConfigError, match=r"env.wind_estimate='filtered' is invalid.*sensed.*mean"):
+        make_env(wind_estimate="filtered")
+    mean, sensed = make_env(), make_env(wind_estimate="sensed")
+    assert mean.layout.entries == sensed.layout.entries  # the same features, read as another estimate
+    assert mean.layout.signature() != sensed.layout.signature()  # actors of one cue are refused on the other
+    blind = make_env(wind_cue=False), make_env(wind_cue=False, wind_estimate="sensed")
+    assert blind[0].layout.signature() == blind[1].layout.signature()  # no cue, nothing to tell apart
+
+
 # ---------------------------------------------------------------------------------------- 13. trajectory
 def test_trajectory_recording():
     env = make_env(agents=3, clusters=2, record=True, wind={"mode": "gusty"})
