@@ -136,7 +136,7 @@ def turn_then_straight_length(px, py, phi, tx, ty, radius):
 
 class Aircraft:
     __slots__ = ("x", "y", "x0", "y0", "z", "phi", "r", "xf", "yf", "a_prev", "d_prev", "min_sep", "out", "hits",
-                 "gvx", "gvy", "wx", "wy", "dist_km", "d")
+                 "gvx", "gvy", "wx", "wy", "wmx", "wmy", "dist_km", "d")
 
     def __init__(self, x, y, phi, xf, yf, z):
         self.x, self.y, self.phi, self.xf, self.yf, self.z = x, y, phi, xf, yf, z
@@ -145,7 +145,7 @@ class Aircraft:
         self.min_sep = math.inf
         self.out = False
         self.hits = set()
-        self.gvx = self.gvy = self.wx = self.wy = self.dist_km = self.d = 0.0
+        self.gvx = self.gvy = self.wx = self.wy = self.wmx = self.wmy = self.dist_km = self.d = 0.0
 
 
 class LoopCluster:
@@ -274,6 +274,7 @@ class LoopCluster:
         for ac in acs:  # ground velocity and wind at the new state, Eqs. 4-5
             ac.z = z
             ac.wx, ac.wy = self.wind(ac.x, ac.y, tw)
+            ac.wmx, ac.wmy = ac.wmx + (ac.wx - ac.wmx) / (self.t + 1), ac.wmy + (ac.wy - ac.wmy) / (self.t + 1)
             ac.gvx, ac.gvy = c.v_xy * math.cos(ac.phi) + ac.wx, c.v_xy * math.sin(ac.phi) + ac.wy
             ac.dist_km = math.sqrt((ac.x - ac.xf) ** 2 + (ac.y - ac.yf) ** 2) / 1000.0
             ac.d = abs(z / c.v_z * c.v_xy / 1000.0 - ac.dist_km)
@@ -327,7 +328,7 @@ class LoopCluster:
              ac.xf / c.space_x * 2 - 1, ac.yf / c.space_y * 2 - 1, ac.r / self.r_max, ac.gvx / v, ac.gvy / v,
              (cphi * dx + sphi * dy) / total, (-sphi * dx + cphi * dy) / total, dist / total,
              math.cos(los), math.sin(los), (path_left - dist) / EXCESS_SCALE, t_go / c.t_f, ac.a_prev]
-        ex, ey = ac.gvx - v * cphi, ac.gvy - v * sphi
+        ex, ey = (ac.gvx - v * cphi, ac.gvy - v * sphi) if c.wind_estimate == "sensed" else (ac.wmx, ac.wmy)
         ax, ay = dx - ex * t_go, dy - ey * t_go
         aim = math.sqrt(ax * ax + ay * ay)
         if c.wind_cue:
