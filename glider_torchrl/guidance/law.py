@@ -1,8 +1,8 @@
 """The range-excess law: fly an air path of exactly the remaining length that ends at the aim point.
 
 1. Remaining air path L = v_xy t_go (t_go = z / v_z) and the wind-corrected aim point A = target - w t_go,
-   w the sensed wind (ground velocity - air velocity). In a steady wind A is fixed in the air frame, so
-   the task is an air path of length exactly L that ends at A. Its range excess is E = L - D.
+   w the wind cue (ground velocity - air velocity, averaged since launch: env.wind_estimate). In a steady wind
+   A is fixed in the air frame, so the task is an air path of length exactly L that ends at A. Its range excess is E = L - D.
 2. Excess matching: the circular arc of length L from the aircraft to A leaves the line of sight (LOS) at
    theta with theta / sin(theta) = L / D (sim.dynamics.arc_half_angle). Commanded heading psi = LOS + s theta,
    s the side the nose is on, with the arc's own turn rate 2 v sin(theta) / D fed forward. When L <= D, or
