@@ -256,10 +256,11 @@ def test_old_onboard_names_fail_giving_the_new_one():
 
 def test_a_saved_config_of_the_old_names_reads_as_the_new():
     """A run's config.yaml from before the rename (resume reads it): the old env.* keys move to onboard.* with
-    their values, the rest stays where it was."""
+    their values, the rest stays where it was, and the fields added since take the value it flew (the wind cue of
+    then: the wind sensed now)."""
     old = {"env": {"agents": 12, "shield": False, "shield_switch_m": 800.0, "conflict_map": True},
            "reward": {"K1": 0.5}}
-    assert renamed(old) == {"env": {"agents": 12}, "reward": {"K1": 0.5},
+    assert renamed(old) == {"env": {"agents": 12, "wind_estimate": "sensed"}, "reward": {"K1": 0.5},
                             "onboard": {"layers": False, "switch_m": 800.0, "conflict_map": True}}
 
 

@@ -552,6 +552,7 @@ def test_reference_actors_are_v1_and_fly_after_migration():
     actor, payload = load_actors(REFERENCE)
     assert payload["format"] == ACTORS_FORMAT
     assert payload["layout"] == observation_layout(ScenarioConfig()).to_list()
+    assert payload["env"]["wind_estimate"] == "sensed"  # the cue it was trained on, though the default is the mean
     env = _flight(payload, rounds=1, seed=2024)
     check_compatible(payload, env.base_env, str(REFERENCE))
     metrics, _ = fly(env, actor, seed=2024)
@@ -565,6 +566,17 @@ def test_reference_actors_are_v1_and_fly_after_migration():
     straight_miss = rollout_metrics(ro)["mean_miss_km"]
     assert straight_miss > 3.0
     assert metrics["max_miss_km"] < 5.0 and metrics["mean_miss_km"] < 1.0
+
+
+def test_actors_of_one_wind_cue_are_refused_on_the_other_by_name():
+    """The reference actors were trained on the wind sensed now: an env on the mean since launch refuses them and
+    names the option that flies them."""
+    _, payload = load_actors(REFERENCE)
+    env = GliderClusterEnv(dict(payload["env"], wind_estimate="mean", clusters=1), {"max": 30}, RewardConfig())
+    with pytest.raises(CheckpointError, match=r"env.wind_estimate=sensed; this env's is mean"):
+        check_compatible(payload, env, str(REFERENCE))
+    check_compatible(payload, GliderClusterEnv(dict(payload["env"], clusters=1), {"max": 30}, RewardConfig()),
+                     str(REFERENCE))  # its own cue flies
 
 
 # ---------------------------------------------------------------------- the planner switch's figures

@@ -61,8 +61,7 @@ class GliderClusterEnv(EnvBase):
         self.datalink = observation.datalink_layout(c) if datalink else None
         self.mission = observation.mission_layout(c) if c.assignment != "preassigned" else None
         self.lose = loss_event(lose, N, c.t_f)
-        self.max_steps = c.steps
-        self.r_max = c.yaw_rate_max
+        self.max_steps, self.r_max = c.steps, c.yaw_rate_max
         self.rng, self.loss_rng = torch.Generator(device=self.device), torch.Generator(device=self.device)
         self._set_seed(seed)
         self.wind = WindField(self.wind_cfg, B, self.device)
@@ -133,17 +132,12 @@ class GliderClusterEnv(EnvBase):
         if self.lose is not None:  # k aircraft per cluster, uniformly
             draw = torch.rand(B, self.n_agents, generator=self.loss_rng, device=self.device)
             self.doomed[mask] = (draw.argsort(-1).argsort(-1) < self.lose[0])[mask]
-        self.z[mask] = self.cfg.z0
-        self.r[mask] = 0.0
-        self.a_prev[mask] = 0.0
-        self.t[mask] = 0
+        self.z[mask], self.r[mask], self.a_prev[mask], self.t[mask] = self.cfg.z0, 0.0, 0.0, 0
         dist_km = reward.horizontal_distance_km(self.x, self.y, self.xf, self.yf)
         d = reward.path_error_km(self.z, dist_km, self.cfg.v_xy, self.cfg.v_z)
         self.d_prev[mask] = d[mask]
-        sep = self._separation()[0]  # N == 1: inf
-        self.min_sep[mask] = sep[mask]
-        self.pair_hit[:, mask] = False
-        self.out[mask] = False
+        self.min_sep[mask] = self._separation()[0][mask]  # N == 1: inf
+        self.pair_hit[:, mask], self.out[mask] = False, False
         if self.recording is not None and bool(mask.all()):
             self.recording = Recorder()
             self.recording.add(self, torch.zeros_like(self.x), self._wind_now())

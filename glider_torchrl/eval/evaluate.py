@@ -44,6 +44,10 @@ def check_compatible(payload: dict, env, source: str) -> None:
         raise CheckpointError(f"{source}: its actors were built for agents={n}, but the evaluation has "
                               f"agents={env.n_agents}; load them with load_actors(..., agents={env.n_agents})")
     if payload.get("layout_signature") != env.layout.signature():
+        trained = (payload.get("env") or {}).get("wind_estimate")
+        if payload.get("layout") == env.layout.to_list() and trained != env.cfg.wind_estimate:
+            raise CheckpointError(f"{source} was trained on the wind cue env.wind_estimate={trained}; this env's is "
+                                  f"{env.cfg.wind_estimate}: fly it with env.wind_estimate={trained}")
         raise CheckpointError(
             f"{source} was trained on another observation layout ({payload.get('layout')}) than this env's "
             f"({env.layout.to_list()}); match env.neighbors/env.wind_cue/env.wind_estimate/env.arc_features to the training config")

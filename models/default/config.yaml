@@ -35,22 +35,13 @@ env:
   neighbors: 3
   neighbor_scale: 20000.0
   wind_cue: true
+  wind_estimate: mean
   arc_features: true
   assignment: preassigned
   target_values: []
   area_scale: 1.0
   record: false
   compile: false
-onboard:
-  layers: true
-  fence_m: 500.0
-  fence_s: 60.0
-  switch_m: 1000.0
-  switch_s: 100.0
-  compile: true
-  conflict_map: true
-  assign_every_s: 10.0
-  assign_switch_km: 1.0
 wind:
   mode: gusty
   max: 30.0
@@ -128,6 +119,20 @@ teacher:
   agents: []
   clone: null
   noise: 0.2
+onboard:
+  layers: true
+  fence_m: 500.0
+  fence_s: 60.0
+  switch_m: 600.0
+  switch_s: 100.0
+  separation_m: 600.0
+  separation_s: 10.0
+  separation_dense_s: 15.0
+  dense_per_1000km2: 4.5
+  compile: true
+  conflict_map: true
+  assign_every_s: 10.0
+  assign_switch_km: 1.0
 agents: 12
 episodes: 640
 seed: 0
