@@ -1,4 +1,5 @@
-"""The one table of options measured as no gain (or fixed) and removed, and of keys that changed name.
+"""The one table of options measured as no gain (or fixed) and removed, of keys that changed name, and of fields
+added since files were saved without them (the value those files flew).
 
 Every reader takes it from here: the command line refuses a removed option with its reason
 (config.check_overrides), `resume` refuses a run saved with one (train.py), and an actors.pt saved with one

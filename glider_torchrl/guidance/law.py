@@ -2,7 +2,8 @@
 
 1. Remaining air path L = v_xy t_go (t_go = z / v_z) and the wind-corrected aim point A = target - w t_go,
    w the wind cue (ground velocity - air velocity, averaged since launch: env.wind_estimate). In a steady wind
-   A is fixed in the air frame, so the task is an air path of length exactly L that ends at A. Its range excess is E = L - D.
+   A is fixed in the air frame, so the task is an air path of length exactly L that ends at A. Its range
+   excess is E = L - D.
 2. Excess matching: the circular arc of length L from the aircraft to A leaves the line of sight (LOS) at
    theta with theta / sin(theta) = L / D (sim.dynamics.arc_half_angle). Commanded heading psi = LOS + s theta,
    s the side the nose is on, with the arc's own turn rate 2 v sin(theta) / D fed forward. When L <= D, or
