@@ -1253,11 +1253,13 @@ def test_wind_cue_is_the_sensed_wind_averaged_since_launch():
     now = make_env(agents=3, clusters=2, wind=gusty, wind_estimate="sensed")
     scn = env.sample_scenario()
     td, td_now = env.load_scenario(scn), now.load_scenario(scn)  # one scenario, wind field included
-    DT = env.cfg.dt  # s
+
+    def field_wind(e):  # m/s, [B, N, 2]: the field itself at each aircraft, at the current decision instant
+        return torch.stack(e.wind(e.x, e.y, (e.t.to(e.x.dtype) * e.cfg.dt).unsqueeze(-1)), -1)
+
     readings = []
-    for k, a in enumerate(action_stream(6, 2, 3, seed=4, scale=1.0)):
-        t = torch.full((2, 1), k * DT)
-        readings.append(torch.stack(env.wind(env.x, env.y, t), -1))  # m/s, [B, N, 2]
+    for a in action_stream(6, 2, 3, seed=4, scale=1.0):
+        readings.append(field_wind(env))
         cue = env.layout.get(td["agents", "observation"], "wind_cue") * 30.0
         torch.testing.assert_close(cue, torch.stack(readings).mean(0), rtol=0, atol=1e-4)
         _, td = act(env, td, a)
@@ -1267,15 +1269,14 @@ def test_wind_cue_is_the_sensed_wind_averaged_since_launch():
     td_in.set("_reset", (~keep).unsqueeze(-1))
     td = env.reset(td_in)
     cue = env.layout.get(td["agents", "observation"], "wind_cue") * 30.0
-    fresh = torch.stack(env.wind(env.x, env.y, (env.t.to(env.x.dtype) * DT).unsqueeze(-1)), -1)
+    fresh = field_wind(env)
     torch.testing.assert_close(cue[1], fresh[1], rtol=0, atol=1e-4)  # the reset cluster: its first reading
     assert not torch.allclose(cue[0], fresh[0], atol=1e-3)  # the kept one: still its mean since launch
     # sensed: the wind at each decision
     for a in action_stream(3, 2, 3, seed=5, scale=1.0):
         _, td_now = act(now, td_now, a)
-        wind = torch.stack(now.wind(now.x, now.y, (now.t.to(now.x.dtype) * DT).unsqueeze(-1)), -1)
-        torch.testing.assert_close(now.layout.get(td_now["agents", "observation"], "wind_cue") * 30.0, wind,
-                                   rtol=0, atol=1e-4)
+        torch.testing.assert_close(now.layout.get(td_now["agents", "observation"], "wind_cue") * 30.0,
+                                   field_wind(now), rtol=0, atol=1e-4)
 
 
 def test_the_wind_estimate_is_checked_and_in_the_layout_signature():
