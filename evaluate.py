@@ -64,6 +64,10 @@ def main(cfg: DictConfig) -> None:
             payload = load_actors(checkpoint)[1]
             cfg = _with_checkpoint_scenario(cfg, payload["env"], payload["onboard"])
         ec = to_object(cfg, fit_neighbors=checkpoint is None)  # actors keep the k they were trained with
+        if ec.threads:
+            import torch
+
+            torch.set_num_threads(ec.threads)
         evaluate(ec.env, ec.wind, ec.reward, policy=ec.policy, checkpoint=checkpoint, rounds=ec.rounds,
                  seed=ec.seed, out_dir=out_dir, report_path=ec.report, figures=ec.figures,
                  trajectories=ec.trajectories, device=ec.device, baseline=ec.baseline,

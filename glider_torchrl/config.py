@@ -118,10 +118,13 @@ class EvaluateConfig:
     # timing is a large share of an evaluation on a CPU
     latency_repeats: int = 200
     device: str = "cpu"
+    # torch intra-op threads, 0 = torch's default (every core): 1 each where several evaluations share the cores
+    threads: int = 0
     events: FlightEvents = field(default_factory=FlightEvents)
 
     def validate(self) -> "EvaluateConfig":
         check(self.rounds >= 1, "rounds", self.rounds, "integer >= 1")
+        check(self.threads >= 0, "threads", self.threads, "integer >= 0 (0: torch's default)")
         check(self.latency_repeats >= 0, "latency_repeats", self.latency_repeats, "integer >= 0 (0: not timed)")
         check(self.policy in ("learned", "baseline", "both"), "policy", self.policy, "learned, baseline or both")
         check(self.baseline in BASELINE_NAMES, "baseline", self.baseline, " or ".join(BASELINE_NAMES))

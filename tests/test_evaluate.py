@@ -90,10 +90,11 @@ def _pair_geometry(pos, radius_m):
 @pytest.mark.slow
 def test_tiny_checkpoint_evaluates_and_writes_everything(tiny_ckpt, tmp_path):
     out = tmp_path / "eval"
-    r = run("evaluate.py", f"checkpoint={tiny_ckpt}", "rounds=6", "policy=both", f"hydra.run.dir={out}")
+    r = run("evaluate.py", f"checkpoint={tiny_ckpt}", "rounds=6", "policy=both", "threads=1", f"hydra.run.dir={out}")
     assert r.returncode == 0, r.stderr[-3000:]
     report = json.loads((out / "report.json").read_text())
     assert report["rounds"] == 6 and report["agents"] == 3
+    assert report["policies"]["learned"]["scenario"]["torch_threads"] == 1  # threads= sets torch's
     z = np.load(out / "trajectories.npz")
     steps = 10  # tiny: t_f = 100 s, dt = 10 s
     assert z["learned/position"].shape == (6, steps + 1, 3, 3)

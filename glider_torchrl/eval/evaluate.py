@@ -190,7 +190,8 @@ def evaluate(env_cfg, wind_cfg: WindConfig, reward_cfg, *, policy: str, checkpoi
                                                                       "onboard_layers": False})
     scenario = {"env": asdict(env_cfg), "onboard": asdict(onboard), "wind": vars(wind_cfg),
                 "reward": vars(reward_cfg), "seed": seed, "t_f_s": scn.t_f, "decisions": scn.steps,
-                "yaw_rate_max_rad_s": scn.yaw_rate_max, "lose_aircraft": None if lose is None else list(lose)}
+                "yaw_rate_max_rad_s": scn.yaw_rate_max, "lose_aircraft": None if lose is None else list(lose),
+                "torch_threads": torch.get_num_threads()}
     reports, trajs = {}, {}
     for name, (env, pol, info) in policies.items():
         metrics, traj = fly(env, pol, seed)
