@@ -90,11 +90,10 @@ def _pair_geometry(pos, radius_m):
 @pytest.mark.slow
 def test_tiny_checkpoint_evaluates_and_writes_everything(tiny_ckpt, tmp_path):
     out = tmp_path / "eval"
-    r = run("evaluate.py", f"checkpoint={tiny_ckpt}", "rounds=6", "policy=both", "threads=1", f"hydra.run.dir={out}")
+    r = run("evaluate.py", f"checkpoint={tiny_ckpt}", "rounds=6", "policy=both", f"hydra.run.dir={out}")
     assert r.returncode == 0, r.stderr[-3000:]
     report = json.loads((out / "report.json").read_text())
     assert report["rounds"] == 6 and report["agents"] == 3
-    assert report["policies"]["learned"]["scenario"]["torch_threads"] == 1  # threads= sets torch's
     z = np.load(out / "trajectories.npz")
     steps = 10  # tiny: t_f = 100 s, dt = 10 s
     assert z["learned/position"].shape == (6, steps + 1, 3, 3)
@@ -340,6 +339,14 @@ def test_mismatched_checkpoint_fails_clearly(tiny_ckpt, tmp_path):
 def test_cli_names_a_missing_checkpoint(tmp_path):
     r = run("evaluate.py", f"checkpoint={tmp_path / 'missing'}", f"hydra.run.dir={tmp_path / 'e2'}")
     assert r.returncode == 2 and "error:" in r.stderr and "not found" in r.stderr, r.stderr[-2000:]
+
+
+def test_cli_threads_sets_torchs_threads_and_the_report_records_them(tmp_path):
+    out = tmp_path / "e3"
+    r = run("evaluate.py", "policy=baseline", "agents=3", "rounds=1", "figures=false", "trajectories=false",
+            "latency_repeats=0", "threads=5", f"hydra.run.dir={out}")
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert json.loads((out / "report.json").read_text())["scenario"]["torch_threads"] == 5  # not this machine's default
 
 
 # ---------------------------------------------------------------------- any cluster size
