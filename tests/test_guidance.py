@@ -1,4 +1,6 @@
 """The classical guidance (glider_torchrl.guidance): the range-excess law, its planner and its reflexes."""
+from dataclasses import replace
+
 import pytest
 import torch
 from tensordict import TensorDict
@@ -197,7 +199,7 @@ def test_the_baseline_policy_is_a_tensordict_module_with_its_keys():
 
 def test_named_baselines_and_their_inputs():
     """policy=baseline's names: "planner" reads the datalink (intent), "law" the observation alone, "dense" is the
-    planner with other reflexes; a wrong
+    planner for dense clusters; a wrong
     name is refused naming the field and the allowed names."""
     from glider_torchrl.guidance.policy import BASELINES
 
@@ -208,9 +210,11 @@ def test_named_baselines_and_their_inputs():
     planner, law = baseline_policy(env, "planner"), baseline_policy(env, "law")
     assert ("agents", "datalink") in planner.in_keys and law.in_keys == [OBS]
     assert ("agents", "datalink") in baseline_policy(env, "broadcast").in_keys
-    # "dense": the planner's own plans, with the separation layer at 0.6 km as its only reflex
+    # "dense": the planner's plans with faded conflicts and a softer pass sense, the separation layer at 0.6 km as
+    # its only reflex
     dense = baseline_policy(env, "dense")
-    assert dense.planner.g == planner.planner.g and ("agents", "datalink") in dense.in_keys
+    assert dense.planner.g == replace(planner.planner.g, avoid_fade_mps=10.0, sense_penalty=1.0)
+    assert ("agents", "datalink") in dense.in_keys
     assert (dense.reflexes.g.escape_m, dense.reflexes.g.sep_m) == (0.0, 600.0)
     assert (planner.reflexes.g.escape_m, planner.reflexes.g.sep_m) == (600.0, 800.0)
     with pytest.raises(ValueError, match="exchanges=2 is invalid: allowed range is 1 without intent"):
@@ -222,28 +226,35 @@ def test_named_baselines_and_their_inputs():
         baseline_policy(GliderClusterEnv({"agents": 3, "clusters": 2, "neighbors": 2}, seed=0), "planner")
 
 
+def _crossing(lag_m=0.0):
+    """Two aircraft on straight tracks that cross at 45 deg 40 s ahead (27.2 km each at 680 m/s; aircraft 1
+    `lag_m` further back), each to a target straight ahead at exactly its path length: the law flies both straight."""
+    import math
+
+    c45 = math.cos(math.pi / 4)
+    env = GliderClusterEnv({"agents": 2, "clusters": 1, "neighbors": 1}, {"mode": "none"}, seed=0, datalink=True)
+    x1, y1 = 50000.0 - (27200.0 + lag_m) * c45, 40000.0 - (27200.0 + lag_m) * c45
+    scn = env.sample_scenario()
+    t = lambda v: torch.tensor([v])  # noqa: E731
+    scn.update(x0=t([22800.0, x1]), y0=t([40000.0, y1]), phi0=t([0.0, math.pi / 4]),
+               xf=t([90800.0, x1 + 68000.0 * c45]), yf=t([40000.0, y1 + 68000.0 * c45]))
+    td = env.load_scenario(scn)
+    dec = decode(env.layout, env.datalink, td[OBS], td[DATALINK])
+    return env, dec[OWN], dec[LINK]
+
+
 def test_conflict_map_sees_a_crossing_on_the_straight_plan_and_a_way_out():
     """The 45 deg crossing 40 s ahead: the straight-on plan of both aircraft is in conflict, some other
     turn-on is clear; with aircraft 1 4 km behind, the straight-on plans are clear (and most others: only
     hard turns toward the other aircraft meet it). As a transform it writes
     ("agents", "conflict_map") after the reset and every step."""
-    import math
-
     from glider_torchrl.guidance.conflict_map import ConflictMap
 
-    c45 = math.cos(math.pi / 4)
     gains = PlannerGains(avoid_m=1000.0, avoid_horizon_s=100.0, intent=True, sense=True)
     for lag, conflict in ((0.0, True), (4000.0, False)):
-        base = GliderClusterEnv({"agents": 2, "clusters": 1, "neighbors": 1}, {"mode": "none"}, seed=0, datalink=True)
-        x1, y1 = 50000.0 - (27200.0 + lag) * c45, 40000.0 - (27200.0 + lag) * c45
-        scn = base.sample_scenario()
-        t = lambda v: torch.tensor([v])  # noqa: E731
-        scn.update(x0=t([22800.0, x1]), y0=t([40000.0, y1]), phi0=t([0.0, math.pi / 4]),
-                   xf=t([90800.0, x1 + 68000.0 * c45]), yf=t([40000.0, y1 + 68000.0 * c45]))
-        td = base.load_scenario(scn)
+        base, st, nb = _crossing(lag)
         cmap = ConflictMap(base.layout, base.datalink, gains)
-        v = decode(base.layout, base.datalink, td[OBS], td[DATALINK])
-        both = cmap.conflict_map(v[OWN], v[LINK])[0]  # [2 aircraft, 2 plans]
+        both = cmap.conflict_map(st, nb)[0]  # [2 aircraft, 2 plans]
         assert both.shape == (2, 2 * cmap.plans) and cmap.width == 2 * cmap.plans
         m, regret = both[:, :cmap.plans], both[:, cmap.plans:]  # the depths, then the regrets
         assert bool((m <= 3).all())  # within three radii on the wrong side at the deepest
@@ -340,3 +351,47 @@ def test_the_first_callsign_hears_no_plan_and_keeps_the_planners_choice():
             changed += int((a[:, 1:] != b[:, 1:]).sum())
             td = env.step_and_maybe_reset(broadcast(td))[1]
     assert changed > 0
+
+
+def test_a_fading_conflict_counts_as_a_pass_wider_by_the_fade_times_its_time_ahead():
+    """The straight plans of the 45 deg crossing meet 40 s ahead (closing at 2 v sin 22.5 deg = 520 m/s, so the
+    least of distance + fade * t stays at t = 40 s for any fade below that): with avoid_fade_mps = f the straight
+    plan's depth drops by 40 f / avoid_m, and a fade that widens the pass beyond avoid_m frees it."""
+    from glider_torchrl.guidance import Planner
+
+    env, st, nb = _crossing()
+    base = PlannerGains(avoid_m=1000.0, avoid_horizon_s=100.0, intent=True)
+    depth = {}
+    for f in (0.0, 10.0, 30.0):
+        planner = Planner(env.cfg, replace(base, avoid_fade_mps=f))
+        d = planner.turn_ons(st["x"]).expand(*st["x"].shape, -1)
+        depth[f] = planner.evaluate(st, nb, d)[3][0, :, planner.straight]  # both aircraft
+    assert bool((depth[0.0] > 0.9).all())  # the tracks meet: a pass within 0.1 km
+    assert torch.allclose(depth[0.0] - depth[10.0], torch.full((2,), 0.4), atol=0.02)
+    assert bool((depth[30.0] == 0).all())  # 40 s * 30 m/s = 1.2 km: wider than avoid_m
+
+
+def test_a_pass_on_the_other_side_counts_nearer_by_the_sense_penalty():
+    """With the pass sense, a plan that passes the other aircraft on the other side than the straight plan
+    does counts as a pass sense_penalty * avoid_m nearer than it is: its depth rises by exactly that penalty
+    (the pass itself is the same plan, the same prediction)."""
+    from glider_torchrl.guidance import Planner
+
+    env, st, nb = _crossing()
+    base = PlannerGains(avoid_m=1000.0, avoid_horizon_s=100.0, intent=True, sense=True)
+    close = {}
+    for p in (2.0, 1.0):
+        planner = Planner(env.cfg, replace(base, sense_penalty=p))
+        d = planner.turn_ons(st["x"]).expand(*st["x"].shape, -1)
+        close[p] = planner.evaluate(st, nb, d, nominal_plan=planner.straight)[3][0, 0]
+    plain = Planner(env.cfg, replace(base, sense=False))
+    d = plain.turn_ons(st["x"]).expand(*st["x"].shape, -1)
+    free = plain.evaluate(st, nb, d)[3][0, 0]
+    flipped = close[2.0] != free  # the plans that pass on the other side (and within 3 avoid_m)
+    assert bool(flipped.any()) and bool((~flipped).any())
+    # depth = (R - d_eff) / R: a pass within R counted 2 R nearer is 2 deeper than itself, 1 R nearer 1 deeper
+    near = flipped & (free > 0)
+    assert bool(near.any())
+    assert torch.allclose(close[2.0][near], free[near] + 2.0, atol=1e-5)
+    assert torch.allclose(close[1.0][near], free[near] + 1.0, atol=1e-5)
+    assert torch.equal(close[1.0][~flipped], close[2.0][~flipped])

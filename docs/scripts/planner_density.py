@@ -23,7 +23,7 @@ from glider_torchrl.guidance.gains import BASELINE_REFLEXES
 from glider_torchrl.guidance.policy import BASELINES
 
 KEYS = ("mean_miss_km", "hit_rate", "tail_share", "body_mean_km", "collisions", "out_of_area", "min_separation_km",
-        "closest_approach_p1_km", "closest_approach_p5_km")
+        "closest_approach_p1_km", "closest_approach_p5_km", "closest_approach_median_km")
 
 
 def main() -> None:

@@ -41,10 +41,12 @@ class PlannerGains:
     # a plan must pass each neighbour in the sense the nominal plan does: both aircraft of a pair then
     # widen the gap on the same side
     sense: bool = False
+    sense_penalty: float = 2.0  # avoid_m: a pass on the other side counts this much nearer than it is
     # rounds of planning per decision (ClassicalPolicy): from the second on, each aircraft predicts its neighbours
     # on the turn-ons they chose in the round before (broadcast on the datalink; needs intent)
     exchanges: int = 1
     give_way: bool = False  # in those rounds, only the plans of neighbours whose callsign comes first
+    avoid_fade_mps: float = 0.0  # m/s: a predicted pass t s ahead counts as t * this wider (0: every time alike)
     w_turn: float = 0.3  # plan cost (km) per rad of turn-on
     curv_soft: float = 0.6  # plans whose arcs need more than this fraction of the yaw-rate bound ...
     w_curv: float = 1.0  # ... cost this much (km per unit beyond it): a margin for later corrections
@@ -53,7 +55,7 @@ class PlannerGains:
         check(0 < self.turn_step_deg <= self.max_turn_deg < 180, "turn_step_deg/max_turn_deg",
               (self.turn_step_deg, self.max_turn_deg), "0 < turn_step_deg <= max_turn_deg < 180 deg")
         for n in ("fine_step_deg", "reach_deg", "boundary_m", "w_boundary", "avoid_m", "w_avoid", "w_turn",
-                  "curv_soft", "w_curv"):
+                  "curv_soft", "w_curv", "avoid_fade_mps", "sense_penalty"):
             check(getattr(self, n) >= 0, n, getattr(self, n), ">= 0")
         check(self.exchanges >= 1, "exchanges", self.exchanges, ">= 1 (rounds of planning per decision)")
         check(self.exchanges == 1 or self.intent, "exchanges", self.exchanges, "1 without intent (the plans are "
@@ -73,8 +75,10 @@ BASELINES = {
     "broadcast": replace(PLANNER, exchanges=2, give_way=True),
     # the range-excess law on the observation alone: its 3 nearest neighbours on their yaw rates, 20 s ahead
     "law": PlannerGains(),
-    # the planner's plans with the separation layer alone as its reflexes (BASELINE_REFLEXES): for dense clusters
-    "dense": PLANNER,
+    # the planner for dense clusters: a pass t s ahead counts 10 t m wider, and one on the other side 1 km nearer
+    # (not 2 km: in a launch box of 48 the sense of many passes binds, and every turn flips one); the separation
+    # layer alone as its reflexes (BASELINE_REFLEXES). At 48 aircraft 5 colliding pairs against 21 (docs/results.md)
+    "dense": replace(PLANNER, avoid_fade_mps=10.0, sense_penalty=1.0),
 }
 BASELINE_NAMES = tuple(BASELINES)
 

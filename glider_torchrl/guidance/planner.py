@@ -8,7 +8,9 @@ kinematics and the same control loop in the sensed (steady) wind, and the plan o
     + w_avoid * approach of a neighbour within `avoid_m` over `avoid_horizon_s` (neighbours on their observed
       yaw rates, or with `intent` flying this law to their own targets, from the datalink)
     + w_turn * |delta| + w_curv * (arc turn rate the plan relies on beyond `curv_soft` r_max).
-With `sense`, a plan that passes a neighbour on the other side than the nominal plan counts as a conflict.
+With `sense`, a plan that passes a neighbour on the other side than the nominal plan counts as a conflict
+`sense_penalty` avoid_m nearer than its pass; with `avoid_fade_mps`, a pass t s ahead counts as t * avoid_fade_mps
+wider than predicted (the later conflicts, which later decisions still resolve, count less than the imminent).
 
 Inputs are the aircraft's own state (`Layout.own_state`) and its neighbour tracks (`Layout.tracks` of the
 observation or of the datalink) over any leading shape [...]; Python loops run over predicted time steps
@@ -157,6 +159,9 @@ class Planner:
             s.update(nx=qx, ny=qy, n_psi=n_psi_next, n_r=n_r)
             cpx, cpy = swept_closest(r0x, r0y, drx, dry)
             dist = torch.hypot(cpx, cpy)
+            if self.g.avoid_fade_mps > 0:  # a conflict further ahead counts as a wider pass: t s ahead, + fade t m
+                dist = dist + self.g.avoid_fade_mps * (s["t_ahead"] + c.dt)
+                s["t_ahead"] = s["t_ahead"] + c.dt
             if "sense" in s:  # per neighbour: nearest approach so far and the sense it passes in
                 turn = torch.sign(cpx * dry - cpy * drx)  # sign of r x dr
                 nearer = (dist < s["dmin_k"]) & live.unsqueeze(-1)
@@ -216,7 +221,7 @@ class Planner:
         const = {n: v.clone(memory_format=torch.contiguous_format) for n, v in const.items()}
         s = {n: v.clone(memory_format=torch.contiguous_format) for n, v in s.items()}
         horizon = torch.tensor(g.avoid_horizon_s, dtype=like.dtype, device=like.device)
-        watched = ("close", "dmin_k", "sense", "nx", "ny", "n_psi", "n_r", "n_tgo", "n_head", "n_turning")
+        watched = ("close", "dmin_k", "sense", "t_ahead", "nx", "ny", "n_psi", "n_r", "n_tgo", "n_head", "n_turning")
 
         def body(k, *vals):
             old = dict(zip(keys, vals))
@@ -256,17 +261,19 @@ class Planner:
             if g.sense:
                 s["dmin_k"] = torch.full(x.shape + (ns["nx"].shape[-1],), float("inf"), dtype=x.dtype, device=x.device)
                 s["sense"] = torch.zeros_like(s["dmin_k"])
+            if g.avoid_fade_mps > 0:
+                s["t_ahead"] = torch.zeros((), dtype=x.dtype, device=x.device)  # s, the predicted time of the step
         a0, s = self._predict(s, const, first, st["t_go"], watch, intent, x)
         close = s["close"]
         if watch and g.sense:
             dmin_k, sense = s["dmin_k"], s["sense"]
             # the pair keeps the sense in which its nominal paths pass (the sign of r x dv is the same seen
-            # from either aircraft): a plan that passes the other way counts as a conflict as deep as its
-            # pass is wide, so both aircraft widen the gap on the same side
+            # from either aircraft): a plan that passes the other way counts as a conflict sense_penalty avoid_m
+            # nearer than its pass, so both aircraft widen the gap on the same side
             R = g.avoid_m
             nominal = sense[..., nominal_plan : nominal_plan + 1, :]
             rule = (dmin_k[..., nominal_plan : nominal_plan + 1, :] < 3 * R) & (nominal != 0)
-            d_eff = torch.where(rule & (sense != nominal), dmin_k - 2 * R, dmin_k)  # free beyond 3 R
+            d_eff = torch.where(rule & (sense != nominal), dmin_k - g.sense_penalty * R, dmin_k)  # free beyond 3 R
             d_eff = torch.where(const["ok"].unsqueeze(-2), d_eff, torch.full_like(d_eff, float("inf"))).amin(-1)
             close = ((R - d_eff) / R).clamp_min(0.0)
         miss = torch.sqrt((s["x"] - const["xf"]) ** 2 + (s["y"] - const["yf"]) ** 2)
