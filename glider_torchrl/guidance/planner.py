@@ -160,8 +160,8 @@ class Planner:
             cpx, cpy = swept_closest(r0x, r0y, drx, dry)
             dist = torch.hypot(cpx, cpy)
             if self.g.avoid_fade_mps > 0:  # a conflict further ahead counts as a wider pass: t s ahead, + fade t m
-                dist = dist + self.g.avoid_fade_mps * (s["t_ahead"] + c.dt)
-                s["t_ahead"] = s["t_ahead"] + c.dt
+                s["t_ahead"] = s["t_ahead"] + c.dt  # s, the end of this step
+                dist = dist + self.g.avoid_fade_mps * s["t_ahead"]
             if "sense" in s:  # per neighbour: nearest approach so far and the sense it passes in
                 turn = torch.sign(cpx * dry - cpy * drx)  # sign of r x dr
                 nearer = (dist < s["dmin_k"]) & live.unsqueeze(-1)
