@@ -72,7 +72,7 @@ def main() -> None:
         geofence); the switch takes the planner's choice from the map the actors read where its radius is the
         map's (safety.stack.flight_stack). Eager: what the onboard step (rl.onboard) computes, layer by layer.
         Returns it and its map."""
-        cmap = ConflictMap(base.layout, base.datalink, BASELINES["planner"], compile=compile) if reads_map else None
+        cmap = ConflictMap(base.layout, base.datalink, BASELINES[onboard.map_baseline], compile=compile) if reads_map else None
         switch = PlannerSwitch(base.layout, base.datalink, onboard.switch_m, onboard.switch_s, compile=compile,
                                read_map=reads_map and same_gains(onboard))
         features = (lambda td: cmap(dec(td))) if reads_map else dec  # noqa: E731

@@ -1,7 +1,7 @@
 """The teacher (rl.teacher): DAgger labels, cloning, the Q-filter, and the actors reading the conflict map."""
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import asdict, replace
 
 import pytest
 import torch
@@ -15,7 +15,7 @@ from glider_torchrl.eval.evaluate import check_compatible, evaluate, fly, load_a
 from glider_torchrl.guidance.conflict_map import ConflictMap
 from glider_torchrl.guidance.policy import BASELINES
 from glider_torchrl.keys import ACTION, MAP, OBS, Q_VALUE, TEACHER
-from glider_torchrl.rl.checkpoint import CheckpointError
+from glider_torchrl.rl.checkpoint import CheckpointError, flown_onboard
 from glider_torchrl.rl.trainer import Trainer
 from glider_torchrl.safety.stack import flight_stack
 
@@ -188,13 +188,29 @@ def test_a_teacher_run_flies_its_map_in_evaluation(tmp_path):
     _evaluation_flies_the_map(cfg, tmp_path / "run", tmp_path)
 
 
-def test_conflict_map_gains_are_the_teachers():
-    cfg = tiny_config()
+@pytest.mark.parametrize("teacher", ["planner", "dense"])
+def test_conflict_map_gains_are_the_teachers(teacher):
+    cfg = tiny_config(f"teacher.baseline={teacher}")
     from glider_torchrl.safety.stack import training_stack
 
+    assert cfg.onboard.map_baseline == teacher
     env = training_stack(GliderClusterEnv(cfg.env.scenario(), seed=0, datalink=True), cfg.onboard)
     cmap = env.transform[1]  # after the decoded view
-    assert isinstance(cmap, ConflictMap) and cmap.planner.g == BASELINES["planner"]
+    assert isinstance(cmap, ConflictMap) and cmap.planner.g == BASELINES[teacher]
+
+
+def test_flight_reads_the_map_the_actors_were_trained_on():
+    """The map's planner is the checkpoint's, whatever the flight's onboard config says; a checkpoint saved before
+    the option flies the planner's map."""
+    cfg = tiny_config("teacher.baseline=dense")
+    payload = {"onboard": asdict(cfg.onboard), "actor": {"map_plans": 70}}
+    onboard = flown_onboard(payload, replace(cfg.onboard, map_baseline="planner", conflict_map=False))
+    assert onboard.map_baseline == "dense" and onboard.conflict_map
+    env = flight_stack(GliderClusterEnv(cfg.env.scenario(), seed=0, datalink=True), onboard)
+    maps = [t for t in env.transform if isinstance(t, ConflictMap)]
+    assert len(maps) == 1 and maps[0].planner.g == BASELINES["dense"] != BASELINES["planner"]
+    old = {k: v for k, v in payload["onboard"].items() if k != "map_baseline"}
+    assert flown_onboard({"onboard": old, "actor": {"map_plans": 70}}).map_baseline == "planner"
 
 
 @pytest.mark.parametrize("extra", [

@@ -8,6 +8,7 @@ defaults:
   - /teacher/teacher_schema@teacher
 onboard:
   conflict_map: true  # the actors read the planner's conflict map: its avoidance is learnable from it
+  map_baseline: ${teacher.baseline}  # the map in the teacher's terms: it shows the choice the actors are taught
 env:
   clusters: 64  # MADDPG stage: 64 episodes per iteration, so each update draws from many scenarios
 algo:

@@ -114,9 +114,12 @@ def migrate_actors(payload: dict, source: str) -> dict:
 
 def flown_onboard(payload: dict, base: OnboardConfig | None = None, **changes) -> OnboardConfig:
     """The onboard layers an actors.pt's actors fly with: `base` (default: the ones saved with them), with the
-    conflict map where the actors read one, whatever base says, and `changes`."""
-    base = from_mapping(OnboardConfig, payload["onboard"]) if base is None else base
-    return replace(base, conflict_map=int(payload["actor"].get("map_plans", 0)) > 0, **changes)
+    conflict map where the actors read one, in the planner's terms they were trained on (`map_baseline`; before
+    it was saved, "planner"), whatever base says, and `changes`."""
+    saved = from_mapping(OnboardConfig, payload["onboard"])
+    base = saved if base is None else base
+    return replace(base, conflict_map=int(payload["actor"].get("map_plans", 0)) > 0,
+                   map_baseline=saved.map_baseline, **changes)
 
 
 # ---------------------------------------------------------------------- the actors alone, rebuilt

@@ -17,7 +17,7 @@ from ..checks import check
 from ..env.cluster import GliderClusterEnv
 from ..env.decoded import Decode
 from ..guidance.conflict_map import ConflictMap
-from ..guidance.gains import PlannerGains
+from ..guidance.gains import BASELINE_NAMES, PlannerGains
 from ..guidance.policy import BASELINES
 from ..mission.transform import TargetAllocation
 from .cost import OverrideCost
@@ -50,6 +50,9 @@ class OnboardConfig:
     # the planner's conflict map beside each actor's observation (guidance.conflict_map): from it a network
     # learns the planner's avoidance; on with teacher=dagger (conf/teacher/dagger.yaml)
     conflict_map: bool = False
+    # the classical planner whose map the actors read (guidance.gains.BASELINES): the teacher's, set by
+    # conf/teacher/dagger.yaml, so the map shows the choice the actors are taught; saved with the actors
+    map_baseline: str = "planner"
     # the onboard target allocation (env.assignment=launch | dynamic; glider_torchrl.mission.allocation)
     assign_every_s: float = 10.0  # s, dynamic: the allocation is solved again every 5 decisions, and at a loss
     # km, dynamic: the cost of one aircraft changing target in flight (hysteresis): the value reached is highest
@@ -62,6 +65,8 @@ class OnboardConfig:
             check(getattr(self, f) >= 1, "onboard." + f, getattr(self, f), ">= 1 s")
         check(self.dense_per_1000km2 > 0, "onboard.dense_per_1000km2", self.dense_per_1000km2,
               "> 0 aircraft per 1000 km^2")
+        check(self.map_baseline in BASELINE_NAMES, "onboard.map_baseline", self.map_baseline,
+              " or ".join(BASELINE_NAMES))
         check(self.assign_every_s > 0, "onboard.assign_every_s", self.assign_every_s, "> 0 s")
         check(self.assign_switch_km >= 0, "onboard.assign_switch_km", self.assign_switch_km, ">= 0 km")
         return self
@@ -85,14 +90,15 @@ class OnboardConfig:
 
 
 def same_gains(onboard: OnboardConfig) -> bool:
-    """The switch's planner is the map's (BASELINES["planner"]): the switch can read its choice from the map."""
+    """The switch's planner is the map's (BASELINES[onboard.map_baseline]): the switch can read its choice from
+    the map."""
     return PlannerGains(avoid_m=onboard.switch_m, avoid_horizon_s=onboard.switch_s, intent=True,
-                        sense=True) == BASELINES["planner"]
+                        sense=True) == BASELINES[onboard.map_baseline]
 
 
 def conflict_map(env: GliderClusterEnv, onboard: OnboardConfig) -> list:
-    """The conflict map in the planner's terms: the strongest classical planner's gains (its teacher's)."""
-    return [ConflictMap(env.layout, env.datalink, BASELINES["planner"], compile=onboard.compile)] \
+    """The conflict map in the terms of the planner `onboard.map_baseline` (the actors' teacher's gains)."""
+    return [ConflictMap(env.layout, env.datalink, BASELINES[onboard.map_baseline], compile=onboard.compile)] \
         if onboard.conflict_map else []
 
 
