@@ -61,8 +61,9 @@ def main() -> None:
            for t in range(states.shape[1])]
     base = env.base_env
     fence = Geofence(base.layout, onboard.fence_m, onboard.fence_s)
-    eager = PlannerSwitch(base.layout, base.datalink, onboard.switch_m, onboard.switch_s)
-    fused = PlannerSwitch(base.layout, base.datalink, onboard.switch_m, onboard.switch_s, compile=True)
+    gains = BASELINES[onboard.map_baseline]  # the map's and the switch's planner: the actors' teacher
+    eager = PlannerSwitch(base.layout, base.datalink, onboard.switch_m, onboard.switch_s, gains=gains)
+    fused = PlannerSwitch(base.layout, base.datalink, onboard.switch_m, onboard.switch_s, compile=True, gains=gains)
     dec = Decode(base.layout, base.datalink)
     look_ahead = onboard.separation_look_ahead_s(base.cfg.density)
     sep = Separation(base.layout, onboard.separation_m, look_ahead) if onboard.separation else (lambda td: td)
@@ -72,9 +73,9 @@ def main() -> None:
         geofence); the switch takes the planner's choice from the map the actors read where its radius is the
         map's (safety.stack.flight_stack). Eager: what the onboard step (rl.onboard) computes, layer by layer.
         Returns it and its map."""
-        cmap = ConflictMap(base.layout, base.datalink, BASELINES[onboard.map_baseline], compile=compile) if reads_map else None
+        cmap = ConflictMap(base.layout, base.datalink, gains, compile=compile) if reads_map else None
         switch = PlannerSwitch(base.layout, base.datalink, onboard.switch_m, onboard.switch_s, compile=compile,
-                               read_map=reads_map and same_gains(onboard))
+                               read_map=reads_map and same_gains(onboard), gains=gains)
         features = (lambda td: cmap(dec(td))) if reads_map else dec  # noqa: E731
         return (lambda td: fence(sep(switch(actor(features(td)))))), cmap
 

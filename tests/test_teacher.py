@@ -13,11 +13,13 @@ from glider_torchrl.env.cluster import GliderClusterEnv
 from glider_torchrl.env.decoded import Decode
 from glider_torchrl.eval.evaluate import check_compatible, evaluate, fly, load_actors
 from glider_torchrl.guidance.conflict_map import ConflictMap
+from glider_torchrl.guidance.gains import PlannerGains
 from glider_torchrl.guidance.policy import BASELINES
 from glider_torchrl.keys import ACTION, MAP, OBS, Q_VALUE, TEACHER
 from glider_torchrl.rl.checkpoint import CheckpointError, flown_onboard
 from glider_torchrl.rl.trainer import Trainer
 from glider_torchrl.safety.stack import flight_stack
+from glider_torchrl.safety.switch import PlannerSwitch
 
 TINY = ["experiment=tiny", "logger=none", "progress=false", "device=cpu"]
 
@@ -209,6 +211,15 @@ def test_flight_reads_the_map_the_actors_were_trained_on():
     env = flight_stack(GliderClusterEnv(cfg.env.scenario(), seed=0, datalink=True), onboard)
     maps = [t for t in env.transform if isinstance(t, ConflictMap)]
     assert len(maps) == 1 and maps[0].planner.g == BASELINES["dense"] != BASELINES["planner"]
+    # the switch plans in the same terms, at its own radius and horizon; in the planner's, as it always has
+    switch = [t for t in env.transform if isinstance(t, PlannerSwitch)]
+    assert len(switch) == 1 and switch[0].planner.g == replace(
+        BASELINES["dense"], avoid_m=onboard.switch_m, avoid_horizon_s=onboard.switch_s)
+    planner_flight = flight_stack(GliderClusterEnv(cfg.env.scenario(), seed=0, datalink=True),
+                                  replace(onboard, map_baseline="planner"))
+    switch = [t for t in planner_flight.transform if isinstance(t, PlannerSwitch)]
+    assert switch[0].planner.g == PlannerGains(avoid_m=onboard.switch_m, avoid_horizon_s=onboard.switch_s,
+                                               intent=True, sense=True)
     old = {k: v for k, v in payload["onboard"].items() if k != "map_baseline"}
     assert flown_onboard({"onboard": old, "actor": {"map_plans": 70}}).map_baseline == "planner"
 

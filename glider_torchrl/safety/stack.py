@@ -9,7 +9,7 @@ later layer and the actors see the allocated targets. `onboard.layers=false` fli
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from torchrl.envs import Compose, TransformedEnv
 
@@ -17,13 +17,16 @@ from ..checks import check
 from ..env.cluster import GliderClusterEnv
 from ..env.decoded import Decode
 from ..guidance.conflict_map import ConflictMap
-from ..guidance.gains import BASELINE_NAMES, PlannerGains
 from ..guidance.policy import BASELINES
 from ..mission.transform import TargetAllocation
 from .cost import OverrideCost
 from .geofence import Geofence
 from .separation import Separation
 from .switch import PlannerSwitch
+
+
+# the planners the map and the switch can be in the terms of: one round of planning, neighbours on their intent
+MAP_BASELINES = tuple(n for n, g in BASELINES.items() if g.intent and g.exchanges == 1)
 
 
 @dataclass
@@ -65,8 +68,8 @@ class OnboardConfig:
             check(getattr(self, f) >= 1, "onboard." + f, getattr(self, f), ">= 1 s")
         check(self.dense_per_1000km2 > 0, "onboard.dense_per_1000km2", self.dense_per_1000km2,
               "> 0 aircraft per 1000 km^2")
-        check(self.map_baseline in BASELINE_NAMES, "onboard.map_baseline", self.map_baseline,
-              " or ".join(BASELINE_NAMES))
+        check(self.map_baseline in MAP_BASELINES, "onboard.map_baseline", self.map_baseline,
+              " or ".join(MAP_BASELINES) + " (one round of planning on the neighbours' intent)")
         check(self.assign_every_s > 0, "onboard.assign_every_s", self.assign_every_s, "> 0 s")
         check(self.assign_switch_km >= 0, "onboard.assign_switch_km", self.assign_switch_km, ">= 0 km")
         return self
@@ -90,10 +93,10 @@ class OnboardConfig:
 
 
 def same_gains(onboard: OnboardConfig) -> bool:
-    """The switch's planner is the map's (BASELINES[onboard.map_baseline]): the switch can read its choice from
-    the map."""
-    return PlannerGains(avoid_m=onboard.switch_m, avoid_horizon_s=onboard.switch_s, intent=True,
-                        sense=True) == BASELINES[onboard.map_baseline]
+    """The switch's planner (the map's planner at the switch's radius and horizon) is the map's: the switch can
+    read its choice from the map."""
+    base = BASELINES[onboard.map_baseline]
+    return replace(base, avoid_m=onboard.switch_m, avoid_horizon_s=onboard.switch_s) == base
 
 
 def conflict_map(env: GliderClusterEnv, onboard: OnboardConfig) -> list:
@@ -137,5 +140,6 @@ def flight_stack(env: GliderClusterEnv, onboard: OnboardConfig) -> TransformedEn
         layers.append(Separation(env.layout, onboard.separation_m, onboard.separation_look_ahead_s(env.cfg.density)))
     if onboard.switch:
         layers.append(PlannerSwitch(env.layout, env.datalink, onboard.switch_m, onboard.switch_s,
-                                    compile=onboard.compile, read_map=onboard.conflict_map and same_gains(onboard)))
+                                    compile=onboard.compile, read_map=onboard.conflict_map and same_gains(onboard),
+                                    gains=BASELINES[onboard.map_baseline]))
     return TransformedEnv(env, Compose(*allocation(env, onboard), *decoded(env, layers)))

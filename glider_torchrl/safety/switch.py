@@ -14,12 +14,14 @@ of its cluster), and ("agents", "switch_active") [B, N, 1], the switch flew this
 """
 from __future__ import annotations
 
+from dataclasses import replace
+
 import torch
 
 from ..env.cluster import reset_mask
 from ..env.decoded import view
 from ..env.observation import Layout
-from ..guidance.gains import LawGains, PlannerGains
+from ..guidance.gains import PLANNER, LawGains, PlannerGains
 from ..guidance.planner import Planner
 from ..keys import LATCH, LINK, MAP, OWN, SWITCH_ACTIVE
 from .layer import ActionLayer
@@ -54,17 +56,17 @@ class SwitchLatch(ActionLayer):
 
 class PlannerSwitch(SwitchLatch):
     def __init__(self, layout: Layout, datalink: Layout, switch_m: float, switch_s: float, compile: bool = False,
-                 read_map: bool = False):
-        """read_map: take the planner's own choice from ("agents", "conflict_map") (a ConflictMap of the same
-        gains in the stack) instead of predicting it again: the same decisions, half the plans."""
+                 read_map: bool = False, gains: PlannerGains = PLANNER):
+        """gains: the planner's (its radius and horizon are switch_m, switch_s); read_map: take the planner's own
+        choice from ("agents", "conflict_map") (a ConflictMap of the same gains in the stack) instead of
+        predicting it again: the same decisions, half the plans."""
         super().__init__()
         self.read_map = read_map
         if datalink is None:
             raise ValueError("PlannerSwitch needs the datalink: build the env with GliderClusterEnv(datalink=True)")
         self.layout, self.datalink = layout, datalink
-        # neighbours flown to their own targets (intent) and each conflict kept on its nominal side (sense)
-        self.planner = Planner(layout.cfg, PlannerGains(avoid_m=switch_m, avoid_horizon_s=switch_s, intent=True,
-                                                        sense=True), LawGains())
+        # the planner's: neighbours flown to their own targets (intent), each conflict kept on its nominal side
+        self.planner = Planner(layout.cfg, replace(gains, avoid_m=switch_m, avoid_horizon_s=switch_s), LawGains())
         if compile:
             self.planner.compile()
 
