@@ -213,7 +213,7 @@ def test_named_baselines_and_their_inputs():
     # "dense": the planner's plans with faded conflicts and a softer pass sense, the separation layer at 0.6 km as
     # its only reflex
     dense = baseline_policy(env, "dense")
-    assert dense.planner.g == replace(planner.planner.g, avoid_fade_mps=10.0, sense_penalty=1.0)
+    assert dense.planner.g == replace(planner.planner.g, avoid_fade_mps=10.0, sense_penalty=1.0, unavoidable_share=0.5)
     assert ("agents", "datalink") in dense.in_keys
     assert (dense.reflexes.g.escape_m, dense.reflexes.g.sep_m) == (0.0, 600.0)
     assert (planner.reflexes.g.escape_m, planner.reflexes.g.sep_m) == (600.0, 800.0)

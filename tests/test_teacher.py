@@ -222,6 +222,15 @@ def test_flight_reads_the_map_the_actors_were_trained_on():
                                                intent=True, sense=True)
     old = {k: v for k, v in payload["onboard"].items() if k != "map_baseline"}
     assert flown_onboard({"onboard": old, "actor": {"map_plans": 70}}).map_baseline == "planner"
+    # saved with the map's gains: a map whose baseline has changed since is refused, naming the field
+    assert flown_onboard({**payload, "map_gains": asdict(BASELINES["dense"])}).map_baseline == "dense"
+    then = asdict(replace(BASELINES["dense"], avoid_fade_mps=20.0))
+    with pytest.raises(CheckpointError, match="avoid_fade_mps"):
+        flown_onboard({**payload, "map_gains": then})
+
+
+def test_a_trained_run_saves_the_gains_of_its_map(trainer):
+    assert trainer.actors_payload()["map_gains"] == asdict(BASELINES[trainer.cfg.onboard.map_baseline])
 
 
 @pytest.mark.parametrize("extra", [

@@ -17,6 +17,7 @@ import torch
 from tensordict.nn import TensorDictModule
 
 from ..checks import from_mapping
+from ..guidance.gains import BASELINES, PlannerGains
 from ..removed import removed_field, renamed
 from ..safety.stack import OnboardConfig
 from .models import make_actor
@@ -117,6 +118,12 @@ def flown_onboard(payload: dict, base: OnboardConfig | None = None, **changes) -
     conflict map where the actors read one, in the planner's terms they were trained on (`map_baseline`; before
     it was saved, "planner"), whatever base says, and `changes`."""
     saved = from_mapping(OnboardConfig, payload["onboard"])
+    if int(payload["actor"].get("map_plans", 0)) and payload.get("map_gains") is not None:
+        then, now = from_mapping(PlannerGains, payload["map_gains"]), BASELINES[saved.map_baseline]
+        if then != now:
+            diff = {k: (v, getattr(now, k)) for k, v in vars(then).items() if getattr(now, k) != v}
+            raise CheckpointError(f"its actors read the conflict map of baseline {saved.map_baseline!r} as it was "
+                                  f"when they were trained; its gains have changed since (field: (then, now)): {diff}")
     base = saved if base is None else base
     return replace(base, conflict_map=int(payload["actor"].get("map_plans", 0)) > 0,
                    map_baseline=saved.map_baseline, **changes)
