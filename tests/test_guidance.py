@@ -213,7 +213,7 @@ def test_named_baselines_and_their_inputs():
     # "dense": the planner's plans with faded conflicts and a softer pass sense, the separation layer at 0.6 km as
     # its only reflex
     dense = baseline_policy(env, "dense")
-    assert dense.planner.g == replace(planner.planner.g, avoid_fade_mps=10.0, sense_penalty=1.0, unavoidable_share=0.5)
+    assert dense.planner.g == replace(planner.planner.g, avoid_fade_mps=10.0, sense_penalty=1.0)
     assert ("agents", "datalink") in dense.in_keys
     assert (dense.reflexes.g.escape_m, dense.reflexes.g.sep_m) == (0.0, 600.0)
     assert (planner.reflexes.g.escape_m, planner.reflexes.g.sep_m) == (600.0, 800.0)
@@ -395,52 +395,3 @@ def test_a_pass_on_the_other_side_counts_nearer_by_the_sense_penalty():
     assert torch.allclose(close[2.0][near], free[near] + 2.0, atol=1e-5)
     assert torch.allclose(close[1.0][near], free[near] + 1.0, atol=1e-5)
     assert torch.equal(close[1.0][~flipped], close[2.0][~flipped])
-
-
-def test_the_unavoidable_share_of_a_conflict_counts_as_set_and_stops_hiding_an_avoidable_one():
-    """sensed_depth by hand, avoid_m R = 1 km, two plans, two neighbours passed in the nominal sense: neighbour A at
-    200 m on either plan (depth 0.8 whatever the plan: unavoidable), neighbour B at 700 m on plan 0 (0.3) and clear on
-    plan 1. All of A counted, both plans are 0.8 deep and B's conflict is hidden; with share s, A counts 0.8 s."""
-    from glider_torchrl.guidance.planner import sensed_depth
-
-    dmin = torch.tensor([[200.0, 700.0], [200.0, 1500.0]])  # [J plans, k neighbours], m
-    sense, ok = torch.ones(2, 2), torch.ones(2, dtype=torch.bool)
-    depth = lambda s: sensed_depth(dmin, sense, ok, 0, 1000.0, 1.0, s)  # noqa: E731
-    assert torch.allclose(depth(1.0), torch.tensor([0.8, 0.8]))
-    assert torch.allclose(depth(0.0), torch.tensor([0.3, 0.0]))
-    assert torch.allclose(depth(0.25), torch.tensor([0.3, 0.2]))
-    assert torch.allclose(depth(0.5), torch.tensor([0.4, 0.4]))
-    unknown = sensed_depth(dmin, sense, torch.tensor([False, True]), 0, 1000.0, 1.0, 1.0)  # A's track not known
-    assert torch.allclose(unknown, torch.tensor([0.3, 0.0]))
-
-
-def test_a_head_on_pass_no_plan_escapes_counts_its_unavoidable_share():
-    """Two aircraft head-on 6 km apart, closing at 2 v: every turn-on of either passes within avoid_m, so the least
-    depth over the plans is above 0; with unavoidable_share s every plan's depth is the full one less (1 - s) times
-    that least (one neighbour: exactly), and the cheapest plan is the same."""
-    import math
-
-    from glider_torchrl.guidance import Planner
-
-    env = GliderClusterEnv({"agents": 2, "clusters": 1, "neighbors": 1}, {"mode": "none"}, seed=0, datalink=True)
-    scn = env.sample_scenario()
-    t = lambda v: torch.tensor([v])  # noqa: E731
-    scn.update(x0=t([30000.0, 36000.0]), y0=t([40000.0, 40000.0]), phi0=t([0.0, math.pi]),
-               xf=t([98000.0, -32000.0 + 68000.0]), yf=t([40000.0, 40000.0]))
-    td = env.load_scenario(scn)
-    dec = decode(env.layout, env.datalink, td[OBS], td[DATALINK])
-    st, nb = dec[OWN], dec[LINK]
-    base = PlannerGains(avoid_m=1000.0, avoid_horizon_s=100.0, intent=True, sense=True)
-    out = {}
-    for s in (1.0, 0.5, 0.0):
-        planner = Planner(env.cfg, replace(base, unavoidable_share=s))
-        d = planner.turn_ons(st["x"]).expand(*st["x"].shape, -1)
-        out[s] = planner.evaluate(st, nb, d, nominal_plan=planner.straight)
-    full = out[1.0][3][0]  # [2 aircraft, J plans]
-    least = full.amin(-1, keepdim=True)
-    assert bool((least > 0.2).all())  # no plan escapes
-    for s in (0.5, 0.0):
-        assert torch.allclose(out[s][3][0], full - (1 - s) * least, atol=1e-5)
-        assert torch.equal(out[s][1], out[1.0][1])  # the same turn-on chosen
-    with pytest.raises(ValueError, match="unavoidable_share"):
-        replace(base, sense=False, unavoidable_share=0.5).validate()

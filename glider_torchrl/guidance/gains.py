@@ -47,9 +47,6 @@ class PlannerGains:
     exchanges: int = 1
     give_way: bool = False  # in those rounds, only the plans of neighbours whose callsign comes first
     avoid_fade_mps: float = 0.0  # m/s: a predicted pass t s ahead counts as t * this wider (0: every time alike)
-    # the share of each neighbour's depth that no plan avoids (its least over the plans) that still counts, with
-    # the pass sense (1: all of it; below, a conflict no turn-on escapes does not hide one a turn-on escapes)
-    unavoidable_share: float = 1.0
     w_turn: float = 0.3  # plan cost (km) per rad of turn-on
     curv_soft: float = 0.6  # plans whose arcs need more than this fraction of the yaw-rate bound ...
     w_curv: float = 1.0  # ... cost this much (km per unit beyond it): a margin for later corrections
@@ -60,9 +57,6 @@ class PlannerGains:
         for n in ("fine_step_deg", "reach_deg", "boundary_m", "w_boundary", "avoid_m", "w_avoid", "w_turn",
                   "curv_soft", "w_curv", "avoid_fade_mps", "sense_penalty"):
             check(getattr(self, n) >= 0, n, getattr(self, n), ">= 0")
-        check(0 <= self.unavoidable_share <= 1, "unavoidable_share", self.unavoidable_share, "[0, 1]")
-        check(self.unavoidable_share == 1 or self.sense, "unavoidable_share", self.unavoidable_share,
-              "1 without the pass sense (the depth per neighbour is kept with it)")
         check(self.exchanges >= 1, "exchanges", self.exchanges, ">= 1 (rounds of planning per decision)")
         check(self.exchanges == 1 or self.intent, "exchanges", self.exchanges, "1 without intent (the plans are "
               "broadcast on the datalink)")
@@ -82,10 +76,9 @@ BASELINES = {
     # the range-excess law on the observation alone: its 3 nearest neighbours on their yaw rates, 20 s ahead
     "law": PlannerGains(),
     # the planner for dense clusters: a pass t s ahead counts 10 t m wider, one on the other side 1 km nearer (not
-    # 2 km: in a launch box of 48 the sense of many passes binds, and every turn flips one), and half of a conflict
-    # no turn-on escapes (in a launch box one often masks every other); the separation layer alone as its reflexes
-    # (BASELINE_REFLEXES). At 48 aircraft 1 colliding pair against 21 (docs/results.md)
-    "dense": replace(PLANNER, avoid_fade_mps=10.0, sense_penalty=1.0, unavoidable_share=0.5),
+    # 2 km: in a launch box of 48 the sense of many passes binds, and every turn flips one); the separation layer
+    # alone as its reflexes (BASELINE_REFLEXES). At 48 aircraft 5 colliding pairs against 21 (docs/results.md)
+    "dense": replace(PLANNER, avoid_fade_mps=10.0, sense_penalty=1.0),
 }
 BASELINE_NAMES = tuple(BASELINES)
 

@@ -266,8 +266,7 @@ class Planner:
         a0, s = self._predict(s, const, first, st["t_go"], watch, intent, x)
         close = s["close"]
         if watch and g.sense:
-            close = sensed_depth(s["dmin_k"], s["sense"], const["ok"], nominal_plan, g.avoid_m, g.sense_penalty,
-                                 g.unavoidable_share)
+            close = sensed_depth(s["dmin_k"], s["sense"], const["ok"], nominal_plan, g.avoid_m, g.sense_penalty)
         miss = torch.sqrt((s["x"] - const["xf"]) ** 2 + (s["y"] - const["yf"]) ** 2)
         cost = (miss / 1000.0 + g.w_boundary * (g.boundary_m - s["margin"]).clamp_min(0.0) / 1000.0
                 + g.w_avoid * close + g.w_turn * d.abs() + g.w_curv * (s["demand"] - g.curv_soft).clamp_min(0.0))
@@ -276,19 +275,16 @@ class Planner:
         return pick(a0), pick(d), pick(cost), close, cost
 
 
-def sensed_depth(dmin_k, sense, ok, nominal_plan: int, R: float, penalty: float, share: float = 1.0) -> torch.Tensor:
+def sensed_depth(dmin_k, sense, ok, nominal_plan: int, R: float, penalty: float) -> torch.Tensor:
     """Every plan's conflict depth [..., J] under the pass sense, from each neighbour's nearest predicted approach
     dmin_k and its sense [..., J, k] (m; the sign of r x dv) and whether its track is known, ok [..., k]. The pair
     keeps the sense in which its nominal paths pass (the sign is the same seen from either aircraft): a plan that
     passes the other way counts as a conflict `penalty` R nearer than its pass, so both aircraft widen the gap on
-    the same side; free beyond 3 R. Of each neighbour's depth, the part no plan avoids (its least over the plans)
-    counts `share` times; the plan's depth is its deepest neighbour's."""
+    the same side; free beyond 3 R; the plan's depth is its deepest neighbour's."""
     nominal = sense[..., nominal_plan : nominal_plan + 1, :]
     rule = (dmin_k[..., nominal_plan : nominal_plan + 1, :] < 3 * R) & (nominal != 0)
     d_eff = torch.where(rule & (sense != nominal), dmin_k - penalty * R, dmin_k)
     depth = torch.where(ok.unsqueeze(-2), ((R - d_eff) / R).clamp_min(0.0), torch.zeros_like(d_eff))
-    if share < 1:
-        depth = depth - (1 - share) * depth.amin(-2, keepdim=True)
     return depth.amax(-1)
 
 
