@@ -1,7 +1,8 @@
 # @package _global_
 # The recipe for dense clusters: the planner for dense clusters (guidance.gains.BASELINES["dense"]) teaches the
 # actors by DAgger on clusters of 12, 24 and 48 aircraft, and their map is its map (dagger.yaml). Each value with
-# its reason (the figures: docs/results.md, "Actors taught by the planner for dense clusters"):
+# its reason (the figures: docs/results.md, "One shared actor, any cluster size", the paragraph "Actors taught by
+# the planner for dense clusters"):
 defaults:
   - dagger
 teacher:
