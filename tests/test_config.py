@@ -96,6 +96,13 @@ def _leaves(d, prefix=""):
             yield key, v
 
 
+def _interpolated(value, cfg):
+    """A yaml value as the composed config holds it: an interpolation ${key} is the value of key in cfg."""
+    if isinstance(value, str) and value.startswith("${") and value.endswith("}"):
+        return OmegaConf.select(cfg, value[2:-1])
+    return value
+
+
 def _app_groups(conf: Path) -> dict:
     """The config groups each app (conf/<app>.yaml) selects in its defaults list."""
     out = {}
@@ -158,6 +165,7 @@ def check_yaml(path: Path, conf: Path = CONF) -> int:
                     full = f"{package}.{key}" if package else key
                     if full == "env.neighbors":  # to_object fits k to the cluster: min(k, agents - 1)
                         value = min(value, int(validated.env.agents) - 1)
+                    value = _interpolated(value, validated)
                     assert OmegaConf.select(validated, full) == value, f"{rel} with {overrides}: {full}"
             checked += 1
         for overrides in recipe:  # with the default recipe (teacher=dagger): it composes, and where it does not
@@ -204,7 +212,9 @@ def test_the_composed_default_is_the_schema_and_agents_is_written_once():
     dagger = to_object(compose("train", []))
     recipe = yaml.safe_load((ROOT / "conf" / "teacher" / "dagger.yaml").read_text())  # the one place it is set
     assert dagger.teacher == TeacherConfig() and dagger.episodes == recipe["episodes"] > 0  # both stages
-    assert dagger.env == EnvConfig(agents=12, **recipe["env"]) and dagger.onboard == OnboardConfig(**recipe["onboard"])
+    onboard = {k: _interpolated(v, OmegaConf.structured(dagger)) for k, v in recipe["onboard"].items()}
+    assert dagger.env == EnvConfig(agents=12, **recipe["env"]) and dagger.onboard == OnboardConfig(**onboard)
+    assert dagger.onboard.map_baseline == dagger.teacher.baseline == "planner"  # the map in the teacher's terms
     assert dagger.onboard.conflict_map is True
     assert dagger.algo == AlgoConfig(**recipe["algo"]) and dagger.algo.residual_authority > 0
     assert dagger.reward == RewardConfig(**recipe.get("reward", {}))
