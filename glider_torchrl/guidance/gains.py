@@ -75,9 +75,9 @@ BASELINES = {
     "broadcast": replace(PLANNER, exchanges=2, give_way=True),
     # the range-excess law on the observation alone: its 3 nearest neighbours on their yaw rates, 20 s ahead
     "law": PlannerGains(),
-    # the planner for dense clusters: a pass t s ahead counts 10 t m wider, one on the other side 1 km nearer (not
-    # 2 km: in a launch box of 48 the sense of many passes binds, and every turn flips one); the separation layer
-    # alone as its reflexes (BASELINE_REFLEXES). At 48 aircraft 5 colliding pairs against 21 (docs/results.md)
+    # the planner for dense clusters: a pass t s ahead counts 10 t m wider, and one on the other side 1 km nearer
+    # (not 2 km: in a launch box of 48 the sense of many passes binds, and every turn flips one); the separation
+    # layer alone as its reflexes (BASELINE_REFLEXES). At 48 aircraft 5 colliding pairs against 21 (docs/results.md)
     "dense": replace(PLANNER, avoid_fade_mps=10.0, sense_penalty=1.0),
 }
 BASELINE_NAMES = tuple(BASELINES)

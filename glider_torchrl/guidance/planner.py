@@ -280,12 +280,12 @@ def sensed_depth(dmin_k, sense, ok, nominal_plan: int, R: float, penalty: float)
     dmin_k and its sense [..., J, k] (m; the sign of r x dv) and whether its track is known, ok [..., k]. The pair
     keeps the sense in which its nominal paths pass (the sign is the same seen from either aircraft): a plan that
     passes the other way counts as a conflict `penalty` R nearer than its pass, so both aircraft widen the gap on
-    the same side; free beyond 3 R; the plan's depth is its deepest neighbour's."""
+    the same side; free beyond 3 R."""
     nominal = sense[..., nominal_plan : nominal_plan + 1, :]
     rule = (dmin_k[..., nominal_plan : nominal_plan + 1, :] < 3 * R) & (nominal != 0)
     d_eff = torch.where(rule & (sense != nominal), dmin_k - penalty * R, dmin_k)
-    depth = torch.where(ok.unsqueeze(-2), ((R - d_eff) / R).clamp_min(0.0), torch.zeros_like(d_eff))
-    return depth.amax(-1)
+    d_eff = torch.where(ok.unsqueeze(-2), d_eff, torch.full_like(d_eff, float("inf"))).amin(-1)
+    return ((R - d_eff) / R).clamp_min(0.0)
 
 
 def broadcast_plan(plan: torch.Tensor, ok: torch.Tensor, psi: torch.Tensor, reach: float) -> dict:
