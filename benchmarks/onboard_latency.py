@@ -33,7 +33,6 @@ from glider_torchrl.eval.evaluate import load_actors
 from glider_torchrl.env.decoded import Decode
 from glider_torchrl.guidance.conflict_map import ConflictMap
 from glider_torchrl.keys import DATALINK, LATCH, MAP, NEIGHBOR_INDEX, OBS
-from glider_torchrl.guidance.policy import BASELINES
 from glider_torchrl.safety import Geofence, OnboardConfig, PlannerSwitch, Separation, flight_stack
 from glider_torchrl.safety.stack import same_gains
 
@@ -61,7 +60,7 @@ def main() -> None:
            for t in range(states.shape[1])]
     base = env.base_env
     fence = Geofence(base.layout, onboard.fence_m, onboard.fence_s)
-    gains = BASELINES[onboard.map_baseline]  # the map's and the switch's planner: the actors' teacher
+    gains = onboard.map_gains  # the map's and the switch's planner: the actors' teacher
     eager = PlannerSwitch(base.layout, base.datalink, onboard.switch_m, onboard.switch_s, gains=gains)
     fused = PlannerSwitch(base.layout, base.datalink, onboard.switch_m, onboard.switch_s, compile=True, gains=gains)
     dec = Decode(base.layout, base.datalink)

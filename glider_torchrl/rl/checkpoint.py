@@ -17,7 +17,7 @@ import torch
 from tensordict.nn import TensorDictModule
 
 from ..checks import from_mapping
-from ..guidance.gains import BASELINES, PlannerGains
+from ..guidance.gains import PlannerGains
 from ..removed import removed_field, renamed
 from ..safety.stack import OnboardConfig
 from .models import make_actor
@@ -119,7 +119,7 @@ def flown_onboard(payload: dict, base: OnboardConfig | None = None, **changes) -
     it was saved, "planner"), whatever base says, and `changes`."""
     saved = from_mapping(OnboardConfig, payload["onboard"])
     if int(payload["actor"].get("map_plans", 0)) and payload.get("map_gains") is not None:
-        then, now = from_mapping(PlannerGains, payload["map_gains"]), BASELINES[saved.map_baseline]
+        then, now = from_mapping(PlannerGains, payload["map_gains"]), saved.map_gains
         if then != now:
             diff = {k: (v, getattr(now, k)) for k, v in vars(then).items() if getattr(now, k) != v}
             raise CheckpointError(f"its actors read the conflict map of baseline {saved.map_baseline!r} as it was "

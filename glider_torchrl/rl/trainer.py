@@ -23,7 +23,6 @@ from tqdm import tqdm
 
 from ..env.cluster import GliderClusterEnv
 from ..env.metrics import rollout_metrics
-from ..guidance.gains import BASELINES
 from ..keys import LATCH, MAP, OBS, Q_VALUE
 from ..safety.stack import flight_stack, training_stack
 from .best import BestActors, selection_score
@@ -298,7 +297,7 @@ class Trainer:
                 "layout": self.env.base_env.layout.to_list(),
                 "layout_signature": self.env.base_env.layout.signature(),
                 "env": asdict(self.cfg.env), "onboard": asdict(self.cfg.onboard),  # the scenario, the layers it flies with
-                "map_gains": asdict(BASELINES[self.cfg.onboard.map_baseline]),  # the planner the map was read in
+                "map_gains": asdict(self.cfg.onboard.map_gains),  # the planner the map was read in
                 "wind": asdict(self.cfg.wind),
                 "reward": asdict(self.cfg.reward), "algo": self.cfg.algo.name,
                 "episodes": self.counters["episodes"], "seed": self.cfg.seed}

@@ -17,6 +17,7 @@ from ..checks import check
 from ..env.cluster import GliderClusterEnv
 from ..env.decoded import Decode
 from ..guidance.conflict_map import ConflictMap
+from ..guidance.gains import PlannerGains
 from ..guidance.policy import BASELINES
 from ..mission.transform import TargetAllocation
 from .cost import OverrideCost
@@ -82,6 +83,11 @@ class OnboardConfig:
     def separation(self) -> bool:
         return self.switch and self.separation_m > 0
 
+    @property
+    def map_gains(self) -> PlannerGains:
+        """The gains of the planner the map and the switch are in the terms of (BASELINES[map_baseline])."""
+        return BASELINES[self.map_baseline]
+
     def separation_look_ahead_s(self, density: float) -> float:
         """The separation layer's look-ahead (s) in a cluster of `density` aircraft per 1000 km^2 of task space."""
         return self.separation_dense_s if density > self.dense_per_1000km2 else self.separation_s
@@ -95,13 +101,13 @@ class OnboardConfig:
 def same_gains(onboard: OnboardConfig) -> bool:
     """The switch's planner (the map's planner at the switch's radius and horizon) is the map's: the switch can
     read its choice from the map."""
-    base = BASELINES[onboard.map_baseline]
+    base = onboard.map_gains
     return replace(base, avoid_m=onboard.switch_m, avoid_horizon_s=onboard.switch_s) == base
 
 
 def conflict_map(env: GliderClusterEnv, onboard: OnboardConfig) -> list:
     """The conflict map in the terms of the planner `onboard.map_baseline` (the actors' teacher's gains)."""
-    return [ConflictMap(env.layout, env.datalink, BASELINES[onboard.map_baseline], compile=onboard.compile)] \
+    return [ConflictMap(env.layout, env.datalink, onboard.map_gains, compile=onboard.compile)] \
         if onboard.conflict_map else []
 
 
@@ -141,5 +147,5 @@ def flight_stack(env: GliderClusterEnv, onboard: OnboardConfig) -> TransformedEn
     if onboard.switch:
         layers.append(PlannerSwitch(env.layout, env.datalink, onboard.switch_m, onboard.switch_s,
                                     compile=onboard.compile, read_map=onboard.conflict_map and same_gains(onboard),
-                                    gains=BASELINES[onboard.map_baseline]))
+                                    gains=onboard.map_gains))
     return TransformedEnv(env, Compose(*allocation(env, onboard), *decoded(env, layers)))
