@@ -56,9 +56,9 @@ class TrainConfig:
     checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
 
     def validate(self) -> "TrainConfig":
-        check(self.episodes >= (0 if self.teacher.active else 1), "episodes", self.episodes,
-              "integer >= 0 with a teacher, >= 1 with teacher=none")
-        if self.teacher.active and list(self.teacher.agents):
+        check(self.episodes >= (0 if self.teacher.imitates else 1), "episodes", self.episodes,
+              "integer >= 0 with teacher=dagger, >= 1 otherwise")
+        if self.teacher.imitates and list(self.teacher.agents):
             # mixed sizes keep per-aircraft demonstrations: the fine-tuning's critic reads whole clusters of `agents`
             check(self.episodes == 0, "episodes", self.episodes, "0 with teacher.agents (mixed cluster sizes)")
             check(self.algo.share_actor_params, "algo.share_actor_params", self.algo.share_actor_params,
@@ -66,6 +66,11 @@ class TrainConfig:
         check(self.threads >= 0, "threads", self.threads, ">= 0")
         check(self.device == "auto" or self.device == "cpu" or self.device.startswith("cuda"), "device",
               self.device, "auto, cpu, cuda or cuda:N")
+        if self.teacher.name == "planner":
+            check(self.onboard.planner_choice, "onboard.planner_choice", self.onboard.planner_choice,
+                  "true with teacher=planner (its actors correct the planner's action, carried in the map)")
+            check(self.algo.residual_authority > 0, "algo.residual_authority", self.algo.residual_authority,
+                  "(0, 1] with teacher=planner (the correction's bound)")
         for part in (self.env, self.onboard, self.wind, self.reward, self.algo, self.logger, self.teacher, self.eval,
                      self.checkpoint):
             part.validate()

@@ -75,7 +75,12 @@ class Planner:
         then a finer one around the best."""
         d = self.turn_ons(st["x"]).expand(*st["x"].shape, -1)
         a, best = self.evaluate(st, nb, d, nominal_plan=self.straight)[:2]
-        fine = torch.tensor(self.fine, dtype=d.dtype, device=d.device)
+        return self.refine(st, nb, a, best)
+
+    def refine(self, st: dict, nb: dict | None, a: torch.Tensor, best: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The finer grid around the best coarse turn-on `best` [...] (rad; `a` its first action): the best plan's
+        first action and turn-on [...]. The second half of `plan`, for a caller that has the coarse plans."""
+        fine = torch.tensor(self.fine, dtype=best.dtype, device=best.device)
         if fine.numel() == 0:
             return a, best
         lim = math.radians(self.g.max_turn_deg)

@@ -126,6 +126,7 @@ def flown_onboard(payload: dict, base: OnboardConfig | None = None, **changes) -
                                   f"when they were trained; its gains have changed since (field: (then, now)): {diff}")
     base = saved if base is None else base
     return replace(base, conflict_map=int(payload["actor"].get("map_plans", 0)) > 0,
+                   planner_choice=float(payload["actor"].get("planner_authority", 0)) > 0,
                    map_baseline=saved.map_baseline, **changes)
 
 

@@ -99,8 +99,9 @@ class AlgoConfig:
 
 @dataclass
 class TeacherConfig:
-    """The `teacher` group: `teacher=dagger` (the recipe) or `teacher=none` (MADDPG from scratch)."""
-    name: str = "dagger"  # dagger | none
+    """The `teacher` group: `teacher=planner` (the recipe: MADDPG trains a correction of the planner flown onboard),
+    `teacher=dagger` (the actors imitate the planner first) or `teacher=none` (MADDPG from scratch)."""
+    name: str = "dagger"  # planner | dagger | none
     baseline: str = "planner"  # the teacher: the strongest classical planner (guidance.gains.BASELINES)
     rounds: int = 4  # DAgger rounds on the actors' own states after the teacher's round
     clusters: int = 128  # clusters flown per round: 6400 labelled decisions of 12 aircraft
@@ -127,7 +128,7 @@ class TeacherConfig:
 
     def validate(self) -> "TeacherConfig":
         p = "teacher."
-        check(self.name in ("dagger", "none"), p + "name", self.name, "dagger or none")
+        check(self.name in ("planner", "dagger", "none"), p + "name", self.name, "planner, dagger or none")
         check(self.baseline in BASELINE_NAMES, p + "baseline", self.baseline, " or ".join(BASELINE_NAMES))
         check(self.rounds >= 0, p + "rounds", self.rounds, ">= 0")
         check(self.clusters >= 1, p + "clusters", self.clusters, ">= 1")
@@ -144,7 +145,13 @@ class TeacherConfig:
 
     @property
     def active(self) -> bool:
+        """The MADDPG stage starts from the planner's figures (its critics burnt in first)."""
         return self.name != "none"
+
+    @property
+    def imitates(self) -> bool:
+        """A teacher stage fits the actors to the planner (DAgger) before the MADDPG stage."""
+        return self.name == "dagger"
 
 
 @dataclass

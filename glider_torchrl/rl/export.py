@@ -25,7 +25,8 @@ from ..keys import MAP, OBS
 from ..safety.stack import flight_stack
 from ..sim.config import ScenarioConfig, WindConfig
 from .checkpoint import CheckpointError, flown_onboard, load_actors, resolve_checkpoint
-from .models import Actor, ResidualActor
+from ..guidance.conflict_map import choice_action
+from .models import Actor, PlannerResidual, ResidualActor
 
 FORMATS = {"onnx": ".onnx", "pt2": ".pt2"}
 METADATA_FORMAT = "glider-torchrl/onboard-actor/v1"
@@ -36,8 +37,14 @@ class OnboardActor(nn.Module):
     """A trained Actor (or ResidualActor) as a plain torch module, MultiAgentMLP unrolled: the exporters see Linear
     layers only."""
 
-    def __init__(self, actor: Actor | ResidualActor):
+    def __init__(self, actor: Actor | ResidualActor | PlannerResidual):
         super().__init__()
+        self.planner = isinstance(actor, PlannerResidual)
+        if self.planner:  # the correction alone: its base is the planner's action in the map
+            self.shared, self.nets, self.residual = bool(actor.mlp.share_params), None, None
+            self.residual = _plain_nets(actor.mlp, self.shared)
+            self.authority, self.norm = actor.authority, False
+            return
         base = actor.base if isinstance(actor, ResidualActor) else actor
         self.shared = bool(base.mlp.share_params)
         self.nets = _plain_nets(base.mlp, self.shared)
@@ -56,6 +63,9 @@ class OnboardActor(nn.Module):
 
     def forward(self, observation: torch.Tensor, conflict_map: torch.Tensor | None = None) -> torch.Tensor:
         x = Actor.features(observation, conflict_map)
+        if self.planner:  # models.PlannerResidual
+            base = choice_action(conflict_map).unsqueeze(-1)
+            return (base + self.authority * torch.tanh(self._run(self.residual, x, self.shared))).clamp(-1.0, 1.0)
         if self.norm:
             x = (x - self.loc) / self.scale
         a = torch.tanh(self._run(self.nets, x, self.shared))

@@ -12,6 +12,7 @@ from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 from torchrl.modules import MultiAgentMLP, ValueOperator
 
+from ..guidance.conflict_map import choice_action
 from ..keys import ACTION, LOCAL_INPUT, MAP, NEIGHBOR_INDEX, OBS, OBS_ACTION, Q_VALUE, REPLAYED_ACTION
 
 ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU, "silu": nn.SiLU}
@@ -19,15 +20,18 @@ ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU, "silu": nn.SiLU}
 
 def actor_spec_dict(obs_dim: int, n_agents: int, hidden: int, depth: int, share_params: bool,
                     activation: str, map_plans: int = 0, input_norm: bool = False, layer_norm: bool = False,
-                    residual: dict | None = None) -> dict:
+                    residual: dict | None = None, planner_authority: float = 0.0) -> dict:
     """Everything needed to rebuild an actor (stored beside its weights in actors.pt): plain data only.
     map_plans: the width of the conflict map the actor reads beside its observation (0: none); input_norm: its
     inputs are standardised by a location and scale held in its state (set from the teacher's demonstrations);
     layer_norm: a LayerNorm after each hidden layer; residual: {"hidden", "depth", "authority"} of a bounded
-    residual network on top of this (frozen) actor (`ResidualActor`), None for the actor alone."""
+    residual network on top of this (frozen) actor (`ResidualActor`), None for the actor alone; planner_authority
+    > 0: the network is a correction of the planner's own action, read from the map (`PlannerResidual`)."""
     spec = {"obs_dim": int(obs_dim), "n_agents": int(n_agents), "hidden": int(hidden), "depth": int(depth),
             "share_params": bool(share_params), "activation": str(activation), "map_plans": int(map_plans),
             "input_norm": bool(input_norm), "layer_norm": bool(layer_norm)}
+    if planner_authority > 0:
+        spec["planner_authority"] = float(planner_authority)
     if residual:
         spec["residual"] = {"hidden": int(residual["hidden"]), "depth": int(residual["depth"]),
                             "authority": float(residual["authority"])}
@@ -97,6 +101,30 @@ class ResidualActor(nn.Module):
         return (clone + self.authority * torch.tanh(self.preact(obs, conflict_map))).clamp(-1.0, 1.0)
 
 
+class PlannerResidual(nn.Module):
+    """a_i = clamp(p_i + authority * tanh(r_i(o_i, m_i)), -1, 1): p_i the classical planner's own action, run onboard
+    on aircraft i's observation and datalink and carried in its map m_i (guidance.conflict_map, `choice`), r_i a
+    network on the observation and the map whose output layer starts at zero, so training starts exactly at the
+    planner's figures and can move each action by at most `authority` (a share of [-1, 1])."""
+
+    norm = False
+
+    def __init__(self, mlp: MultiAgentMLP, authority: float):
+        super().__init__()
+        self.mlp, self.authority = mlp, float(authority)
+        init_last_layer(self.mlp, 0.0)
+
+    inputs = staticmethod(Actor.features)
+
+    def preact(self, obs: torch.Tensor, conflict_map: torch.Tensor) -> torch.Tensor:
+        """The correction's pre-tanh output (what actor_preact_reg keeps of order one)."""
+        return self.mlp(self.inputs(obs, conflict_map))
+
+    def forward(self, obs: torch.Tensor, conflict_map: torch.Tensor) -> torch.Tensor:
+        base = choice_action(conflict_map).unsqueeze(-1).to(obs.dtype)
+        return (base + self.authority * torch.tanh(self.preact(obs, conflict_map))).clamp(-1.0, 1.0)
+
+
 class AnySize(nn.Module):
     """A parameter-shared Actor built for n_agents, applied to any number of aircraft: the rows [..., n, W] are
     regrouped in clusters of n_agents (padded by repeating the last row), which changes no action since each
@@ -143,6 +171,12 @@ def make_actor(spec: dict, device="cpu") -> TensorDictModule:
             depth=depth, num_cells=hidden, activation_class=ACTIVATIONS[spec["activation"]],
             **hidden_norm(layer_norm, hidden))
 
+    if spec.get("planner_authority", 0) > 0:
+        if not plans:
+            raise ValueError("a correction of the planner reads the planner's action in the map: map_plans > 0")
+        actor = PlannerResidual(mlp(spec["hidden"], spec["depth"], spec.get("layer_norm", False)),
+                                spec["planner_authority"])
+        return TensorDictModule(actor.to(device), in_keys=[OBS, MAP], out_keys=[ACTION])
     actor = Actor(mlp(spec["hidden"], spec["depth"], spec.get("layer_norm", False)),
                   width if spec.get("input_norm", False) else 0)
     res = spec.get("residual")

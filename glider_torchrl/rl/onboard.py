@@ -54,7 +54,7 @@ class OnboardStep(nn.Module):
     def forward(self, observation: torch.Tensor, datalink: torch.Tensor, switched: torch.Tensor):
         v = decode(self.layout, self.datalink, observation, datalink)
         st, nb = v[OWN], v[LINK]
-        cmap = self.cmap.conflict_map(st, nb) if self.cmap is not None else None
+        cmap = self.cmap.conflict_map(st, nb, v.get(SEEN)) if self.cmap is not None else None
         a = self.actor(observation, cmap).squeeze(-1)
         fly = torch.zeros_like(switched)
         if self.switch is not None:

@@ -111,19 +111,21 @@ class Trainer:
         self.steps, self.clusters = world.max_steps, world.batch_size[0]
         # stage 1: the teacher's round and its DAgger rounds (none where the clone is read from teacher.clone);
         # stage 2: one MADDPG iteration per `clusters` episodes
-        self.teacher_iters = t.rounds + 1 if t.active and not t.clone else 0
+        self.teacher_iters = t.rounds + 1 if t.imitates and not t.clone else 0
         self.rl_iterations = Maddpg.iterations(cfg.episodes, self.clusters)
         self.iterations = self.teacher_iters + self.rl_iterations
         self.map_keys = [MAP, ("next",) + MAP] if MAP in self.env.observation_spec.keys(True) else []
         plans = int(self.env.observation_spec[MAP].shape[-1]) if self.map_keys else 0
         # actors mu_i(o_i), with the conflict map where the aircraft compute it
+        # teacher=planner: the actors are the planner's own action (carried in the map) plus a correction
         self.actor_spec = actor_spec_dict(world.obs_dim, world.n_agents, a.actor_hidden, a.actor_depth,
-                                          a.share_actor_params, a.activation, map_plans=plans, input_norm=t.active,
-                                          layer_norm=a.actor_layer_norm)
+                                          a.share_actor_params, a.activation, map_plans=plans, input_norm=t.imitates,
+                                          layer_norm=a.actor_layer_norm,
+                                          planner_authority=a.residual_authority if t.name == "planner" else 0.0)
         self.actor = make_actor(self.actor_spec, self.device)
-        if a.actor_last_init > 0:
+        if a.actor_last_init > 0 and t.name != "planner":
             init_last_layer(self.actor.module.mlp, a.actor_last_init)
-        if t.active and t.clone:
+        if t.imitates and t.clone:
             self.actor, self.actor_spec = read_clone(t.clone, self.actor_spec, self.device)
         self.buffer_keys = buffer_keys(a, self.map_keys)
         self.maddpg: Maddpg | None = None
@@ -141,7 +143,7 @@ class Trainer:
         """Stage 2's parts. After a teacher, the actors become the frozen clone plus a bounded residual (its output
         layer at zero: the stage starts exactly at the clone)."""
         a = self.cfg.algo
-        if self.cfg.teacher.active and a.residual_authority > 0 and not self.actor_spec.get("residual"):
+        if self.cfg.teacher.imitates and a.residual_authority > 0 and not self.actor_spec.get("residual"):
             spec = actor_spec_dict(**{k: v for k, v in self.actor_spec.items() if k != "residual"},
                                    residual={"hidden": a.residual_hidden, "depth": a.residual_depth,
                                              "authority": a.residual_authority})

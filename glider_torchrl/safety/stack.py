@@ -17,7 +17,7 @@ from ..checks import check
 from ..env.cluster import GliderClusterEnv
 from ..env.decoded import Decode
 from ..guidance.conflict_map import ConflictMap
-from ..guidance.gains import PlannerGains
+from ..guidance.gains import BASELINE_REFLEXES, PlannerGains, ReflexGains
 from ..guidance.policy import BASELINES
 from ..mission.transform import TargetAllocation
 from .cost import OverrideCost
@@ -57,6 +57,8 @@ class OnboardConfig:
     # the classical planner whose map the actors read (guidance.gains.BASELINES): the teacher's, set by
     # conf/teacher/dagger.yaml, so the map shows the choice the actors are taught; saved with the actors
     map_baseline: str = "planner"
+    # the map also carries the planner's own action and turn-on: the base teacher=planner's actors correct
+    planner_choice: bool = False
     # the onboard target allocation (env.assignment=launch | dynamic; glider_torchrl.mission.allocation)
     assign_every_s: float = 10.0  # s, dynamic: the allocation is solved again every 5 decisions, and at a loss
     # km, dynamic: the cost of one aircraft changing target in flight (hysteresis): the value reached is highest
@@ -71,6 +73,8 @@ class OnboardConfig:
               "> 0 aircraft per 1000 km^2")
         check(self.map_baseline in MAP_BASELINES, "onboard.map_baseline", self.map_baseline,
               " or ".join(MAP_BASELINES) + " (one round of planning on the neighbours' intent)")
+        check(self.conflict_map or not self.planner_choice, "onboard.planner_choice", self.planner_choice,
+              "false without onboard.conflict_map (the choice is carried in the map)")
         check(self.assign_every_s > 0, "onboard.assign_every_s", self.assign_every_s, "> 0 s")
         check(self.assign_switch_km >= 0, "onboard.assign_switch_km", self.assign_switch_km, ">= 0 km")
         return self
@@ -107,7 +111,8 @@ def same_gains(onboard: OnboardConfig) -> bool:
 
 def conflict_map(env: GliderClusterEnv, onboard: OnboardConfig) -> list:
     """The conflict map in the terms of the planner `onboard.map_baseline` (the actors' teacher's gains)."""
-    return [ConflictMap(env.layout, env.datalink, onboard.map_gains, compile=onboard.compile)] \
+    choice = BASELINE_REFLEXES.get(onboard.map_baseline, ReflexGains()) if onboard.planner_choice else None
+    return [ConflictMap(env.layout, env.datalink, onboard.map_gains, compile=onboard.compile, choice=choice)] \
         if onboard.conflict_map else []
 
 

@@ -21,6 +21,7 @@ import torch
 from ..env.cluster import reset_mask
 from ..env.decoded import view
 from ..env.observation import Layout
+from ..guidance.conflict_map import depths_regrets
 from ..guidance.gains import PLANNER, LawGains, PlannerGains
 from ..guidance.planner import Planner
 from ..keys import LATCH, LINK, MAP, OWN, SWITCH_ACTIVE
@@ -86,7 +87,7 @@ class PlannerSwitch(SwitchLatch):
             # only for the aircraft without one or latched (a few percent of decisions)
             chosen = None
             if cmap is not None:  # depths, then regrets: the chosen plan is the one of zero regret
-                depth, regret = cmap.chunk(2, -1)
+                depth, regret = depths_regrets(cmap, self.planner.deltas.numel())
                 chosen = torch.gather(depth, -1, regret.argmin(-1, keepdim=True)).squeeze(-1)
             fly = fly | self.planner.conflict(st, nb, a, chosen)
         if self.planner.traced:  # a graph (rl.onboard): the recovery predicted for every row, flown where needed;

@@ -1,0 +1,34 @@
+# @package _global_
+# The default recipe (glider_torchrl/rl/trainer.py): the classical planner flies onboard, and MADDPG trains a
+# bounded correction of its action against the configured reward (rl/models.py:PlannerResidual). No imitation:
+# the correction's output layer starts at zero, so training starts at the planner's figures. This file is the one
+# place where the recipe sets other groups; each value with its reason (the figures: docs/results.md):
+defaults:
+  - /teacher/teacher_schema@teacher
+teacher:
+  name: planner
+  critic_warmup_episodes: 64  # the critics fitted alone on the planner's own transitions first (residual RL's burn-in)
+onboard:
+  conflict_map: true  # the correction reads the planner's conflict map ...
+  planner_choice: true  # ... and the planner's own action in it: its base
+  map_baseline: ${teacher.baseline}
+env:
+  clusters: 32  # episodes per iteration: many scenarios per update, and a point on the curve every minute
+algo:
+  actor_hidden: 128
+  actor_depth: 2
+  residual_authority: 0.3  # the correction moves an action by at most 30% of its range: room for the reward to trade
+  critic_map: true  # the critic reads what the actor reads, the planner's action included
+  critic_layer_norm: true  # a LayerNorm critic against a cold critic's extrapolation (RLPD, DAWN)
+  critic_hidden: 256
+  reward_scale: 0.1  # Q of order 5
+  sigma_init: 0.1  # exploration on the scale of the correction's authority
+  sigma_end: 0.02
+  lr_actor: 1.0e-4
+  updates_per_iter: 64
+reward:
+  terminal_gain: 50.0  # 50 per km of miss: precision outweighs the control term r_u within the correction's range
+  M: -250.0  # below the worst hit, 10 - 50 x 5 = -240, so Eq. 10 falls with the miss
+eval:
+  interval: 1
+episodes: 640
