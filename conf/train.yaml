@@ -5,7 +5,7 @@ defaults:
   - env: paper
   - wind: gusty
   - reward: dense   # reward=paper: Eq. 6 and Eq. 10 as printed
-  - teacher: dagger  # teacher=none: MADDPG from scratch, the actors on their observation alone
+  - teacher: planner  # a correction of the planner; dagger: imitate it first; none: MADDPG from scratch
   - algo: maddpg
   - logger: tensorboard
   - _self_

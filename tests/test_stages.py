@@ -1,4 +1,4 @@
-"""The default recipe's two stages: the teacher's clone, then MADDPG on a bounded residual that the reward steers."""
+"""The two-stage recipe (teacher=dagger): the teacher's clone, then MADDPG on a bounded residual of it."""
 from __future__ import annotations
 
 import pytest
@@ -13,7 +13,7 @@ from glider_torchrl.rl.maddpg import CalibratedTD0, monte_carlo_return
 from glider_torchrl.rl.models import actor_spec_dict, make_actor, make_critic, residual_on
 from glider_torchrl.rl.trainer import Trainer
 
-TINY = ["experiment=tiny", "logger=none", "progress=false", "device=cpu", "eval.interval=0"]
+TINY = ["experiment=tiny", "teacher=dagger", "logger=none", "progress=false", "device=cpu", "eval.interval=0"]
 
 
 def tiny_config(*extra):

@@ -21,7 +21,7 @@ from glider_torchrl.rl.trainer import Trainer
 from glider_torchrl.safety.stack import flight_stack
 from glider_torchrl.safety.switch import PlannerSwitch
 
-TINY = ["experiment=tiny", "logger=none", "progress=false", "device=cpu"]
+TINY = ["experiment=tiny", "teacher=dagger", "logger=none", "progress=false", "device=cpu"]
 
 
 def tiny_config(*extra):

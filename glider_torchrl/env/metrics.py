@@ -106,5 +106,23 @@ def mission_summary(position: torch.Tensor, lost: torch.Tensor, targets: torch.T
             "lost_aircraft": int(lost.sum())}
 
 
+def control_effort(rollout: TensorDictBase) -> float:
+    """What Eq. 7 prices, as flown: mean |a_t| + |a_t - a_{t-1}| per aircraft and decision, 1 - r_u (the env's
+    r_u is computed from the action it flew, after every onboard layer)."""
+    return float(1.0 - rollout.get(("next",) + INFO + ("r_u",)).double().mean())
+
+
+def action_effort(action: torch.Tensor) -> dict:
+    """Eq. 7's two terms as flown, from the actions [T, ...] of one flight from launch (a_{-1} = 0, as the env's):
+    mean |a| and mean |a - a_prev| per aircraft and decision, and their sum."""
+    a = action.double()
+    rate = torch.diff(a, dim=0, prepend=torch.zeros_like(a[:1])).abs().mean()
+    size = a.abs().mean()
+    return {"control_abs": float(size), "control_rate": float(rate), "control_effort": float(size + rate)}
+
+
 def rollout_metrics(rollout: TensorDictBase, hit_km: float = 5.0) -> dict:
-    return summarize(**terminal_info(rollout), hit_km=hit_km)
+    out = summarize(**terminal_info(rollout), hit_km=hit_km)
+    if ("next",) + INFO + ("r_u",) in rollout.keys(True):
+        out["control_effort"] = control_effort(rollout)
+    return out

@@ -19,7 +19,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from ..env.cluster import GliderClusterEnv
 from ..env.decoded import Decode
-from ..env.metrics import mission_summary, summarize, terminal_info
+from ..env.metrics import action_effort, mission_summary, summarize, terminal_info
 from ..guidance.conflict_map import ConflictMap
 from ..guidance.policy import BASELINES, baseline_policy
 from ..keys import DATALINK, FENCE, LATCH, MAP, OBS, RETARGETED, SEPARATED, SWITCH_ACTIVE
@@ -94,6 +94,7 @@ def fly(env: TransformedEnv, policy, seed: int) -> tuple[dict, dict]:
     traj["miss_km"] = miss
     hit_km = env.base_env.reward_cfg.hit_km
     metrics = summarize(**terminal, hit_km=hit_km)
+    metrics.update(action_effort(traj["action"][1:]))  # after the reset's entry: one row per decision
     metrics["density_per_1000km2"] = env.base_env.cfg.density
     metrics.update(mission_summary(traj["position"][-1, ..., :2], traj["lost"][-1], traj["target_set"],
                                    traj["target_values"], traj["target_index"], hit_km))

@@ -16,6 +16,7 @@ REPORT_ROWS = [("mean miss (km)", "mean_miss_km"), ("median miss (km)", "median_
                ("closest approach per aircraft, p1 (km)", "closest_approach_p1_km"),
                ("closest approach per aircraft, p5 (km)", "closest_approach_p5_km"),
                ("closest approach per aircraft, median (km)", "closest_approach_median_km"),
+               ("control |a| per decision (Eq. 7)", "control_abs"), ("control |a - a_prev| per decision (Eq. 7)", "control_rate"),
                ("out of area (aircraft)", "out_of_area"), ("decision latency (ms)", "decision_latency_ms"),
                ("geofence overrides (share of decisions)", "geofence_override_share"),
                ("aircraft the planner switch flew", "switched_aircraft"), ("  share of aircraft", "switch_share"),

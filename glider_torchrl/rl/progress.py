@@ -10,7 +10,8 @@ FIELDS = ["iteration", "stage", "episodes", "wall_time_s", "train/mean_miss_km",
           "eval/switch_share", "eval/collisions_no_switch", "eval/mean_miss_km_no_switch", "eval/hit_rate_no_switch",
           # the tail: the share of aircraft missing by more than 1 km, what they add to the mean, the mean of the rest
           "eval/tail_share", "eval/tail_add_km", "eval/body_mean_km", "eval/tail_share_no_switch",
-          "eval/tail_add_km_no_switch", "eval/body_mean_km_no_switch", "loss/critic", "loss/actor", "loss/q_mean"]
+          "eval/tail_add_km_no_switch", "eval/body_mean_km_no_switch", "eval/control_effort", "train/critic_only",
+          "loss/critic", "loss/actor", "loss/q_mean"]
 
 
 class ProgressFile:

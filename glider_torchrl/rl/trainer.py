@@ -132,6 +132,7 @@ class Trainer:
         self.teacher = Teacher(t, cfg, self.device, a.batch_size) if self.teacher_iters else None
         self.counters = {"iteration": 0, "frames": 0, "episodes": 0, "updates": 0, "wall_time": 0.0}
         self.last_eval: dict | None = None
+        self.planner_eval: dict | None = None  # teacher=planner: the evaluation before any update
         self.best = BestActors(self.run_dir / "best_actors.pt", cfg.checkpoint.best_safety_km)
         self.progress = ProgressFile(self.run_dir / "progress.csv")
         state = self._load_state(self.run_dir / "train_state.pt") if cfg.resume else None
@@ -205,6 +206,9 @@ class Trainer:
                      best_score=None if math.isinf(self.best.score) else self.best.score,
                      best_episodes=self.best.episodes,
                      final_score=selection_score(final, self.cfg.checkpoint.best_safety_km))
+        if self.planner_eval is not None:  # the planner's line on the same scenarios
+            final["planner"] = {k: self.planner_eval.get(k) for k in ("mean_miss_km", "mean_miss_km_no_switch",
+                                                                      "collisions", "control_effort")}
         (self.run_dir / "final.json").write_text(json.dumps(final, indent=2))
         log_scalars(self.logger, {f"final/{k}": v for k, v in final.items()}, c["episodes"])
         return final
@@ -233,6 +237,14 @@ class Trainer:
         stage = "stage 2/2: MADDPG" if self.cfg.teacher.active else "MADDPG"
         bar = tqdm(total=self.rl_iterations * self.clusters, initial=rl_done, disable=not cfg.progress,
                    unit="episode", desc=stage, dynamic_ncols=True)
+        if rl_done == 0 and self.cfg.teacher.name == "planner" and self.last_eval is None:
+            # the curve's first point: the actors before any update fly the planner's own actions (alone: its figures)
+            self.last_eval = self.evaluate()
+            self.planner_eval = dict(self.last_eval)
+            log_scalars(self.logger, {f"eval/{key}": v for key, v in self.last_eval.items()
+                                      if isinstance(v, (int, float))}, 0)
+            self.progress.append({"iteration": 0, "episodes": 0, "wall_time_s": 0.0, "stage": "maddpg",
+                                  **{f"eval/{key}": v for key, v in self.last_eval.items() if isinstance(v, (int, float))}})
         data_iter = iter(m.collector)
         try:
             while c["iteration"] < self.iterations:
