@@ -205,19 +205,23 @@ def test_a_broken_yaml_fails_the_check(tmp_path, rel, text, match):
 
 
 def test_the_composed_default_is_the_schema_and_agents_is_written_once():
-    # teacher=none is the schema's MADDPG; the default teacher=dagger changes what its yaml writes, nothing else
+    # teacher=none is the schema's MADDPG; the default teacher=planner changes what its yaml writes, nothing else
     cfg = to_object(compose("train", ["teacher=none"]))
     assert cfg.env == EnvConfig(agents=12) and cfg.algo == AlgoConfig() and cfg.reward == RewardConfig()
     assert cfg.teacher == TeacherConfig(name="none") and cfg.episodes == 12000
-    dagger = to_object(compose("train", []))
-    recipe = yaml.safe_load((ROOT / "conf" / "teacher" / "dagger.yaml").read_text())  # the one place it is set
+    default = to_object(compose("train", []))
+    recipe = yaml.safe_load((ROOT / "conf" / "teacher" / "planner.yaml").read_text())  # the one place it is set
+    assert default.teacher == TeacherConfig(**recipe["teacher"]) and default.episodes == recipe["episodes"] > 0
+    onboard = {k: _interpolated(v, OmegaConf.structured(default)) for k, v in recipe["onboard"].items()}
+    assert default.env == EnvConfig(agents=12, **recipe["env"]) and default.onboard == OnboardConfig(**onboard)
+    assert default.onboard.map_baseline == default.teacher.baseline == "planner"  # the planner it corrects
+    assert default.onboard.conflict_map is True and default.onboard.planner_choice is True
+    assert default.algo == AlgoConfig(**recipe["algo"]) and default.algo.residual_authority > 0
+    assert default.reward == RewardConfig(**recipe.get("reward", {}))
+    dagger = to_object(compose("train", ["teacher=dagger"]))
+    recipe = yaml.safe_load((ROOT / "conf" / "teacher" / "dagger.yaml").read_text())
     assert dagger.teacher == TeacherConfig() and dagger.episodes == recipe["episodes"] > 0  # both stages
-    onboard = {k: _interpolated(v, OmegaConf.structured(dagger)) for k, v in recipe["onboard"].items()}
-    assert dagger.env == EnvConfig(agents=12, **recipe["env"]) and dagger.onboard == OnboardConfig(**onboard)
-    assert dagger.onboard.map_baseline == dagger.teacher.baseline == "planner"  # the map in the teacher's terms
-    assert dagger.onboard.conflict_map is True
-    assert dagger.algo == AlgoConfig(**recipe["algo"]) and dagger.algo.residual_authority > 0
-    assert dagger.reward == RewardConfig(**recipe.get("reward", {}))
+    assert dagger.algo == AlgoConfig(**recipe["algo"]) and not dagger.onboard.planner_choice
     small = to_object(compose("train", ["agents=6"]))
     assert small.env.agents == 6 and small.agents == 6
     paper = to_object(compose("train", ["algo=maddpg_paper", "reward=paper"]))
@@ -239,10 +243,10 @@ def test_cfg_job_shows_what_the_code_runs_with():
     assert r.returncode == 0, r.stderr[-2000:]
     shown = yaml.safe_load(r.stdout)
     assert shown["env"]["agents"] == 6 and shown["wind"]["max"] == 40.0 and shown["episodes"] > 0  # the MADDPG stage
-    recipe = yaml.safe_load((ROOT / "conf" / "teacher" / "dagger.yaml").read_text())
+    recipe = yaml.safe_load((ROOT / "conf" / "teacher" / "planner.yaml").read_text())
     assert shown["onboard"]["switch_m"] == OnboardConfig().switch_m and shown["algo"]["lr_actor"] == recipe["algo"]["lr_actor"]
-    assert shown["teacher"]["name"] == "dagger" and shown["onboard"]["conflict_map"] is True
-    assert shown["algo"]["actor_hidden"] == 256
+    assert shown["teacher"]["name"] == "planner" and shown["onboard"]["planner_choice"] is True
+    assert shown["algo"]["actor_hidden"] == recipe["algo"]["actor_hidden"] != AlgoConfig().actor_hidden
 
 
 def test_removed_options_fail_naming_why():

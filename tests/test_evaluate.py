@@ -634,11 +634,13 @@ def test_the_switch_needs_the_datalink():
 
 
 def test_evaluate_flies_the_default_recipes_shipped_actors_when_no_checkpoint_is_given():
-    """With no checkpoint, evaluate.py flies models/default: the two-stage recipe's actors (a residual on its clone,
-    reading the conflict map)."""
+    """With no checkpoint, evaluate.py flies models/default: the default recipe's actors (a correction of the planner,
+    whose action they read in the conflict map)."""
     import evaluate as cli
+
+    from glider_torchrl.rl.models import PlannerResidual
 
     assert cli.SHIPPED == ROOT / "models" / "default" / "actors.pt"
     actor, payload = load_actors(cli.SHIPPED)
-    assert payload["actor"]["residual"]["authority"] > 0 and payload["actor"]["map_plans"] == 70
-    assert payload["algo"] == "maddpg" and payload["episodes"] > 640  # both stages flew
+    assert isinstance(actor.module, PlannerResidual) and payload["actor"]["map_plans"] == 72  # depths, regrets, choice
+    assert payload["algo"] == "maddpg" and payload["episodes"] == 1280 and payload["onboard"]["planner_choice"]

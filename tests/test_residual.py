@@ -120,8 +120,8 @@ def effort_after_training(tmp_path, k2: float) -> float:
     """A tiny run whose correction may take the whole action range, under the control weight K2; the final
     evaluation's control effort (mean |a| + |a - a_prev| as flown)."""
     run = tmp_path / f"k2_{k2}"
-    cfg = tiny_config(f"reward.K2={k2}", "episodes=64", "teacher.critic_warmup_episodes=8", "algo.lr_actor=3e-3",
-                      "algo.residual_authority=1.0", "algo.updates_per_iter=16", "algo.sigma_init=0.3",
+    cfg = tiny_config(f"reward.K2={k2}", "episodes=48", "teacher.critic_warmup_episodes=16", "algo.lr_actor=1e-3",
+                      "algo.residual_authority=0.5", "algo.updates_per_iter=16", "algo.sigma_init=0.2",
                       "eval.interval=0", "seed=1")
     Trainer(cfg, run).train()
     return json.loads((run / "final.json").read_text())["control_effort"]

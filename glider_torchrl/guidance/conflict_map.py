@@ -26,7 +26,7 @@ from ..env.decoded import view
 from ..env.observation import Layout
 from ..keys import LINK, MAP, OBS, OWN, SEEN
 from .gains import PlannerGains, ReflexGains
-from .planner import Planner
+from .planner import Planner, compiled_planner
 from .reflexes import Reflexes
 
 CHOICE = 2  # columns after the depths and regrets with `choice`: the planner's action, its turn-on (rad)
@@ -51,11 +51,10 @@ class ConflictMap(Transform):
             raise ValueError("ConflictMap needs the datalink: build the env with GliderClusterEnv(datalink=True)")
         if gains.avoid_m <= 0:
             raise ValueError(f"ConflictMap: avoid_m={gains.avoid_m} is invalid: allowed range is > 0 m")
-        self.layout, self.datalink, self.planner = layout, datalink, Planner(layout.cfg, gains)
+        self.layout, self.datalink = layout, datalink
+        self.planner = compiled_planner(layout.cfg, gains) if compile else Planner(layout.cfg, gains)
         self.reflexes = None if choice is None else Reflexes(layout.cfg, choice)
         self.nominal = self.planner.straight
-        if compile:
-            self.planner.compile()
 
     REGRET_CAP = 5.0  # cost units (km of predicted miss): beyond it a plan is simply bad
 

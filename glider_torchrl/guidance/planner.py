@@ -28,6 +28,18 @@ from .gains import LawGains, PlannerGains
 from .law import Law, swept_closest, wrap
 
 
+_COMPILED: dict = {}  # (scenario, gains, law) -> one compiled Planner, shared by every layer of a process
+
+
+def compiled_planner(cfg: ScenarioConfig, gains: PlannerGains = PlannerGains(), law: LawGains = LawGains()) -> "Planner":
+    """A compiled Planner of these constants, built once per process: the maps of a run's training and evaluation
+    envs share one compiled predictor (dynamic shapes: any batch), instead of compiling it once per layer."""
+    key = (repr(cfg), repr(gains), repr(law))
+    if key not in _COMPILED:
+        _COMPILED[key] = Planner(cfg, gains, law).compile()
+    return _COMPILED[key]
+
+
 class Planner:
     def __init__(self, cfg: ScenarioConfig, gains: PlannerGains = PlannerGains(), law: LawGains = LawGains()):
         self.cfg, self.g, self.law = cfg, gains.validate(), Law(cfg, law)

@@ -23,7 +23,7 @@ from ..env.decoded import view
 from ..env.observation import Layout
 from ..guidance.conflict_map import depths_regrets
 from ..guidance.gains import PLANNER, LawGains, PlannerGains
-from ..guidance.planner import Planner
+from ..guidance.planner import Planner, compiled_planner
 from ..keys import LATCH, LINK, MAP, OWN, SWITCH_ACTIVE
 from .layer import ActionLayer
 
@@ -67,9 +67,8 @@ class PlannerSwitch(SwitchLatch):
             raise ValueError("PlannerSwitch needs the datalink: build the env with GliderClusterEnv(datalink=True)")
         self.layout, self.datalink = layout, datalink
         # the planner's: neighbours flown to their own targets (intent), each conflict kept on its nominal side
-        self.planner = Planner(layout.cfg, replace(gains, avoid_m=switch_m, avoid_horizon_s=switch_s), LawGains())
-        if compile:
-            self.planner.compile()
+        own = replace(gains, avoid_m=switch_m, avoid_horizon_s=switch_s)
+        self.planner = compiled_planner(layout.cfg, own) if compile else Planner(layout.cfg, own, LawGains())
 
     def rewrite(self, td, a):
         v = view(td, self.layout, self.datalink)

@@ -1,6 +1,6 @@
 env:
   agents: 12
-  clusters: 64
+  clusters: 32
   v_xy: 680.0
   v_z: 150.0
   z0: 15000.0
@@ -72,7 +72,7 @@ algo:
   share_actor_params: true
   share_critic_params: true
   critic_scope: neighbors
-  actor_gradient: team
+  actor_gradient: own
   gamma: 0.99
   tau: 0.01
   lr_actor: 3.0e-05
@@ -81,8 +81,8 @@ algo:
   buffer_size: 500000
   batch_size: 256
   updates_per_iter: 64
-  actor_hidden: 256
-  actor_depth: 3
+  actor_hidden: 128
+  actor_depth: 2
   critic_hidden: 256
   critic_depth: 2
   activation: relu
@@ -91,12 +91,12 @@ algo:
   anneal_frac: 0.5
   grad_clip: 1.0
   warmup_episodes: 0
-  actor_preact_reg: 0.02
+  actor_preact_reg: 1.0
   actor_layer_norm: false
   critic_layer_norm: true
   reward_scale: 0.1
   actor_last_init: 0.0
-  residual_authority: 0.15
+  residual_authority: 0.3
   residual_hidden: 128
   residual_depth: 2
   critic_map: true
@@ -105,7 +105,7 @@ logger:
   backend: tensorboard
   project: glider-torchrl
 teacher:
-  name: dagger
+  name: planner
   baseline: planner
   rounds: 4
   clusters: 128
@@ -131,14 +131,16 @@ onboard:
   dense_per_1000km2: 4.5
   compile: true
   conflict_map: true
+  map_baseline: planner
+  planner_choice: true
   assign_every_s: 10.0
   assign_switch_km: 1.0
 agents: 12
-episodes: 640
+episodes: 1280
 seed: 0
 device: auto
 resume: null
-threads: 1
+threads: 0
 progress: false
 eval:
   interval: 2
