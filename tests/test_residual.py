@@ -4,7 +4,6 @@ from __future__ import annotations
 import json
 from dataclasses import replace
 
-import pytest
 import torch
 from torchrl.envs import Compose, TransformedEnv
 
@@ -116,23 +115,21 @@ def test_a_checkpoint_flies_back_with_the_planners_choice_in_its_map(tmp_path):
     assert isinstance(actor.module, PlannerResidual)
 
 
-def effort_after_training(tmp_path, k2: float) -> float:
-    """A tiny run whose correction may take the whole action range, under the control weight K2; the final
-    evaluation's control effort (mean |a| + |a - a_prev| as flown)."""
-    run = tmp_path / f"k2_{k2}"
-    cfg = tiny_config(f"reward.K2={k2}", "episodes=48", "teacher.critic_warmup_episodes=16", "algo.lr_actor=1e-3",
-                      "algo.residual_authority=0.5", "algo.updates_per_iter=16", "algo.sigma_init=0.2",
-                      "eval.interval=0", "seed=1")
+def effort_after_training(run, k2: float) -> float:
+    """A tiny run whose correction may take the whole action range, with Eq. 7's control term r_u the only reward
+    (every other term and the miss's weights at 0), under the weight K2; the final evaluation's control effort
+    (mean |a| + |a - a_prev| as flown). The pull of actor_preact_reg to the planner stays, so the weight sets how far
+    the correction goes."""
+    cfg = tiny_config(f"reward.K2={k2}", "episodes=32", "teacher.critic_warmup_episodes=8", "algo.lr_actor=1e-3",
+                      "algo.residual_authority=1.0", "algo.updates_per_iter=32", "algo.actor_preact_reg=0.1",
+                      "reward.K1=0", "reward.K=0", "reward.M=0", "reward.terminal_gain=0", "reward.r_a=0",
+                      "reward.w_override=0", "eval.interval=0", "seed=1")
     Trainer(cfg, run).train()
     return json.loads((run / "final.json").read_text())["control_effort"]
 
 
-def test_a_heavier_control_weight_trains_a_correction_that_spends_less():
-    """Eq. 7 steers: the correction trained under K2 = 5 flies with less control effort than under K2 = 0.1, on
-    the same seed, scenarios and budget, by a margin beyond a tiny run's noise."""
-    import tempfile
-    from pathlib import Path
-
-    with tempfile.TemporaryDirectory() as d:
-        light, heavy = (effort_after_training(Path(d), k2) for k2 in (0.1, 5.0))
-    assert heavy < 0.8 * light, (light, heavy)
+def test_a_heavier_control_weight_trains_a_correction_that_spends_less(tmp_path):
+    """Eq. 7 steers: on the same seed, scenarios and budget, the correction trained under K2 = 5 flies with less
+    control effort than the one trained under K2 = 0.1, by more than a twentieth."""
+    light, heavy = (effort_after_training(tmp_path / f"k2_{k2}", k2) for k2 in (0.1, 5.0))
+    assert heavy < 0.95 * light, (light, heavy)

@@ -7,7 +7,6 @@ defaults:
   - /teacher/teacher_schema@teacher
 teacher:
   name: planner
-  critic_warmup_episodes: 320  # the first quarter fits the critics alone on the planner's own transitions (residual RL's burn-in)
 onboard:
   conflict_map: true  # the correction reads the planner's conflict map ...
   planner_choice: true  # ... and the planner's own action in it: its base
@@ -15,8 +14,7 @@ onboard:
 env:
   clusters: 32  # episodes per iteration: many scenarios per update, and a point on the curve every minute
 algo:
-  actor_hidden: 128
-  actor_depth: 2
+  actor_hidden: 128  # the correction, 2 x 128
   residual_authority: 0.3  # the correction moves an action by at most 30% of its range: room for the reward to trade
   critic_map: true  # the critic reads what the actor reads, the planner's action included
   critic_layer_norm: true  # a LayerNorm critic against a cold critic's extrapolation (RLPD, DAWN)

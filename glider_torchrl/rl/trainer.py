@@ -96,6 +96,15 @@ def read_clone(path, spec: dict, device) -> tuple:
     return clone, clone_spec
 
 
+def planner_line(first: dict, logger, progress: ProgressFile) -> dict:
+    """The curve's first point, logged at 0 episodes: teacher=planner's actors before any update fly the planner's own
+    actions (alone: its figures on the evaluation scenarios)."""
+    scalars = {f"eval/{k}": v for k, v in first.items() if isinstance(v, (int, float))}
+    log_scalars(logger, scalars, 0)
+    progress.append({"iteration": 0, "episodes": 0, "wall_time_s": 0.0, "stage": "maddpg", **scalars})
+    return dict(first)
+
+
 class Trainer:
     def __init__(self, cfg, run_dir: Path):
         """cfg: a validated glider_torchrl.config.TrainConfig."""
@@ -117,7 +126,6 @@ class Trainer:
         self.map_keys = [MAP, ("next",) + MAP] if MAP in self.env.observation_spec.keys(True) else []
         plans = int(self.env.observation_spec[MAP].shape[-1]) if self.map_keys else 0
         # actors mu_i(o_i), with the conflict map where the aircraft compute it
-        # teacher=planner: the actors are the planner's own action (carried in the map) plus a correction
         self.actor_spec = actor_spec_dict(world.obs_dim, world.n_agents, a.actor_hidden, a.actor_depth,
                                           a.share_actor_params, a.activation, map_plans=plans, input_norm=t.imitates,
                                           layer_norm=a.actor_layer_norm,
@@ -206,9 +214,8 @@ class Trainer:
                      best_score=None if math.isinf(self.best.score) else self.best.score,
                      best_episodes=self.best.episodes,
                      final_score=selection_score(final, self.cfg.checkpoint.best_safety_km))
-        if self.planner_eval is not None:  # the planner's line on the same scenarios
-            final["planner"] = {k: self.planner_eval.get(k) for k in ("mean_miss_km", "mean_miss_km_no_switch",
-                                                                      "collisions", "control_effort")}
+        if self.planner_eval is not None:  # the planner's figures on the same scenarios
+            final["planner"] = self.planner_eval
         (self.run_dir / "final.json").write_text(json.dumps(final, indent=2))
         log_scalars(self.logger, {f"final/{k}": v for k, v in final.items()}, c["episodes"])
         return final
@@ -238,13 +245,7 @@ class Trainer:
         bar = tqdm(total=self.rl_iterations * self.clusters, initial=rl_done, disable=not cfg.progress,
                    unit="episode", desc=stage, dynamic_ncols=True)
         if rl_done == 0 and self.cfg.teacher.name == "planner" and self.last_eval is None:
-            # the curve's first point: the actors before any update fly the planner's own actions (alone: its figures)
-            self.last_eval = self.evaluate()
-            self.planner_eval = dict(self.last_eval)
-            log_scalars(self.logger, {f"eval/{key}": v for key, v in self.last_eval.items()
-                                      if isinstance(v, (int, float))}, 0)
-            self.progress.append({"iteration": 0, "episodes": 0, "wall_time_s": 0.0, "stage": "maddpg",
-                                  **{f"eval/{key}": v for key, v in self.last_eval.items() if isinstance(v, (int, float))}})
+            self.last_eval = self.planner_eval = planner_line(self.evaluate(), self.logger, self.progress)
         data_iter = iter(m.collector)
         try:
             while c["iteration"] < self.iterations:
