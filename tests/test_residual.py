@@ -32,11 +32,17 @@ def planner_env(clusters=3, agents=4, seed=3, **onboard):
     return flight_stack(GliderClusterEnv(scn, cfg.wind, cfg.reward, seed=seed, datalink=True), ob), cfg
 
 
-def correction(env, authority=0.3):
+def correction(env, authority=0.3, std=0.0):
+    """A correction of the planner for `env`; std > 0: its weights drawn from N(0, std), far from the untrained zero."""
     plans = int(env.observation_spec[MAP].shape[-1])
     spec = actor_spec_dict(env.base_env.obs_dim, env.base_env.n_agents, 16, 2, True, "relu", map_plans=plans,
                            planner_authority=authority)
-    return make_actor(spec), spec
+    actor = make_actor(spec)
+    if std > 0:
+        with torch.no_grad():
+            for p in actor.module.mlp.parameters():
+                p.normal_(0.0, std)
+    return actor, spec
 
 
 def test_the_default_recipe_is_a_correction_of_the_planner():
@@ -66,10 +72,7 @@ def test_the_maps_choice_is_the_planners_action_on_each_aircrafts_own_rows():
 
 def test_the_correction_is_bounded_by_its_authority_and_the_action_range():
     env, _ = planner_env()
-    actor, _ = correction(env, authority=0.25)
-    with torch.no_grad():
-        for p in actor.module.mlp.parameters():
-            p.normal_(0.0, 3.0)  # a correction far from zero, saturated
+    actor, _ = correction(env, authority=0.25, std=3.0)  # saturated
     td = env.reset()
     a = actor(td.clone()).get(ACTION).squeeze(-1)
     base = choice_action(td.get(MAP))
@@ -79,10 +82,7 @@ def test_the_correction_is_bounded_by_its_authority_and_the_action_range():
 
 def test_each_aircrafts_action_reads_its_own_rows_only():
     env, _ = planner_env()
-    actor, _ = correction(env)
-    with torch.no_grad():
-        for p in actor.module.mlp.parameters():
-            p.normal_(0.0, 0.5)
+    actor, _ = correction(env, std=0.5)
     td = env.reset()
     a = actor(td.clone()).get(ACTION)
     other = td.clone()
@@ -94,10 +94,7 @@ def test_each_aircrafts_action_reads_its_own_rows_only():
 
 def test_the_exported_actor_computes_the_eager_one():
     env, _ = planner_env()
-    actor, _ = correction(env)
-    with torch.no_grad():
-        for p in actor.module.mlp.parameters():
-            p.normal_(0.0, 0.5)
+    actor, _ = correction(env, std=0.5)
     td = env.reset()
     obs, cmap = td.get(OBS), td.get(MAP)
     plain = OnboardActor(actor.module)
