@@ -31,9 +31,9 @@ from glider_torchrl.config import EnvConfig
 from glider_torchrl.env import GliderClusterEnv
 from glider_torchrl.eval.evaluate import load_actors
 from glider_torchrl.env.decoded import Decode
-from glider_torchrl.guidance.conflict_map import ConflictMap
 from glider_torchrl.keys import DATALINK, LATCH, MAP, NEIGHBOR_INDEX, OBS
 from glider_torchrl.safety import Geofence, OnboardConfig, PlannerSwitch, Separation, flight_stack
+from glider_torchrl.safety.stack import conflict_map
 from glider_torchrl.safety.stack import same_gains
 
 
@@ -72,7 +72,7 @@ def main() -> None:
         geofence); the switch takes the planner's choice from the map the actors read where its radius is the
         map's (safety.stack.flight_stack). Eager: what the onboard step (rl.onboard) computes, layer by layer.
         Returns it and its map."""
-        cmap = ConflictMap(base.layout, base.datalink, gains, compile=compile) if reads_map else None
+        cmap = conflict_map(base, replace(onboard, compile=compile, conflict_map=True))[0] if reads_map else None
         switch = PlannerSwitch(base.layout, base.datalink, onboard.switch_m, onboard.switch_s, compile=compile,
                                read_map=reads_map and same_gains(onboard), gains=gains)
         features = (lambda td: cmap(dec(td))) if reads_map else dec  # noqa: E731
