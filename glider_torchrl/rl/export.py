@@ -41,7 +41,7 @@ class OnboardActor(nn.Module):
         super().__init__()
         self.planner = isinstance(actor, PlannerResidual)
         if self.planner:  # the correction alone: its base is the planner's action in the map
-            self.shared, self.nets, self.residual = bool(actor.mlp.share_params), None, None
+            self.shared, self.nets = bool(actor.mlp.share_params), None
             self.residual = _plain_nets(actor.mlp, self.shared)
             self.authority, self.norm = actor.authority, False
             return
