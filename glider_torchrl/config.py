@@ -66,7 +66,7 @@ class TrainConfig:
         check(self.threads >= 0, "threads", self.threads, ">= 0")
         check(self.device == "auto" or self.device == "cpu" or self.device.startswith("cuda"), "device",
               self.device, "auto, cpu, cuda or cuda:N")
-        if self.teacher.name == "planner":
+        if self.teacher.corrects:
             check(self.onboard.planner_choice, "onboard.planner_choice", self.onboard.planner_choice,
                   "true with teacher=planner (its actors correct the planner's action, carried in the map)")
             check(self.algo.residual_authority > 0, "algo.residual_authority", self.algo.residual_authority,

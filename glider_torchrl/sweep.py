@@ -14,7 +14,8 @@ from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
 COLUMNS = ["run", "overrides", "mean_miss_km", "body_mean_km", "tail_share", "max_miss_km", "hit_rate", "collisions",
-           "out_of_area", "closest_approach_p5_km", "closest_approach_median_km", "control_effort", "switch_share", "mean_miss_km_no_switch", "collisions_no_switch",
+           "out_of_area", "closest_approach_p5_km", "closest_approach_median_km", "control_effort",
+           "switch_share", "mean_miss_km_no_switch", "collisions_no_switch",
            "episodes", "updates", "wall_time_s"]
 
 

@@ -149,6 +149,11 @@ class TeacherConfig:
         return self.name != "none"
 
     @property
+    def corrects(self) -> bool:
+        """The actors are the planner's own action plus a correction (models.PlannerResidual)."""
+        return self.name == "planner"
+
+    @property
     def imitates(self) -> bool:
         """A teacher stage fits the actors to the planner (DAgger) before the MADDPG stage."""
         return self.name == "dagger"

@@ -129,9 +129,9 @@ class Trainer:
         self.actor_spec = actor_spec_dict(world.obs_dim, world.n_agents, a.actor_hidden, a.actor_depth,
                                           a.share_actor_params, a.activation, map_plans=plans, input_norm=t.imitates,
                                           layer_norm=a.actor_layer_norm,
-                                          planner_authority=a.residual_authority if t.name == "planner" else 0.0)
+                                          planner_authority=a.residual_authority if t.corrects else 0.0)
         self.actor = make_actor(self.actor_spec, self.device)
-        if a.actor_last_init > 0 and t.name != "planner":
+        if a.actor_last_init > 0 and not t.corrects:
             init_last_layer(self.actor.module.mlp, a.actor_last_init)
         if t.imitates and t.clone:
             self.actor, self.actor_spec = read_clone(t.clone, self.actor_spec, self.device)
@@ -244,7 +244,7 @@ class Trainer:
         stage = "stage 2/2: MADDPG" if self.cfg.teacher.active else "MADDPG"
         bar = tqdm(total=self.rl_iterations * self.clusters, initial=rl_done, disable=not cfg.progress,
                    unit="episode", desc=stage, dynamic_ncols=True)
-        if rl_done == 0 and self.cfg.teacher.name == "planner" and self.last_eval is None:
+        if rl_done == 0 and self.cfg.teacher.corrects and self.last_eval is None:
             self.last_eval = self.planner_eval = planner_line(self.evaluate(), self.logger, self.progress)
         data_iter = iter(m.collector)
         try:
