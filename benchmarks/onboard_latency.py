@@ -32,9 +32,9 @@ from glider_torchrl.env import GliderClusterEnv
 from glider_torchrl.eval.evaluate import load_actors
 from glider_torchrl.env.decoded import Decode
 from glider_torchrl.keys import DATALINK, LATCH, MAP, NEIGHBOR_INDEX, OBS
-from glider_torchrl.safety import Geofence, OnboardConfig, PlannerSwitch, Separation, flight_stack
+from glider_torchrl.safety import Geofence, OnboardConfig, PlannerSwitch, flight_stack
 from glider_torchrl.safety.stack import conflict_map
-from glider_torchrl.safety.stack import same_gains
+from glider_torchrl.safety.stack import same_gains, separation_layer
 
 
 def main() -> None:
@@ -47,7 +47,7 @@ def main() -> None:
     args = p.parse_args()
     torch.set_num_threads(1)
     actor, payload = load_actors(args.checkpoint, agents=args.agents)
-    cfg, onboard = EnvConfig(**payload["env"]), OnboardConfig(**payload["onboard"])
+    cfg, onboard = EnvConfig(**payload["env"]), OnboardConfig(**payload["onboard"]).validate()
     if args.agents is not None:
         cfg = replace(cfg, agents=args.agents)
     reads_map = int(payload["actor"].get("map_plans", 0)) > 0
@@ -64,8 +64,7 @@ def main() -> None:
     eager = PlannerSwitch(base.layout, base.datalink, onboard.switch_m, onboard.switch_s, gains=gains)
     fused = PlannerSwitch(base.layout, base.datalink, onboard.switch_m, onboard.switch_s, compile=True, gains=gains)
     dec = Decode(base.layout, base.datalink)
-    look_ahead = onboard.separation_look_ahead_s(base.cfg.density)
-    sep = Separation(base.layout, onboard.separation_m, look_ahead) if onboard.separation else (lambda td: td)
+    sep = separation_layer(base, onboard) if onboard.separates else (lambda td: td)
 
     def stack(compile: bool):
         """The whole stack (the map where the actors read one, the actor, the switch, the separation layer, the
@@ -85,7 +84,7 @@ def main() -> None:
         "geofence": lambda td: fence(actor(dec(td))),
         "switch_eager": lambda td: eager(actor(dec(td))),
         "switch_compiled": lambda td: fused(actor(dec(td))),
-        **({"separation": lambda td: sep(actor(dec(td)))} if onboard.separation else {}),
+        **({"separation": lambda td: sep(actor(dec(td)))} if onboard.separates else {}),
         **({"conflict_map_compiled": lambda td: cmap(dec(td))} if reads_map else {}),
         "stack_compiled": stack_compiled,
         "stack_eager": stack_eager,

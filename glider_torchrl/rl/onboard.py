@@ -7,8 +7,8 @@
 Each row is one aircraft on what it has: its observation (own state, sensed wind, target and its nearest
 neighbours), the datalink it receives, and its latch; the target it flies to is the one in its observation. The
 step is the flight stack's own code in the flight stack's order, not a copy: env.decoded.decode, then
-ConflictMap.conflict_map (where the actors read it), the actor, PlannerSwitch.decide, Separation.decide and
-Geofence.decide, each
+ConflictMap.conflict_map (where the actors read it), the actor, PlannerSwitch.decide, Barrier.decide (or
+Separation.decide) and Geofence.decide, each
 from the layers `safety.stack.flight_stack` builds for the checkpoint. Traced (`Planner.traced`), the planner's
 time loops are torch while_loops, so that torch.export sees one step of the prediction once, and AOTInductor
 compiles it to C++ (`export_onboard`). `ExportedStep` flies such an artefact inside the env in place of the eager
@@ -31,6 +31,7 @@ from ..env.decoded import decode
 from ..guidance.conflict_map import ConflictMap
 from ..keys import ACTION, DATALINK, FENCE, LATCH, LINK, OBS, OWN, SEEN, SWITCH_ACTIVE
 from ..safety.geofence import Geofence
+from ..safety.barrier import Barrier
 from ..safety.separation import Separation
 from ..safety.stack import OnboardConfig, flight_stack
 from ..safety.switch import PlannerSwitch, SwitchLatch
@@ -46,7 +47,7 @@ class OnboardStep(nn.Module):
     """One decision of the flight stack for n aircraft, each row on its own inputs (module docstring)."""
 
     def __init__(self, layout, datalink, actor: nn.Module, cmap: ConflictMap | None, switch: PlannerSwitch | None,
-                 fence: Geofence | None, sep: Separation | None = None):
+                 fence: Geofence | None, sep: Barrier | Separation | None = None):
         super().__init__()
         self.layout, self.datalink, self.actor = layout, datalink, actor
         self.cmap, self.switch, self.fence, self.sep = cmap, switch, fence, sep
@@ -60,7 +61,7 @@ class OnboardStep(nn.Module):
         if self.switch is not None:
             a, fly = self.switch.decide(st, nb, a, switched, cmap if self.switch.read_map else None)
         if self.sep is not None:  # its flag is not a step output: the flight stack reports the layer's share
-            a = self.sep.decide(st, v[SEEN], a)[0]
+            a = self.sep.decide(st, v[LINK] if isinstance(self.sep, Barrier) else v[SEEN], a)[0]
         fenced = torch.zeros_like(switched)
         if self.fence is not None:
             a, fenced = self.fence.decide(st, a)
@@ -93,7 +94,7 @@ def onboard_step(checkpoint) -> tuple[OnboardStep, dict, GliderClusterEnv]:
     layers = list(flight_stack(base, onboard).transform)
     pick = lambda kind: next((t for t in layers if isinstance(t, kind)), None)  # noqa: E731
     step = OnboardStep(base.layout, base.datalink, OnboardActor(actor.module).eval(), pick(ConflictMap),
-                       pick(PlannerSwitch), pick(Geofence), pick(Separation))
+                       pick(PlannerSwitch), pick(Geofence), pick((Barrier, Separation)))
     return step, payload, base
 
 

@@ -1,11 +1,11 @@
 """The onboard layers, composed around the env: one stack for training, one for flight and evaluation.
 
     training:            policy -> Geofence -> env, and OverrideCost on the reward
-    flight / evaluation: policy -> PlannerSwitch -> Separation -> Geofence -> env
+    flight / evaluation: policy -> PlannerSwitch -> Barrier (or Separation) -> Geofence -> env
 and, with `onboard.conflict_map`, the ConflictMap after each reset and step, which the actors read beside their
 observation; with env.assignment=launch | dynamic, first of all the onboard TargetAllocation (mission), so every
 later layer and the actors see the allocated targets. `onboard.layers=false` flies the bare env (the paper's setting);
-`onboard.switch_m=0` flies neither the switch nor the separation layer: the actors alone.
+`onboard.switch_m=0` flies neither the switch nor a separation layer: the actors alone.
 """
 from __future__ import annotations
 
@@ -22,6 +22,7 @@ from ..guidance.policy import BASELINES
 from ..mission.transform import TargetAllocation
 from .cost import OverrideCost
 from .geofence import Geofence
+from .barrier import Barrier
 from .separation import Separation
 from .switch import PlannerSwitch
 
@@ -50,6 +51,13 @@ class OnboardConfig:
     # space, where full-rate turns converge slowly, and more miss and pairs at 24 (docs/results.md)
     separation_dense_s: float = 15.0
     dense_per_1000km2: float = 4.5  # aircraft per 1000 km^2 of task space: between the densities of 24 and 48 there
+    # the separation layer, flown with the switch: "barrier", the barrier filter over every aircraft the datalink
+    # shows within range (safety.barrier); "reflex", the short-range layer above on the observation's nearest slots
+    separation: str = "barrier"
+    barrier_margin_m: float = 100.0  # m, beyond the collision radius: a decision's wind difference and ramp
+    barrier_alpha: float = 0.3  # 1/s, the barrier's rate: h may fall by alpha dt of itself per decision
+    barrier_range_m: float = 40000.0  # m, the aircraft it filters against: any that 100 s of circling can reach
+    barrier_horizon_s: float = 15.0  # s, how far ahead the backup is checked (to t_f at most)
     compile: bool = True  # torch.compile the switch's and the map's predictor step: its ops dominate a decision
     # the planner's conflict map beside each actor's observation (guidance.conflict_map): from it a network
     # learns the planner's avoidance; on with teacher=dagger (conf/teacher/dagger.yaml)
@@ -75,6 +83,12 @@ class OnboardConfig:
               " or ".join(MAP_BASELINES) + " (one round of planning on the neighbours' intent)")
         check(self.conflict_map or not self.planner_choice, "onboard.planner_choice", self.planner_choice,
               "false without onboard.conflict_map (the choice is carried in the map)")
+        check(self.separation in ("barrier", "reflex", "none"), "onboard.separation", self.separation,
+              "barrier, reflex or none")
+        check(self.barrier_margin_m >= 0, "onboard.barrier_margin_m", self.barrier_margin_m, ">= 0 m")
+        check(self.barrier_alpha > 0, "onboard.barrier_alpha", self.barrier_alpha, "> 0 1/s")
+        check(self.barrier_horizon_s >= 1, "onboard.barrier_horizon_s", self.barrier_horizon_s, ">= 1 s")
+        check(self.barrier_range_m > 0, "onboard.barrier_range_m", self.barrier_range_m, "> 0 m")
         check(self.assign_every_s > 0, "onboard.assign_every_s", self.assign_every_s, "> 0 s")
         check(self.assign_switch_km >= 0, "onboard.assign_switch_km", self.assign_switch_km, ">= 0 km")
         return self
@@ -84,8 +98,9 @@ class OnboardConfig:
         return self.layers and self.switch_m > 0
 
     @property
-    def separation(self) -> bool:
-        return self.switch and self.separation_m > 0
+    def separates(self) -> bool:
+        """A separation layer flies, with the switch (`switch_m=0` flies the actors alone)."""
+        return self.switch and (self.separation == "barrier" or (self.separation == "reflex" and self.separation_m > 0))
 
     @property
     def map_gains(self) -> PlannerGains:
@@ -140,6 +155,14 @@ def training_stack(env: GliderClusterEnv, onboard: OnboardConfig) -> Transformed
     return TransformedEnv(env, Compose(*allocation(env, onboard), *decoded(env, layers)))
 
 
+def separation_layer(env: GliderClusterEnv, onboard: OnboardConfig):
+    """The flight stack's separation layer (onboard.separation)."""
+    if onboard.separation == "barrier":
+        return Barrier(env.layout, env.datalink, onboard.barrier_margin_m, onboard.barrier_alpha,
+                       onboard.barrier_range_m, onboard.barrier_horizon_s)
+    return Separation(env.layout, onboard.separation_m, onboard.separation_look_ahead_s(env.cfg.density))
+
+
 def flight_stack(env: GliderClusterEnv, onboard: OnboardConfig) -> TransformedEnv:
     """The env of flight and evaluation: the planner switch, then the separation layer, then the geofence (the
     inverse pass runs the last transform first). The switch and the map need the env built with
@@ -147,8 +170,8 @@ def flight_stack(env: GliderClusterEnv, onboard: OnboardConfig) -> TransformedEn
     layers = conflict_map(env, onboard)
     if onboard.layers and onboard.fence_m > 0:
         layers.append(Geofence(env.layout, onboard.fence_m, onboard.fence_s))
-    if onboard.separation:
-        layers.append(Separation(env.layout, onboard.separation_m, onboard.separation_look_ahead_s(env.cfg.density)))
+    if onboard.separates:
+        layers.append(separation_layer(env, onboard))
     if onboard.switch:
         layers.append(PlannerSwitch(env.layout, env.datalink, onboard.switch_m, onboard.switch_s,
                                     compile=onboard.compile, read_map=onboard.conflict_map and same_gains(onboard),
