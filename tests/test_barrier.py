@@ -167,3 +167,20 @@ def test_the_launch_floor_counts_only_pairs_no_control_keeps_apart():
     assert float(m[2, 0, 1]) >= 2000.0 - 1e-6
     assert torch.equal(m, m.transpose(-1, -2))
     assert floor_pairs(x, y, phi, cfg, 500.0).tolist() == [1, 0, 0]
+
+
+def test_checking_the_pairs_nearest_to_failing_decides_as_checking_every_pair():
+    """At 48 aircraft in the launch box, the filter checks option by option only the 16 pairs whose lower bound
+    (module docstring of safety.barrier) is least: it decides exactly as checking all 47, and its bound proves
+    every pair left out safe."""
+    from glider_torchrl.guidance.policy import baseline_policy
+
+    env = GliderClusterEnv({"agents": 48, "clusters": 2}, {"max": 30}, seed=2024, datalink=True)
+    some, every = (Barrier(env.layout, env.datalink, 100.0, 0.3, 40000.0, 15.0, pairs=p) for p in (16, 47))
+    td = env.reset()
+    law = baseline_policy(env, "law")
+    v = decode(env.layout, env.datalink, td[OBS], td[DATALINK])
+    a = law.act(td[OBS])
+    flown, changed = some.decide(v[OWN], v[LINK], a)
+    assert torch.equal(flown, every.decide(v[OWN], v[LINK], a)[0]) and bool(changed.any())
+    assert not bool(some.unchecked.any()) and every.unchecked is None

@@ -12,7 +12,7 @@ from glider_torchrl.guidance import ClassicalPolicy, PlannerGains
 from glider_torchrl.guidance.gains import OFF
 from glider_torchrl.keys import ACTION, OBS
 from glider_torchrl.keys import SEPARATED
-from glider_torchrl.safety import (Geofence, OnboardConfig, OverrideCost, PlannerSwitch, Separation, flight_stack,
+from glider_torchrl.safety import (Barrier, Geofence, OnboardConfig, OverrideCost, PlannerSwitch, Separation, flight_stack,
                                    training_stack)
 
 ONBOARD = OnboardConfig(compile=False)
@@ -200,7 +200,8 @@ def test_the_flight_stack_looks_further_ahead_in_a_dense_cluster():
     first = {}
     for dense in (OnboardConfig.dense_per_1000km2, 0.1):
         base, scn = _crossing_45()
-        env = flight_stack(base, OnboardConfig(fence_m=0.0, switch_m=1.0, compile=False, dense_per_1000km2=dense))
+        env = flight_stack(base, OnboardConfig(fence_m=0.0, switch_m=1.0, compile=False, dense_per_1000km2=dense,
+                                                separation="reflex"))
         flown = _fly(env, scn, _straight_law(base), base.max_steps)
         sep = flown["next"][SEPARATED].squeeze(-1)[0]  # [T, 2]
         assert bool(sep.any(0).all()) and not bool(flown["next", "agents", "switch_active"].any())
@@ -271,11 +272,13 @@ def test_stacks_have_valid_specs_and_bad_layers_say_why():
     check_env_specs(flight_stack(base, ONBOARD))
     check_env_specs(training_stack(GliderClusterEnv({"agents": 3, "clusters": 2, "neighbors": 2}, seed=0), ONBOARD))
     assert len(flight_stack(base, OnboardConfig(layers=False)).transform) == 0
-    assert [type(t) for t in flight_stack(base, ONBOARD).transform] == [Decode, Geofence, Separation, PlannerSwitch]
+    assert [type(t) for t in flight_stack(base, ONBOARD).transform] == [Decode, Geofence, Barrier, PlannerSwitch]
     # the actors alone (no switch) fly no separation layer either; the layer off leaves the switch
     assert [type(t) for t in flight_stack(base, OnboardConfig(switch_m=0.0)).transform] == [Decode, Geofence]
-    assert [type(t) for t in flight_stack(base, OnboardConfig(separation_m=0.0, compile=False)).transform] == \
+    assert [type(t) for t in flight_stack(base, OnboardConfig(separation="none", compile=False)).transform] == \
         [Decode, Geofence, PlannerSwitch]
+    assert [type(t) for t in flight_stack(base, OnboardConfig(separation="reflex", compile=False)).transform] == \
+        [Decode, Geofence, Separation, PlannerSwitch]
     with pytest.raises(ValueError, match="separation_m"):
         OnboardConfig(separation_m=-1.0).validate()
     with pytest.raises(ValueError, match="neighbors"):

@@ -65,18 +65,22 @@ def backup_track(x, y, phi, r, u_hold, t_hold: float, n: int, h: float, v: float
             (x - radius * torch.sin(phi), y + radius * torch.cos(phi), phi - r_max * n * h))
 
 
-def circle_approach(ci, cj, t0, t1, radius: float, omega: float):
-    """m, the closest approach of two aircraft on their backup circles (ci, cj: (cx, cy, theta)) over the window
-    [t0, t1] (s, t1 >= t0), in closed form (module docstring). Broadcasts."""
+def circle_approach(ci, cj, t0, t1, radius: float, omega: float, farthest: bool = False):
+    """m, the closest approach (farthest: the largest distance) of two aircraft on their backup circles (ci, cj:
+    (cx, cy, theta)) over the window [t0, t1] (s, t1 >= t0), in closed form (module docstring). Broadcasts."""
     dcx, dcy = cj[0] - ci[0], cj[1] - ci[1]
     rho = 2.0 * radius * torch.sin(0.5 * (cj[2] - ci[2]))
     dc = torch.hypot(dcx, dcy)
     g0 = 0.5 * (ci[2] + cj[2]) + omega * t0 - torch.atan2(dcy, dcx) + torch.where(rho < 0, math.pi, 0.0)
     sweep = omega * (t1 - t0)
-    cos_min = torch.where(torch.remainder(math.pi - g0, 2 * math.pi) <= sweep, -1.0,
-                          torch.minimum(torch.cos(g0), torch.cos(g0 + sweep)))
+    if farthest:  # the largest cos(gamma) over the sweep: 1 where it crosses gamma = 0
+        cos_ext = torch.where(torch.remainder(-g0, 2 * math.pi) <= sweep, 1.0,
+                              torch.maximum(torch.cos(g0), torch.cos(g0 + sweep)))
+    else:
+        cos_ext = torch.where(torch.remainder(math.pi - g0, 2 * math.pi) <= sweep, -1.0,
+                              torch.minimum(torch.cos(g0), torch.cos(g0 + sweep)))
     rho = rho.abs()
-    return torch.sqrt((dc * dc + rho * rho + 2.0 * rho * dc * cos_min).clamp_min(0.0))
+    return torch.sqrt((dc * dc + rho * rho + 2.0 * rho * dc * cos_ext).clamp_min(0.0))
 
 
 def path_approach(pi, pj, t0: float, h: float, t_go):
@@ -98,7 +102,7 @@ class Barrier(ActionLayer):
     reads = LINK  # the datalink's tracks: every other aircraft, not the observation's nearest slots
 
     def __init__(self, layout: Layout, datalink: Layout, margin_m: float, alpha: float, range_m: float,
-                 horizon_s: float, candidates: int = 9):
+                 horizon_s: float, candidates: int = 9, pairs: int = 16):
         super().__init__()
         if datalink is None:
             raise ValueError("the barrier filter reads the datalink: build the env with GliderClusterEnv(datalink=True)")
@@ -110,6 +114,8 @@ class Barrier(ActionLayer):
         self.kappa = min(1.0, 0.5 * float(alpha) * float(layout.cfg.dt))
         self.range_m, self.horizon_s = float(range_m), float(horizon_s)
         self.grid = torch.linspace(-1.0, 1.0, int(candidates))  # includes a = 1: the backup's first decision
+        self.pairs = int(pairs)
+        self.unchecked = None
         c = layout.cfg
         self.n_hold = int(math.ceil(c.dt - 1e-9))  # 1 s steps or shorter, the decision's end on the grid
         self.h = float(c.dt) / self.n_hold
@@ -126,21 +132,47 @@ class Barrier(ActionLayer):
         return torch.minimum(near, torch.where(t_go > tn, far, torch.full_like(far, float("inf"))))
 
     def barriers(self, st: dict, nb: dict, a: torch.Tensor):
-        """h now and after each option (one_sense), of the better of the two joint backups, both aircraft turning
-        left or both turning right (the mirror image), pair by pair."""
-        left = self.one_sense(st, nb, a)
-        flip = lambda t: torch.stack([t[..., 0], -t[..., 1]], -1)  # noqa: E731  mirror about the body x axis
-        right = self.one_sense(dict(st, r=-st["r"]), dict(nb, rel=flip(nb["rel"]), relv=flip(nb["relv"]),
-                                                             yaw_rate=-nb["yaw_rate"]), -a)
-        # mirrored, the grid's options run the other way (the grid is symmetric about 0); the action stays first
-        h_right = torch.cat([right[1][..., :1, :], right[1][..., 1:, :].flip(-2)], -2)
-        # each pair's sense: the better joint backup now, which both aircraft of the pair compute alike
-        lefts = left[0] >= right[0]
-        return torch.where(lefts, left[0], right[0]), torch.where(lefts.unsqueeze(-2), left[1], h_right), left[2]
+        """h now [..., k] of every pair in range (m; inf out of range), h after each option [..., O, P] of the P pairs
+        checked, the floor each of those must keep [..., 1, P] (self.floor), and the options [..., O] (the action,
+        then the grid). Each pair's backup is the better now of the two joint ones, both aircraft turning left or
+        both right (the mirror image), which both aircraft of the pair compute alike.
 
-    def one_sense(self, st: dict, nb: dict, a: torch.Tensor):
-        """h now [..., k] and h after each option [..., 1 + candidates, k] (m; inf out of range), and the options
-        [..., 1 + candidates] (the action first, then the grid), from the own state and the datalink tracks."""
+        Only the `pairs` pairs nearest to failing are checked option by option: a pair's h after any option is
+        at least its h over the longer window less the option's largest departure from the own backup path (the
+        distance is 1-Lipschitz in the own position), and the pairs are ranked by that bound's slack. The pairs
+        left out have a larger bound; `unchecked` says whether one of them could fail."""
+        flip = lambda t: torch.stack([t[..., 0], -t[..., 1]], -1)  # noqa: E731  mirror about the body x axis
+        left = self._sense(st, nb, a)
+        right = self._sense(dict(st, r=-st["r"]), dict(nb, rel=flip(nb["rel"]), relv=flip(nb["relv"]),
+                                                       yaw_rate=-nb["yaw_rate"]), -a)
+        lefts = left["h_now"] >= right["h_now"]  # [..., k]
+        pick = lambda k: torch.where(lefts, left[k], right[k])  # noqa: E731
+        h_now, need = pick("h_now"), self.floor(pick("h_now"))
+        dev = torch.where(lefts, left["dev"].amax(-1, keepdim=True), right["dev"].amax(-1, keepdim=True))
+        bound = pick("h_ext") - dev - need  # [..., k], inf out of range
+        p = min(self.pairs, bound.shape[-1])
+        order = torch.topk(bound, p, dim=-1, largest=False).indices  # [..., P]
+        self.unchecked = (torch.gather(bound, -1, order[..., -1:]).squeeze(-1) < 0) if p < bound.shape[-1] else None
+        h_opt = []
+        for side, mirrored in ((left, False), (right, True)):
+            take = lambda t: torch.gather(t, -1, order)  # noqa: E731  [..., k] -> [..., P]
+            takes = lambda t: torch.gather(t, -2, order.unsqueeze(-1).expand(*order.shape, t.shape[-1]))  # noqa: E731
+            pj = [takes(t).unsqueeze(-3) for t in side["pj"]]  # [..., 1, P, n + 1]
+            cj = [take(t).unsqueeze(-2) for t in side["cj"]]  # [..., 1, P]
+            h = self._approach([t.unsqueeze(-2) for t in side["po"]], [t.unsqueeze(-1) for t in side["co"]], pj, cj,
+                               float(self.cfg.dt), side["t_end"]) - self.D  # [..., O, P]
+            if mirrored:  # the grid's options run the other way (the grid is symmetric about 0); the action stays first
+                h = torch.cat([h[..., :1, :], h[..., 1:, :].flip(-2)], -2)
+            h_opt.append(h)
+        ok = torch.gather(torch.isfinite(h_now), -1, order).unsqueeze(-2)
+        h_opt = torch.where(torch.gather(lefts, -1, order).unsqueeze(-2), h_opt[0], h_opt[1])
+        h_opt = torch.where(ok, h_opt, torch.full_like(h_opt, float("inf")))
+        return h_now, h_opt, torch.gather(need, -1, order).unsqueeze(-2), left["opts"]
+
+    def _sense(self, st: dict, nb: dict, a: torch.Tensor) -> dict:
+        """One joint backup (both turning left): the neighbours' tracks and circles, the own backup's, each
+        option's, h now and over the window one decision longer [..., k] (inf out of range), and each option's
+        largest departure from the own backup path [..., O] (m)."""
         c, v, r_max, u_max = self.cfg, self.cfg.v_xy, self.cfg.yaw_rate_max, self.cfg.u_max
         rel, relv, r_j = nb["rel"], nb["relv"], nb["yaw_rate"]
         ok = torch.isfinite(rel).all(-1) & torch.isfinite(relv).all(-1) & torch.isfinite(r_j)
@@ -151,17 +183,26 @@ class Barrier(ActionLayer):
         *pj, cj = track(rel[..., 0], rel[..., 1], psi_j, r_j, None, 0.0)  # [..., k]: on the backup from now
         zero = torch.zeros_like(st["r"])
         *pi, ci = track(zero, zero, zero, st["r"], None, 0.0)  # [...]
-        t_go = st["t_go"].clamp(max=self.horizon_s).unsqueeze(-1)
-        col = lambda t: t.unsqueeze(-2)  # noqa: E731  [..., n + 1] -> [..., 1, n + 1]
-        h_now = self._approach([col(p) for p in pi], [t.unsqueeze(-1) for t in ci], pj, cj, 0.0, t_go) - self.D
         opts = torch.cat([a.unsqueeze(-1), self.grid.to(a).expand(*a.shape, -1)], -1)  # [..., O]
         z = torch.zeros_like(opts)
         *po, co = track(z, z, z, st["r"].unsqueeze(-1).expand_as(opts), opts * u_max, float(c.dt))  # [..., O]
-        t_end = (st["t_go"].clamp(max=self.horizon_s + float(c.dt)).unsqueeze(-1)).unsqueeze(-1)
-        h_opt = self._approach([col(p) for p in po], [t.unsqueeze(-1) for t in co], [p.unsqueeze(-3) for p in pj],
-                               [t.unsqueeze(-2) for t in cj], float(c.dt), t_end) - self.D
-        inf = torch.full_like(h_now, float("inf"))
-        return torch.where(ok, h_now, inf), torch.where(ok.unsqueeze(-2), h_opt, inf.unsqueeze(-2)), opts
+        mine = ([t.unsqueeze(-2) for t in pi], [t.unsqueeze(-1) for t in ci])  # against [..., k]
+        t_now = st["t_go"].clamp(max=self.horizon_s).unsqueeze(-1)
+        t_end = st["t_go"].clamp(max=self.horizon_s + float(c.dt)).unsqueeze(-1)
+        inf = torch.full_like(pj[0][..., 0], float("inf"))
+        h_now = torch.where(ok, self._approach(*mine, pj, cj, 0.0, t_now) - self.D, inf)
+        h_ext = torch.where(ok, self._approach(*mine, pj, cj, 0.0, t_end) - self.D, inf)
+        # departure over the longer window: on the sampled paths from dt on, then between the two circles
+        k0 = self.n_hold
+        on_path = torch.hypot(po[0][..., k0:] - pi[0].unsqueeze(-2)[..., k0:],
+                              po[1][..., k0:] - pi[1].unsqueeze(-2)[..., k0:]).amax(-1)
+        tn = self.n * self.h
+        t1 = t_end.clamp_min(tn)
+        on_circle = circle_approach([t.unsqueeze(-1) for t in ci], co, torch.full_like(t1, tn), t1, v / r_max, r_max,
+                                    farthest=True)
+        on_circle = torch.where(t_end > tn, on_circle, torch.zeros_like(on_circle))
+        return dict(pj=pj, cj=cj, po=po, co=co, opts=opts, h_now=h_now, h_ext=h_ext, t_end=t_end.unsqueeze(-1),
+                    dev=torch.maximum(on_path, on_circle))
 
     def floor(self, h_now: torch.Tensor) -> torch.Tensor:
         """m, the least h each aircraft of a pair may leave after its decision: half of the pair's allowed fall,
@@ -171,8 +212,7 @@ class Barrier(ActionLayer):
     def slack(self, st: dict, nb: dict, a: torch.Tensor):
         """m [..., 1 + candidates]: by how much each option (the action, then the grid) meets the condition for its
         worst pair in range (>= 0: met for every pair); and the options."""
-        h_now, h_opt, opts = self.barriers(st, nb, a)
-        need = self.floor(h_now).unsqueeze(-2)  # [..., 1, k]
+        _, h_opt, need, opts = self.barriers(st, nb, a)
         slack = torch.where(torch.isfinite(need), h_opt - need, torch.full_like(h_opt, float("inf"))).amin(-1)
         return slack, opts
 
