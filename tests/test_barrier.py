@@ -37,7 +37,7 @@ def tracks(x, y, phi, r, t_go):
     return st, dict(rel=body(dx, dy), relv=body(dvx, dvy), yaw_rate=r[:, others])
 
 
-def barrier(horizon_s=15.0, margin_m=100.0, alpha=0.3, agents=2):
+def barrier(horizon_s=15.0, margin_m=100.0, alpha=0.5, agents=2):
     cfg = ScenarioConfig(agents=agents)
     return Barrier(observation_layout(cfg), datalink_layout(cfg), margin_m=margin_m, alpha=alpha, range_m=40000.0,
                    horizon_s=horizon_s)
@@ -184,3 +184,17 @@ def test_checking_the_pairs_nearest_to_failing_decides_as_checking_every_pair():
     flown, changed = some.decide(v[OWN], v[LINK], a)
     assert torch.equal(flown, every.decide(v[OWN], v[LINK], a)[0]) and bool(changed.any())
     assert not bool(some.unchecked.any()) and every.unchecked is None
+
+
+def test_the_launch_rule_leaves_no_pair_that_no_control_keeps_apart():
+    """The straight-track launch rule (env.launch_clear_m / _s) over 20 rounds of 48 aircraft: no accepted launch
+    holds a pair whose best miss is under the collision radius; without the rule such pairs are drawn."""
+    from glider_torchrl.sim.evasion import floor_pairs
+
+    counts = {}
+    for clear_m in (1000.0, 0.0):
+        env = GliderClusterEnv({"agents": 48, "clusters": 20, "launch_clear_m": clear_m}, seed=5)
+        scn = env.sample_scenario()
+        counts[clear_m] = int(floor_pairs(scn["x0"].double(), scn["y0"].double(), scn["phi0"].double(), env.cfg,
+                                          env.cfg.collision_radius).sum())
+    assert counts[1000.0] == 0 < counts[0.0]

@@ -1,26 +1,28 @@
 """The onboard barrier filter: separation from every aircraft the datalink shows within range.
 
-The shared backup is a full-rate left turn for every aircraft (u = +u_max until the yaw rate reaches
-omega = r_max, then held). Flown by two aircraft at equal speed and equal rate, their heading difference
-dtheta stays fixed, each circles a fixed centre c at R = V / omega, and their offset is
+The backup of a pair is both aircraft turning at full rate in one sense (u = u_max until the yaw rate reaches
+omega = r_max, then held). Two aircraft at equal speed and rate then keep their heading difference dtheta, each
+circles a fixed centre c at R = V / omega, and their offset is
 
     d(t) = (c_j - c_i) + 2 R sin(dtheta / 2) e(m0 + omega t)        (e(m) = (cos m, sin m))
 
-so the barrier, their closest approach over the backup to the end of the flight less D, is closed-form:
+The barrier is their closest approach over the backup, over the next `horizon_s` (to t_go at most), less D:
 
-    h_ij = min over t in [t0, t_go] of |d(t)| - D,   D = collision_radius + margin_m
+    h_ij = min over t in [t0, t0 + horizon] of |d(t)| - D,   D = collision_radius + margin_m
 
-(|d|^2 = |dc|^2 + rho^2 + 2 |rho| |dc| cos(gamma): the minimum is at gamma = pi where the window sweeps it,
-else at an end). The centre and phase of each aircraft's circle are taken where its yaw rate reaches omega
-(the ramp integrated by Gauss-Legendre quadrature on the closed-form heading, sim.dynamics.yaw_at).
+The ramp to full rate is sampled at 1 s and swept as straight segments. After it, |d|^2 = |dc|^2 + rho^2 +
+2 |rho| |dc| cos(gamma), closed-form: the minimum is at gamma = pi where the window sweeps it, else at an end.
+Each pair takes the better of both-left and both-right now; both aircraft compute the same geometry.
 
-The joint backup keeps every h_ij from decreasing: its circles do not move and the window only shrinks. The
-filter keeps the nominal action a where, for every j in range, h_ij after a (held for dt, then the backup),
-with j on its backup, is at least (1 - alpha dt / 2) h_ij now: each aircraft of a pair takes half the
-decrease the barrier condition allows. Otherwise it flies the action of `candidates` nearest a that meets the
-condition for every j; where none does, the one whose worst pair comes closest to meeting it (the backup, a =
-1, among them). Relative motion is wind-free (both aircraft drift alike); `margin_m` covers the wind
-difference over a decision, the ramp, and the two aircraft moving in the same decision.
+An action a is kept where, for every pair in range, either
+- h_ij after a (held for dt, then the backup), with j on its backup, is at least (1 - alpha dt / 2) h_ij now:
+  each aircraft of a pair takes half the fall the barrier condition allows; or
+- a departs from the own backup path by at most half of h_ij over the window one decision longer: h is
+  1-Lipschitz in each aircraft's position, so two such halves cannot close the pair.
+Otherwise it flies the action of the grid nearest a that meets this for every pair; where none does, the
+one whose worst pair comes closest (the backup's first decision, a = +-1, is on the grid). Relative motion is
+wind-free (both aircraft drift alike); `margin_m` covers a decision's wind difference and the two aircraft of
+a pair moving in the same decision.
 
 Each aircraft filters its own action from its own state and its datalink tracks: decentralised.
 Key: ("agents", "separation_override") [B, N, 1], the filter changed this aircraft's action at this decision.
@@ -111,7 +113,7 @@ class Barrier(ActionLayer):
                              f"{candidates}): margin_m >= 0 m, alpha > 0 1/s, range_m > 0 m, candidates >= 2")
         self.layout, self.datalink, self.cfg = layout, datalink, layout.cfg
         self.D = float(layout.cfg.collision_radius) + float(margin_m)
-        self.kappa = min(1.0, 0.5 * float(alpha) * float(layout.cfg.dt))
+        self.kappa = min(0.5, 0.5 * float(alpha) * float(layout.cfg.dt))  # each aircraft's half of alpha dt
         self.range_m, self.horizon_s = float(range_m), float(horizon_s)
         self.grid = torch.linspace(-1.0, 1.0, int(candidates))  # includes a = 1: the backup's first decision
         self.pairs = int(pairs)
@@ -153,7 +155,7 @@ class Barrier(ActionLayer):
         p = min(self.pairs, bound.shape[-1])
         order = torch.topk(bound, p, dim=-1, largest=False).indices  # [..., P]
         self.unchecked = (torch.gather(bound, -1, order[..., -1:]).squeeze(-1) < 0) if p < bound.shape[-1] else None
-        h_opt = []
+        h_opt, devs = [], []
         for side, mirrored in ((left, False), (right, True)):
             take = lambda t: torch.gather(t, -1, order)  # noqa: E731  [..., k] -> [..., P]
             takes = lambda t: torch.gather(t, -2, order.unsqueeze(-1).expand(*order.shape, t.shape[-1]))  # noqa: E731
@@ -161,13 +163,19 @@ class Barrier(ActionLayer):
             cj = [take(t).unsqueeze(-2) for t in side["cj"]]  # [..., 1, P]
             h = self._approach([t.unsqueeze(-2) for t in side["po"]], [t.unsqueeze(-1) for t in side["co"]], pj, cj,
                                float(self.cfg.dt), side["t_end"]) - self.D  # [..., O, P]
+            d = side["dev"].unsqueeze(-1)  # [..., O, 1]
             if mirrored:  # the grid's options run the other way (the grid is symmetric about 0); the action stays first
                 h = torch.cat([h[..., :1, :], h[..., 1:, :].flip(-2)], -2)
+                d = torch.cat([d[..., :1, :], d[..., 1:, :].flip(-2)], -2)
             h_opt.append(h)
+            devs.append(d)
         ok = torch.gather(torch.isfinite(h_now), -1, order).unsqueeze(-2)
-        h_opt = torch.where(torch.gather(lefts, -1, order).unsqueeze(-2), h_opt[0], h_opt[1])
-        h_opt = torch.where(ok, h_opt, torch.full_like(h_opt, float("inf")))
-        return h_now, h_opt, torch.gather(need, -1, order).unsqueeze(-2), left["opts"]
+        chosen = torch.gather(lefts, -1, order).unsqueeze(-2)
+        inf = torch.full_like(h_opt[0], float("inf"))
+        cbf = torch.where(ok, torch.where(chosen, h_opt[0], h_opt[1]) - torch.gather(need, -1, order).unsqueeze(-2), inf)
+        # or: the option departs from the own backup path by at most half the pair's h over the longer window
+        spare = 0.5 * torch.gather(pick("h_ext"), -1, order).unsqueeze(-2) - torch.where(chosen, devs[0], devs[1])
+        return h_now, torch.maximum(cbf, torch.where(ok, spare, inf)), left["opts"]
 
     def _sense(self, st: dict, nb: dict, a: torch.Tensor) -> dict:
         """One joint backup (both turning left): the neighbours' tracks and circles, the own backup's, each
@@ -212,9 +220,8 @@ class Barrier(ActionLayer):
     def slack(self, st: dict, nb: dict, a: torch.Tensor):
         """m [..., 1 + candidates]: by how much each option (the action, then the grid) meets the condition for its
         worst pair in range (>= 0: met for every pair); and the options."""
-        _, h_opt, need, opts = self.barriers(st, nb, a)
-        slack = torch.where(torch.isfinite(need), h_opt - need, torch.full_like(h_opt, float("inf"))).amin(-1)
-        return slack, opts
+        _, met, opts = self.barriers(st, nb, a)
+        return met.amin(-1), opts
 
     def decide(self, st: dict, nb: dict, a: torch.Tensor):
         """The action flown [...] and whether the filter changed it [...] bool. The one decision of the

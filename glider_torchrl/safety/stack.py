@@ -55,7 +55,7 @@ class OnboardConfig:
     # shows within range (safety.barrier); "reflex", the short-range layer above on the observation's nearest slots
     separation: str = "barrier"
     barrier_margin_m: float = 100.0  # m, beyond the collision radius: a decision's wind difference and ramp
-    barrier_alpha: float = 0.3  # 1/s, the barrier's rate: h may fall by alpha dt of itself per decision
+    barrier_alpha: float = 0.5  # 1/s, the barrier's rate: h may fall by alpha dt of itself per decision, at most all
     barrier_range_m: float = 40000.0  # m, the aircraft it filters against: any that 100 s of circling can reach
     barrier_horizon_s: float = 15.0  # s, how far ahead the backup is checked (to t_f at most)
     compile: bool = True  # torch.compile the switch's and the map's predictor step: its ops dominate a decision
@@ -86,7 +86,8 @@ class OnboardConfig:
         check(self.separation in ("barrier", "reflex", "none"), "onboard.separation", self.separation,
               "barrier, reflex or none")
         check(self.barrier_margin_m >= 0, "onboard.barrier_margin_m", self.barrier_margin_m, ">= 0 m")
-        check(self.barrier_alpha > 0, "onboard.barrier_alpha", self.barrier_alpha, "> 0 1/s")
+        check(0 < self.barrier_alpha <= 0.5, "onboard.barrier_alpha", self.barrier_alpha,
+              "(0, 0.5] 1/s (alpha dt <= 1 at dt = 2 s: the pair's h may fall to 0, not below)")
         check(self.barrier_horizon_s >= 1, "onboard.barrier_horizon_s", self.barrier_horizon_s, ">= 1 s")
         check(self.barrier_range_m > 0, "onboard.barrier_range_m", self.barrier_range_m, "> 0 m")
         check(self.assign_every_s > 0, "onboard.assign_every_s", self.assign_every_s, "> 0 s")
