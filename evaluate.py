@@ -1,15 +1,16 @@
 """Evaluate trained actors (decentralised) and/or the classical baseline on the paper's test.
 
-    python evaluate.py                                  # the shipped actors of the default recipe, models/default
-    python evaluate.py checkpoint=models/reference      # MADDPG from scratch (teacher=none)
-    python evaluate.py checkpoint=outputs/train/<run>   # a run directory or an actors.pt
-    python evaluate.py policy=baseline                  # the classical planner with shared intent
-    python evaluate.py policy=baseline baseline=law     # the range-excess law without intent
-    python evaluate.py policy=both wind.max=40 rounds=200 seed=7
-    python evaluate.py env.assignment=launch            # the cluster allocates a target set at launch
-    python evaluate.py env.assignment=dynamic events.lose_aircraft=1@30   # and in flight, one aircraft lost at 30 s
-    python evaluate.py onboard_step=models/default/onboard.pt2  # the exported onboard step flown in place of the stack
+python evaluate.py                                  # the shipped actors of the default recipe, models/default
+python evaluate.py checkpoint=models/reference      # MADDPG from scratch (teacher=none)
+python evaluate.py checkpoint=outputs/train/<run>   # a run directory or an actors.pt
+python evaluate.py policy=baseline                  # the classical planner with shared intent
+python evaluate.py policy=baseline baseline=law     # the range-excess law without intent
+python evaluate.py policy=both wind.max=40 rounds=200 seed=7
+python evaluate.py env.assignment=launch            # the cluster allocates a target set at launch
+python evaluate.py env.assignment=dynamic events.lose_aircraft=1@30   # and in flight, one aircraft lost at 30 s
+python evaluate.py onboard_step=models/default/onboard.pt2  # the exported onboard step flown in place of the stack
 """
+
 from __future__ import annotations
 
 import json
@@ -32,8 +33,9 @@ def _with_checkpoint_scenario(cfg: DictConfig, env: dict, onboard: dict | None) 
     env.*, onboard.* and agents= given on the command line."""
     given = list(HydraConfig.get().overrides.task)
     saved = renamed({"env": env, "onboard": onboard or {}})  # an exported step's metadata from before the rename
-    cfg.env = OmegaConf.merge(cfg.env, OmegaConf.create({k: v for k, v in saved["env"].items() if k in cfg.env}
-                                                        | {"record": False}))
+    cfg.env = OmegaConf.merge(
+        cfg.env, OmegaConf.create({k: v for k, v in saved["env"].items() if k in cfg.env} | {"record": False})
+    )
     cfg.onboard = OmegaConf.merge(cfg.onboard, OmegaConf.create(saved["onboard"]))
     if not any(o.startswith("agents=") for o in given):
         cfg.agents = env["agents"]
@@ -68,12 +70,25 @@ def main(cfg: DictConfig) -> None:
             import torch
 
             torch.set_num_threads(ec.threads)
-        evaluate(ec.env, ec.wind, ec.reward, policy=ec.policy, checkpoint=checkpoint, rounds=ec.rounds,
-                 seed=ec.seed, out_dir=out_dir, report_path=ec.report, figures=ec.figures,
-                 trajectories=ec.trajectories, device=ec.device, baseline=ec.baseline,
-                 lose=ec.events.loss(int(ec.env.agents), ec.env.t_f),
-                 onboard_step=Path(ec.onboard_step) if ec.onboard_step else None, onboard_cfg=ec.onboard,
-                 latency_repeats=ec.latency_repeats)
+        evaluate(
+            ec.env,
+            ec.wind,
+            ec.reward,
+            policy=ec.policy,
+            checkpoint=checkpoint,
+            rounds=ec.rounds,
+            seed=ec.seed,
+            out_dir=out_dir,
+            report_path=ec.report,
+            figures=ec.figures,
+            trajectories=ec.trajectories,
+            device=ec.device,
+            baseline=ec.baseline,
+            lose=ec.events.loss(int(ec.env.agents), ec.env.t_f),
+            onboard_step=Path(ec.onboard_step) if ec.onboard_step else None,
+            onboard_cfg=ec.onboard,
+            latency_repeats=ec.latency_repeats,
+        )
     print(f"evaluation directory: {out_dir}")
 
 

@@ -9,6 +9,7 @@ AOTInductor package, with the observation layout it expects in the file's metada
 ONNX needs the export extra (pip install -e ".[export]": onnx, onnxscript, onnxruntime); pt2 needs torch and a
 C++ compiler.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -36,10 +37,11 @@ def main(cfg: DictConfig) -> None:
         if ec.format == "onnx":
             try:
                 import onnx  # noqa: E401, F401
-                import onnxscript
+                import onnxscript  # noqa: F401
             except ImportError as e:
-                raise ConfigError(f"format=onnx needs the export extra ({e.name} is missing): "
-                                  f"pip install -e \".[export]\"") from e
+                raise ConfigError(
+                    f'format=onnx needs the export extra ({e.name} is missing): pip install -e ".[export]"'
+                ) from e
         if ec.what == "onboard":
             out = export_onboard(source, ec.out, ec.rows)
             print(f"exported the onboard step (conflict map, actor, planner switch, geofence): {out}")

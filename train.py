@@ -1,10 +1,11 @@
 """Train MADDPG on the gliding-cluster task.
 
-    python train.py agents=12 wind.max=30
-    python train.py experiment=tiny                      # seconds on a CPU
-    python train.py -m reward.K1=0.5,1.0 reward.K2=0.1,0.3
-    python train.py resume=outputs/train/<run dir>       # continue a run
+python train.py agents=12 wind.max=30
+python train.py experiment=tiny                      # seconds on a CPU
+python train.py -m reward.K1=0.5,1.0 reward.K2=0.1,0.3
+python train.py resume=outputs/train/<run dir>       # continue a run
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -29,11 +30,17 @@ def _resume_config(cfg: DictConfig) -> DictConfig:
     if not saved.is_file():
         raise ConfigError(f"resume={cfg.resume!r} is invalid: {saved} does not exist (expected a run directory)")
     old = OmegaConf.load(saved)
-    stale = {f"{part}.{k}": removed_field(part, k).commit for part in ("env", "reward", "algo")
-             for k in old.get(part, {}) if removed_field(part, k)}
+    stale = {
+        f"{part}.{k}": removed_field(part, k).commit
+        for part in ("env", "reward", "algo")
+        for k in old.get(part, {})
+        if removed_field(part, k)
+    }
     if stale:
-        raise ConfigError(f"resume={cfg.resume!r}: the run was started before its options {sorted(stale)} were "
-                          f"removed; resume it at commit {max(set(stale.values()))} (docs/results.md, 'What was tried')")
+        raise ConfigError(
+            f"resume={cfg.resume!r}: the run was started before its options {sorted(stale)} were "
+            f"removed; resume it at commit {max(set(stale.values()))} (docs/results.md, 'What was tried')"
+        )
     old = OmegaConf.create(renamed(OmegaConf.to_container(old)))  # a run saved before the onboard node's rename
     overrides = {o.split("=", 1)[0].lstrip("+~") for o in HydraConfig.get().overrides.task}
     for key in ("episodes", "device", "threads", "progress"):
@@ -59,9 +66,11 @@ def main(cfg: DictConfig) -> float:
         print(f"run directory: {run_dir}")
         trainer = Trainer(tc, run_dir)  # a bad teacher.clone or resume checkpoint is named here
     final = trainer.train()
-    print(f"final evaluation ({final['rounds']} rounds x {final['agents']} aircraft): "
-          f"mean miss {final['mean_miss_km']:.3f} km, hit rate {final['hit_rate']:.3f}, "
-          f"collisions {final['collisions']}, out of area {final['out_of_area']}")
+    print(
+        f"final evaluation ({final['rounds']} rounds x {final['agents']} aircraft): "
+        f"mean miss {final['mean_miss_km']:.3f} km, hit rate {final['hit_rate']:.3f}, "
+        f"collisions {final['collisions']}, out of area {final['out_of_area']}"
+    )
     return final["mean_miss_km"]
 
 

@@ -11,6 +11,7 @@ reference is eager PyTorch, timed in the same run. A format whose dependencies a
 pip install -e ".[export]") is left out of the JSON. Last line, JSON: {"per_aircraft_ms": {"eager": ..,
 "onnx": .., "pt2": ..}, "per_cluster_ms": {...}, "max_abs_action_diff": {"onnx": .., "pt2": ..}, ...}
 """
+
 from __future__ import annotations
 
 import argparse
@@ -53,9 +54,10 @@ def main() -> None:
     shared = bool(payload["actor"]["share_params"])
     one, _ = load_actors(args.checkpoint, agents=1) if shared else (None, None)
     clusters = [tuple(x[m] for x in rec) for m in range(M)]  # [N, width]: a cluster decision
-    aircraft = [tuple(x[m, i:i + 1] for x in rec) for m in range(M) for i in range(N)]  # [1, width]
+    aircraft = [tuple(x[m, i : i + 1] for x in rec) for m in range(M) for i in range(N)]  # [1, width]
 
     with torch.no_grad():
+
         def eager_cluster(*x):
             return actor.module(*[t.unsqueeze(0) for t in x])[0]
 
@@ -75,18 +77,30 @@ def main() -> None:
                 export_s = time.perf_counter() - t0
                 run = load_exported(path)
             except ImportError as e:
-                print(f"{fmt}: left out ({e.name} is missing; pip install -e \".[export]\")", flush=True)
+                print(f'{fmt}: left out ({e.name} is missing; pip install -e ".[export]")', flush=True)
                 continue
             per_cluster[fmt] = median_ms(run, clusters, args.repeats)
             if shared:
                 per_aircraft[fmt] = median_ms(run, aircraft, args.repeats)
             diff[fmt] = float((torch.cat([run(*x) for x in clusters]) - truth).abs().max())
-            print(f"{fmt}: exported in {export_s:.1f} s, {path.stat().st_size / 1e3:.0f} kB; per cluster "
-                  f"{per_cluster[fmt]:.4f} ms (eager {per_cluster['eager']:.4f}), max |action diff| {diff[fmt]:.2e}",
-                  flush=True)
-    print(json.dumps({"per_aircraft_ms": per_aircraft, "per_cluster_ms": per_cluster, "max_abs_action_diff": diff,
-                      "checkpoint": str(args.checkpoint), "agents": int(N), "recorded_decisions": int(M),
-                      "threads": torch.get_num_threads()}))
+            print(
+                f"{fmt}: exported in {export_s:.1f} s, {path.stat().st_size / 1e3:.0f} kB; per cluster "
+                f"{per_cluster[fmt]:.4f} ms (eager {per_cluster['eager']:.4f}), max |action diff| {diff[fmt]:.2e}",
+                flush=True,
+            )
+    print(
+        json.dumps(
+            {
+                "per_aircraft_ms": per_aircraft,
+                "per_cluster_ms": per_cluster,
+                "max_abs_action_diff": diff,
+                "checkpoint": str(args.checkpoint),
+                "agents": int(N),
+                "recorded_decisions": int(M),
+                "threads": torch.get_num_threads(),
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -10,6 +10,7 @@ Each figure is the median over --repeats calls (ms, time.perf_counter) on launch
 (gusty wind up to 30 m/s). Last line, JSON: {"allocation_ms": {"1": .., "256": ..}, "in_flight_ms": {...},
 "env_step_ms": {...}, "parts_ms": {"256": {"cost": .., "lsa": ..}}, ...}
 """
+
 from __future__ import annotations
 
 import argparse
@@ -42,8 +43,16 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     onboard = OnboardConfig()
-    out = {"agents": 12, "threads": args.threads, "repeats": args.repeats, "allocation_ms": {}, "in_flight_ms": {},
-           "env_step_ms": {}, "parts_ms": {}, "problems": {}}
+    out = {
+        "agents": 12,
+        "threads": args.threads,
+        "repeats": args.repeats,
+        "allocation_ms": {},
+        "in_flight_ms": {},
+        "env_step_ms": {},
+        "parts_ms": {},
+        "problems": {},
+    }
     for B in args.clusters:
         env = GliderClusterEnv({"clusters": B, "assignment": "dynamic"}, {"mode": "gusty", "max": 30.0}, seed=2024)
         layer = allocation(env, onboard)[0]
@@ -58,10 +67,13 @@ def main() -> None:
         c, U = unary_costs(m, env.cfg, 30.0, 5.0)
         out["parts_ms"][str(B)] = {
             "cost": median_ms(lambda: unary_costs(m, env.cfg, 30.0, 5.0), args.repeats),
-            "lsa": median_ms(lambda: solve(c, U, m["lost"], m["target"]), args.repeats)}
+            "lsa": median_ms(lambda: solve(c, U, m["lost"], m["target"]), args.repeats),
+        }
         out["problems"][str(B)] = B * 12
-        print(f"{B} clusters ({B * 12} copies): allocation {out['allocation_ms'][str(B)]:.2f} ms, in flight "
-              f"{out['in_flight_ms'][str(B)]:.2f} ms, env step {out['env_step_ms'][str(B)]:.2f} ms")
+        print(
+            f"{B} clusters ({B * 12} copies): allocation {out['allocation_ms'][str(B)]:.2f} ms, in flight "
+            f"{out['in_flight_ms'][str(B)]:.2f} ms, env step {out['env_step_ms'][str(B)]:.2f} ms"
+        )
     print(json.dumps(out))
 
 

@@ -9,6 +9,7 @@ states of a flight by the range-excess law through the paper's scenarios (seed 2
 difference. Last line, JSON: {"agents", "ms_per_cluster_decision": {"decode", "decode_and_barrier",
 "barrier_eager"}, "barrier_ms_per_aircraft_decision", "states", "threads"}.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -74,8 +75,9 @@ def main() -> None:
     p.add_argument("--repeats", type=int, default=20)
     args = p.parse_args()
     torch.set_num_threads(1)
-    env = GliderClusterEnv({"agents": args.agents, "clusters": 1, "area_scale": args.area_scale}, seed=2024,
-                           datalink=True)
+    env = GliderClusterEnv(
+        {"agents": args.agents, "clusters": 1, "area_scale": args.area_scale}, seed=2024, datalink=True
+    )
     law = baseline_policy(env, "law")
     env.set_seed(2024)
     td = env.reset()
@@ -91,11 +93,24 @@ def main() -> None:
         full = package(Step(env, barrier).eval(), states[0], Path(tmp) / "barrier.pt2")
         eager = Step(env, barrier).eval()
         with torch.no_grad():
-            ms = {"decode": timed(ref, states, args.repeats), "decode_and_barrier": timed(full, states, args.repeats),
-                  "barrier_eager": timed(eager, states, args.repeats)}
+            ms = {
+                "decode": timed(ref, states, args.repeats),
+                "decode_and_barrier": timed(full, states, args.repeats),
+                "barrier_eager": timed(eager, states, args.repeats),
+            }
     cost = (ms["decode_and_barrier"] - ms["decode"]) / args.agents
-    print(json.dumps({"agents": args.agents, "area_scale": args.area_scale, "ms_per_cluster_decision": ms,
-                      "barrier_ms_per_aircraft_decision": round(cost, 4), "states": len(states), "threads": 1}))
+    print(
+        json.dumps(
+            {
+                "agents": args.agents,
+                "area_scale": args.area_scale,
+                "ms_per_cluster_decision": ms,
+                "barrier_ms_per_aircraft_decision": round(cost, 4),
+                "states": len(states),
+                "threads": 1,
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -9,6 +9,7 @@ plan) entries whose conflict/clear verdict agrees.
 Last line, JSON: {"clusters": B, "ms_per_cluster_decision": {"full_eager": .., "full_compiled": ..,
 "coarse_eager": .., "coarse_compiled": ..}, "full_compiled_max_abs_diff": .., "coarse_verdict_agreement": ..}
 """
+
 from __future__ import annotations
 
 import argparse
@@ -20,13 +21,14 @@ import torch
 from glider_torchrl.env import GliderClusterEnv
 from glider_torchrl.env.decoded import decode
 from glider_torchrl.guidance.conflict_map import ConflictMap
-from glider_torchrl.keys import LINK, OWN
 from glider_torchrl.guidance.gains import PlannerGains
+from glider_torchrl.keys import LINK, OWN
 
 FULL = PlannerGains(avoid_m=1000.0, avoid_horizon_s=100.0, intent=True, sense=True)
 # 25 deg steps over +-150 deg (13 plans), 30 s ahead
-COARSE = PlannerGains(turn_step_deg=25.0, max_turn_deg=150.0, avoid_m=1000.0, avoid_horizon_s=30.0, intent=True,
-                      sense=True)
+COARSE = PlannerGains(
+    turn_step_deg=25.0, max_turn_deg=150.0, avoid_m=1000.0, avoid_horizon_s=30.0, intent=True, sense=True
+)
 
 
 def main() -> None:
@@ -36,10 +38,12 @@ def main() -> None:
     args = p.parse_args()
     torch.set_num_threads(1)
     env = GliderClusterEnv({"clusters": args.clusters}, seed=0, datalink=True)
-    maps = {"full_eager": ConflictMap(env.layout, env.datalink, FULL),
-            "full_compiled": ConflictMap(env.layout, env.datalink, FULL, compile=True),
-            "coarse_eager": ConflictMap(env.layout, env.datalink, COARSE),
-            "coarse_compiled": ConflictMap(env.layout, env.datalink, COARSE, compile=True)}
+    maps = {
+        "full_eager": ConflictMap(env.layout, env.datalink, FULL),
+        "full_compiled": ConflictMap(env.layout, env.datalink, FULL, compile=True),
+        "coarse_eager": ConflictMap(env.layout, env.datalink, COARSE),
+        "coarse_compiled": ConflictMap(env.layout, env.datalink, COARSE, compile=True),
+    }
     states, td = [], env.reset()
     g = torch.Generator().manual_seed(0)
     for _ in range(args.decisions):  # states along an episode of random actions
@@ -48,6 +52,7 @@ def main() -> None:
         _, td = env.step_and_maybe_reset(td)
     ms, out = {}, {}
     for name, m in maps.items():
+
         def mapped(o, d, m=m):  # the step's decode, then the map
             v = decode(env.layout, env.datalink, o, d)
             return m.conflict_map(v[OWN], v[LINK])
@@ -59,14 +64,22 @@ def main() -> None:
     ref = torch.stack(out["full_eager"])
     diff = float((torch.stack(out["full_compiled"]) - ref).abs().max())
     # the coarse map's plans are a subset of headings: compare each aircraft's "some plan clear / all clear"
-    coarse = torch.stack(out["coarse_eager"])[..., :maps["coarse_eager"].plans]  # the depths (then the regrets)
-    agree = float(((coarse > 0).all(-1) == (ref[..., :maps["full_eager"].plans] > 0).all(-1)).float().mean())
+    coarse = torch.stack(out["coarse_eager"])[..., : maps["coarse_eager"].plans]  # the depths (then the regrets)
+    agree = float(((coarse > 0).all(-1) == (ref[..., : maps["full_eager"].plans] > 0).all(-1)).float().mean())
     print(f"{'map':16s} {'ms per cluster decision':>24s}")
     for name, v in ms.items():
         print(f"{name:16s} {v:24.2f}")
-    print(json.dumps({"clusters": args.clusters, "ms_per_cluster_decision": ms, "full_compiled_max_abs_diff": diff,
-                      "coarse_verdict_agreement": agree, "plans": {"full": maps["full_eager"].plans,
-                                                                   "coarse": maps["coarse_eager"].plans}}))
+    print(
+        json.dumps(
+            {
+                "clusters": args.clusters,
+                "ms_per_cluster_decision": ms,
+                "full_compiled_max_abs_diff": diff,
+                "coarse_verdict_agreement": agree,
+                "plans": {"full": maps["full_eager"].plans, "coarse": maps["coarse_eager"].plans},
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

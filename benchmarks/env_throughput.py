@@ -25,6 +25,7 @@
    eager_* keys those of env.compile=false; with --compile on|off only one mode runs and the
    headline keys are that mode's.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -58,8 +59,12 @@ def _sync(device: torch.device) -> None:
 
 
 def bench_env(B: int, device: str, seconds: float, wind_mode: str, compile_step: bool, warmup: int = 20) -> dict:
-    env = GliderClusterEnv(env={"agents": N_AGENTS, "clusters": B, "compile": compile_step}, wind={"mode": wind_mode},
-                           device=device, seed=0)
+    env = GliderClusterEnv(
+        env={"agents": N_AGENTS, "clusters": B, "compile": compile_step},
+        wind={"mode": wind_mode},
+        device=device,
+        seed=0,
+    )
     dev = env.device
     gen = torch.Generator(device=dev)
     gen.manual_seed(1)
@@ -82,8 +87,13 @@ def bench_env(B: int, device: str, seconds: float, wind_mode: str, compile_step:
     elapsed = run(steps)
     done0 = warmup + calib  # all clusters start together, so episodes end together every max_steps
     resets = (done0 + steps) // env.max_steps - done0 // env.max_steps
-    return {"B": B, "steps": steps, "seconds": elapsed, "resets": resets,
-            "agent_steps_per_s": B * N_AGENTS * steps / elapsed}
+    return {
+        "B": B,
+        "steps": steps,
+        "seconds": elapsed,
+        "resets": resets,
+        "agent_steps_per_s": B * N_AGENTS * steps / elapsed,
+    }
 
 
 # ====================================================================== per-aircraft Python reference
@@ -135,8 +145,30 @@ def turn_then_straight_length(px, py, phi, tx, ty, radius):
 
 
 class Aircraft:
-    __slots__ = ("x", "y", "x0", "y0", "z", "phi", "r", "xf", "yf", "a_prev", "d_prev", "min_sep", "out", "hits",
-                 "gvx", "gvy", "wx", "wy", "wmx", "wmy", "dist_km", "d")
+    __slots__ = (
+        "x",
+        "y",
+        "x0",
+        "y0",
+        "z",
+        "phi",
+        "r",
+        "xf",
+        "yf",
+        "a_prev",
+        "d_prev",
+        "min_sep",
+        "out",
+        "hits",
+        "gvx",
+        "gvy",
+        "wx",
+        "wy",
+        "wmx",
+        "wmy",
+        "dist_km",
+        "d",
+    )
 
     def __init__(self, x, y, phi, xf, yf, z):
         self.x, self.y, self.phi, self.xf, self.yf, self.z = x, y, phi, xf, yf, z
@@ -193,8 +225,16 @@ class LoopCluster:
             mag = ws[i] / total * gust * w.max * share
             aa, ka = u() * 2 * math.pi, u() * 2 * math.pi
             kk = 2 * math.pi / (lo * (hi / lo) ** u())
-            self.modes.append((mag * math.cos(aa), mag * math.sin(aa), kk * math.cos(ka), kk * math.sin(ka),
-                               2 * math.pi / (plo * (phi_ / plo) ** u()), u() * 2 * math.pi))
+            self.modes.append(
+                (
+                    mag * math.cos(aa),
+                    mag * math.sin(aa),
+                    kk * math.cos(ka),
+                    kk * math.sin(ka),
+                    2 * math.pi / (plo * (phi_ / plo) ** u()),
+                    u() * 2 * math.pi,
+                )
+            )
 
     # ---------------------------------------------------------------- reset
     def reset(self) -> list[np.ndarray]:
@@ -324,24 +364,51 @@ class LoopCluster:
         dx, dy = ac.xf - ac.x, ac.yf - ac.y
         dist = ac.dist_km * 1000.0
         los = math.atan2(dy, dx) - ac.phi
-        f = [ac.x / c.space_x * 2 - 1, ac.y / c.space_y * 2 - 1, ac.z / c.z0, cphi, sphi, c.v_z / v,
-             ac.xf / c.space_x * 2 - 1, ac.yf / c.space_y * 2 - 1, ac.r / self.r_max, ac.gvx / v, ac.gvy / v,
-             (cphi * dx + sphi * dy) / total, (-sphi * dx + cphi * dy) / total, dist / total,
-             math.cos(los), math.sin(los), (path_left - dist) / EXCESS_SCALE, t_go / c.t_f, ac.a_prev]
+        f = [
+            ac.x / c.space_x * 2 - 1,
+            ac.y / c.space_y * 2 - 1,
+            ac.z / c.z0,
+            cphi,
+            sphi,
+            c.v_z / v,
+            ac.xf / c.space_x * 2 - 1,
+            ac.yf / c.space_y * 2 - 1,
+            ac.r / self.r_max,
+            ac.gvx / v,
+            ac.gvy / v,
+            (cphi * dx + sphi * dy) / total,
+            (-sphi * dx + cphi * dy) / total,
+            dist / total,
+            math.cos(los),
+            math.sin(los),
+            (path_left - dist) / EXCESS_SCALE,
+            t_go / c.t_f,
+            ac.a_prev,
+        ]
         ex, ey = (ac.gvx - v * cphi, ac.gvy - v * sphi) if c.wind_estimate == "sensed" else (ac.wmx, ac.wmy)
         ax, ay = dx - ex * t_go, dy - ey * t_go
         aim = math.sqrt(ax * ax + ay * ay)
         if c.wind_cue:
-            f += [ex / WIND_SCALE, ey / WIND_SCALE, (cphi * ax + sphi * ay) / total,
-                  (-sphi * ax + cphi * ay) / total, (path_left - aim) / EXCESS_SCALE]
+            f += [
+                ex / WIND_SCALE,
+                ey / WIND_SCALE,
+                (cphi * ax + sphi * ay) / total,
+                (-sphi * ax + cphi * ay) / total,
+                (path_left - aim) / EXCESS_SCALE,
+            ]
         if c.arc_features:
             aim = max(aim, 1.0)
             theta = arc_half_angle(path_left / aim)
             eps = math.atan2(ay, ax) - ac.phi
             e_l, e_r = _wrap(eps + theta), _wrap(eps - theta)
             rate = min(2 * v * math.sin(theta) / aim / self.r_max, ARC_RATE_CLIP)
-            f += [e_l / math.pi, e_r / math.pi, rate, _clip1(_clip1(ARC_KP * e_l - rate) - ac.r / self.r_max),
-                  _clip1(_clip1(ARC_KP * e_r + rate) - ac.r / self.r_max)]
+            f += [
+                e_l / math.pi,
+                e_r / math.pi,
+                rate,
+                _clip1(_clip1(ARC_KP * e_l - rate) - ac.r / self.r_max),
+                _clip1(_clip1(ARC_KP * e_r + rate) - ac.r / self.r_max),
+            ]
         k = int(c.neighbors)
         if k > 0:
             nearest = sorted(others)[:k]
@@ -365,8 +432,10 @@ def load_from_env(cluster: LoopCluster, env: GliderClusterEnv, b: int) -> list[n
     cluster.aircraft = [Aircraft(xs[i], ys[i], phis[i], xfs[i], yfs[i], cluster.c.z0) for i in range(len(xs))]
     wp = {k: v[b].double().cpu() for k, v in env.wind.params().items()}
     cluster.mean = tuple(wp["mean"].tolist())
-    cluster.modes = [tuple(wp["amp"][m].tolist()) + tuple(wp["k"][m].tolist())
-                     + (float(wp["omega"][m]), float(wp["psi"][m])) for m in range(wp["omega"].shape[0])]
+    cluster.modes = [
+        tuple(wp["amp"][m].tolist()) + tuple(wp["k"][m].tolist()) + (float(wp["omega"][m]), float(wp["psi"][m]))
+        for m in range(wp["omega"].shape[0])
+    ]
     return cluster.start()  # a freshly reset state: yaw rate 0, as in env.load_scenario
 
 
@@ -388,9 +457,12 @@ def sanity_check(wind_mode: str, steps: int = 5, B: int = 2) -> dict:
     rew_loop = np.array([o[1] for o in loop_out])
     obs_env = td["next", "agents", "observation"].double().numpy()
     obs_loop = np.array([np.stack(o[0]) for o in loop_out]).astype(np.float64)
-    return {"pos": float(np.abs(pos_env - pos_loop).max()),
-            "pos_ok": bool(np.allclose(pos_loop, pos_env, rtol=1e-6, atol=0.5)),  # m; env is float32
-            "reward": float(np.abs(rew_env - rew_loop).max()), "obs": float(np.abs(obs_env - obs_loop).max())}
+    return {
+        "pos": float(np.abs(pos_env - pos_loop).max()),
+        "pos_ok": bool(np.allclose(pos_loop, pos_env, rtol=1e-6, atol=0.5)),  # m; env is float32
+        "reward": float(np.abs(rew_env - rew_loop).max()),
+        "obs": float(np.abs(obs_env - obs_loop).max()),
+    }
 
 
 def _action_td(env: GliderClusterEnv, act: torch.Tensor) -> TensorDict:
@@ -424,8 +496,13 @@ def bench_loop(B: int, seconds: float, wind_mode: str, warmup: int = 3) -> dict:
     elapsed = run(steps)
     done0 = 2 * warmup
     resets = (done0 + steps) // cfg.steps - done0 // cfg.steps
-    return {"B": B, "steps": steps, "seconds": elapsed, "resets": resets,
-            "agent_steps_per_s": B * N_AGENTS * steps / elapsed}
+    return {
+        "B": B,
+        "steps": steps,
+        "seconds": elapsed,
+        "resets": resets,
+        "agent_steps_per_s": B * N_AGENTS * steps / elapsed,
+    }
 
 
 # ====================================================================== main
@@ -434,47 +511,70 @@ def main(argv=None) -> int:
     p.add_argument("--device", default="cpu", help="torch device of the env: cpu (default) or cuda")
     p.add_argument("--seconds", type=float, default=3.0, help="timed seconds per configuration (default 3)")
     p.add_argument("--wind", default="gusty", choices=list(WindConfig.MODES), help="wind mode (default gusty, max 30)")
-    p.add_argument("--compile", default="both", choices=["both", "on", "off"],
-                   help="env.compile modes to time (default both: eager and torch.compile)")
+    p.add_argument(
+        "--compile",
+        default="both",
+        choices=["both", "on", "off"],
+        help="env.compile modes to time (default both: eager and torch.compile)",
+    )
     args = p.parse_args(argv)
     if args.device.startswith("cuda") and not torch.cuda.is_available():
         p.error("--device cuda given but torch.cuda.is_available() is False")
 
     load1 = os.getloadavg()[0]
-    print(f"cpu cores: {os.cpu_count()}, torch threads: {torch.get_num_threads()}, 1-min load average at start: "
-          f"{load1:.2f}")
+    print(
+        f"cpu cores: {os.cpu_count()}, torch threads: {torch.get_num_threads()}, 1-min load average at start: "
+        f"{load1:.2f}"
+    )
     if load1 > 0.5:
-        print("WARNING: other processes are using the CPU; the multi-threaded env timings suffer much more from "
-              "contention than the single-threaded loop, so treat these numbers as a lower bound", file=sys.stderr)
+        print(
+            "WARNING: other processes are using the CPU; the multi-threaded env timings suffer much more from "
+            "contention than the single-threaded loop, so treat these numbers as a lower bound",
+            file=sys.stderr,
+        )
     chk = sanity_check("none")
-    print(f"sanity check, zero wind, 5 steps, B=2 N={N_AGENTS}: max |pos env - pos loop| = {chk['pos']:.3g} m, "
-          f"max |reward diff| = {chk['reward']:.3g}, max |obs diff| = {chk['obs']:.3g}")
+    print(
+        f"sanity check, zero wind, 5 steps, B=2 N={N_AGENTS}: max |pos env - pos loop| = {chk['pos']:.3g} m, "
+        f"max |reward diff| = {chk['reward']:.3g}, max |obs diff| = {chk['obs']:.3g}"
+    )
     if not chk["pos_ok"]:
-        print("ERROR: the per-aircraft loop and the env disagree on positions with zero wind; aborting",
-              file=sys.stderr)
+        print(
+            "ERROR: the per-aircraft loop and the env disagree on positions with zero wind; aborting", file=sys.stderr
+        )
         return 1
     if not (chk["reward"] < 1e-4 and chk["obs"] < 1e-4):
-        print("WARNING: positions agree but rewards/observations differ between the loop and the env "
-              "(has env.py changed?); the timing comparison may be of unequal work", file=sys.stderr)
+        print(
+            "WARNING: positions agree but rewards/observations differ between the loop and the env "
+            "(has env.py changed?); the timing comparison may be of unequal work",
+            file=sys.stderr,
+        )
     chk_g = sanity_check("gusty")
-    print(f"(info) same check in the gusty field: max |pos diff| = {chk_g['pos']:.3g} m, "
-          f"max |reward diff| = {chk_g['reward']:.3g}, max |obs diff| = {chk_g['obs']:.3g}")
+    print(
+        f"(info) same check in the gusty field: max |pos diff| = {chk_g['pos']:.3g} m, "
+        f"max |reward diff| = {chk_g['reward']:.3g}, max |obs diff| = {chk_g['obs']:.3g}"
+    )
 
     modes = {"both": [False, True], "on": [True], "off": [False]}[args.compile]
     rows = []
     for compile_step in modes:
         tag = "compiled" if compile_step else "eager"
         for B in ENV_BATCHES:
-            rows.append((f"env {tag} ({args.device})", bench_env(B, args.device, args.seconds, args.wind, compile_step)))
+            rows.append(
+                (f"env {tag} ({args.device})", bench_env(B, args.device, args.seconds, args.wind, compile_step))
+            )
     rows.append(("python loop (cpu)", bench_loop(LOOP_BATCH, args.seconds, args.wind)))
 
-    print(f"\nGliderClusterEnv throughput, N={N_AGENTS} aircraft per cluster, wind={args.wind}, "
-          f"torch threads={torch.get_num_threads()}, random policy, step_and_maybe_reset")
+    print(
+        f"\nGliderClusterEnv throughput, N={N_AGENTS} aircraft per cluster, wind={args.wind}, "
+        f"torch threads={torch.get_num_threads()}, random policy, step_and_maybe_reset"
+    )
     print(f"{'implementation':<22}{'B':>6}{'steps':>8}{'seconds':>9}{'ms/step':>10}{'resets':>8}{'agent-steps/s':>16}")
     for name, r in rows:
-        print(f"{name:<22}{r['B']:>6}{r['steps']:>8}{r['seconds']:>9.2f}"
-              f"{1e3 * r['seconds'] / r['steps']:>10.3f}{r['resets']:>8}"
-              f"{r['agent_steps_per_s']:>16,.0f}")
+        print(
+            f"{name:<22}{r['B']:>6}{r['steps']:>8}{r['seconds']:>9.2f}"
+            f"{1e3 * r['seconds'] / r['steps']:>10.3f}{r['resets']:>8}"
+            f"{r['agent_steps_per_s']:>16,.0f}"
+        )
     loop_rate = rows[-1][1]["agent_steps_per_s"]
     rates = {}
     for tag in ("eager", "compiled"):
@@ -483,8 +583,12 @@ def main(argv=None) -> int:
             rates[tag] = r
             print(f"speedup, env ({tag}) at B=1024 vs python loop at B={LOOP_BATCH}: {r['1024'] / loop_rate:.1f}x")
     head = "compiled" if "compiled" in rates else "eager"
-    result = {"agent_steps_per_s": rates[head], "loop_agent_steps_per_s": round(loop_rate, 1),
-              "speedup_vs_loop": round(rates[head]["1024"] / loop_rate, 2), "compile": head == "compiled"}
+    result = {
+        "agent_steps_per_s": rates[head],
+        "loop_agent_steps_per_s": round(loop_rate, 1),
+        "speedup_vs_loop": round(rates[head]["1024"] / loop_rate, 2),
+        "compile": head == "compiled",
+    }
     if head == "compiled" and "eager" in rates:
         result["eager_agent_steps_per_s"] = rates["eager"]
         result["eager_speedup_vs_loop"] = round(rates["eager"]["1024"] / loop_rate, 2)

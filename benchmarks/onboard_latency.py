@@ -10,10 +10,12 @@ The states are those the flight visits (the first --states decisions of round 0.
 over them (median of --repeats passes, each over all states, time.perf_counter). The reference is the
 actor alone, in the same run. Last line, JSON: {"ms_per_cluster_decision": {"actor": .., "geofence": ..,
 "switch_eager": .., "switch_compiled": .., ["separation": ..,] ["conflict_map_compiled": ..,] "stack_compiled": ..,
-"stack_eager": .., ["onboard_step": ..]}, "ms_per_aircraft_decision": {the same / N, and "onboard_step_one_row": one aircraft alone},
+"stack_eager": .., ["onboard_step": ..]}, "ms_per_aircraft_decision": {the same / N, and "onboard_step_one_row":
+one aircraft alone},
 "stack_over_actor": .., ["onboard_bytes": ..]}. With --onboard, the exported onboard step (rl.onboard) is timed on the
 same states as the stacks, in the same process.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -29,12 +31,11 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from glider_torchrl.cli import REFERENCE
 from glider_torchrl.config import EnvConfig
 from glider_torchrl.env import GliderClusterEnv
-from glider_torchrl.eval.evaluate import load_actors
 from glider_torchrl.env.decoded import Decode
+from glider_torchrl.eval.evaluate import load_actors
 from glider_torchrl.keys import DATALINK, LATCH, MAP, NEIGHBOR_INDEX, OBS
 from glider_torchrl.safety import Geofence, OnboardConfig, PlannerSwitch, flight_stack
-from glider_torchrl.safety.stack import conflict_map
-from glider_torchrl.safety.stack import same_gains, separation_layer
+from glider_torchrl.safety.stack import conflict_map, same_gains, separation_layer
 
 
 def main() -> None:
@@ -51,13 +52,17 @@ def main() -> None:
     if args.agents is not None:
         cfg = replace(cfg, agents=args.agents)
     reads_map = int(payload["actor"].get("map_plans", 0)) > 0
-    env = flight_stack(GliderClusterEnv(replace(cfg.scenario(), clusters=1), seed=2024, datalink=True),
-                       replace(onboard, compile=False, conflict_map=reads_map))
+    env = flight_stack(
+        GliderClusterEnv(replace(cfg.scenario(), clusters=1), seed=2024, datalink=True),
+        replace(onboard, compile=False, conflict_map=reads_map),
+    )
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         states = env.rollout(args.states, actor, break_when_any_done=False)  # [1, T]: the visited states
     # what an aircraft has at each decision (the decoded view is rebuilt inside each timed part, once)
-    tds = [states[:, t].select(OBS, DATALINK, NEIGHBOR_INDEX, LATCH, *([MAP] if reads_map else [])).clone()
-           for t in range(states.shape[1])]
+    tds = [
+        states[:, t].select(OBS, DATALINK, NEIGHBOR_INDEX, LATCH, *([MAP] if reads_map else [])).clone()
+        for t in range(states.shape[1])
+    ]
     base = env.base_env
     fence = Geofence(base.layout, onboard.fence_m, onboard.fence_s)
     gains = onboard.map_gains  # the map's and the switch's planner: the actors' teacher
@@ -72,8 +77,15 @@ def main() -> None:
         map's (safety.stack.flight_stack). Eager: what the onboard step (rl.onboard) computes, layer by layer.
         Returns it and its map."""
         cmap = conflict_map(base, replace(onboard, compile=compile, conflict_map=True))[0] if reads_map else None
-        switch = PlannerSwitch(base.layout, base.datalink, onboard.switch_m, onboard.switch_s, compile=compile,
-                               read_map=reads_map and same_gains(onboard), gains=gains)
+        switch = PlannerSwitch(
+            base.layout,
+            base.datalink,
+            onboard.switch_m,
+            onboard.switch_s,
+            compile=compile,
+            read_map=reads_map and same_gains(onboard),
+            gains=gains,
+        )
         features = (lambda td: cmap(dec(td))) if reads_map else dec  # noqa: E731
         return (lambda td: fence(sep(switch(actor(features(td)))))), cmap
 
@@ -95,8 +107,12 @@ def main() -> None:
 
         run, meta = load_step(args.onboard)
         flat = lambda td, k: td.get(k).flatten(0, 1).contiguous()  # noqa: E731
-        one = lambda td, i=0: run(*(flat(td, k)[i:i + 1] for k in (OBS, DATALINK)),  # noqa: E731
-                                  flat(td, LATCH).squeeze(-1)[i:i + 1])
+        one = (
+            lambda td, i=0: run(
+                *(flat(td, k)[i : i + 1] for k in (OBS, DATALINK)),  # noqa: E731
+                flat(td, LATCH).squeeze(-1)[i : i + 1],
+            )
+        )
         if meta["rows"].startswith("exactly"):  # one aircraft per call: the cluster's aircraft one after another
             parts["onboard_step"] = lambda td: [one(td, i) for i in range(base.n_agents)]
         else:
@@ -123,9 +139,19 @@ def main() -> None:
     n = base.n_agents
     per_aircraft = {k: round(v if k.endswith("one_row") else v / n, 4) for k, v in ms.items()}
     ms.pop("onboard_step_one_row", None)
-    print(json.dumps({"ms_per_cluster_decision": ms, "ms_per_aircraft_decision": per_aircraft, "agents": n,
-                      "stack_over_actor": round(ms["stack_compiled"] / ms["actor"], 1), **extra,
-                      "states": len(tds), "threads": 1}))
+    print(
+        json.dumps(
+            {
+                "ms_per_cluster_decision": ms,
+                "ms_per_aircraft_decision": per_aircraft,
+                "agents": n,
+                "stack_over_actor": round(ms["stack_compiled"] / ms["actor"], 1),
+                **extra,
+                "states": len(tds),
+                "threads": 1,
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -8,6 +8,7 @@ printed) and 96 with env.area_scale=2 (the density of 48). Each row is the best 
 scenarios (seeds 0, 1, ...). Last line, one JSON object: {"clusters": .., "seconds": {"12": .., ..},
 "density_per_1000km2": {..}, "relative_to_12": {..}, "refused": {"96": "<message>"}}.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -44,11 +45,22 @@ def main() -> None:
             best = min(best, time.perf_counter() - t0)
         if name not in refused:
             seconds[name] = round(best, 3)
-        print(f"{name:>5} aircraft: {density[name]:6.2f} per 1000 km^2, "
-              + (f"{seconds[name]:.3f} s per {a.clusters} clusters" if name in seconds else "refused"))
+        print(
+            f"{name:>5} aircraft: {density[name]:6.2f} per 1000 km^2, "
+            + (f"{seconds[name]:.3f} s per {a.clusters} clusters" if name in seconds else "refused")
+        )
     rel = {k: round(v / seconds["12"], 1) for k, v in seconds.items()}
-    print(json.dumps({"clusters": a.clusters, "seconds": seconds, "density_per_1000km2": density,
-                      "relative_to_12": rel, "refused": refused}))
+    print(
+        json.dumps(
+            {
+                "clusters": a.clusters,
+                "seconds": seconds,
+                "density_per_1000km2": density,
+                "relative_to_12": rel,
+                "refused": refused,
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -17,6 +17,7 @@ rounding that flips a near-tie between two plans) are counted. Last line, one JS
      "actions": ..}, "random": {..}}
 with ms the mean time of one switch call for all B x 12 aircraft.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -54,8 +55,13 @@ def fly(clusters, eager, fused, actions_of, episodes: int, seed: int) -> dict:
                 latch = latch | out_e["agents", "switch_active"]
                 td.set(ACTION, out_e[ACTION])
                 _, td = env.step_and_maybe_reset(td)
-    return {"eager_ms": round(1e3 * t_e / n, 2), "compiled_ms": round(1e3 * t_c / n, 2),
-            "speedup": round(t_e / t_c, 2), "differing_actions": differ, "actions": n * clusters * env.n_agents}
+    return {
+        "eager_ms": round(1e3 * t_e / n, 2),
+        "compiled_ms": round(1e3 * t_c / n, 2),
+        "speedup": round(t_e / t_c, 2),
+        "differing_actions": differ,
+        "actions": n * clusters * env.n_agents,
+    }
 
 
 def main() -> None:
@@ -81,8 +87,10 @@ def main() -> None:
     print(f"{'actions':8s} {'eager ms':>9s} {'compiled ms':>12s} {'speedup':>8s} {'differing actions':>18s}")
     for name, actions_of in streams.items():
         r = result[name] = fly(args.clusters, eager, fused, actions_of, args.episodes, seed=1)
-        print(f"{name:8s} {r['eager_ms']:9.2f} {r['compiled_ms']:12.2f} {r['speedup']:8.2f} "
-              f"{r['differing_actions']:>8d} of {r['actions']}")
+        print(
+            f"{name:8s} {r['eager_ms']:9.2f} {r['compiled_ms']:12.2f} {r['speedup']:8.2f} "
+            f"{r['differing_actions']:>8d} of {r['actions']}"
+        )
     if not fused.planner.compiled:
         raise SystemExit("the compiled predictor fell back to eager mode")
     print(json.dumps(result))

@@ -8,6 +8,7 @@ and the collection rate without the onboard geofence (`onboard.layers=false`).
 Prints a profile table of one update (torch.profiler, top ops by self CPU time) and, as the
 last line, JSON: {"env_frames_per_s": ..., "grad_steps_per_s": ..., ...}.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -20,7 +21,8 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from glider_torchrl.config import compose, to_object as to_train_config  # noqa: E402
+from glider_torchrl.config import compose  # noqa: E402
+from glider_torchrl.config import to_object as to_train_config
 from glider_torchrl.rl.trainer import Trainer  # noqa: E402
 
 
@@ -56,7 +58,9 @@ def bench(overrides: list[str], iterations: int, updates: int, show_profile: boo
     # phases of one update, timed separately
     phases = {}
     batch = m.buffer.sample()
-    t = time.perf_counter(); [m.buffer.sample() for _ in range(20)]; phases["sample_ms"] = (time.perf_counter() - t) / 20 * 1e3
+    t = time.perf_counter()
+    [m.buffer.sample() for _ in range(20)]
+    phases["sample_ms"] = (time.perf_counter() - t) / 20 * 1e3
     t = time.perf_counter()
     for _ in range(20):
         losses = m.loss(batch)
@@ -67,12 +71,21 @@ def bench(overrides: list[str], iterations: int, updates: int, show_profile: boo
         (losses["loss_actor"] + losses["loss_value"]).backward()
     phases["forward_backward_ms"] = (time.perf_counter() - t) / 20 * 1e3
     m.opt_actor.zero_grad(), m.opt_critic.zero_grad()
-    t = time.perf_counter(); [m.target_updater.step() for _ in range(20)]; phases["soft_update_ms"] = (time.perf_counter() - t) / 20 * 1e3
+    t = time.perf_counter()
+    [m.target_updater.step() for _ in range(20)]
+    phases["soft_update_ms"] = (time.perf_counter() - t) / 20 * 1e3
     m.collector.shutdown()
-    return {"env_frames_per_s": frames / collect_s, "agent_steps_per_s": frames * tr.env.base_env.n_agents / collect_s,
-            "grad_steps_per_s": updates / update_s, "agents": tr.env.base_env.n_agents, "clusters": tr.clusters,
-            "batch_size": cfg.algo.batch_size, "critic_scope": cfg.algo.critic_scope, "threads": torch.get_num_threads(),
-            **{k: round(v, 3) for k, v in phases.items()}}
+    return {
+        "env_frames_per_s": frames / collect_s,
+        "agent_steps_per_s": frames * tr.env.base_env.n_agents / collect_s,
+        "grad_steps_per_s": updates / update_s,
+        "agents": tr.env.base_env.n_agents,
+        "clusters": tr.clusters,
+        "batch_size": cfg.algo.batch_size,
+        "critic_scope": cfg.algo.critic_scope,
+        "threads": torch.get_num_threads(),
+        **{k: round(v, 3) for k, v in phases.items()},
+    }
 
 
 def main() -> None:
@@ -84,15 +97,22 @@ def main() -> None:
     out = bench(args.overrides, args.iterations, args.updates, show_profile=True)
     # reference in the same run: the whole-cluster critic (Eqs. 18-20 as printed)
     # (without the conflict map: the recipe's critic reads it only with critic_scope=neighbors)
-    ref = bench([*args.overrides, "algo.critic_scope=cluster", "algo.critic_map=false"], args.iterations, args.updates,
-                show_profile=False)
+    ref = bench(
+        [*args.overrides, "algo.critic_scope=cluster", "algo.critic_map=false"],
+        args.iterations,
+        args.updates,
+        show_profile=False,
+    )
     # and collection without the recipe's onboard geofence (onboard.layers=false), for its cost
     bare = bench([*args.overrides, "onboard.layers=false"], args.iterations, 5, show_profile=False)
     print("phases of one update:", json.dumps({k: v for k, v in out.items() if k.endswith("_ms")}))
     print("reference (algo.critic_scope=cluster):", json.dumps(ref))
-    out.update(reference_grad_steps_per_s=ref["grad_steps_per_s"], reference_critic_scope="cluster",
-               grad_speedup_vs_reference=out["grad_steps_per_s"] / ref["grad_steps_per_s"],
-               env_frames_per_s_without_geofence=bare["env_frames_per_s"])
+    out.update(
+        reference_grad_steps_per_s=ref["grad_steps_per_s"],
+        reference_critic_scope="cluster",
+        grad_speedup_vs_reference=out["grad_steps_per_s"] / ref["grad_steps_per_s"],
+        env_frames_per_s_without_geofence=bare["env_frames_per_s"],
+    )
     print(json.dumps(out))
 
 

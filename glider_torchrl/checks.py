@@ -1,4 +1,5 @@
 """Range checks shared by every config dataclass: an error names the field and its allowed range."""
+
 from __future__ import annotations
 
 import math

@@ -1,5 +1,6 @@
 """What the command-line scripts (train.py, evaluate.py, export.py, benchmarks/) share: the shipped actors'
 paths and the exit on a user's error."""
+
 from __future__ import annotations
 
 import sys

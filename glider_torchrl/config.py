@@ -4,6 +4,7 @@ Each group yaml (`conf/env/*.yaml`, `conf/algo/*.yaml`, ...) extends one of thes
 that choice changes, so `python train.py --cfg job` shows what the code runs with; a misspelt key or a value
 of the wrong type fails at start, and `validate()` rejects values out of range, naming the field.
 """
+
 from __future__ import annotations
 
 import sys
@@ -56,23 +57,52 @@ class TrainConfig:
     checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
 
     def validate(self) -> "TrainConfig":
-        check(self.episodes >= (0 if self.teacher.imitates else 1), "episodes", self.episodes,
-              "integer >= 0 with teacher=dagger, >= 1 otherwise")
+        check(
+            self.episodes >= (0 if self.teacher.imitates else 1),
+            "episodes",
+            self.episodes,
+            "integer >= 0 with teacher=dagger, >= 1 otherwise",
+        )
         if self.teacher.imitates and list(self.teacher.agents):
             # mixed sizes keep per-aircraft demonstrations: the fine-tuning's critic reads whole clusters of `agents`
             check(self.episodes == 0, "episodes", self.episodes, "0 with teacher.agents (mixed cluster sizes)")
-            check(self.algo.share_actor_params, "algo.share_actor_params", self.algo.share_actor_params,
-                  "true with teacher.agents (one shared actor flies every size)")
+            check(
+                self.algo.share_actor_params,
+                "algo.share_actor_params",
+                self.algo.share_actor_params,
+                "true with teacher.agents (one shared actor flies every size)",
+            )
         check(self.threads >= 0, "threads", self.threads, ">= 0")
-        check(self.device == "auto" or self.device == "cpu" or self.device.startswith("cuda"), "device",
-              self.device, "auto, cpu, cuda or cuda:N")
+        check(
+            self.device == "auto" or self.device == "cpu" or self.device.startswith("cuda"),
+            "device",
+            self.device,
+            "auto, cpu, cuda or cuda:N",
+        )
         if self.teacher.corrects:
-            check(self.onboard.planner_choice, "onboard.planner_choice", self.onboard.planner_choice,
-                  "true with teacher=planner (its actors correct the planner's action, carried in the map)")
-            check(self.algo.residual_authority > 0, "algo.residual_authority", self.algo.residual_authority,
-                  "(0, 1] with teacher=planner (the correction's bound)")
-        for part in (self.env, self.onboard, self.wind, self.reward, self.algo, self.logger, self.teacher, self.eval,
-                     self.checkpoint):
+            check(
+                self.onboard.planner_choice,
+                "onboard.planner_choice",
+                self.onboard.planner_choice,
+                "true with teacher=planner (its actors correct the planner's action, carried in the map)",
+            )
+            check(
+                self.algo.residual_authority > 0,
+                "algo.residual_authority",
+                self.algo.residual_authority,
+                "(0, 1] with teacher=planner (the correction's bound)",
+            )
+        for part in (
+            self.env,
+            self.onboard,
+            self.wind,
+            self.reward,
+            self.algo,
+            self.logger,
+            self.teacher,
+            self.eval,
+            self.checkpoint,
+        ):
             part.validate()
         return self
 
@@ -80,6 +110,7 @@ class TrainConfig:
 @dataclass
 class FlightEvents:
     """What happens to the cluster during the evaluation's flights (`events.*` of evaluate.py)."""
+
     # "k@t_s": k aircraft of each cluster (drawn per round, the same for every policy) are lost at t_s seconds;
     # None: none. Under env.assignment=dynamic the survivors reallocate; under launch the lost targets stay uncovered
     lose_aircraft: Optional[str] = None
@@ -93,8 +124,10 @@ class FlightEvents:
         try:
             k, t = int(k), float(t)
         except ValueError:
-            raise ConfigError(f"events.lose_aircraft={self.lose_aircraft!r} is invalid: allowed range is k@t_s with "
-                              f"1 <= k < agents={agents} aircraft and 0 <= t_s < t_f={t_f:g} s, e.g. 1@30")
+            raise ConfigError(
+                f"events.lose_aircraft={self.lose_aircraft!r} is invalid: allowed range is k@t_s with "
+                f"1 <= k < agents={agents} aircraft and 0 <= t_s < t_f={t_f:g} s, e.g. 1@30"
+            ) from None
         return loss_event((k, t), agents, t_f)
 
 
@@ -112,7 +145,9 @@ class EvaluateConfig:
     # "broadcast", the planner planning again on its neighbours' broadcast plans; "law", the range-excess law on
     # the observation alone (no intent)
     baseline: str = "planner"
-    checkpoint: Optional[str] = None  # run dir or actors.pt; None: the shipped actors of the default recipe (models/default)
+    checkpoint: Optional[str] = (
+        None  # run dir or actors.pt; None: the shipped actors of the default recipe (models/default)
+    )
     # an exported onboard step (python export.py what=onboard): flown as the learned policy, in place of the
     # checkpoint's actors and eager flight stack, on the scenario it was exported with
     onboard_step: Optional[str] = None
@@ -133,8 +168,12 @@ class EvaluateConfig:
         check(self.latency_repeats >= 0, "latency_repeats", self.latency_repeats, "integer >= 0 (0: not timed)")
         check(self.policy in ("learned", "baseline", "both"), "policy", self.policy, "learned, baseline or both")
         check(self.baseline in BASELINE_NAMES, "baseline", self.baseline, " or ".join(BASELINE_NAMES))
-        check(self.onboard_step is None or self.policy != "baseline", "onboard_step", self.onboard_step,
-              "an onboard step file, with policy=learned or both")
+        check(
+            self.onboard_step is None or self.policy != "baseline",
+            "onboard_step",
+            self.onboard_step,
+            "an onboard step file, with policy=learned or both",
+        )
         self.env.validate(), self.onboard.validate(), self.wind.validate(), self.reward.validate()
         self.events.loss(int(self.env.agents), self.env.t_f)
         return self
@@ -142,7 +181,9 @@ class EvaluateConfig:
 
 @dataclass
 class ExportConfig:
-    checkpoint: Optional[str] = None  # run dir or actors.pt; None: the shipped actors of the default recipe (models/default)
+    checkpoint: Optional[str] = (
+        None  # run dir or actors.pt; None: the shipped actors of the default recipe (models/default)
+    )
     # onnx (torch.onnx.export, dynamo=True) | pt2 (torch.export + AOTInductor package); None: onnx for the actor,
     # pt2 for the onboard step
     format: Optional[str] = None
@@ -157,10 +198,18 @@ class ExportConfig:
         self.format = self.format or ("pt2" if self.what == "onboard" else "onnx")
         check(self.format in ("onnx", "pt2"), "format", self.format, "onnx or pt2")
         check(self.what in ("actor", "onboard"), "what", self.what, "actor or onboard")
-        check(self.rows is None or (self.what == "onboard" and 1 <= self.rows <= 4096), "rows", self.rows,
-              "an integer in [1, 4096], with what=onboard")
-        check(self.what == "actor" or self.format == "pt2", "format", self.format,
-              "pt2 with what=onboard (its time loops are torch while_loops, compiled by AOTInductor)")
+        check(
+            self.rows is None or (self.what == "onboard" and 1 <= self.rows <= 4096),
+            "rows",
+            self.rows,
+            "an integer in [1, 4096], with what=onboard",
+        )
+        check(
+            self.what == "actor" or self.format == "pt2",
+            "format",
+            self.format,
+            "pt2 with what=onboard (its time loops are torch while_loops, compiled by AOTInductor)",
+        )
         return self
 
 
@@ -203,8 +252,6 @@ def compose(config_name: str = "train", overrides: list[str] | None = None) -> D
         return _compose(config_name=config_name, overrides=list(overrides or []))
 
 
-
-
 def check_overrides(overrides) -> None:
     """A removed option or an old key name fails with a message that says why, or gives the new name."""
     for o in overrides:
@@ -212,8 +259,10 @@ def check_overrides(overrides) -> None:
         if key in RENAMED:
             raise ConfigError(f"{key} is now {RENAMED[key]}: pass {RENAMED[key]}={o.split('=', 1)[-1]}")
         if key in REMOVED:
-            raise ConfigError(f"{key} was removed: measured as no gain or fixed ({REMOVED[key].reason}); it last "
-                              f"existed at commit {REMOVED[key].commit} (docs/results.md, 'What was tried')")
+            raise ConfigError(
+                f"{key} was removed: measured as no gain or fixed ({REMOVED[key].reason}); it last "
+                f"existed at commit {REMOVED[key].commit} (docs/results.md, 'What was tried')"
+            )
 
 
 def check_argv() -> None:

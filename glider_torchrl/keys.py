@@ -1,5 +1,6 @@
 """Every TensorDict key the project writes or reads, in one table. Nothing here imports the rest of the package:
 each module takes its keys from here, so a key has one spelling and one home."""
+
 from __future__ import annotations
 
 AGENTS = "agents"
@@ -14,8 +15,19 @@ REWARD = (AGENTS, "reward")
 DONE = (AGENTS, "done")
 TERMINATED = (AGENTS, "terminated")
 INFO = (AGENTS, "info")  # reward terms and episode metrics, for logging
-INFO_KEYS = ("r_d", "r_u", "r_f", "r_a", "distance_km", "path_error_km", "min_separation_km", "collisions",
-             "collided", "out_of_area", "lost")
+INFO_KEYS = (
+    "r_d",
+    "r_u",
+    "r_f",
+    "r_a",
+    "distance_km",
+    "path_error_km",
+    "min_separation_km",
+    "collisions",
+    "collided",
+    "out_of_area",
+    "lost",
+)
 
 # written by the onboard transforms (env.decoded, guidance, safety, mission)
 OWN = (AGENTS, "own")  # env.Decode: the aircraft's own state, decoded once per step

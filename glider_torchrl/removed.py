@@ -5,6 +5,7 @@ Every reader takes it from here: the command line refuses a removed option with 
 (config.check_overrides), `resume` refuses a run saved with one (train.py), and an actors.pt saved with one
 loads only where it holds the value the current code flies (rl/checkpoint.py). docs/results.md, "What was
 tried", gives each one's figure."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -44,20 +45,27 @@ REMOVED = {
     "algo.actor_authority": Removed("with algo.actor_residual", 0.0),
     "algo.actor_update_every": Removed("no gain"),
     "algo.actor_warmup_updates": Removed("no gain"),
-    "algo.critics": Removed("a pair of critics and their minimum grew the residual's tail as one critic did", 1,
-                            "80b9d59"),
+    "algo.critics": Removed(
+        "a pair of critics and their minimum grew the residual's tail as one critic did", 1, "80b9d59"
+    ),
     "teacher.noise_bias": Removed("a bias held per aircraft in the DAgger flights gave a worse clone", 0.0, "80b9d59"),
     "algo.n_step": Removed("n-step targets did not stop the residual's tail growing", 1, "957fda8"),
 }
 # old key -> new key: the onboard layers' options left the env group for their own node (`onboard`), under one
 # name; evaluate.py's exported step is `onboard_step`
 RENAMED: dict[str, str] = {
-    "env.shield": "onboard.layers", "env.shield_fence_m": "onboard.fence_m", "env.shield_fence_s": "onboard.fence_s",
-    "env.shield_switch_m": "onboard.switch_m", "env.shield_switch_s": "onboard.switch_s",
-    "env.shield_compile": "onboard.compile", "env.conflict_map": "onboard.conflict_map",
-    "env.assign_every_s": "onboard.assign_every_s", "env.assign_switch_km": "onboard.assign_switch_km",
+    "env.shield": "onboard.layers",
+    "env.shield_fence_m": "onboard.fence_m",
+    "env.shield_fence_s": "onboard.fence_s",
+    "env.shield_switch_m": "onboard.switch_m",
+    "env.shield_switch_s": "onboard.switch_s",
+    "env.shield_compile": "onboard.compile",
+    "env.conflict_map": "onboard.conflict_map",
+    "env.assign_every_s": "onboard.assign_every_s",
+    "env.assign_switch_km": "onboard.assign_switch_km",
     "onboard": "onboard_step",
-    "eval.lose_aircraft": "events.lose_aircraft",  # evaluate.py: what happens in flight; eval.* is training's evaluation
+    # evaluate.py: what happens in flight; eval.* is training's evaluation
+    "eval.lose_aircraft": "events.lose_aircraft",
 }
 
 # fields added since: the value that a saved config or actors.pt without them was made with

@@ -4,6 +4,7 @@ Each run writes `final.json` (its final deterministic evaluation) in its own dir
 callback gathers them with each run's overrides into `summary.csv` and `summary.md` at the
 sweep directory's root. Launching stays with Hydra's launchers (basic, joblib, submitit, ray).
 """
+
 from __future__ import annotations
 
 import csv
@@ -13,10 +14,26 @@ from pathlib import Path
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
-COLUMNS = ["run", "overrides", "mean_miss_km", "body_mean_km", "tail_share", "max_miss_km", "hit_rate", "collisions",
-           "out_of_area", "closest_approach_p5_km", "closest_approach_median_km", "control_effort",
-           "switch_share", "mean_miss_km_no_switch", "collisions_no_switch",
-           "episodes", "updates", "wall_time_s"]
+COLUMNS = [
+    "run",
+    "overrides",
+    "mean_miss_km",
+    "body_mean_km",
+    "tail_share",
+    "max_miss_km",
+    "hit_rate",
+    "collisions",
+    "out_of_area",
+    "closest_approach_p5_km",
+    "closest_approach_median_km",
+    "control_effort",
+    "switch_share",
+    "mean_miss_km_no_switch",
+    "collisions_no_switch",
+    "episodes",
+    "updates",
+    "wall_time_s",
+]
 
 
 def collect(sweep_dir: Path) -> list[dict]:

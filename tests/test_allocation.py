@@ -1,5 +1,6 @@
 """Target allocation (env.assignment): the target sets, the assignment against brute force, the decentralised
 copies, the in-flight hysteresis, a lost aircraft, and the mission's figures against hand-computed values."""
+
 from __future__ import annotations
 
 import itertools
@@ -24,8 +25,13 @@ from glider_torchrl.sim.config import ScenarioConfig, WindConfig
 
 
 def cluster(mode="launch", agents=6, clusters=8, seed=3, wind=None, lose=None, datalink=False, **kw):
-    return GliderClusterEnv(dict(agents=agents, clusters=clusters, assignment=mode, neighbors=min(3, agents - 1), **kw),
-                            wind or {"mode": "none"}, seed=seed, lose=lose, datalink=datalink)
+    return GliderClusterEnv(
+        dict(agents=agents, clusters=clusters, assignment=mode, neighbors=min(3, agents - 1), **kw),
+        wind or {"mode": "none"},
+        seed=seed,
+        lose=lose,
+        datalink=datalink,
+    )
 
 
 def stacked(base, **onboard):
@@ -38,14 +44,16 @@ def test_every_mode_sees_the_same_target_sets_and_launches():
     for e in envs.values():
         e.reset()
     ref = envs["preassigned"]
-    for mode, e in envs.items():
+    for e in envs.values():
         torch.testing.assert_close(e.x, ref.x)
         torch.testing.assert_close(e.phi, ref.phi)
         for k, v in ref.wind.params().items():  # the same wind fields too
             torch.testing.assert_close(e.wind.params()[k], v)
         key = lambda t: t[..., 0] * 1e6 + t[..., 1]  # noqa: E731  sort each set by x then y
-        torch.testing.assert_close(e.targets.gather(1, key(e.targets).argsort(-1).unsqueeze(-1).expand(-1, -1, 2)),
-                                   ref.targets.gather(1, key(ref.targets).argsort(-1).unsqueeze(-1).expand(-1, -1, 2)))
+        torch.testing.assert_close(
+            e.targets.gather(1, key(e.targets).argsort(-1).unsqueeze(-1).expand(-1, -1, 2)),
+            ref.targets.gather(1, key(ref.targets).argsort(-1).unsqueeze(-1).expand(-1, -1, 2)),
+        )
     # random hands the set out in a random order: few aircraft get the target drawn beside them
     r = envs["random"]
     own = (r.targets - ref.targets).abs().sum(-1) < 1e-3
@@ -66,6 +74,7 @@ def test_the_set_holds_a_reachable_assignment_that_the_allocation_finds():
     # and the random order is not: some aircraft of some cluster cannot reach theirs within the window
     lo, hi = scenario.path_window(env.cfg, WindConfig(**wind))
     from glider_torchrl.sim.dynamics import turn_then_straight_length
+
     length = turn_then_straight_length(env.x, env.y, env.phi, env.xf, env.yf, env.cfg.turn_radius)
     assert bool(((length > hi) | (length < lo)).any())
 
@@ -76,8 +85,9 @@ def brute_force(c, U, lost):
     alive = [i for i in range(c.shape[0]) if not lost[i]]
     best = math.inf
     for cols in itertools.permutations(range(c.shape[1]), len(alive)):
-        cost = sum(float(c[i, j]) for i, j in zip(alive, cols)) + sum(float(U[j]) for j in range(c.shape[1])
-                                                                     if j not in cols)
+        cost = sum(float(c[i, j]) for i, j in zip(alive, cols)) + sum(
+            float(U[j]) for j in range(c.shape[1]) if j not in cols
+        )
         best = min(best, cost)
     return best
 
@@ -106,10 +116,19 @@ def test_the_cost_of_an_assignment_by_hand():
     """Two aircraft at x = 0, heading east (t_go = 100 s, v_xy = 680 m/s, no wind): the path they surely fly is
     68 km - 2 km of margin = 66 km, and at most 25% of 68 km may be excess (lo = 51 km). Target 0 lies 70 km
     straight ahead of aircraft 0 (4 km short), target 1 40 km ahead of aircraft 1 (11 km of excess past lo)."""
-    m = dict(x=torch.zeros(1, 2), y=torch.tensor([[0.0, 30000.0]]), phi=torch.zeros(1, 2),
-             lost=torch.zeros(1, 2, dtype=torch.bool), target=torch.tensor([[0, 1]]),
-             tx=torch.tensor([[70000.0, 40000.0]]), ty=torch.tensor([[0.0, 30000.0]]), value=torch.ones(1, 2),
-             t_go=torch.tensor([100.0]), wx=torch.zeros(1, 2), wy=torch.zeros(1, 2))
+    m = dict(
+        x=torch.zeros(1, 2),
+        y=torch.tensor([[0.0, 30000.0]]),
+        phi=torch.zeros(1, 2),
+        lost=torch.zeros(1, 2, dtype=torch.bool),
+        target=torch.tensor([[0, 1]]),
+        tx=torch.tensor([[70000.0, 40000.0]]),
+        ty=torch.tensor([[0.0, 30000.0]]),
+        value=torch.ones(1, 2),
+        t_go=torch.tensor([100.0]),
+        wx=torch.zeros(1, 2),
+        wy=torch.zeros(1, 2),
+    )
     cfg = ScenarioConfig(agents=2)
     c, U = unary_costs(m, cfg, 0.0, 5.0)
     assert float(c[0, 0, 0]) == pytest.approx(4.0, abs=1e-3)  # short by 70 - 66 km
@@ -126,11 +145,19 @@ def test_the_cost_of_an_assignment_by_hand():
 def test_survivors_cover_the_most_valuable_targets():
     """Three aircraft, equally able to reach three targets of values 5, 1 and 3; one is lost: the two left cover
     the targets worth 5 and 3."""
-    m = dict(x=torch.tensor([[0.0, 0.0, 0.0]]), y=torch.tensor([[0.0, 5000.0, 10000.0]]),
-             phi=torch.zeros(1, 3), lost=torch.tensor([[False, True, False]]), target=torch.tensor([[0, 1, 2]]),
-             tx=torch.tensor([[60000.0, 60000.0, 60000.0]]), ty=torch.tensor([[0.0, 5000.0, 10000.0]]),
-             value=torch.tensor([[5.0, 1.0, 3.0]]), t_go=torch.tensor([100.0]), wx=torch.zeros(1, 3),
-             wy=torch.zeros(1, 3))
+    m = dict(
+        x=torch.tensor([[0.0, 0.0, 0.0]]),
+        y=torch.tensor([[0.0, 5000.0, 10000.0]]),
+        phi=torch.zeros(1, 3),
+        lost=torch.tensor([[False, True, False]]),
+        target=torch.tensor([[0, 1, 2]]),
+        tx=torch.tensor([[60000.0, 60000.0, 60000.0]]),
+        ty=torch.tensor([[0.0, 5000.0, 10000.0]]),
+        value=torch.tensor([[5.0, 1.0, 3.0]]),
+        t_go=torch.tensor([100.0]),
+        wx=torch.zeros(1, 3),
+        wy=torch.zeros(1, 3),
+    )
     index, cost, current = allocate(m, ScenarioConfig(agents=3), 0.0, 5.0)
     covered = set(index[0, [0, 2]].tolist())
     assert covered == {0, 2}
@@ -180,8 +207,9 @@ def test_in_flight_allocation_keeps_the_assignment_without_a_reason():
     envs = {m: stacked(cluster(m, agents=4, clusters=4)) for m in ("launch", "dynamic")}
     out = {m: fly(e, baseline_policy(e, "law")) for m, e in envs.items()}
     assert not bool(out["dynamic"]["next", "agents", "retargeted"].any())
-    torch.testing.assert_close(out["dynamic"]["next", "agents", "info", "distance_km"],
-                               out["launch"]["next", "agents", "info", "distance_km"])
+    torch.testing.assert_close(
+        out["dynamic"]["next", "agents", "info", "distance_km"], out["launch"]["next", "agents", "info", "distance_km"]
+    )
 
 
 def test_a_lost_aircraft_target_is_taken_over_in_flight_and_stays_uncovered_at_launch():
@@ -211,8 +239,10 @@ def test_a_lost_aircraft_target_is_taken_over_in_flight_and_stays_uncovered_at_l
 
 
 def test_a_prohibitive_switch_cost_means_no_reassignment():
-    env = stacked(cluster("dynamic", agents=4, clusters=4, dt=10.0, lose=(1, 20.0), target_values=[8, 1, 1, 1]),
-                  assign_switch_km=1000.0)
+    env = stacked(
+        cluster("dynamic", agents=4, clusters=4, dt=10.0, lose=(1, 20.0), target_values=[8, 1, 1, 1]),
+        assign_switch_km=1000.0,
+    )
     td = fly(env, baseline_policy(env, "law"))
     assert not bool(td["next", "agents", "retargeted"].any())
 
@@ -221,12 +251,17 @@ def test_a_prohibitive_switch_cost_means_no_reassignment():
 def test_a_lost_aircraft_leaves_every_pair():
     """Two aircraft head-on 2 km apart close at 1360 m/s and meet within the first 2 s step: a collision; with
     one lost at t = 0 there is none, it is parked out of the other's observation, and flagged lost."""
+
     def head_on(lose):
-        env = GliderClusterEnv(dict(agents=2, clusters=1, neighbors=1, assignment="launch"), {"mode": "none"},
-                               seed=0, lose=lose)
+        env = GliderClusterEnv(
+            dict(agents=2, clusters=1, neighbors=1, assignment="launch"), {"mode": "none"}, seed=0, lose=lose
+        )
         scn = env.sample_scenario()
-        scn.update(x0=torch.tensor([[40000.0, 42000.0]]), y0=torch.tensor([[30000.0, 30000.0]]),
-                   phi0=torch.tensor([[0.0, math.pi]]))
+        scn.update(
+            x0=torch.tensor([[40000.0, 42000.0]]),
+            y0=torch.tensor([[30000.0, 30000.0]]),
+            phi0=torch.tensor([[0.0, math.pi]]),
+        )
         env.load_scenario(scn)
         return env, env.step(env.load_scenario(scn).set(("agents", "action"), torch.zeros(1, 2, 1)))["next"]
 
@@ -275,23 +310,59 @@ def test_mission_figures_by_hand():
     assert out["value_uncovered"] == pytest.approx(5 / 8)  # target 2's aircraft was lost
     assert out["covered_mean_miss_km"] == pytest.approx((1.0 + 6.0) / 2)
     assert out["lost_aircraft"] == 1
-    s = summarize(torch.tensor([[1.0, 50.0, 6.0]]), torch.zeros(1, 3), torch.zeros(1, 3), torch.ones(1, 3),
-                  lost=torch.tensor([[False, True, False]]))
+    s = summarize(
+        torch.tensor([[1.0, 50.0, 6.0]]),
+        torch.zeros(1, 3),
+        torch.zeros(1, 3),
+        torch.ones(1, 3),
+        lost=torch.tensor([[False, True, False]]),
+    )
     assert s["mean_miss_km"] == pytest.approx(3.5) and s["hit_rate"] == pytest.approx(0.5)
 
 
 def test_evaluate_reports_the_mission_for_both_policies(tmp_path):
-    cfg = to_object(compose("evaluate", ["env=tiny", "agents=3", "env.assignment=dynamic", "rounds=3",
-                                         "env.target_values=[3,2,1]", "events.lose_aircraft=1@20"]), fit_neighbors=True)
+    cfg = to_object(
+        compose(
+            "evaluate",
+            [
+                "env=tiny",
+                "agents=3",
+                "env.assignment=dynamic",
+                "rounds=3",
+                "env.target_values=[3,2,1]",
+                "events.lose_aircraft=1@20",
+            ],
+        ),
+        fit_neighbors=True,
+    )
     lose = cfg.events.loss(3, cfg.env.t_f)
-    report = evaluate(cfg.env, cfg.wind, cfg.reward, policy="baseline", checkpoint=None, rounds=3, seed=5,
-                      out_dir=tmp_path, figures=False, trajectories=True, lose=lose, baseline="law")
-    for key in ("mission_success", "value_success", "value_uncovered", "covered_mean_miss_km",
-                "reassignments_per_round", "retargeted_aircraft_per_round"):
+    report = evaluate(
+        cfg.env,
+        cfg.wind,
+        cfg.reward,
+        policy="baseline",
+        checkpoint=None,
+        rounds=3,
+        seed=5,
+        out_dir=tmp_path,
+        figures=False,
+        trajectories=True,
+        lose=lose,
+        baseline="law",
+    )
+    for key in (
+        "mission_success",
+        "value_success",
+        "value_uncovered",
+        "covered_mean_miss_km",
+        "reassignments_per_round",
+        "retargeted_aircraft_per_round",
+    ):
         assert key in report, key
     assert report["lost_aircraft"] == 3 and report["scenario"]["lose_aircraft"] == [1, 20.0]
     assert "mission success" in (tmp_path / "report.md").read_text()
     import numpy as np
+
     z = np.load(tmp_path / "trajectories.npz")
     assert z["baseline/assigned_target"].shape == (3, 11, 3, 2) and z["target_set"].shape == (3, 3, 2)
 
@@ -311,8 +382,9 @@ def test_the_trainers_envs_fly_the_allocation(tmp_path):
     actors are saved with the scenario."""
     from glider_torchrl.rl.trainer import Trainer
 
-    cfg = to_object(compose("train", ["experiment=tiny", "teacher=none", "env.assignment=launch", "logger=none",
-                                      "progress=false"]))
+    cfg = to_object(
+        compose("train", ["experiment=tiny", "teacher=none", "env.assignment=launch", "logger=none", "progress=false"])
+    )
     tr = Trainer(cfg, tmp_path)
     tr.maddpg.collector.shutdown()
     for env in (tr.env, tr.eval_env):

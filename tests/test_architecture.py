@@ -1,4 +1,5 @@
 """The layout shows the data flow: small modules, dependencies that point one way, no import cycle."""
+
 import ast
 from pathlib import Path
 
@@ -8,8 +9,21 @@ ROOT = Path(__file__).resolve().parent.parent
 PKG = ROOT / "glider_torchrl"
 # each layer may import only the layers before it: first the leaves (`checks`, the key table `keys`, the table of
 # removed options `removed`), last what the command-line scripts share (`cli`)
-LAYERS = ["checks", "keys", "removed", "sim", "env", "mission", "guidance", "safety", "rl", "eval", "config", "sweep",
-          "cli"]
+LAYERS = [
+    "checks",
+    "keys",
+    "removed",
+    "sim",
+    "env",
+    "mission",
+    "guidance",
+    "safety",
+    "rl",
+    "eval",
+    "config",
+    "sweep",
+    "cli",
+]
 
 
 def _modules():
@@ -73,8 +87,7 @@ def _layer(mod: str) -> int:
 
 
 def test_dependencies_point_one_way():
-    bad = [(n, m) for n, deps in _graph().items() for m in deps
-           if n != "glider_torchrl" and _layer(m) > _layer(n)]
+    bad = [(n, m) for n, deps in _graph().items() for m in deps if n != "glider_torchrl" and _layer(m) > _layer(n)]
     assert bad == []
 
 
@@ -94,10 +107,10 @@ def test_the_simulation_has_no_torchrl():
 
 
 @pytest.mark.parametrize("name,path,pkg", list(_modules()))
-def test_module_and_class_sizes(name, path, pkg):
-    lines = path.read_text().splitlines()
-    assert len(lines) <= 400, f"{name}: {len(lines)} lines"
-    for node in ast.walk(ast.parse("\n".join(lines))):
-        if isinstance(node, ast.ClassDef):
+def test_function_sizes(name, path, pkg):
+    """Line lengths and layout are ruff's (pyproject.toml); what it does not cap: a function reads on two screens
+    (110 lines, formatted)."""
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
             size = node.end_lineno - node.lineno + 1
-            assert size <= 250, f"{name}.{node.name}: {size} lines"
+            assert size <= 110, f"{name}.{node.name}: {size} lines"

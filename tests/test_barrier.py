@@ -1,5 +1,6 @@
 """The barrier filter (safety.barrier): its barrier against a fine simulation of the joint backup, its one-step
 invariance when every aircraft runs it, a head-on pair kept apart in the env, and no change where no pair is near."""
+
 from __future__ import annotations
 
 import math
@@ -39,8 +40,14 @@ def tracks(x, y, phi, r, t_go):
 
 def barrier(horizon_s=15.0, margin_m=100.0, alpha=0.5, agents=2):
     cfg = ScenarioConfig(agents=agents)
-    return Barrier(observation_layout(cfg), datalink_layout(cfg), margin_m=margin_m, alpha=alpha, range_m=40000.0,
-                   horizon_s=horizon_s)
+    return Barrier(
+        observation_layout(cfg),
+        datalink_layout(cfg),
+        margin_m=margin_m,
+        alpha=alpha,
+        range_m=40000.0,
+        horizon_s=horizon_s,
+    )
 
 
 def test_the_barrier_is_the_joint_backups_closest_approach():
@@ -55,14 +62,22 @@ def test_the_barrier_is_the_joint_backups_closest_approach():
     t_go = 40.0
     bar = barrier(horizon_s=100.0)  # the window to t_go: the sampled paths, then the circles in closed form
     st, nb = tracks(x, y, phi, r, t_go)
-    h = bar.barriers({k: v[:, :1] for k, v in st.items()}, {k: v[:, :1] for k, v in nb.items()},
-                     torch.zeros(n, 1, dtype=torch.float64))[0][:, 0, 0] + bar.D
+    h = (
+        bar.barriers(
+            {k: v[:, :1] for k, v in st.items()},
+            {k: v[:, :1] for k, v in nb.items()},
+            torch.zeros(n, 1, dtype=torch.float64),
+        )[0][:, 0, 0]
+        + bar.D
+    )
     best = torch.zeros(n, dtype=torch.float64)
     for sense in (1.0, -1.0):
         xx, yy, pp, rr = x, y, phi, r
         dmin = torch.hypot(xx[:, 1] - xx[:, 0], yy[:, 1] - yy[:, 0])
         for k in range(int(t_go / 0.05)):
-            xx, yy, pp, rr = step(xx, yy, pp, rr, torch.full_like(xx, sense * U_MAX), k * 0.05, 0.05, 1, V, R_MAX, still)
+            xx, yy, pp, rr = step(
+                xx, yy, pp, rr, torch.full_like(xx, sense * U_MAX), k * 0.05, 0.05, 1, V, R_MAX, still
+            )
             dmin = torch.minimum(dmin, torch.hypot(xx[:, 1] - xx[:, 0], yy[:, 1] - yy[:, 0]))
         best = torch.maximum(best, dmin)
     near = best < 5000.0
@@ -110,9 +125,13 @@ def test_a_head_on_pair_keeps_half_a_kilometre_under_the_filter():
     0.5 km; with each filtering its own action on its own observation and datalink, they keep 0.5 km."""
     env = GliderClusterEnv({"agents": 2, "clusters": 1, "neighbors": 1}, {"mode": "none"}, seed=0, datalink=True)
     scn = env.sample_scenario()
-    scn.update(x0=torch.tensor([[30000.0, 50000.0]]), y0=torch.tensor([[40000.0, 40300.0]]),
-               phi0=torch.tensor([[0.0, math.pi]]), xf=torch.tensor([[90000.0, 5000.0]]),
-               yf=torch.tensor([[40000.0, 40300.0]]))
+    scn.update(
+        x0=torch.tensor([[30000.0, 50000.0]]),
+        y0=torch.tensor([[40000.0, 40300.0]]),
+        phi0=torch.tensor([[0.0, math.pi]]),
+        xf=torch.tensor([[90000.0, 5000.0]]),
+        yf=torch.tensor([[40000.0, 40300.0]]),
+    )
     bar = Barrier(env.layout, env.datalink, margin_m=100.0, alpha=0.35, range_m=40000.0, horizon_s=15.0)
     seps, changed = {}, []
     for name in ("straight", "filtered"):
@@ -147,8 +166,12 @@ def test_the_filter_changes_nothing_where_no_pair_is_near():
 def test_bad_barrier_settings_name_the_field():
     from glider_torchrl.safety import OnboardConfig
 
-    for field, bad in (("barrier_alpha", 0.0), ("barrier_margin_m", -1.0), ("barrier_horizon_s", 0.5),
-                       ("separation", "cone")):
+    for field, bad in (
+        ("barrier_alpha", 0.0),
+        ("barrier_margin_m", -1.0),
+        ("barrier_horizon_s", 0.5),
+        ("separation", "cone"),
+    ):
         with pytest.raises(ValueError, match=field):
             OnboardConfig(**{field: bad}).validate()
 
@@ -195,6 +218,9 @@ def test_the_launch_rule_leaves_no_pair_that_no_control_keeps_apart():
     for clear_m in (1000.0, 0.0):
         env = GliderClusterEnv({"agents": 48, "clusters": 20, "launch_clear_m": clear_m}, seed=5)
         scn = env.sample_scenario()
-        counts[clear_m] = int(floor_pairs(scn["x0"].double(), scn["y0"].double(), scn["phi0"].double(), env.cfg,
-                                          env.cfg.collision_radius).sum())
+        counts[clear_m] = int(
+            floor_pairs(
+                scn["x0"].double(), scn["y0"].double(), scn["phi0"].double(), env.cfg, env.cfg.collision_radius
+            ).sum()
+        )
     assert counts[1000.0] == 0 < counts[0.0]

@@ -1,4 +1,5 @@
 """One source of truth for every default: the schema's dataclasses; the yaml of a choice holds only what it changes."""
+
 import re
 import shutil
 import subprocess
@@ -24,12 +25,21 @@ from glider_torchrl.sim.config import WindConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 CONF = ROOT / "conf"
-SCHEMAS = {"env": EnvConfig, "wind": WindConfig, "reward": RewardConfig, "algo": AlgoConfig, "logger": LoggerConfig,
-           "teacher": TeacherConfig}
+SCHEMAS = {
+    "env": EnvConfig,
+    "wind": WindConfig,
+    "reward": RewardConfig,
+    "algo": AlgoConfig,
+    "logger": LoggerConfig,
+    "teacher": TeacherConfig,
+}
 APPS = ("train", "evaluate", "export")
 # the launcher plugins (extras) that conf/hydra/launcher/*.yaml extend
-LAUNCHER_PLUGINS = {"local": "hydra_plugins.hydra_joblib_launcher", "ray_local": "hydra_plugins.hydra_ray_launcher",
-                    "slurm": "hydra_plugins.hydra_submitit_launcher"}
+LAUNCHER_PLUGINS = {
+    "local": "hydra_plugins.hydra_joblib_launcher",
+    "ray_local": "hydra_plugins.hydra_ray_launcher",
+    "slurm": "hydra_plugins.hydra_submitit_launcher",
+}
 
 
 def _default(f):
@@ -60,8 +70,9 @@ def _global(path: Path) -> bool:
     return re.search(r"^# @package _global_", path.read_text(), re.M) is not None
 
 
-@pytest.mark.parametrize("path", sorted(p for p in CONF.glob("*/*.yaml") if p.parent.name in SCHEMAS or _global(p)),
-                         ids=_yaml_id)
+@pytest.mark.parametrize(
+    "path", sorted(p for p in CONF.glob("*/*.yaml") if p.parent.name in SCHEMAS or _global(p)), ids=_yaml_id
+)
 def test_a_group_yaml_writes_no_default_again(path):
     """A group yaml extending its schema holds only what it changes; a preset that writes into the whole config
     (`# @package _global_`: teacher/dagger, budget/paper) too, against TrainConfig's defaults, except the
@@ -183,19 +194,22 @@ def test_every_yaml_composes_into_a_config_the_schema_validates(path):
     assert check_yaml(path) >= 1
 
 
-@pytest.mark.parametrize("rel,text,match", [
-    ("teacher/dagger.yaml", "teacher:\n  epochs: 0\n", "teacher.epochs=0 is invalid"),  # out of range
-    ("teacher/dagger.yaml", "episodez: 3\n", "episodez"),  # a key the schema does not have
-    ("experiment/tiny.yaml", "sed: 1\n", "sed"),
-    ("budget/paper.yaml", "seed: zero\n", "seed"),  # the wrong type
-    ("algo/maddpg_paper.yaml", "gamma: 1.5\n", "algo.gamma=1.5 is invalid"),
-    ("env/tiny.yaml", "v_z: -1.0\n", "env.v_z=-1.0 is invalid"),
-    ("wind/gusty.yaml", "max: -3.0\n", "wind.max=-3.0 is invalid"),
-    ("logger/none.yaml", "projekt: x\n", "projekt"),
-    ("train.yaml", "episodes: -1\n", "episodes=-1 is invalid"),
-    ("export.yaml", "format: tflite\n", "format='tflite' is invalid"),
-    ("hydra/launcher/local.yaml", "n_jobz: 2\n", "n_jobz"),  # against the joblib plugin's own schema
-])
+@pytest.mark.parametrize(
+    "rel,text,match",
+    [
+        ("teacher/dagger.yaml", "teacher:\n  epochs: 0\n", "teacher.epochs=0 is invalid"),  # out of range
+        ("teacher/dagger.yaml", "episodez: 3\n", "episodez"),  # a key the schema does not have
+        ("experiment/tiny.yaml", "sed: 1\n", "sed"),
+        ("budget/paper.yaml", "seed: zero\n", "seed"),  # the wrong type
+        ("algo/maddpg_paper.yaml", "gamma: 1.5\n", "algo.gamma=1.5 is invalid"),
+        ("env/tiny.yaml", "v_z: -1.0\n", "env.v_z=-1.0 is invalid"),
+        ("wind/gusty.yaml", "max: -3.0\n", "wind.max=-3.0 is invalid"),
+        ("logger/none.yaml", "projekt: x\n", "projekt"),
+        ("train.yaml", "episodes: -1\n", "episodes=-1 is invalid"),
+        ("export.yaml", "format: tflite\n", "format='tflite' is invalid"),
+        ("hydra/launcher/local.yaml", "n_jobz: 2\n", "n_jobz"),  # against the joblib plugin's own schema
+    ],
+)
 def test_a_broken_yaml_fails_the_check(tmp_path, rel, text, match):
     conf = tmp_path / "conf"
     shutil.copytree(CONF, conf)
@@ -238,13 +252,21 @@ def test_the_composed_default_is_the_schema_and_agents_is_written_once():
 
 
 def test_cfg_job_shows_what_the_code_runs_with():
-    r = subprocess.run([sys.executable, "train.py", "--cfg", "job", "--resolve", "agents=6", "wind.max=40"], cwd=ROOT,
-                       capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [sys.executable, "train.py", "--cfg", "job", "--resolve", "agents=6", "wind.max=40"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 0, r.stderr[-2000:]
     shown = yaml.safe_load(r.stdout)
     assert shown["env"]["agents"] == 6 and shown["wind"]["max"] == 40.0 and shown["episodes"] > 0  # the MADDPG stage
     recipe = yaml.safe_load((ROOT / "conf" / "teacher" / "planner.yaml").read_text())
-    assert shown["onboard"]["switch_m"] == OnboardConfig().switch_m and shown["algo"]["lr_actor"] == recipe["algo"]["lr_actor"]
+    assert (
+        shown["onboard"]["switch_m"] == OnboardConfig().switch_m
+        and shown["algo"]["lr_actor"] == recipe["algo"]["lr_actor"]
+    )
     assert shown["teacher"]["name"] == "planner" and shown["onboard"]["planner_choice"] is True
     assert shown["algo"]["actor_hidden"] == recipe["algo"]["actor_hidden"] != AlgoConfig().actor_hidden
 
@@ -263,8 +285,9 @@ def test_old_onboard_names_fail_giving_the_new_one():
     for old, new in RENAMED.items():
         with pytest.raises(ConfigError, match=re.escape(f"{old} is now {new}: pass {new}=7")):
             check_overrides([f"{old}=7"])
-    r = subprocess.run([sys.executable, "evaluate.py", "env.shield_switch_m=0"], cwd=ROOT, capture_output=True,
-                       text=True, timeout=120)
+    r = subprocess.run(
+        [sys.executable, "evaluate.py", "env.shield_switch_m=0"], cwd=ROOT, capture_output=True, text=True, timeout=120
+    )
     assert r.returncode == 2 and "pass onboard.switch_m=0" in r.stderr, r.stderr[-2000:]
 
 
@@ -272,14 +295,20 @@ def test_a_saved_config_of_the_old_names_reads_as_the_new():
     """A run's config.yaml from before the rename (resume reads it): the old env.* keys move to onboard.* with
     their values, the rest stays where it was, and the fields added since take the value it flew (the wind cue of
     then: the wind sensed now)."""
-    old = {"env": {"agents": 12, "shield": False, "shield_switch_m": 800.0, "conflict_map": True},
-           "reward": {"K1": 0.5}}
-    assert renamed(old) == {"env": {"agents": 12, "wind_estimate": "sensed"}, "reward": {"K1": 0.5},
-                            "onboard": {"layers": False, "switch_m": 800.0, "conflict_map": True}}
+    old = {
+        "env": {"agents": 12, "shield": False, "shield_switch_m": 800.0, "conflict_map": True},
+        "reward": {"K1": 0.5},
+    }
+    assert renamed(old) == {
+        "env": {"agents": 12, "wind_estimate": "sensed"},
+        "reward": {"K1": 0.5},
+        "onboard": {"layers": False, "switch_m": 800.0, "conflict_map": True},
+    }
 
 
-@pytest.mark.parametrize("bad", ["latency_repeats=-1", "threads=-1", "onboard.separation_dense_s=0.5",
-                                 "onboard.dense_per_1000km2=0"])
+@pytest.mark.parametrize(
+    "bad", ["latency_repeats=-1", "threads=-1", "onboard.separation_dense_s=0.5", "onboard.dense_per_1000km2=0"]
+)
 def test_evaluate_options_out_of_range_fail_naming_the_field(bad):
     with pytest.raises(ConfigError, match=re.escape(bad.split("=")[0])):
         to_object(compose("evaluate", [bad]))

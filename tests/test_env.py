@@ -7,6 +7,7 @@ Every env here is small (a few aircraft, a few clusters) so the file runs in sec
 tensors x, y, z, phi, r, xf, yf, t, a_prev, d_prev of the env are public and are set or read directly
 where a test needs a hand-made geometry; nothing private is touched.
 """
+
 from __future__ import annotations
 
 import math
@@ -35,14 +36,19 @@ PAPER_REWARD = {"M": -10.0, "d_gain": 0.1, "terminal_gain": 1.0, "shaping_inside
 
 
 # ---------------------------------------------------------------------------------------- helpers
-def make_env(agents: int = 3, clusters: int = 2, wind=None, reward_cfg=None, seed: int = 0, datalink: bool = False,
-             **env_kw):
+def make_env(
+    agents: int = 3, clusters: int = 2, wind=None, reward_cfg=None, seed: int = 0, datalink: bool = False, **env_kw
+):
     """A small env; `neighbors` defaults to min(3, agents - 1) so any agent count is valid; no wind
     unless asked for."""
     env_kw.setdefault("neighbors", min(3, agents - 1))
-    return GliderClusterEnv(env=dict(agents=agents, clusters=clusters, **env_kw),
-                            wind=wind if wind is not None else {"mode": "none"},
-                            reward_cfg=reward_cfg, seed=seed, datalink=datalink)
+    return GliderClusterEnv(
+        env=dict(agents=agents, clusters=clusters, **env_kw),
+        wind=wind if wind is not None else {"mode": "none"},
+        reward_cfg=reward_cfg,
+        seed=seed,
+        datalink=datalink,
+    )
 
 
 def act(env, td, action):
@@ -244,10 +250,12 @@ def test_constant_wind_drift_is_w_times_t():
         _, td_c = act(calm, td_c, 0.0)
         if k % 10 == 0:
             t = k * DT
-            torch.testing.assert_close(windy.x.double() - calm.x.double(), (w[:, :1] * t).expand(4, 3),
-                                       rtol=0, atol=0.3)
-            torch.testing.assert_close(windy.y.double() - calm.y.double(), (w[:, 1:] * t).expand(4, 3),
-                                       rtol=0, atol=0.3)
+            torch.testing.assert_close(
+                windy.x.double() - calm.x.double(), (w[:, :1] * t).expand(4, 3), rtol=0, atol=0.3
+            )
+            torch.testing.assert_close(
+                windy.y.double() - calm.y.double(), (w[:, 1:] * t).expand(4, 3), rtol=0, atol=0.3
+            )
     # t_f = 100 s: the drift at the end is 100 w
     drift = torch.stack([windy.x - calm.x, windy.y - calm.y], -1).double()
     torch.testing.assert_close(drift, 100.0 * w.unsqueeze(1).expand(4, 3, 2), rtol=0, atol=0.3)
@@ -296,8 +304,12 @@ def _gust_reference(env, x0, y0, phi_of_t, t_end, h=0.1):
     wmax = env.wind_cfg.max
 
     def wind(x, y, t):
-        ph = (W["k"][:, None, :, 0] * x[..., None] + W["k"][:, None, :, 1] * y[..., None]
-              - W["omega"][:, None, :] * t + W["psi"][:, None, :])
+        ph = (
+            W["k"][:, None, :, 0] * x[..., None]
+            + W["k"][:, None, :, 1] * y[..., None]
+            - W["omega"][:, None, :] * t
+            + W["psi"][:, None, :]
+        )
         wx = W["mean"][:, None, 0] + (W["amp"][:, None, :, 0] * torch.cos(ph)).sum(-1)
         wy = W["mean"][:, None, 1] + (W["amp"][:, None, :, 1] * torch.cos(ph)).sum(-1)
         sc = (wmax / torch.hypot(wx, wy).clamp_min(1e-9)).clamp(max=1.0)
@@ -328,7 +340,7 @@ def test_gusty_flight_matches_a_fine_reference_integration(u):
     t_s = R_MAX / 0.02
 
     def phi_of_t(t):  # closed-form heading under constant action u from rest
-        return phi0 + u * (0.01 * t * t if t <= t_s else 0.01 * t_s ** 2 + R_MAX * (t - t_s))
+        return phi0 + u * (0.01 * t * t if t <= t_s else 0.01 * t_s**2 + R_MAX * (t - t_s))
 
     for _ in range(T_STEPS):
         _, td = act(env, td, u)
@@ -398,30 +410,37 @@ def test_yaw_at_closed_form_by_hand():
     t = lambda *v: torch.tensor(v, dtype=torch.float64)  # noqa: E731
     # no saturation: r = r0 + u tau, phi = phi0 + r0 tau + u tau^2 / 2
     phi, r = dynamics.yaw_at(t(0.1), t(0.01), t(0.01), 1.0, 0.04)
-    torch.testing.assert_close(phi, t(0.115)); torch.testing.assert_close(r, t(0.02))
+    torch.testing.assert_close(phi, t(0.115))
+    torch.testing.assert_close(r, t(0.02))
     # u = 0: straight-rate turn
     phi, r = dynamics.yaw_at(t(0.0), t(0.02), t(0.0), 3.0, 0.04)
-    torch.testing.assert_close(phi, t(0.06)); torch.testing.assert_close(r, t(0.02))
+    torch.testing.assert_close(phi, t(0.06))
+    torch.testing.assert_close(r, t(0.02))
     # saturates mid-step at t_s = 0.04 / 0.05 = 0.8 s: 0.5*0.05*0.8^2 + 0.04*1.2 = 0.016 + 0.048
     phi, r = dynamics.yaw_at(t(0.0), t(0.0), t(0.05), 2.0, 0.04)
-    torch.testing.assert_close(phi, t(0.064)); torch.testing.assert_close(r, t(0.04))
+    torch.testing.assert_close(phi, t(0.064))
+    torch.testing.assert_close(r, t(0.04))
     # negative u from r0 = 0.03: t_s = (-0.04 - 0.03)/(-0.05) = 1.4 s:
     # 0.03*1.4 - 0.5*0.05*1.96 - 0.04*0.6 = 0.042 - 0.049 - 0.024
     phi, r = dynamics.yaw_at(t(0.0), t(0.03), t(-0.05), 2.0, 0.04)
-    torch.testing.assert_close(phi, t(-0.031)); torch.testing.assert_close(r, t(-0.04))
+    torch.testing.assert_close(phi, t(-0.031))
+    torch.testing.assert_close(r, t(-0.04))
     # already at the bound and pushed further: the rate stays, the heading is linear
     phi, r = dynamics.yaw_at(t(1.0), t(0.04), t(0.05), 2.5, 0.04)
-    torch.testing.assert_close(phi, t(1.1)); torch.testing.assert_close(r, t(0.04))
+    torch.testing.assert_close(phi, t(1.1))
+    torch.testing.assert_close(r, t(0.04))
     # batched, float32
-    phi, r = dynamics.yaw_at(torch.zeros(2, 2), torch.zeros(2, 2), torch.tensor([[0.05, -0.05], [0.0, 0.01]]),
-                             2.0, 0.04)
+    phi, r = dynamics.yaw_at(
+        torch.zeros(2, 2), torch.zeros(2, 2), torch.tensor([[0.05, -0.05], [0.0, 0.01]]), 2.0, 0.04
+    )
     torch.testing.assert_close(phi, torch.tensor([[0.064, -0.064], [0.0, 0.02]]))
     torch.testing.assert_close(r, torch.tensor([[0.04, -0.04], [0.0, 0.02]]))
 
 
 def test_wrap_angle_by_hand():
-    a = torch.tensor([0.0, math.pi / 2, 3 * math.pi / 2, -3 * math.pi / 2, 5 * math.pi, 2 * math.pi + 0.1],
-                     dtype=torch.float64)
+    a = torch.tensor(
+        [0.0, math.pi / 2, 3 * math.pi / 2, -3 * math.pi / 2, 5 * math.pi, 2 * math.pi + 0.1], dtype=torch.float64
+    )
     want = torch.tensor([0.0, math.pi / 2, -math.pi / 2, math.pi / 2, math.pi, 0.1], dtype=torch.float64)
     torch.testing.assert_close(dynamics.wrap_angle(a), want)
 
@@ -473,22 +492,29 @@ def test_full_yaw_from_rest_matches_closed_form(u_max):
     torch.testing.assert_close(env.r.double(), torch.full((2, 3), r1, dtype=torch.float64), rtol=0, atol=1e-7)
     if u_max == 0.02:
         assert r1 == pytest.approx(0.04)  # below r_max = 0.04326: still accelerating
-        torch.testing.assert_close(wrapped(env.phi.double() - phi0), torch.full((2, 3), 0.04, dtype=torch.float64),
-                                   rtol=0, atol=2e-6)  # 0.5 * 0.02 * 2^2
+        torch.testing.assert_close(
+            wrapped(env.phi.double() - phi0), torch.full((2, 3), 0.04, dtype=torch.float64), rtol=0, atol=2e-6
+        )  # 0.5 * 0.02 * 2^2
     else:
         assert r1 == pytest.approx(R_MAX)  # saturates after 0.865 s, mid-step
-        torch.testing.assert_close(wrapped(env.phi.double() - phi0),
-                                   torch.full((2, 3), 0.06781098057953071, dtype=torch.float64), rtol=0, atol=2e-6)
+        torch.testing.assert_close(
+            wrapped(env.phi.double() - phi0),
+            torch.full((2, 3), 0.06781098057953071, dtype=torch.float64),
+            rtol=0,
+            atol=2e-6,
+        )
     for k in range(2, env.max_steps + 1):
         nxt, td = act(env, td, 1.0)
         expect = torch.full((2, 3), _heading_closed_form(k * DT, u_max, R_MAX), dtype=torch.float64)
-        torch.testing.assert_close(wrapped(env.phi.double() - phi0 - expect), torch.zeros_like(expect),
-                                   rtol=0, atol=2e-5)
+        torch.testing.assert_close(
+            wrapped(env.phi.double() - phi0 - expect), torch.zeros_like(expect), rtol=0, atol=2e-5
+        )
         torch.testing.assert_close(env.r.double(), torch.full_like(expect, R_MAX), rtol=0, atol=1e-7)
         if k == 2 and u_max == 0.02:
             # saturates at t_s = 2.1632 s, inside the second step: r_max (4 - t_s / 2)
-            torch.testing.assert_close(env.phi.double() - phi0,
-                                       torch.full_like(expect, 0.1262628190958856), rtol=0, atol=2e-6)
+            torch.testing.assert_close(
+                env.phi.double() - phi0, torch.full_like(expect, 0.1262628190958856), rtol=0, atol=2e-6
+            )
         # the heading observation follows the state
         assert torch.equal(env.layout.get(nxt["agents", "observation"], "heading_cos_sin")[..., 0], torch.cos(env.phi))
 
@@ -504,7 +530,7 @@ def test_turning_position_matches_quadrature():
     n = 20000  # Simpson panels over 20 s
     ts = torch.linspace(0.0, steps * DT, n + 1, dtype=torch.float64)
     t_s = R_MAX / 0.02
-    dphi = torch.where(ts <= t_s, 0.5 * 0.02 * ts ** 2, 0.5 * 0.02 * t_s ** 2 + R_MAX * (ts - t_s))
+    dphi = torch.where(ts <= t_s, 0.5 * 0.02 * ts**2, 0.5 * 0.02 * t_s**2 + R_MAX * (ts - t_s))
     w = torch.ones(n + 1, dtype=torch.float64)
     w[1:-1:2], w[2:-1:2] = 4.0, 2.0
     h = steps * DT / n
@@ -554,7 +580,8 @@ def test_reward_functions_by_hand():
     torch.testing.assert_close(reward.terminal_reward(f(0.5, 2.0, 3.0, 3.01), cfg2), f(19.0, 16.0, 14.0, -7.0))
     # r_a: once per aircraft and step, for a collision or leaving the space (or both)
     torch.testing.assert_close(
-        reward.safety_penalty(f(True, False, True, False), f(False, False, True, True), cfg), f(-2.0, 0.0, -2.0, -2.0))
+        reward.safety_penalty(f(True, False, True, False), f(False, False, True, True), cfg), f(-2.0, 0.0, -2.0, -2.0)
+    )
 
 
 def test_default_reward_is_the_recipe():
@@ -577,7 +604,8 @@ def _reward_env():
     # positions after a step are known by hand; phi = 0: each step moves x by 680 * 2 = 1360 m
     env = make_env(agents=4, clusters=1, reward_cfg=REWARD_CFG, u_max=1e-9)
     td = env.reset()
-    env.phi.zero_(); env.r.zero_()
+    env.phi.zero_()
+    env.r.zero_()
     env.x[:] = 20000.0 - 1360.0
     env.y[0] = torch.tensor([30000.0, 40000.0, 50000.0, 60000.0])
     return env, td
@@ -601,8 +629,9 @@ def test_step_reward_terms_by_hand():
     torch.testing.assert_close(info(nxt, "r_u"), torch.tensor([[-0.25, 0.8, 0.0, -2.0]]), rtol=0, atol=1e-6)
     assert torch.all(info(nxt, "r_f") == 0) and torch.all(info(nxt, "r_a") == 0)
     # Eq. 8: 1.5 r_d + 0.2 r_u: 3 - 0.05; 0.075 + 0.16; 0.105 + 0; -0.15 - 0.4
-    torch.testing.assert_close(nxt["agents", "reward"].squeeze(-1), torch.tensor([[2.95, 0.235, 0.105, -0.55]]),
-                               rtol=0, atol=1e-5)
+    torch.testing.assert_close(
+        nxt["agents", "reward"].squeeze(-1), torch.tensor([[2.95, 0.235, 0.105, -0.55]]), rtol=0, atol=1e-5
+    )
     assert not nxt["done"].any()
     # the step updates d' and a' for the next step
     torch.testing.assert_close(env.d_prev, torch.tensor([[0.46, 3.0, 0.5, 1.5]]), rtol=0, atol=1e-4)
@@ -625,8 +654,9 @@ def test_terminal_reward_terms_by_hand():
     torch.testing.assert_close(info(nxt, "r_d"), torch.tensor([[0.1, -0.1, 2.0, 0.0]]), rtol=0, atol=1e-5)
     torch.testing.assert_close(info(nxt, "r_u"), torch.ones(1, 4))
     # 1.5 r_d + 0.2 * 1 + r_f: 0.15+0.2+7; -0.15+0.2-10; 3+0.2+9.5; 0+0.2+5.8
-    torch.testing.assert_close(nxt["agents", "reward"].squeeze(-1), torch.tensor([[7.35, -9.95, 12.7, 6.0]]),
-                               rtol=0, atol=1e-4)
+    torch.testing.assert_close(
+        nxt["agents", "reward"].squeeze(-1), torch.tensor([[7.35, -9.95, 12.7, 6.0]]), rtol=0, atol=1e-4
+    )
 
 
 def test_info_carries_exactly_the_documented_terms():
@@ -635,8 +665,19 @@ def test_info_carries_exactly_the_documented_terms():
     env = make_env(agents=3, clusters=2, reward_cfg={"K1": 1.5, "K2": 0.2})
     nxt, _ = act(env, env.reset(), torch.tensor([[0.5, -0.2, 1.0], [0.0, 0.3, -1.0]]))
     keys = set(nxt["agents", "info"].keys())
-    assert keys == {"r_d", "r_u", "r_f", "r_a", "distance_km", "path_error_km", "min_separation_km", "collisions",
-                    "collided", "out_of_area", "lost"}
+    assert keys == {
+        "r_d",
+        "r_u",
+        "r_f",
+        "r_a",
+        "distance_km",
+        "path_error_km",
+        "min_separation_km",
+        "collisions",
+        "collided",
+        "out_of_area",
+        "lost",
+    }
     want = 1.5 * info(nxt, "r_d") + 0.2 * info(nxt, "r_u") + info(nxt, "r_f") + info(nxt, "r_a")
     torch.testing.assert_close(nxt["agents", "reward"].squeeze(-1), want)
 
@@ -645,7 +686,8 @@ def test_info_carries_exactly_the_documented_terms():
 def test_collision_penalty_fires_and_is_recorded():
     env = make_env(agents=3, clusters=1, reward_cfg={"r_a": -3.5})
     td = env.reset()
-    env.phi.zero_(); env.r.zero_()
+    env.phi.zero_()
+    env.r.zero_()
     env.x[:] = 20000.0
     env.y[0] = torch.tensor([30000.0, 30300.0, 29700.0])  # 0-1 and 0-2 at 300 m < 500 m; 1-2 at 600 m
     assert env.cfg.collision_radius == 500.0
@@ -655,8 +697,9 @@ def test_collision_penalty_fires_and_is_recorded():
     torch.testing.assert_close(info(nxt, "collisions"), torch.tensor([[2.0, 1.0, 1.0]]))
     torch.testing.assert_close(info(nxt, "min_separation_km"), torch.tensor([[0.3, 0.3, 0.3]]), rtol=0, atol=1e-4)
     rc = env.reward_cfg
-    torch.testing.assert_close(nxt["agents", "reward"].squeeze(-1),
-                               rc.K1 * info(nxt, "r_d") + rc.K2 * 1.0 + info(nxt, "r_f") - 3.5)
+    torch.testing.assert_close(
+        nxt["agents", "reward"].squeeze(-1), rc.K1 * info(nxt, "r_d") + rc.K2 * 1.0 + info(nxt, "r_f") - 3.5
+    )
     # move aircraft 2 away: only 0 and 1 still collide now; the episode flags stay set
     env.y[0, 2] = 60000.0
     nxt, td = act(env, td, 0.0)
@@ -710,15 +753,21 @@ def test_no_collision_at_a_normal_launch():
     assert torch.all(td["agents", "info", "collided"] == 0) and torch.all(td["agents", "info", "r_a"] == 0)
 
 
-@pytest.mark.parametrize("x,y,phi", [(104000.0, 40000.0, 0.0),  # east edge: x = 105360 > 105 km
-                                     (1000.0, 40000.0, math.pi),  # west: x < 0
-                                     (50000.0, 500.0, -math.pi / 2),  # south: y < 0
-                                     (50000.0, 74500.0, math.pi / 2)])  # north: y > 75 km
+@pytest.mark.parametrize(
+    "x,y,phi",
+    [
+        (104000.0, 40000.0, 0.0),  # east edge: x = 105360 > 105 km
+        (1000.0, 40000.0, math.pi),  # west: x < 0
+        (50000.0, 500.0, -math.pi / 2),  # south: y < 0
+        (50000.0, 74500.0, math.pi / 2),
+    ],
+)  # north: y > 75 km
 def test_out_of_area_penalty(x, y, phi):
     env = make_env(agents=2, clusters=1, reward_cfg={"r_a": -3.5})
     td = env.reset()
     env.r.zero_()
-    env.x[0] = torch.tensor([x, 50000.0]); env.y[0] = torch.tensor([y, 20000.0])
+    env.x[0] = torch.tensor([x, 50000.0])
+    env.y[0] = torch.tensor([y, 20000.0])
     env.phi[0] = torch.tensor([phi, 0.0])
     nxt, td = act(env, td, 0.0)
     torch.testing.assert_close(info(nxt, "r_a"), torch.tensor([[-3.5, 0.0]]))
@@ -729,7 +778,8 @@ def test_out_of_area_penalty(x, y, phi):
 def test_collision_and_leaving_together_is_one_penalty():
     env = make_env(agents=2, clusters=1, reward_cfg={"r_a": -3.5})
     td = env.reset()
-    env.phi.zero_(); env.r.zero_()
+    env.phi.zero_()
+    env.r.zero_()
     env.x[:] = 104000.0
     env.y[0] = torch.tensor([40000.0, 40200.0])
     nxt, _ = act(env, td, 0.0)
@@ -771,8 +821,9 @@ def test_partial_reset_touches_only_the_reset_clusters(nested):
     assert not torch.equal(env.x[~keep], before["x"][~keep])
     assert not (out["agents", "observation"][~keep] == obs_before[~keep]).all()
     # the reset observation of the reset clusters is their fresh launch: altitude feature z0 / z0 = 1
-    torch.testing.assert_close(env.layout.get(out["agents", "observation"][~keep], "position_xyz")[..., 2],
-                               torch.ones(2, 3))
+    torch.testing.assert_close(
+        env.layout.get(out["agents", "observation"][~keep], "position_xyz")[..., 2], torch.ones(2, 3)
+    )
     assert not out["done"].any()
     # and the kept clusters go on exactly as the never-reset reference
     for a in acts[5:]:
@@ -833,8 +884,8 @@ def test_batched_clusters_equal_clusters_one_by_one(mode):
     obs, rew, xs, ys = run_episode(env, env.load_scenario(scn), acts)
     for b in range(B):
         one = make_env(agents=N, clusters=1, wind=wind, seed=77)
-        td = one.load_scenario({k: v[b:b + 1] for k, v in scn.items()})
-        o1, r1, x1, y1 = run_episode(one, td, acts[:, b:b + 1])
+        td = one.load_scenario({k: v[b : b + 1] for k, v in scn.items()})
+        o1, r1, x1, y1 = run_episode(one, td, acts[:, b : b + 1])
         torch.testing.assert_close(x1[:, 0], xs[:, b], rtol=1e-6, atol=0.05)
         torch.testing.assert_close(y1[:, 0], ys[:, b], rtol=1e-6, atol=0.05)
         torch.testing.assert_close(o1[:, 0], obs[:, b], rtol=1e-5, atol=1e-5)
@@ -878,9 +929,11 @@ def test_compiled_step_equals_eager_step():
 def test_a_failed_compile_steps_eager_with_one_warning(monkeypatch):
     """The default run's version of the compiled test above (no compiler run): where torch.compile fails, the env
     warns once and steps in eager mode, the same numbers as an env built without env.compile."""
+
     def broken(fn, **kw):
         def run(*args):
             raise RuntimeError("no C++ compiler")
+
         return run
 
     monkeypatch.setattr(torch, "compile", broken)
@@ -898,36 +951,48 @@ def test_a_failed_compile_steps_eager_with_one_warning(monkeypatch):
 
 
 # ----------------------------------------------------------------------------------- 11. bad configuration
-@pytest.mark.parametrize("kwargs,field", [
-    # the cluster size is the top-level `agents=` the user types
-    (dict(env={"agents": 0, "neighbors": 0}), "agents=0 is invalid"),
-    (dict(env={"agents": -3, "neighbors": 0}), "agents=-3 is invalid"),
-    (dict(env={"v_z": 0.0}), "env.v_z"),
-    (dict(env={"v_z": -150.0}), "env.v_z"),
-    (dict(env={"dt": 3.0}), "env.dt"),  # 100 s is not a multiple of 3 s
-    (dict(env={"agents": 1, "neighbors": 1}), "env.neighbors"),  # no other aircraft to fill a slot with
-    (dict(env={"neighbors": -1}), "env.neighbors"),
-    (dict(env={"agentz": 3}), "agentz"),
-    (dict(wind={"max": -1}), "wind.max"),
-    (dict(wind={"mode": "hurricane"}), "wind.mode"),
-    (dict(reward_cfg={"r_a": 1.0}), "reward.r_a"),
-    (dict(reward_cfg={"w_override": -1.0}), "reward.w_override"),
-    # removed options are refused by name, never silently ignored
-    (dict(env={"substeps": 4}), "substeps"),
-    (dict(env={"neighbor_intent": True}), "neighbor_intent"),
-    (dict(env={"shield_dc_m": 800.0}), "shield_dc_m"),
-    (dict(reward_cfg={"w_conflict": 2.0}), "w_conflict"),
-    # the onboard layers are no scenario fields: the env refuses them (they configure the onboard node)
-    (dict(env={"switch_m": 1000.0}), "switch_m"),
-    # t_f = 2 s: 1.36 km of path, less than the wind drift plus margin
-    (dict(env={"z0": 300.0}), "env.min_path_frac"),
-    # 30 m/s * 100 s + margin leaves [40.8, 16] km: empty
-    (dict(wind={"max": 500.0}), "env.reach_margin"),
-    (dict(env={"area_scale": 0.0}), "env.area_scale"),
-    # targets in the far corner, more than v_xy t_f from every launch point
-    (dict(env={"start_x": [5000.0, 6000.0], "start_y": [5000.0, 6000.0], "target_x": [100000.0, 105000.0],
-               "target_y": [70000.0, 75000.0]}), "env.target_x"),
-])
+@pytest.mark.parametrize(
+    "kwargs,field",
+    [
+        # the cluster size is the top-level `agents=` the user types
+        (dict(env={"agents": 0, "neighbors": 0}), "agents=0 is invalid"),
+        (dict(env={"agents": -3, "neighbors": 0}), "agents=-3 is invalid"),
+        (dict(env={"v_z": 0.0}), "env.v_z"),
+        (dict(env={"v_z": -150.0}), "env.v_z"),
+        (dict(env={"dt": 3.0}), "env.dt"),  # 100 s is not a multiple of 3 s
+        (dict(env={"agents": 1, "neighbors": 1}), "env.neighbors"),  # no other aircraft to fill a slot with
+        (dict(env={"neighbors": -1}), "env.neighbors"),
+        (dict(env={"agentz": 3}), "agentz"),
+        (dict(wind={"max": -1}), "wind.max"),
+        (dict(wind={"mode": "hurricane"}), "wind.mode"),
+        (dict(reward_cfg={"r_a": 1.0}), "reward.r_a"),
+        (dict(reward_cfg={"w_override": -1.0}), "reward.w_override"),
+        # removed options are refused by name, never silently ignored
+        (dict(env={"substeps": 4}), "substeps"),
+        (dict(env={"neighbor_intent": True}), "neighbor_intent"),
+        (dict(env={"shield_dc_m": 800.0}), "shield_dc_m"),
+        (dict(reward_cfg={"w_conflict": 2.0}), "w_conflict"),
+        # the onboard layers are no scenario fields: the env refuses them (they configure the onboard node)
+        (dict(env={"switch_m": 1000.0}), "switch_m"),
+        # t_f = 2 s: 1.36 km of path, less than the wind drift plus margin
+        (dict(env={"z0": 300.0}), "env.min_path_frac"),
+        # 30 m/s * 100 s + margin leaves [40.8, 16] km: empty
+        (dict(wind={"max": 500.0}), "env.reach_margin"),
+        (dict(env={"area_scale": 0.0}), "env.area_scale"),
+        # targets in the far corner, more than v_xy t_f from every launch point
+        (
+            dict(
+                env={
+                    "start_x": [5000.0, 6000.0],
+                    "start_y": [5000.0, 6000.0],
+                    "target_x": [100000.0, 105000.0],
+                    "target_y": [70000.0, 75000.0],
+                }
+            ),
+            "env.target_x",
+        ),
+    ],
+)
 def test_bad_configuration_names_the_field(kwargs, field):
     kwargs.setdefault("env", {})
     kwargs["env"] = dict({"clusters": 1}, **kwargs["env"])
@@ -937,8 +1002,17 @@ def test_bad_configuration_names_the_field(kwargs, field):
     assert issubclass(ConfigError, ValueError)
 
 
-@pytest.mark.parametrize("field,value", [("switch_m", -1.0), ("switch_s", 0.0), ("fence_m", -5.0), ("fence_s", 0.5),
-                                         ("assign_every_s", 0.0), ("assign_switch_km", -1.0)])
+@pytest.mark.parametrize(
+    "field,value",
+    [
+        ("switch_m", -1.0),
+        ("switch_s", 0.0),
+        ("fence_m", -5.0),
+        ("fence_s", 0.5),
+        ("assign_every_s", 0.0),
+        ("assign_switch_km", -1.0),
+    ],
+)
 def test_bad_onboard_configuration_names_the_field(field, value):
     """The onboard layers' ranges are checked by their own node's config, with the field's onboard.* name; the
     env group has no such field."""
@@ -958,8 +1032,13 @@ def test_area_scale_stretches_the_space_across_the_flight_and_keeps_the_paths():
     the stretched boxes, with path lengths in the same window and the same spacings."""
     env = make_env(agents=24, clusters=4, area_scale=2.0, seed=5)
     c = env.cfg
-    assert (c.space_x, c.space_y, c.start_y, c.target_y, c.area_scale) == (105000.0, 150000.0, [30000.0, 120000.0],
-                                                                          [10000.0, 140000.0], 1.0)
+    assert (c.space_x, c.space_y, c.start_y, c.target_y, c.area_scale) == (
+        105000.0,
+        150000.0,
+        [30000.0, 120000.0],
+        [10000.0, 140000.0],
+        1.0,
+    )
     assert c.density == pytest.approx(24 / (105 * 150) * 1000) and c.laid_out() is c
     scn = env.sample_scenario()
     x0, y0, phi0, xf, yf = (scn[k].double() for k in ("x0", "y0", "phi0", "xf", "yf"))
@@ -1052,12 +1131,12 @@ def test_observation_features_against_the_state():
     px, py, ph = env.x[1].double(), env.y[1].double(), env.phi[1, 0].double()
     d = torch.hypot(px[1:] - px[0], py[1:] - py[0])
     order = torch.argsort(d) + 1
-    torch.testing.assert_close(o[1, 0, sl["neighbor_distance"]].double(), d.sort().values / 20000.0,
-                               rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(
+        o[1, 0, sl["neighbor_distance"]].double(), d.sort().values / 20000.0, rtol=1e-5, atol=1e-6
+    )
     rx, ry = px[order] - px[0], py[order] - py[0]
     body = torch.stack([torch.cos(ph) * rx + torch.sin(ph) * ry, -torch.sin(ph) * rx + torch.cos(ph) * ry], -1)
-    torch.testing.assert_close(o[1, 0, sl["neighbor_rel_pos"]].double(), body.flatten() / 20000.0,
-                               rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(o[1, 0, sl["neighbor_rel_pos"]].double(), body.flatten() / 20000.0, rtol=1e-5, atol=1e-6)
     # relative ground velocity: the wind is uniform, so it cancels; only the headings differ
     pj = env.phi[1, order].double()
     vx, vy = V_XY * (torch.cos(pj) - torch.cos(ph)), V_XY * (torch.sin(pj) - torch.sin(ph))
@@ -1075,8 +1154,9 @@ def test_observation_features_against_the_state():
     torch.testing.assert_close(st["phi"], env.phi, rtol=0, atol=1e-5)
     torch.testing.assert_close(st["r"], env.r, rtol=0, atol=1e-7)
     torch.testing.assert_close(st["t_go"], torch.full((2, 3), 94.0), rtol=0, atol=1e-4)
-    torch.testing.assert_close(torch.stack([st["wx"], st["wy"]], -1), env.wind.mean.unsqueeze(1).expand(2, 3, 2),
-                               rtol=0, atol=1e-3)
+    torch.testing.assert_close(
+        torch.stack([st["wx"], st["wy"]], -1), env.wind.mean.unsqueeze(1).expand(2, 3, 2), rtol=0, atol=1e-3
+    )
     gv = torch.stack([V_XY * env.phi.cos(), V_XY * env.phi.sin()], -1) + env.wind.mean.unsqueeze(1)
     torch.testing.assert_close(env.layout.ground_velocity(o), gv, rtol=0, atol=1e-2)
     tr = env.layout.tracks(o)
@@ -1109,8 +1189,14 @@ def test_datalink_carries_each_neighbours_target_and_callsign_order():
     base = make_env(agents=4, clusters=1)
     assert env.layout.entries == base.layout.entries
     assert "neighbor_target_xy" not in env.layout and "neighbor_precedes" not in env.layout
-    assert env.datalink.entries == (("neighbor_rel_pos", 6), ("neighbor_rel_vel", 6), ("neighbor_distance", 3),
-                                    ("neighbor_yaw_rate", 3), ("neighbor_target_xy", 6), ("neighbor_precedes", 3))
+    assert env.datalink.entries == (
+        ("neighbor_rel_pos", 6),
+        ("neighbor_rel_vel", 6),
+        ("neighbor_distance", 3),
+        ("neighbor_yaw_rate", 3),
+        ("neighbor_target_xy", 6),
+        ("neighbor_precedes", 3),
+    )
     env.reset()
     xf, yf = [60000.0, 70000.0, 80000.0, 90000.0], [10000.0, 20000.0, 40000.0, 50000.0]
     td = env.load_scenario(with_start(env, [20000.0, 21000.0, 26000.0, 23000.0], 30000.0, xf=xf, yf=yf))
@@ -1129,8 +1215,9 @@ def test_datalink_carries_each_neighbours_target_and_callsign_order():
     # and it goes on with every step
     nxt, _ = act(env, td, 0.0)
     assert nxt["agents", "datalink"].shape == (1, 4, 27)
-    assert torch.equal(env.datalink.get(nxt["agents", "datalink"], "neighbor_target_xy"),
-                       env.datalink.get(dl, "neighbor_target_xy"))
+    assert torch.equal(
+        env.datalink.get(nxt["agents", "datalink"], "neighbor_target_xy"), env.datalink.get(dl, "neighbor_target_xy")
+    )
 
 
 def test_datalink_shows_every_other_aircraft():
@@ -1150,8 +1237,9 @@ def test_datalink_shows_every_other_aircraft():
     x, y = env.x.double(), env.y.double()
     d = torch.hypot(x[:, :, None] - x[:, None, :], y[:, :, None] - y[:, None, :])
     d = d.masked_fill(torch.eye(5, dtype=torch.bool), float("inf")).sort(-1).values[..., :4]
-    torch.testing.assert_close(dlo.get(dl, "neighbor_distance").double() * env.cfg.neighbor_scale, d,
-                               rtol=1e-5, atol=0.5)
+    torch.testing.assert_close(
+        dlo.get(dl, "neighbor_distance").double() * env.cfg.neighbor_scale, d, rtol=1e-5, atol=0.5
+    )
     td["agents", "action"] = torch.zeros(2, 5, 1)
     nxt = env.step(td)["next"]
     assert nxt["agents", "observation"].shape[-1] == env.obs_dim  # the policy's observation is unchanged
@@ -1171,7 +1259,7 @@ def test_arc_features_encode_the_excess_burning_arcs():
     x, y, phi = env.x.double(), env.y.double(), env.phi.double()
     D = torch.hypot(env.xf.double() - x, env.yf.double() - y)
     L = V_XY * (Z0 - 4 * 2.0 * 150.0) / 150.0
-    theta = (wrapped(e_left - e_right) / 2)
+    theta = wrapped(e_left - e_right) / 2
     assert torch.all(theta > 0)  # these launches have a range excess to burn
     torch.testing.assert_close(theta / torch.sin(theta), L / D, rtol=1e-4, atol=1e-4)
     los = torch.atan2(env.yf.double() - y, env.xf.double() - x) - phi
@@ -1184,8 +1272,9 @@ def test_arc_half_angle_by_hand():
     th = torch.tensor([math.pi / 2, math.pi / 3, 0.2], dtype=torch.float64)
     q = th / torch.sin(th)
     torch.testing.assert_close(dynamics.arc_half_angle(q), th, rtol=0, atol=1e-6)
-    torch.testing.assert_close(dynamics.arc_half_angle(torch.tensor([1.0, 0.5], dtype=torch.float64)),
-                               torch.zeros(2, dtype=torch.float64))
+    torch.testing.assert_close(
+        dynamics.arc_half_angle(torch.tensor([1.0, 0.5], dtype=torch.float64)), torch.zeros(2, dtype=torch.float64)
+    )
 
 
 def test_arc_features_alone_steer_onto_the_target():
@@ -1230,8 +1319,15 @@ def test_wind_enters_the_observation_only_through_the_sensed_features():
     o_c = calm.load_scenario(dict(scn, wind_mean=torch.zeros(2, 2)))["agents", "observation"]
     for name, _ in windy.layout.entries:
         a, b = windy.layout.get(o_w, name), windy.layout.get(o_c, name)
-        if name in ("ground_velocity", "wind_cue", "aim_body", "aim_excess", "arc_heading_error", "arc_turn_rate",
-                    "arc_command"):
+        if name in (
+            "ground_velocity",
+            "wind_cue",
+            "aim_body",
+            "aim_excess",
+            "arc_heading_error",
+            "arc_turn_rate",
+            "arc_command",
+        ):
             assert not torch.allclose(a, b), name
         elif name == "neighbor_rel_vel":
             torch.testing.assert_close(a, b, rtol=0, atol=1e-5)
@@ -1240,8 +1336,9 @@ def test_wind_enters_the_observation_only_through_the_sensed_features():
     # the cue is the wind over 30 m/s: (20, -10)/30 and (-5, 25)/30
     cue = windy.layout.get(o_w, "wind_cue")
     assert windy.layout.slices["wind_cue"] == slice(19, 21)  # after the 19 own-state features
-    torch.testing.assert_close(cue, torch.tensor([[2 / 3, -1 / 3], [-1 / 6, 5 / 6]]).unsqueeze(1).expand(2, 3, 2),
-                               rtol=0, atol=1e-5)
+    torch.testing.assert_close(
+        cue, torch.tensor([[2 / 3, -1 / 3], [-1 / 6, 5 / 6]]).unsqueeze(1).expand(2, 3, 2), rtol=0, atol=1e-5
+    )
 
 
 def test_wind_cue_is_the_sensed_wind_averaged_since_launch():
@@ -1275,8 +1372,9 @@ def test_wind_cue_is_the_sensed_wind_averaged_since_launch():
     # sensed: the wind at each decision
     for a in action_stream(3, 2, 3, seed=5, scale=1.0):
         _, td_now = act(now, td_now, a)
-        torch.testing.assert_close(now.layout.get(td_now["agents", "observation"], "wind_cue") * 30.0,
-                                   field_wind(now), rtol=0, atol=1e-4)
+        torch.testing.assert_close(
+            now.layout.get(td_now["agents", "observation"], "wind_cue") * 30.0, field_wind(now), rtol=0, atol=1e-4
+        )
 
 
 def test_the_wind_estimate_is_checked_and_in_the_layout_signature():

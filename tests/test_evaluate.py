@@ -1,12 +1,12 @@
 """Evaluation: checkpoint loading and migration, decentralised execution, metrics against the flown tracks,
 report keys, refused checkpoints, the planner switch's figures."""
+
 from __future__ import annotations
 
 import json
 import os
 import pickle
 import shlex
-import statistics
 import subprocess
 import sys
 from dataclasses import fields
@@ -19,7 +19,7 @@ from tensordict import TensorDict
 
 from glider_torchrl.config import EnvConfig, compose, to_object
 from glider_torchrl.env import GliderClusterEnv, observation_layout
-from glider_torchrl.env.metrics import hit_rate_ci95, rollout_metrics, summarize, terminal_info
+from glider_torchrl.env.metrics import rollout_metrics, round_ci95, summarize, terminal_info
 from glider_torchrl.env.observation import layout_signature
 from glider_torchrl.env.reward import RewardConfig
 from glider_torchrl.eval.evaluate import check_compatible, fly, load_actors
@@ -44,18 +44,40 @@ from glider_torchrl.sim.config import ScenarioConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 REFERENCE = ROOT / "models" / "reference" / "actors.pt"
-REPORT_KEYS = ["rounds", "agents", "mean_miss_km", "median_miss_km", "p95_miss_km", "min_miss_km", "max_miss_km",
-               "hit_rate", "hit_rate_1km", "collisions", "min_separation_km", "out_of_area", "decision_latency_ms",
-               "mean_miss_km_ci95", "hit_rate_ci95", "policy", "scenario"]
-SWITCH_KEYS = ["switched_aircraft", "switch_share", "switch_decision_share", "switched_mean_miss_km",
-               "unswitched_mean_miss_km"]
+REPORT_KEYS = [
+    "rounds",
+    "agents",
+    "mean_miss_km",
+    "median_miss_km",
+    "p95_miss_km",
+    "min_miss_km",
+    "max_miss_km",
+    "hit_rate",
+    "hit_rate_1km",
+    "collisions",
+    "min_separation_km",
+    "out_of_area",
+    "decision_latency_ms",
+    "mean_miss_km_ci95",
+    "hit_rate_ci95",
+    "policy",
+    "scenario",
+]
+SWITCH_KEYS = [
+    "switched_aircraft",
+    "switch_share",
+    "switch_decision_share",
+    "switched_mean_miss_km",
+    "unswitched_mean_miss_km",
+]
 NO_COMPILE = OnboardConfig(compile=False)  # the recipe's layers, without the switch's one-off compile
 
 
 def run(script, *args, timeout=300):
     env = dict(os.environ, PYTHONWARNINGS="ignore")
-    return subprocess.run([sys.executable, script, *args], cwd=ROOT, capture_output=True, text=True,
-                          timeout=timeout, env=env)
+    return subprocess.run(
+        [sys.executable, script, *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout, env=env
+    )
 
 
 @pytest.fixture(scope="module")
@@ -63,8 +85,9 @@ def tiny_ckpt(tmp_path_factory):
     """A run directory of experiment=tiny (3 aircraft, dt = 10 s, the recipe's onboard layers), 8 episodes of
     MADDPG (teacher=none: actors on the observation alone; test_teacher.py evaluates the map's actors)."""
     run_dir = tmp_path_factory.mktemp("tiny_for_eval")
-    cfg = to_object(compose("train", ["experiment=tiny", "teacher=none", "episodes=8", "logger=none",
-                                      "progress=false"]))
+    cfg = to_object(
+        compose("train", ["experiment=tiny", "teacher=none", "episodes=8", "logger=none", "progress=false"])
+    )
     Trainer(cfg, run_dir).train()
     for name in ("actors.pt", "best_actors.pt", "final.json", "progress.csv", "train_state.pt"):
         assert (run_dir / name).is_file(), name
@@ -144,8 +167,14 @@ def test_tiny_checkpoint_evaluates_and_writes_everything(tiny_ckpt, tmp_path):
     table = [line for line in md.splitlines() if line.startswith("|")]
     # the header, the rule and every row the learned policy flies: all but the in-flight reallocation's two
     assert len(table) == 2 + len(REPORT_ROWS) - 2 and "reassignments per round" not in md
-    for png in ("learned_trajectories_3d.png", "learned_ground_tracks.png", "learned_wind_speed.png",
-                "baseline_ground_tracks.png", "miss_distribution.png", "overlay_ground_tracks.png"):
+    for png in (
+        "learned_trajectories_3d.png",
+        "learned_ground_tracks.png",
+        "learned_wind_speed.png",
+        "baseline_ground_tracks.png",
+        "miss_distribution.png",
+        "overlay_ground_tracks.png",
+    ):
         assert (out / png).stat().st_size > 10_000, png
 
 
@@ -159,8 +188,20 @@ def test_evaluate_writes_both_policies_figures_of_the_recorded_tracks(tiny_ckpt,
     _, payload = load_actors(tiny_ckpt)
     env_cfg = EnvConfig(**(dict(payload["env"]) | {"record": False}))
     out, rep_path = tmp_path / "eval", tmp_path / "elsewhere" / "r.json"
-    report = evaluate(env_cfg, cfg.wind, cfg.reward, policy="both", checkpoint=tiny_ckpt, rounds=2, seed=2024,
-                      out_dir=out, report_path=rep_path, figures=True, trajectories=True, latency_repeats=0)
+    report = evaluate(
+        env_cfg,
+        cfg.wind,
+        cfg.reward,
+        policy="both",
+        checkpoint=tiny_ckpt,
+        rounds=2,
+        seed=2024,
+        out_dir=out,
+        report_path=rep_path,
+        figures=True,
+        trajectories=True,
+        latency_repeats=0,
+    )
     written = json.loads(rep_path.read_text())
     assert all("decision_latency_ms" not in r for r in written["policies"].values())  # latency_repeats=0: not timed
     assert "decision latency" not in (out / "report.md").read_text()
@@ -168,8 +209,9 @@ def test_evaluate_writes_both_policies_figures_of_the_recorded_tracks(tiny_ckpt,
     assert written["policies"]["learned"]["mean_miss_km"] == report["policies"]["learned"]["mean_miss_km"]
     assert not (out / "report.json").exists()
     z = np.load(out / "trajectories.npz")
-    assert z["learned/position"].shape == (2, 11, 3, 3) and np.array_equal(z["learned/position"][:, 0],
-                                                                           z["baseline/position"][:, 0])
+    assert z["learned/position"].shape == (2, 11, 3, 3) and np.array_equal(
+        z["learned/position"][:, 0], z["baseline/position"][:, 0]
+    )
     for name in ("learned", "baseline"):
         rep, pos, miss = report["policies"][name], z[f"{name}/position"], z[f"{name}/miss_km"]
         assert np.allclose(np.linalg.norm(pos[:, -1, :, :2] - z["target"], axis=-1) / 1000, miss, atol=1e-3)
@@ -191,8 +233,9 @@ def test_best_actors_and_the_learning_curve_of_the_tiny_run(tiny_ckpt, tmp_path)
     with open(tiny_ckpt / "progress.csv", newline="") as f:
         rows = [r for r in csv.DictReader(f) if r["eval/mean_miss_km"]]
     assert len(rows) == 8 // 4 // 2  # 4 clusters per iteration, eval every 2 iterations
-    scores = [float(r["eval/mean_miss_km"]) + (float(r["eval/collisions"]) + float(r["eval/out_of_area"])) / 4
-              for r in rows]
+    scores = [
+        float(r["eval/mean_miss_km"]) + (float(r["eval/collisions"]) + float(r["eval/out_of_area"])) / 4 for r in rows
+    ]
     best = safe_load(tiny_ckpt / "best_actors.pt")
     assert best["selection"]["score"] == pytest.approx(min(scores), rel=1e-6)
     assert best["episodes"] == int(rows[scores.index(min(scores))]["episodes"])
@@ -206,8 +249,15 @@ def test_best_actors_and_the_learning_curve_of_the_tiny_run(tiny_ckpt, tmp_path)
 @pytest.mark.slow
 def test_report_path_override(tiny_ckpt, tmp_path):
     out, rep = tmp_path / "eval", tmp_path / "elsewhere" / "r.json"
-    r = run("evaluate.py", f"checkpoint={tiny_ckpt}/actors.pt", "rounds=2", "figures=false", "trajectories=false",
-            f"report={rep}", f"hydra.run.dir={out}")
+    r = run(
+        "evaluate.py",
+        f"checkpoint={tiny_ckpt}/actors.pt",
+        "rounds=2",
+        "figures=false",
+        "trajectories=false",
+        f"report={rep}",
+        f"hydra.run.dir={out}",
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     assert json.loads(rep.read_text())["rounds"] == 2
     assert not (out / "report.json").exists() and not (out / "trajectories.npz").exists()
@@ -229,6 +279,24 @@ def test_actions_depend_on_own_observation_only(tiny_ckpt):
         assert not torch.allclose(a0[:, j], a1[:, j])
 
 
+def test_intervals_resample_whole_rounds_and_respect_a_heavy_tail():
+    """round_ci95: rounds that are copies of one another give the point; one aircraft 30 km off among 1199 near
+    0.1 km gives an interval above 0 that holds the mean, skewed towards the tail; and it is the interval of
+    whole rounds: the same aircraft shuffled across rounds (independent again) gives a narrower one."""
+    same = torch.tensor([[0.1, 0.3, 0.2]]).expand(50, 3)
+    assert round_ci95(same) == pytest.approx([0.2, 0.2])
+    g = torch.Generator().manual_seed(1)
+    miss = 0.1 + 0.05 * torch.rand(100, 12, generator=g)
+    miss[7, 3] = 30.0
+    lo, hi = round_ci95(miss)
+    mean = float(miss.mean())
+    assert 0 < lo < mean < hi and hi - mean > mean - lo
+    rounds = 0.1 + 0.1 * torch.rand(100, 1, generator=g) + 0.01 * torch.rand(100, 12, generator=g)  # shared per round
+    shuffled = rounds.reshape(-1)[torch.randperm(1200, generator=g)].reshape(100, 12)
+    width = lambda ci: ci[1] - ci[0]  # noqa: E731
+    assert width(round_ci95(rounds)) > 2 * width(round_ci95(shuffled))
+
+
 def test_metrics_on_hand_made_values():
     miss = torch.tensor([[0.5, 1.5, 6.0], [2.0, 0.2, 4.0]])
     coll = torch.tensor([[1.0, 1.0, 0.0], [0.0, 0.0, 0.0]])  # one pair in round 0
@@ -242,18 +310,18 @@ def test_metrics_on_hand_made_values():
     assert m["min_miss_km"] == pytest.approx(0.2) and m["max_miss_km"] == pytest.approx(6.0)
     assert m["hit_rate"] == pytest.approx(5 / 6) and m["hit_rate_1km"] == pytest.approx(2 / 6)
     assert m["collisions"] == 1 and m["out_of_area"] == 1 and m["min_separation_km"] == pytest.approx(0.4)
-    half = 1.96 * statistics.stdev([0.5, 1.5, 6.0, 2.0, 0.2, 4.0]) / 6 ** 0.5
-    assert m["mean_miss_km_ci95"] == pytest.approx([14.2 / 6 - half, 14.2 / 6 + half])
-    lo, hi = hit_rate_ci95(5, 6)  # Wilson's interval, by hand: (p + z^2/2n -+ z sqrt(p(1-p)/n + z^2/4n^2)) / (1 + z^2/n)
-    assert lo == pytest.approx(0.4365, abs=1e-3) and hi == pytest.approx(0.9699, abs=1e-3)
-    assert m["hit_rate_ci95"] == pytest.approx([lo, hi])
+    # two rounds: resampled whole, the mean over the rounds drawn lies between the two rounds' means
+    lo, hi = m["mean_miss_km_ci95"]
+    assert 6.2 / 3 - 1e-9 <= lo <= 14.2 / 6 <= hi <= 8.0 / 3 + 1e-9
+    assert 1 + 1e-9 >= m["hit_rate_ci95"][1] >= 5 / 6 >= m["hit_rate_ci95"][0] >= 2 / 3 - 1e-9
     # a tighter hit threshold moves the hits
     assert summarize(miss, coll, out, sep, hit_km=1.0)["hit_rate"] == pytest.approx(2 / 6)
     # the closest approach's percentiles: 101 aircraft at 0, 0.01, ..., 1 km
     z = torch.zeros(1, 101)
     m = summarize(z, z, z, torch.arange(101.0).view(1, 101) / 100)
-    assert (m["closest_approach_p1_km"], m["closest_approach_p5_km"], m["closest_approach_median_km"]) == \
-        pytest.approx((0.01, 0.05, 0.5))
+    assert (m["closest_approach_p1_km"], m["closest_approach_p5_km"], m["closest_approach_median_km"]) == pytest.approx(
+        (0.01, 0.05, 0.5)
+    )
 
 
 def _rollout(done_last: bool) -> TensorDict:
@@ -268,8 +336,9 @@ def _rollout(done_last: bool) -> TensorDict:
     info["min_separation_km"][1, -1, 1] = 0.3
     done = torch.zeros(B, T, N, 1, dtype=torch.bool)
     done[:, -1] = done_last
-    return TensorDict({"next": {"agents": TensorDict({"info": TensorDict(info, [B, T, N]), "done": done}, [B, T, N])}},
-                      [B, T])
+    return TensorDict(
+        {"next": {"agents": TensorDict({"info": TensorDict(info, [B, T, N]), "done": done}, [B, T, N])}}, [B, T]
+    )
 
 
 def test_terminal_info_reads_the_last_step_and_needs_full_episodes():
@@ -343,8 +412,17 @@ def test_cli_names_a_missing_checkpoint(tmp_path):
 
 def test_cli_threads_sets_torchs_threads_and_the_report_records_them(tmp_path):
     out = tmp_path / "e3"
-    r = run("evaluate.py", "policy=baseline", "agents=3", "rounds=1", "figures=false", "trajectories=false",
-            "latency_repeats=0", "threads=5", f"hydra.run.dir={out}")
+    r = run(
+        "evaluate.py",
+        "policy=baseline",
+        "agents=3",
+        "rounds=1",
+        "figures=false",
+        "trajectories=false",
+        "latency_repeats=0",
+        "threads=5",
+        f"hydra.run.dir={out}",
+    )
     assert r.returncode == 0, r.stderr[-2000:]
     assert json.loads((out / "report.json").read_text())["scenario"]["torch_threads"] == 5  # not this machine's default
 
@@ -361,7 +439,12 @@ def test_missing_neighbour_slots_repeat_the_farthest_other():
     assert (L2.k, L3.k) == (2, 3) and o3.shape[-1] - o2.shape[-1] == 6  # one more slot of 6 features
     own = L2.slices["neighbor_rel_pos"].start
     assert torch.equal(o3[..., :own], o2[..., :own])
-    for name, per in (("neighbor_rel_pos", 2), ("neighbor_rel_vel", 2), ("neighbor_distance", 1), ("neighbor_yaw_rate", 1)):
+    for name, per in (
+        ("neighbor_rel_pos", 2),
+        ("neighbor_rel_vel", 2),
+        ("neighbor_distance", 1),
+        ("neighbor_yaw_rate", 1),
+    ):
         b2 = L2.get(o2, name).unflatten(-1, (2, per))
         b3 = L3.get(o3, name).unflatten(-1, (3, per))
         assert torch.equal(b3[..., :2, :], b2), name
@@ -393,8 +476,15 @@ def test_shared_actors_fly_any_cluster_size_with_the_same_policy(tiny_ckpt):
 def test_cli_flies_shared_actors_at_another_cluster_size(tiny_ckpt, tmp_path):
     for n in (5, 2):
         out = tmp_path / f"n{n}"
-        r = run("evaluate.py", f"checkpoint={tiny_ckpt}", f"agents={n}", "rounds=2", "figures=false",
-                "trajectories=false", f"hydra.run.dir={out}")
+        r = run(
+            "evaluate.py",
+            f"checkpoint={tiny_ckpt}",
+            f"agents={n}",
+            "rounds=2",
+            "figures=false",
+            "trajectories=false",
+            f"hydra.run.dir={out}",
+        )
         assert r.returncode == 0, r.stderr[-2000:]
         rep = json.loads((out / "report.json").read_text())
         assert rep["agents"] == n and rep["trained_agents"] == 3 and rep["rounds"] == 2
@@ -427,16 +517,36 @@ def test_cli_refuses_unshared_actors_at_another_cluster_size(tiny_ckpt, tmp_path
 
 
 # ---------------------------------------------------------------------- actors.pt v1 -> v2
-V1_ENV = {"substeps": 1, "conflict_features": False, "conflict_scale": 2000.0, "conflict_horizon_s": 20.0,
-          "edge_features": False, "edge_scale": 10000.0, "neighbor_intent": True, "shield_escape_m": 0.0,
-          "shield_sep_m": 0.0, "shield_dc_m": 0.0, "shield_dc_s": 20.0, "shield_switch_train": False,
-          "shield_switch_latch": True, "shield_neighbors": -1}
+V1_ENV = {
+    "substeps": 1,
+    "conflict_features": False,
+    "conflict_scale": 2000.0,
+    "conflict_horizon_s": 20.0,
+    "edge_features": False,
+    "edge_scale": 10000.0,
+    "neighbor_intent": True,
+    "shield_escape_m": 0.0,
+    "shield_sep_m": 0.0,
+    "shield_dc_m": 0.0,
+    "shield_dc_s": 20.0,
+    "shield_switch_train": False,
+    "shield_switch_latch": True,
+    "shield_neighbors": -1,
+}
 V1_REWARD = {"w_conflict": 0.0, "conflict_m": 1000.0, "conflict_s": 10.0, "w_edge": 0.0, "edge_m": 2000.0}
 
 
-V2_NAMES = {"layers": "shield", "fence_m": "shield_fence_m", "fence_s": "shield_fence_s", "switch_m": "shield_switch_m",
-            "switch_s": "shield_switch_s", "compile": "shield_compile", "conflict_map": "conflict_map",
-            "assign_every_s": "assign_every_s", "assign_switch_km": "assign_switch_km"}  # written out by hand
+V2_NAMES = {
+    "layers": "shield",
+    "fence_m": "shield_fence_m",
+    "fence_s": "shield_fence_s",
+    "switch_m": "shield_switch_m",
+    "switch_s": "shield_switch_s",
+    "compile": "shield_compile",
+    "conflict_map": "conflict_map",
+    "assign_every_s": "assign_every_s",
+    "assign_switch_km": "assign_switch_km",
+}  # written out by hand
 
 
 def as_v2(payload: dict) -> dict:
@@ -451,8 +561,9 @@ def as_v2(payload: dict) -> dict:
 def as_sensed(payload: dict) -> dict:
     """The same actors saved as trained on the wind cue of the code before env.wind_estimate: the wind sensed at
     the decision (what every v1 and v2 file flew)."""
-    return dict(payload, env=dict(payload["env"], wind_estimate="sensed"),
-                layout_signature=layout_signature(payload["layout"]))
+    return dict(
+        payload, env=dict(payload["env"], wind_estimate="sensed"), layout_signature=layout_signature(payload["layout"])
+    )
 
 
 def as_v1(payload: dict) -> dict:
@@ -461,9 +572,15 @@ def as_v1(payload: dict) -> dict:
     payload = as_v2(payload)
     k = int(payload["env"]["neighbors"])
     layout = [list(e) for e in payload["layout"]] + [["neighbor_target_xy", 2 * k], ["neighbor_precedes", k]]
-    return dict(payload, format=ACTORS_V1, layout=layout, layout_signature=layout_signature(layout),
-                env=dict(payload["env"]) | V1_ENV, reward=dict(payload["reward"]) | V1_REWARD,
-                actor=dict(payload["actor"]) | {"residual": None, "authority": 0.0})
+    return dict(
+        payload,
+        format=ACTORS_V1,
+        layout=layout,
+        layout_signature=layout_signature(layout),
+        env=dict(payload["env"]) | V1_ENV,
+        reward=dict(payload["reward"]) | V1_REWARD,
+        actor=dict(payload["actor"]) | {"residual": None, "authority": 0.0},
+    )
 
 
 def _flight(payload: dict, rounds: int = 2, seed: int = 0):
@@ -509,19 +626,42 @@ def test_v2_actors_get_their_onboard_node():
     """v2 kept the onboard layers' options in "env" under their old names: migrated, each value is under its new
     name in "onboard" (written out by hand), and "env" holds the scenario alone."""
     env = dict(ScenarioConfig().__dict__)
-    old = {"shield": False, "shield_fence_m": 400.0, "shield_fence_s": 50.0, "shield_switch_m": 800.0,
-           "shield_switch_s": 90.0, "shield_compile": False, "conflict_map": True, "assign_every_s": 20.0,
-           "assign_switch_km": 2.0}
+    old = {
+        "shield": False,
+        "shield_fence_m": 400.0,
+        "shield_fence_s": 50.0,
+        "shield_switch_m": 800.0,
+        "shield_switch_s": 90.0,
+        "shield_compile": False,
+        "conflict_map": True,
+        "assign_every_s": 20.0,
+        "assign_switch_km": 2.0,
+    }
     m = migrate_actors({"format": ACTORS_V2, "env": env | old, "reward": {}}, "v2")
     assert m["format"] == ACTORS_FORMAT and m["env"] == env
-    assert OnboardConfig(**m["onboard"]) == OnboardConfig(layers=False, fence_m=400.0, fence_s=50.0, switch_m=800.0,
-                                                          switch_s=90.0, compile=False, conflict_map=True,
-                                                          assign_every_s=20.0, assign_switch_km=2.0)
+    assert OnboardConfig(**m["onboard"]) == OnboardConfig(
+        layers=False,
+        fence_m=400.0,
+        fence_s=50.0,
+        switch_m=800.0,
+        switch_s=90.0,
+        compile=False,
+        conflict_map=True,
+        assign_every_s=20.0,
+        assign_switch_km=2.0,
+    )
 
 
-@pytest.mark.parametrize("part,name,value", [("env", "shield_escape_m", 600.0), ("env", "substeps", 4),
-                                             ("env", "conflict_features", True), ("reward", "w_conflict", 2.0),
-                                             ("actor", "authority", 0.5)])
+@pytest.mark.parametrize(
+    "part,name,value",
+    [
+        ("env", "shield_escape_m", 600.0),
+        ("env", "substeps", 4),
+        ("env", "conflict_features", True),
+        ("reward", "w_conflict", 2.0),
+        ("actor", "authority", 0.5),
+    ],
+)
 def test_v1_actors_trained_with_a_removed_option_are_refused(tiny_ckpt, part, name, value):
     _, v2 = load_actors(tiny_ckpt)
     v1 = as_v1(v2)
@@ -545,8 +685,14 @@ def test_cli_refuses_a_v1_checkpoint_of_a_removed_option(tiny_ckpt, tmp_path):
     v1["env"] = v1["env"] | {"shield_escape_m": 600.0}  # the reactive layer it flew with is gone
     path = tmp_path / "old_actors.pt"
     atomic_save(v1, path)
-    r = run("evaluate.py", f"checkpoint={path}", "rounds=2", "figures=false", "trajectories=false",
-            f"hydra.run.dir={tmp_path / 'e'}")
+    r = run(
+        "evaluate.py",
+        f"checkpoint={path}",
+        "rounds=2",
+        "figures=false",
+        "trajectories=false",
+        f"hydra.run.dir={tmp_path / 'e'}",
+    )
     assert r.returncode == 2 and "error:" in r.stderr and "env.shield_escape_m=600.0" in r.stderr, r.stderr[-2000:]
 
 
@@ -564,6 +710,7 @@ def test_reference_actors_are_v1_and_fly_after_migration():
     env = _flight(payload, rounds=1, seed=2024)
     check_compatible(payload, env.base_env, str(REFERENCE))
     metrics, _ = fly(env, actor, seed=2024)
+
     def fly_straight(td):
         td.set(ACTION, torch.zeros(*td.get(OBS).shape[:-1], 1))
         return td
@@ -583,15 +730,15 @@ def test_actors_of_one_wind_cue_are_refused_on_the_other_by_name():
     env = GliderClusterEnv(dict(payload["env"], wind_estimate="mean", clusters=1), {"max": 30}, RewardConfig())
     with pytest.raises(CheckpointError, match=r"env.wind_estimate=sensed; this env's is mean"):
         check_compatible(payload, env, str(REFERENCE))
-    check_compatible(payload, GliderClusterEnv(dict(payload["env"], clusters=1), {"max": 30}, RewardConfig()),
-                     str(REFERENCE))  # its own cue flies
+    check_compatible(
+        payload, GliderClusterEnv(dict(payload["env"], clusters=1), {"max": 30}, RewardConfig()), str(REFERENCE)
+    )  # its own cue flies
 
 
 # ---------------------------------------------------------------------- the planner switch's figures
 def _switch_env(fence_m: float, switch_m: float, datalink: bool):
     env = GliderClusterEnv({"agents": 6, "clusters": 4, "record": True}, {"mode": "none"}, seed=0, datalink=datalink)
-    return flight_stack(env, OnboardConfig(layers=True, fence_m=fence_m, switch_m=switch_m,
-                                           compile=False))
+    return flight_stack(env, OnboardConfig(layers=True, fence_m=fence_m, switch_m=switch_m, compile=False))
 
 
 def test_fly_reports_the_aircraft_the_planner_switch_flew():
@@ -637,7 +784,6 @@ def test_evaluate_flies_the_default_recipes_shipped_actors_when_no_checkpoint_is
     """With no checkpoint, evaluate.py flies models/default: the default recipe's actors (a correction of the planner,
     whose action they read in the conflict map)."""
     import evaluate as cli
-
     from glider_torchrl.rl.models import PlannerResidual
 
     assert cli.SHIPPED == ROOT / "models" / "default" / "actors.pt"

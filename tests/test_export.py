@@ -1,6 +1,7 @@
 """Export for onboard use: the exported graphs give the PyTorch actor's actions on observations recorded in flight,
 for one aircraft and for a cluster, and carry the observation layout in their metadata. ONNX needs the export
 extra (onnx, onnxscript, onnxruntime) and is skipped without it; the AOTInductor package needs a C++ compiler."""
+
 from __future__ import annotations
 
 import json
@@ -23,7 +24,7 @@ TOL = 1e-5
 
 def _onnx():
     for m in ("onnx", "onnxscript", "onnxruntime"):
-        pytest.importorskip(m, reason="the export extra is not installed: pip install -e \".[export]\"")
+        pytest.importorskip(m, reason='the export extra is not installed: pip install -e ".[export]"')
 
 
 @pytest.fixture(scope="module")
@@ -44,8 +45,9 @@ def _check(path, checkpoint, xs):
     got = torch.stack([run(*[x[m] for x in xs]) for m in range(xs[0].shape[0])])
     assert got.shape == truth.shape
     assert float((got - truth).abs().max()) <= TOL
-    one = torch.stack([run(*[x[m, i:i + 1] for x in xs]) for m in range(0, xs[0].shape[0], 7)
-                       for i in range(xs[0].shape[1])])
+    one = torch.stack(
+        [run(*[x[m, i : i + 1] for x in xs]) for m in range(0, xs[0].shape[0], 7) for i in range(xs[0].shape[1])]
+    )
     assert float((one.flatten() - truth[::7].flatten()).abs().max()) <= TOL
     assert float(truth.abs().max()) > 0.05  # the recorded states make the actor act
 
@@ -57,7 +59,7 @@ def _check_metadata(path, checkpoint):
     assert json.loads(meta["observation_layout"]) == [list(e) for e in payload["layout"]]
     assert meta["layout_signature"] == payload["layout_signature"]
     inputs = json.loads(meta["inputs"])
-    assert [i["name"] for i in inputs] == ["observation", "conflict_map"][:len(inputs)]
+    assert [i["name"] for i in inputs] == ["observation", "conflict_map"][: len(inputs)]
     assert inputs[0]["shape"][1] == payload["actor"]["obs_dim"]
     assert json.loads(meta["scenario"])["u_max"] == payload["env"]["u_max"]
     return meta, inputs
@@ -154,8 +156,10 @@ def test_onnx_of_one_network_per_aircraft_takes_the_cluster_in_callsign_order(tm
     _, payload = load_actors(ROOT / "models" / "reference")
     spec = dict(payload["actor"], share_params=False, n_agents=4)
     torch.manual_seed(0)
-    atomic_save(dict(payload, actor=spec, state_dict=make_actor(spec).state_dict(), env=dict(payload["env"], agents=4)),
-                tmp_path / "actors.pt")
+    atomic_save(
+        dict(payload, actor=spec, state_dict=make_actor(spec).state_dict(), env=dict(payload["env"], agents=4)),
+        tmp_path / "actors.pt",
+    )
     xs = recorded_inputs(tmp_path, clusters=1)
     path = export_actor(tmp_path, "onnx")
     assert path == tmp_path / "actor.onnx"
@@ -170,19 +174,25 @@ def test_onnx_of_one_network_per_aircraft_takes_the_cluster_in_callsign_order(tm
 def test_export_cli(tmp_path):
     r = subprocess.run([sys.executable, "export.py", "format=tflite"], cwd=ROOT, capture_output=True, text=True)
     assert r.returncode == 2 and "format='tflite'" in r.stderr and "onnx or pt2" in r.stderr, r.stderr[-2000:]
-    r = subprocess.run([sys.executable, "export.py", f"checkpoint={tmp_path / 'none'}"], cwd=ROOT,
-                       capture_output=True, text=True)
+    r = subprocess.run(
+        [sys.executable, "export.py", f"checkpoint={tmp_path / 'none'}"], cwd=ROOT, capture_output=True, text=True
+    )
     assert r.returncode == 2 and "not found" in r.stderr, r.stderr[-2000:]
     out = tmp_path / "a.onnx"
     try:
         import onnx  # noqa: E401, F401  (what the ONNX export needs)
-        import onnxscript
+        import onnxscript  # noqa: F401
     except ImportError:  # without the extra, ONNX is refused with the install command
-        r = subprocess.run([sys.executable, "export.py", f"checkpoint={DAGGER}", f"out={out}"], cwd=ROOT,
-                           capture_output=True, text=True)
+        r = subprocess.run(
+            [sys.executable, "export.py", f"checkpoint={DAGGER}", f"out={out}"],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+        )
         assert r.returncode == 2 and 'pip install -e ".[export]"' in r.stderr and not out.exists(), r.stderr[-2000:]
-        pytest.skip("the export extra is not installed: pip install -e \".[export]\"")
-    r = subprocess.run([sys.executable, "export.py", f"checkpoint={DAGGER}", f"out={out}"], cwd=ROOT,
-                       capture_output=True, text=True)
+        pytest.skip('the export extra is not installed: pip install -e ".[export]"')
+    r = subprocess.run(
+        [sys.executable, "export.py", f"checkpoint={DAGGER}", f"out={out}"], cwd=ROOT, capture_output=True, text=True
+    )
     assert r.returncode == 0 and out.is_file(), r.stderr[-2000:]
     assert "any number of aircraft" in r.stdout

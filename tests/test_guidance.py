@@ -1,4 +1,5 @@
 """The classical guidance (glider_torchrl.guidance): the range-excess law, its planner and its reflexes."""
+
 from dataclasses import replace
 
 import pytest
@@ -125,9 +126,13 @@ def _head_on():
     """Two aircraft 12 km apart nose to nose with a 300 m lateral offset, in still air."""
     env = GliderClusterEnv({"agents": 2, "clusters": 1, "neighbors": 1}, {"mode": "none"}, seed=0)
     scn = env.sample_scenario()
-    scn.update(x0=torch.tensor([[30000.0, 42000.0]]), y0=torch.tensor([[40000.0, 40300.0]]),
-               phi0=torch.tensor([[0.0, torch.pi]]), xf=torch.tensor([[90000.0, 5000.0]]),
-               yf=torch.tensor([[40000.0, 40300.0]]))
+    scn.update(
+        x0=torch.tensor([[30000.0, 42000.0]]),
+        y0=torch.tensor([[40000.0, 40300.0]]),
+        phi0=torch.tensor([[0.0, torch.pi]]),
+        xf=torch.tensor([[90000.0, 5000.0]]),
+        yf=torch.tensor([[40000.0, 40300.0]]),
+    )
     return env, scn
 
 
@@ -165,16 +170,24 @@ def test_planner_with_intent_reads_the_datalink_and_keeps_a_crossing_apart():
 
     c45 = math.cos(math.pi / 4)
     x1, y1 = 50000.0 - 27200.0 * c45, 40000.0 - 27200.0 * c45
-    env = TransformedEnv(GliderClusterEnv({"agents": 2, "clusters": 1, "neighbors": 1}, {"mode": "none"}, seed=0,
-                                          datalink=True))
+    env = TransformedEnv(
+        GliderClusterEnv({"agents": 2, "clusters": 1, "neighbors": 1}, {"mode": "none"}, seed=0, datalink=True)
+    )
     base = env.base_env
     scn = base.sample_scenario()
     t = lambda v: torch.tensor([v])  # noqa: E731
-    scn.update(x0=t([22800.0, x1]), y0=t([40000.0, y1]), phi0=t([0.0, math.pi / 4]),
-               xf=t([90800.0, x1 + 68000.0 * c45]), yf=t([40000.0, y1 + 68000.0 * c45]))
+    scn.update(
+        x0=t([22800.0, x1]),
+        y0=t([40000.0, y1]),
+        phi0=t([0.0, math.pi / 4]),
+        xf=t([90800.0, x1 + 68000.0 * c45]),
+        yf=t([40000.0, y1 + 68000.0 * c45]),
+    )
     results = {}
-    for name, planner in (("none", PlannerGains(avoid_m=0.0)),
-                          ("intent", PlannerGains(avoid_m=1000.0, avoid_horizon_s=100.0, intent=True, sense=True))):
+    for name, planner in (
+        ("none", PlannerGains(avoid_m=0.0)),
+        ("intent", PlannerGains(avoid_m=1000.0, avoid_horizon_s=100.0, intent=True, sense=True)),
+    ):
         policy = ClassicalPolicy(base.layout, planner, OFF, datalink=base.datalink)
         td = base.load_scenario(scn)
         with torch.no_grad():
@@ -236,8 +249,13 @@ def _crossing(lag_m=0.0):
     x1, y1 = 50000.0 - (27200.0 + lag_m) * c45, 40000.0 - (27200.0 + lag_m) * c45
     scn = env.sample_scenario()
     t = lambda v: torch.tensor([v])  # noqa: E731
-    scn.update(x0=t([22800.0, x1]), y0=t([40000.0, y1]), phi0=t([0.0, math.pi / 4]),
-               xf=t([90800.0, x1 + 68000.0 * c45]), yf=t([40000.0, y1 + 68000.0 * c45]))
+    scn.update(
+        x0=t([22800.0, x1]),
+        y0=t([40000.0, y1]),
+        phi0=t([0.0, math.pi / 4]),
+        xf=t([90800.0, x1 + 68000.0 * c45]),
+        yf=t([40000.0, y1 + 68000.0 * c45]),
+    )
     td = env.load_scenario(scn)
     dec = decode(env.layout, env.datalink, td[OBS], td[DATALINK])
     return env, dec[OWN], dec[LINK]
@@ -256,7 +274,7 @@ def test_conflict_map_sees_a_crossing_on_the_straight_plan_and_a_way_out():
         cmap = ConflictMap(base.layout, base.datalink, gains)
         both = cmap.conflict_map(st, nb)[0]  # [2 aircraft, 2 plans]
         assert both.shape == (2, 2 * cmap.plans) and cmap.width == 2 * cmap.plans
-        m, regret = both[:, :cmap.plans], both[:, cmap.plans:]  # the depths, then the regrets
+        m, regret = both[:, : cmap.plans], both[:, cmap.plans :]  # the depths, then the regrets
         assert bool((m <= 3).all())  # within three radii on the wrong side at the deepest
         assert bool((regret > 0).any(-1).all())
         # the cheapest plan (regret 0) is one the planner would fly: clear of the other aircraft where any is
@@ -267,8 +285,10 @@ def test_conflict_map_sees_a_crossing_on_the_straight_plan_and_a_way_out():
             assert bool((m[:, straight] > 0).all()) and bool((m == 0).any(-1).all())
         else:
             assert bool((m[:, straight] == 0).all()) and bool((m > 0).float().mean() < 0.5)
-    env = TransformedEnv(GliderClusterEnv({"agents": 3, "clusters": 2, "neighbors": 2}, seed=0, datalink=True),
-                         ConflictMap(base.layout, base.datalink, gains))
+    env = TransformedEnv(
+        GliderClusterEnv({"agents": 3, "clusters": 2, "neighbors": 2}, seed=0, datalink=True),
+        ConflictMap(base.layout, base.datalink, gains),
+    )
     out = env.rollout(2, lambda td: td.set(ACTION, torch.zeros(2, 3, 1)))
     assert out["agents", "conflict_map"].shape == (2, 2, 3, 70)
     assert out["next", "agents", "conflict_map"].shape == (2, 2, 3, 70)
@@ -280,8 +300,13 @@ def _two_abreast(gap_m=5000.0, ahead_m=2000.0):
     env = GliderClusterEnv({"agents": 2, "clusters": 1, "neighbors": 1}, {"mode": "none"}, seed=0, datalink=True)
     scn = env.sample_scenario()
     t = lambda v: torch.tensor([v])  # noqa: E731
-    scn.update(x0=t([22800.0, 22800.0 + ahead_m]), y0=t([40000.0, 40000.0 + gap_m]), phi0=t([0.0, 0.0]),
-               xf=t([90800.0, 90800.0 + ahead_m]), yf=t([40000.0, 40000.0 + gap_m]))
+    scn.update(
+        x0=t([22800.0, 22800.0 + ahead_m]),
+        y0=t([40000.0, 40000.0 + gap_m]),
+        phi0=t([0.0, 0.0]),
+        xf=t([90800.0, 90800.0 + ahead_m]),
+        yf=t([40000.0, 40000.0 + gap_m]),
+    )
     td = env.load_scenario(scn)
     dec = decode(env.layout, env.datalink, td[OBS], td[DATALINK])
     return env, dec[OWN], dec[LINK]

@@ -1,6 +1,7 @@
 """The whole onboard step (rl.onboard) flies the flight stack's decisions: eager, traced (the planner's time loop
 as a torch while_loop) and exported by torch.export, each flown inside the env in place of the stack, on the
 same scenarios. The AOTInductor package (a C++ build of minutes) is checked in the slow tests."""
+
 from __future__ import annotations
 
 from dataclasses import replace
@@ -61,7 +62,7 @@ def test_rows_are_independent_aircraft():
     with torch.no_grad():
         batch = step(obs, link, latch)
         for i in (0, 2, 5):
-            one = step(obs[i:i + 1], link[i:i + 1], latch[i:i + 1])
+            one = step(obs[i : i + 1], link[i : i + 1], latch[i : i + 1])
             # to float rounding of the batched predictor: the map's float32 sums over its 50-step prediction round
             # otherwise with the batch's vector width (on an AMD EPYC, row 5's regret of 3.86 moves by 1.7e-4 and its
             # action by 7.7e-5; on the machine of the earlier runs, within 1e-5)

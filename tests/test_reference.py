@@ -3,16 +3,24 @@
 The expected values were produced by the code before the redesign (commit fcbd66f, its `python evaluate.py
 rounds=6 onboard.compile=false onboard.switch_m=0`, evaluation seed 2024): the actors behind the
 geofence alone must give them again, to 1e-4 relative: another CPU's float kernels move the figures (1.2e-6
-relative on the mean miss on an AMD EPYC with AVX2); the counts must be exact. (The planner switch's check has changed since, on purpose: it now asks
+relative on the mean miss on an AMD EPYC with AVX2); the counts must be exact. (The planner switch's check has
+changed since, on purpose: it now asks
 for a recovery from the action, docs/results.md.) (The classical
 baseline is checked on the whole test in docs/results.md: it costs minutes, whatever the rounds.)"""
+
 import pytest
 
 from glider_torchrl.config import compose, to_object
 
 REFERENCE = {  # rounds 0-5 of the paper's test, 72 aircraft
-    "learned": dict(mean_miss_km=0.5232348023758581, max_miss_km=5.170098781585693, hits=71, collisions=9,
-                    out_of_area=0, min_separation_km=0.051079507917165756),
+    "learned": dict(
+        mean_miss_km=0.5232348023758581,
+        max_miss_km=5.170098781585693,
+        hits=71,
+        collisions=9,
+        out_of_area=0,
+        min_separation_km=0.051079507917165756,
+    ),
 }
 
 

@@ -1,4 +1,5 @@
 """The default recipe (teacher=planner): a bounded correction of the planner's own action, trained by MADDPG."""
+
 from __future__ import annotations
 
 import json
@@ -35,8 +36,9 @@ def planner_env(clusters=3, agents=4, seed=3, **onboard):
 def correction(env, authority=0.3, std=0.0):
     """A correction of the planner for `env`; std > 0: its weights drawn from N(0, std), far from the untrained zero."""
     plans = int(env.observation_spec[MAP].shape[-1])
-    spec = actor_spec_dict(env.base_env.obs_dim, env.base_env.n_agents, 16, 2, True, "relu", map_plans=plans,
-                           planner_authority=authority)
+    spec = actor_spec_dict(
+        env.base_env.obs_dim, env.base_env.n_agents, 16, 2, True, "relu", map_plans=plans, planner_authority=authority
+    )
     actor = make_actor(spec)
     if std > 0:
         with torch.no_grad():
@@ -117,10 +119,23 @@ def effort_after_training(run, k2: float) -> float:
     (every other term and the miss's weights at 0), under the weight K2; the final evaluation's control effort
     (mean |a| + |a - a_prev| as flown). The pull of actor_preact_reg to the planner stays, so the weight sets how far
     the correction goes."""
-    cfg = tiny_config(f"reward.K2={k2}", "episodes=32", "teacher.critic_warmup_episodes=8", "algo.lr_actor=1e-3",
-                      "algo.residual_authority=1.0", "algo.updates_per_iter=32", "algo.actor_preact_reg=0.1",
-                      "reward.K1=0", "reward.K=0", "reward.M=0", "reward.terminal_gain=0", "reward.r_a=0",
-                      "reward.w_override=0", "eval.interval=0", "seed=1")
+    cfg = tiny_config(
+        f"reward.K2={k2}",
+        "episodes=32",
+        "teacher.critic_warmup_episodes=8",
+        "algo.lr_actor=1e-3",
+        "algo.residual_authority=1.0",
+        "algo.updates_per_iter=32",
+        "algo.actor_preact_reg=0.1",
+        "reward.K1=0",
+        "reward.K=0",
+        "reward.M=0",
+        "reward.terminal_gain=0",
+        "reward.r_a=0",
+        "reward.w_override=0",
+        "eval.interval=0",
+        "seed=1",
+    )
     Trainer(cfg, run).train()
     return json.loads((run / "final.json").read_text())["control_effort"]
 

@@ -1,4 +1,5 @@
 """The onboard layers (glider_torchrl.safety) as TorchRL transforms around the env."""
+
 import math
 
 import pytest
@@ -10,10 +11,17 @@ from glider_torchrl.env import GliderClusterEnv
 from glider_torchrl.env.decoded import Decode
 from glider_torchrl.guidance import ClassicalPolicy, PlannerGains
 from glider_torchrl.guidance.gains import OFF
-from glider_torchrl.keys import ACTION, OBS
-from glider_torchrl.keys import SEPARATED
-from glider_torchrl.safety import (Barrier, Geofence, OnboardConfig, OverrideCost, PlannerSwitch, Separation, flight_stack,
-                                   training_stack)
+from glider_torchrl.keys import ACTION, OBS, SEPARATED
+from glider_torchrl.safety import (
+    Barrier,
+    Geofence,
+    OnboardConfig,
+    OverrideCost,
+    PlannerSwitch,
+    Separation,
+    flight_stack,
+    training_stack,
+)
 
 ONBOARD = OnboardConfig(compile=False)
 
@@ -133,8 +141,14 @@ def _crossing_45(lag_m=0.0):
     c45 = math.cos(math.pi / 4)
     x1, y1 = 50000.0 - (27200.0 + lag_m) * c45, 40000.0 - (27200.0 + lag_m) * c45
     base = GliderClusterEnv({"agents": 2, "clusters": 1, "neighbors": 1}, {"mode": "none"}, seed=0, datalink=True)
-    scn = _pair_scenario(base, [22800.0, x1], [40000.0, y1], [0.0, math.pi / 4], [90800.0, x1 + 68000.0 * c45],
-                         [40000.0, y1 + 68000.0 * c45])
+    scn = _pair_scenario(
+        base,
+        [22800.0, x1],
+        [40000.0, y1],
+        [0.0, math.pi / 4],
+        [90800.0, x1 + 68000.0 * c45],
+        [40000.0, y1 + 68000.0 * c45],
+    )
     return base, scn
 
 
@@ -161,7 +175,11 @@ def test_planner_switch_resolves_a_crossing_40_s_ahead_and_latches_to_t_f():
     first = active.float().argmax(0)  # each aircraft's first switched decision
     assert bool(active.any(0).all()) and bool((first * base.cfg.dt < 40.0).all())  # before the crossing at 40 s
     for i in range(2):  # from its first switched decision on, the switch flies every decision: latched
-        assert bool(active[first[i]:, i].all()) and bool(latch[first[i]:, i].all()) and not bool(latch[:first[i], i].any())
+        assert (
+            bool(active[first[i] :, i].all())
+            and bool(latch[first[i] :, i].all())
+            and not bool(latch[: first[i], i].any())
+        )
     assert not bool(flown["agents", "switched"][:, 0].any())  # before the first decision
     info = flown["next", "agents", "info"]
     assert float(info["min_separation_km"].min()) > 0.5 and float(info["distance_km"][:, -1].max()) < 5.0
@@ -200,8 +218,9 @@ def test_the_flight_stack_looks_further_ahead_in_a_dense_cluster():
     first = {}
     for dense in (OnboardConfig.dense_per_1000km2, 0.1):
         base, scn = _crossing_45()
-        env = flight_stack(base, OnboardConfig(fence_m=0.0, switch_m=1.0, compile=False, dense_per_1000km2=dense,
-                                                separation="reflex"))
+        env = flight_stack(
+            base, OnboardConfig(fence_m=0.0, switch_m=1.0, compile=False, dense_per_1000km2=dense, separation="reflex")
+        )
         flown = _fly(env, scn, _straight_law(base), base.max_steps)
         sep = flown["next"][SEPARATED].squeeze(-1)[0]  # [T, 2]
         assert bool(sep.any(0).all()) and not bool(flown["next", "agents", "switch_active"].any())
@@ -213,8 +232,9 @@ def test_the_flight_stack_looks_further_ahead_in_a_dense_cluster():
 
 def _crowded_env() -> GliderClusterEnv:
     """3 clusters of 8 aircraft in gusty wind, with the datalink: the switch has work to do."""
-    return GliderClusterEnv({"agents": 8, "clusters": 3, "neighbors": 3}, {"mode": "gusty", "max": 30}, seed=3,
-                            datalink=True)
+    return GliderClusterEnv(
+        {"agents": 8, "clusters": 3, "neighbors": 3}, {"mode": "gusty", "max": 30}, seed=3, datalink=True
+    )
 
 
 def _random_decisions(base, decisions: int, seed: int, full_rate: bool, before=None):
@@ -252,6 +272,7 @@ def test_compiled_predictor_falls_back_to_eager_with_a_warning(monkeypatch):
     def broken(fn, **kw):
         def run(*args):
             raise RuntimeError("no C++ compiler")
+
         return run
 
     base, scn = _crossing_45()
@@ -275,10 +296,17 @@ def test_stacks_have_valid_specs_and_bad_layers_say_why():
     assert [type(t) for t in flight_stack(base, ONBOARD).transform] == [Decode, Geofence, Barrier, PlannerSwitch]
     # the actors alone (no switch) fly no separation layer either; the layer off leaves the switch
     assert [type(t) for t in flight_stack(base, OnboardConfig(switch_m=0.0)).transform] == [Decode, Geofence]
-    assert [type(t) for t in flight_stack(base, OnboardConfig(separation="none", compile=False)).transform] == \
-        [Decode, Geofence, PlannerSwitch]
-    assert [type(t) for t in flight_stack(base, OnboardConfig(separation="reflex", compile=False)).transform] == \
-        [Decode, Geofence, Separation, PlannerSwitch]
+    assert [type(t) for t in flight_stack(base, OnboardConfig(separation="none", compile=False)).transform] == [
+        Decode,
+        Geofence,
+        PlannerSwitch,
+    ]
+    assert [type(t) for t in flight_stack(base, OnboardConfig(separation="reflex", compile=False)).transform] == [
+        Decode,
+        Geofence,
+        Separation,
+        PlannerSwitch,
+    ]
     with pytest.raises(ValueError, match="separation_m"):
         OnboardConfig(separation_m=-1.0).validate()
     with pytest.raises(ValueError, match="neighbors"):

@@ -1,4 +1,5 @@
 """The two-stage recipe (teacher=dagger): the teacher's clone, then MADDPG on a bounded residual of it."""
+
 from __future__ import annotations
 
 import pytest
@@ -73,6 +74,7 @@ def test_monte_carlo_return_by_hand():
 def test_the_calibrated_target_is_at_least_the_monte_carlo_return():
     """TD(0) target r + gamma Q'(s', mu'(s')) with a critic that says 0 everywhere: the target is r, raised to the
     Monte-Carlo return where that is larger."""
+
     class Zero(torch.nn.Module):
         def forward(self, obs):
             return torch.zeros(*obs.shape[:-1], 1)
@@ -81,14 +83,26 @@ def test_the_calibrated_target_is_at_least_the_monte_carlo_return():
 
     value = TensorDictModule(Zero(), in_keys=[OBS], out_keys=[Q_VALUE])
     est = CalibratedTD0(gamma=0.9, value_network=value)
-    est.set_keys(value=Q_VALUE, reward=("agents", "reward"), done=("agents", "done"), terminated=("agents", "terminated"))
+    est.set_keys(
+        value=Q_VALUE, reward=("agents", "reward"), done=("agents", "done"), terminated=("agents", "terminated")
+    )
     b, n = 4, 2
     reward = torch.tensor([1.0, 1.0, -1.0, 3.0]).view(b, 1, 1).expand(b, n, 1).clone()
     mc = torch.tensor([5.0, 0.0, 2.0, 1.0]).view(b, 1, 1).expand(b, n, 1).clone()
     flags = torch.zeros(b, n, 1, dtype=torch.bool)
-    td = TensorDict({OBS: torch.randn(b, n, 3), MC_RETURN: mc,
-                     "next": {OBS: torch.randn(b, n, 3), ("agents", "reward"): reward, ("agents", "done"): flags,
-                              ("agents", "terminated"): flags}}, [b])
+    td = TensorDict(
+        {
+            OBS: torch.randn(b, n, 3),
+            MC_RETURN: mc,
+            "next": {
+                OBS: torch.randn(b, n, 3),
+                ("agents", "reward"): reward,
+                ("agents", "done"): flags,
+                ("agents", "terminated"): flags,
+            },
+        },
+        [b],
+    )
     target = est.value_estimate(td).view(b, n)[:, 0].tolist()
     assert target == pytest.approx([5.0, 1.0, 2.0, 3.0])
     del td[MC_RETURN]
@@ -98,8 +112,15 @@ def test_the_calibrated_target_is_at_least_the_monte_carlo_return():
 def test_the_critic_reads_its_own_aircrafts_conflict_map():
     torch.manual_seed(0)
     critic = make_critic(5, 3, 16, 2, True, True, "relu", scope="neighbors", neighbors=2, map_plans=4)
-    td = TensorDict({OBS: torch.randn(8, 3, 5), ACTION: torch.rand(8, 3, 1), MAP: torch.rand(8, 3, 4),
-                     NEIGHBOR_INDEX: torch.tensor([[1, 2], [0, 2], [0, 1]]).expand(8, 3, 2)}, [8])
+    td = TensorDict(
+        {
+            OBS: torch.randn(8, 3, 5),
+            ACTION: torch.rand(8, 3, 1),
+            MAP: torch.rand(8, 3, 4),
+            NEIGHBOR_INDEX: torch.tensor([[1, 2], [0, 2], [0, 1]]).expand(8, 3, 2),
+        },
+        [8],
+    )
     q0 = critic(td.clone())[Q_VALUE]
     other = td.clone()
     other[MAP][:, 1] += 1.0  # aircraft 1's map only
@@ -137,7 +158,9 @@ def test_a_clone_file_starts_the_maddpg_stage_on_a_fresh_residual(tmp_path):
     from glider_torchrl.rl.checkpoint import CheckpointError, atomic_save
 
     payload = Trainer(tiny_config(), tmp_path / "teacher").actors_payload()  # before any round: the clone's spec
-    assert payload["actor"]["input_norm"] and payload["actor"]["map_plans"] == 70 and not payload["actor"].get("residual")
+    assert (
+        payload["actor"]["input_norm"] and payload["actor"]["map_plans"] == 70 and not payload["actor"].get("residual")
+    )
     atomic_save(payload, tmp_path / "clone.pt")
     tr = Trainer(tiny_config(f"teacher.clone={tmp_path / 'clone.pt'}"), tmp_path / "run")
     assert tr.teacher is None and tr.teacher_iters == 0 and tr.maddpg is not None and tr.iterations == 4

@@ -1,4 +1,5 @@
 """The teacher (rl.teacher): DAgger labels, cloning, the Q-filter, and the actors reading the conflict map."""
+
 from __future__ import annotations
 
 from dataclasses import asdict, replace
@@ -150,13 +151,26 @@ def _evaluation_flies_the_map(cfg, run_dir, tmp_path) -> None:
     hand with the map on the same 3 scenarios; without the map these actors cannot fly at all."""
     actor, payload = load_actors(run_dir)
     onboard = cfg.onboard
-    rep = evaluate(cfg.env, cfg.wind, cfg.reward, policy="learned", checkpoint=run_dir, rounds=3, seed=5,
-                   out_dir=tmp_path / "eval", figures=False, trajectories=False,
-                   onboard_cfg=replace(onboard, conflict_map=False))
+    rep = evaluate(
+        cfg.env,
+        cfg.wind,
+        cfg.reward,
+        policy="learned",
+        checkpoint=run_dir,
+        rounds=3,
+        seed=5,
+        out_dir=tmp_path / "eval",
+        figures=False,
+        trajectories=False,
+        onboard_cfg=replace(onboard, conflict_map=False),
+    )
     scn = replace(cfg.env.scenario(), clusters=3, record=True)
     with_map = replace(onboard, conflict_map=True)
-    flown, _ = fly(flight_stack(GliderClusterEnv(scn, cfg.wind, cfg.reward, seed=5, datalink=with_map.datalink),
-                                with_map), actor, 5)
+    flown, _ = fly(
+        flight_stack(GliderClusterEnv(scn, cfg.wind, cfg.reward, seed=5, datalink=with_map.datalink), with_map),
+        actor,
+        5,
+    )
     assert rep["rounds"] == 3
     for k in ("mean_miss_km", "max_miss_km", "hit_rate", "collisions", "out_of_area", "switch_share"):
         assert rep[k] == pytest.approx(flown[k], rel=1e-6), k
@@ -214,12 +228,15 @@ def test_flight_reads_the_map_the_actors_were_trained_on():
     # the switch plans in the same terms, at its own radius and horizon; in the planner's, as it always has
     switch = [t for t in env.transform if isinstance(t, PlannerSwitch)]
     assert len(switch) == 1 and switch[0].planner.g == replace(
-        BASELINES["dense"], avoid_m=onboard.switch_m, avoid_horizon_s=onboard.switch_s)
-    planner_flight = flight_stack(GliderClusterEnv(cfg.env.scenario(), seed=0, datalink=True),
-                                  replace(onboard, map_baseline="planner"))
+        BASELINES["dense"], avoid_m=onboard.switch_m, avoid_horizon_s=onboard.switch_s
+    )
+    planner_flight = flight_stack(
+        GliderClusterEnv(cfg.env.scenario(), seed=0, datalink=True), replace(onboard, map_baseline="planner")
+    )
     switch = [t for t in planner_flight.transform if isinstance(t, PlannerSwitch)]
-    assert switch[0].planner.g == PlannerGains(avoid_m=onboard.switch_m, avoid_horizon_s=onboard.switch_s,
-                                               intent=True, sense=True)
+    assert switch[0].planner.g == PlannerGains(
+        avoid_m=onboard.switch_m, avoid_horizon_s=onboard.switch_s, intent=True, sense=True
+    )
     old = {k: v for k, v in payload["onboard"].items() if k != "map_baseline"}
     assert flown_onboard({"onboard": old, "actor": {"map_plans": 70}}).map_baseline == "planner"
     # saved with the map's gains: a map whose baseline has changed since is refused, naming the field
@@ -233,12 +250,16 @@ def test_a_trained_run_saves_the_gains_of_its_map(trainer):
     assert trainer.actors_payload()["map_gains"] == asdict(BASELINES[trainer.cfg.onboard.map_baseline])
 
 
-@pytest.mark.parametrize("extra", [
-    # the default run's version: DAgger alone, evaluated without the planner switch (the costly part)
-    ["eval.interval=0", "episodes=0", "onboard.switch_m=0"],
-    pytest.param(["eval.interval=0", "episodes=8"], marks=pytest.mark.slow),
-    pytest.param(["eval.interval=0", "episodes=0", "teacher.agents=[2,4]"], marks=pytest.mark.slow)],
-    ids=["dagger", "maddpg", "mixed"])
+@pytest.mark.parametrize(
+    "extra",
+    [
+        # the default run's version: DAgger alone, evaluated without the planner switch (the costly part)
+        ["eval.interval=0", "episodes=0", "onboard.switch_m=0"],
+        pytest.param(["eval.interval=0", "episodes=8"], marks=pytest.mark.slow),
+        pytest.param(["eval.interval=0", "episodes=0", "teacher.agents=[2,4]"], marks=pytest.mark.slow),
+    ],
+    ids=["dagger", "maddpg", "mixed"],
+)
 def test_resume_mid_dagger_continues_where_it_stopped(tmp_path, monkeypatch, extra):
     """A run stopped after the teacher's round and resumed gives the actors of the run never stopped: the
     aggregate, the DAgger scenarios and the MADDPG phase after them continue (2 rounds, then 2 iterations; or,
@@ -332,13 +353,40 @@ def test_cli_trains_the_clone_and_evaluate_flies_it(tmp_path):
 
     root = Path(__file__).resolve().parents[1]
     env = dict(os.environ, PYTHONWARNINGS="ignore")
-    r = subprocess.run([sys.executable, "train.py", "experiment=tiny", "episodes=0", "progress=false", "logger=none",
-                        f"hydra.run.dir={tmp_path / 'run'}"], cwd=root, capture_output=True, text=True, env=env,
-                       timeout=300)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "train.py",
+            "experiment=tiny",
+            "episodes=0",
+            "progress=false",
+            "logger=none",
+            f"hydra.run.dir={tmp_path / 'run'}",
+        ],
+        cwd=root,
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stderr[-2000:]
-    r = subprocess.run([sys.executable, "evaluate.py", f"checkpoint={tmp_path / 'run'}", "agents=3", "env=tiny",
-                        "rounds=2", "figures=false", f"hydra.run.dir={tmp_path / 'eval'}"], cwd=root,
-                       capture_output=True, text=True, env=env, timeout=300)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "evaluate.py",
+            f"checkpoint={tmp_path / 'run'}",
+            "agents=3",
+            "env=tiny",
+            "rounds=2",
+            "figures=false",
+            f"hydra.run.dir={tmp_path / 'eval'}",
+        ],
+        cwd=root,
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stderr[-2000:]
     import json
 

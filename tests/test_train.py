@@ -1,4 +1,5 @@
 """Trainer: end-to-end tiny run, soft update, critic fit, centralisation, resume, sweeps, bad input."""
+
 from __future__ import annotations
 
 import csv
@@ -31,8 +32,9 @@ TINY = ["experiment=tiny", "teacher=none", "logger=none", "progress=false", "dev
 
 def run_cli(*args, cwd=ROOT, timeout=300):
     env = dict(os.environ, PYTHONWARNINGS="ignore")
-    return subprocess.run([sys.executable, "train.py", *args], cwd=cwd, capture_output=True, text=True,
-                          timeout=timeout, env=env)
+    return subprocess.run(
+        [sys.executable, "train.py", *args], cwd=cwd, capture_output=True, text=True, timeout=timeout, env=env
+    )
 
 
 def tiny_config(*extra):
@@ -69,8 +71,10 @@ def test_best_actors_are_the_lowest_validation_score(tiny_run):
     with open(tiny_run / "progress.csv", newline="") as f:
         rows = [r for r in csv.DictReader(f) if r["eval/mean_miss_km"]]
     assert len(rows) == 16 // 4 // 2  # 4 clusters per iteration, eval every 2 iterations
-    scores = [float(r["eval/mean_miss_km"]) + 1.0 * (float(r["eval/collisions"]) + float(r["eval/out_of_area"])) / 4
-              for r in rows]
+    scores = [
+        float(r["eval/mean_miss_km"]) + 1.0 * (float(r["eval/collisions"]) + float(r["eval/out_of_area"])) / 4
+        for r in rows
+    ]
     i = min(range(len(scores)), key=scores.__getitem__)
     assert best["selection"]["score"] == pytest.approx(scores[i], rel=1e-6)
     assert best["episodes"] == int(rows[i]["episodes"])
@@ -100,14 +104,24 @@ def test_progress_and_final_carry_the_actors_alone_and_the_switch_share(tiny_run
     actor, payload = load_actors(tiny_run / "actors.pt")
     cfg = tiny_config()
     env_cfg, onboard = EnvConfig(**payload["env"]), OnboardConfig(**payload["onboard"])
-    env = flight_stack(GliderClusterEnv(replace(env_cfg.scenario(), clusters=4, record=True), cfg.wind, cfg.reward,
-                                        seed=10000), replace(onboard, switch_m=0.0))
+    env = flight_stack(
+        GliderClusterEnv(replace(env_cfg.scenario(), clusters=4, record=True), cfg.wind, cfg.reward, seed=10000),
+        replace(onboard, switch_m=0.0),
+    )
     alone, _ = fly(env, actor, 10000)
     assert final["mean_miss_km_no_switch"] == pytest.approx(alone["mean_miss_km"], rel=1e-6)
     assert final["collisions_no_switch"] == alone["collisions"] and "switch_share" not in alone
     assert onboard.switch_m > 0  # the recipe's switch, saved with the actors
-    switched = flight_stack(GliderClusterEnv(replace(env_cfg.scenario(), clusters=4, record=True), cfg.wind,
-                                             cfg.reward, seed=10000, datalink=onboard.datalink), onboard)
+    switched = flight_stack(
+        GliderClusterEnv(
+            replace(env_cfg.scenario(), clusters=4, record=True),
+            cfg.wind,
+            cfg.reward,
+            seed=10000,
+            datalink=onboard.datalink,
+        ),
+        onboard,
+    )
     flown, traj = fly(switched, actor, 10000)
     assert final["switch_share"] == pytest.approx(float(traj["switched"].float().mean()), abs=1e-9)
     for k in ("mean_miss_km", "hit_rate", "collisions", "out_of_area"):
@@ -123,11 +137,27 @@ def test_tensorboard_scalars_read_back(tiny_run):
     acc = EventAccumulator(str(files[0].parent))
     acc.Reload()
     tags = set(acc.Tags()["scalars"])
-    for tag in ("train/episode_return", "train/return_r_d", "train/return_r_u", "train/return_r_f",
-                "train/return_r_a", "train/return_r_override", "train/mean_miss_km", "train/min_miss_km", "train/max_miss_km",
-                "train/hit_rate", "train/collisions", "train/out_of_area", "loss/actor", "loss/critic",
-                "train/exploration_sigma", "perf/env_frames_per_s", "perf/grad_steps_per_s",
-                "eval/mean_miss_km", "eval/hit_rate"):
+    for tag in (
+        "train/episode_return",
+        "train/return_r_d",
+        "train/return_r_u",
+        "train/return_r_f",
+        "train/return_r_a",
+        "train/return_r_override",
+        "train/mean_miss_km",
+        "train/min_miss_km",
+        "train/max_miss_km",
+        "train/hit_rate",
+        "train/collisions",
+        "train/out_of_area",
+        "loss/actor",
+        "loss/critic",
+        "train/exploration_sigma",
+        "perf/env_frames_per_s",
+        "perf/grad_steps_per_s",
+        "eval/mean_miss_km",
+        "eval/hit_rate",
+    ):
         assert tag in tags, tag
     steps = [e.step for e in acc.Scalars("train/mean_miss_km")]
     assert steps == [4, 8, 12, 16]  # episodes, 4 clusters per iteration
@@ -145,8 +175,10 @@ def test_targets_start_at_the_live_networks_and_follow_each_update_by_tau(tmp_pa
     def params(td):
         return {k: v.detach().clone() for k, v in td.flatten_keys().items()}
 
-    pairs = (("value_network_params", "target_value_network_params"),
-             ("actor_network_params", "target_actor_network_params"))
+    pairs = (
+        ("value_network_params", "target_value_network_params"),
+        ("actor_network_params", "target_actor_network_params"),
+    )
     for live, target in pairs:
         a, b = params(getattr(loss, live)), params(getattr(loss, target))
         assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a), live
@@ -243,7 +275,9 @@ def test_resume_continues_counters_and_reproduces_the_next_update(tmp_path, monk
 @pytest.mark.slow
 def test_cli_resume_continues_a_run(tiny_run, tmp_path):
     run_dir = tmp_path / "resumed"
-    r = run_cli("experiment=tiny", "teacher=none", "progress=false", "episodes=8", "logger=csv", f"hydra.run.dir={run_dir}")
+    r = run_cli(
+        "experiment=tiny", "teacher=none", "progress=false", "episodes=8", "logger=csv", f"hydra.run.dir={run_dir}"
+    )
     assert r.returncode == 0, r.stderr[-2000:]
     r = run_cli(f"resume={run_dir}", "episodes=16", "progress=false")
     assert r.returncode == 0, r.stderr[-2000:]
@@ -269,8 +303,16 @@ def test_resume_of_a_run_with_a_removed_option_is_refused(tiny_run, tmp_path):
 @pytest.mark.slow
 def test_multirun_writes_summary(tmp_path):
     sweep = tmp_path / "sweep"
-    r = run_cli("-m", "experiment=tiny", "teacher=none", "episodes=4", "logger=none", "progress=false", "reward.K1=0.5,1.0",
-                f"hydra.sweep.dir={sweep}")
+    r = run_cli(
+        "-m",
+        "experiment=tiny",
+        "teacher=none",
+        "episodes=4",
+        "logger=none",
+        "progress=false",
+        "reward.K1=0.5,1.0",
+        f"hydra.sweep.dir={sweep}",
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     with open(sweep / "summary.csv") as f:
         rows = list(csv.DictReader(f))
@@ -288,8 +330,19 @@ def test_ray_sweep_runs_two_jobs_and_writes_summary(tmp_path):
     pytest.importorskip("ray", reason="the ray extra is not installed")
     pytest.importorskip("hydra_plugins.hydra_ray_launcher", reason="the ray extra is not installed")
     sweep = tmp_path / "ray"
-    r = run_cli("-m", "hydra/launcher=ray_local", "experiment=tiny", "teacher=none", "episodes=4", "threads=1",
-                "logger=none", "progress=false", "seed=0,1", f"hydra.sweep.dir={sweep}", timeout=600)
+    r = run_cli(
+        "-m",
+        "hydra/launcher=ray_local",
+        "experiment=tiny",
+        "teacher=none",
+        "episodes=4",
+        "threads=1",
+        "logger=none",
+        "progress=false",
+        "seed=0,1",
+        f"hydra.sweep.dir={sweep}",
+        timeout=600,
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     assert "Ray Launcher is launching 2 jobs" in r.stdout + r.stderr
     with open(sweep / "summary.csv") as f:
@@ -298,9 +351,14 @@ def test_ray_sweep_runs_two_jobs_and_writes_summary(tmp_path):
     assert all(json.loads((sweep / row["run"] / "final.json").read_text())["episodes"] == 4 for row in rows)
 
 
-BAD_VALUES = [("agents=0", "agents=0"), ("algo.gamma=1.5", "algo.gamma=1.5"), ("wind.max=-3", "wind.max=-3.0"),
-              ("env.v_z=0", "env.v_z=0.0"), ("algo.lr_end_frac=0", "algo.lr_end_frac=0.0"),
-              ("onboard.fence_s=0", "onboard.fence_s=0.0")]
+BAD_VALUES = [
+    ("agents=0", "agents=0"),
+    ("algo.gamma=1.5", "algo.gamma=1.5"),
+    ("wind.max=-3", "wind.max=-3.0"),
+    ("env.v_z=0", "env.v_z=0.0"),
+    ("algo.lr_end_frac=0", "algo.lr_end_frac=0.0"),
+    ("onboard.fence_s=0", "onboard.fence_s=0.0"),
+]
 
 
 @pytest.mark.parametrize("override,field", BAD_VALUES)
@@ -328,7 +386,7 @@ def test_a_users_error_exits_with_status_2_and_its_message(capsys):
             raise err
         assert e.value.code == 2 and capsys.readouterr().err == f"error: {err}\n"
     with pytest.raises(ZeroDivisionError), exit_on_user_error():
-        1 / 0
+        _ = 1 / 0
 
 
 def test_sweep_summary_gathers_each_runs_final_evaluation(tmp_path):
@@ -389,6 +447,7 @@ def test_learning_curves_from_progress_csv(tiny_run, tmp_path):
 
 def test_neighbor_action_critic_input_by_hand():
     from glider_torchrl.rl.models import NeighborActionInput
+
     obs = torch.arange(2 * 4 * 2, dtype=torch.float32).view(2, 4, 2)  # [B=2, N=4, obs_dim=2]
     action = torch.tensor([[0.1, 0.2, 0.3, 0.4], [-0.1, -0.2, -0.3, -0.4]]).unsqueeze(-1)
     idx = torch.tensor([[[1, 2], [0, 3], [3, 1], [2, 0]]] * 2)  # [B, N, k=2]
@@ -400,6 +459,7 @@ def test_neighbor_action_critic_input_by_hand():
 
 def test_neighbor_scope_critic_sees_its_neighbours_actions_only(tmp_path):
     from glider_torchrl.keys import NEIGHBOR_INDEX
+
     tr = Trainer(tiny_config("algo.critic_scope=neighbors", "env.neighbors=1"), tmp_path / "nb")
     n, d = tr.env.base_env.n_agents, tr.env.base_env.obs_dim
     td = _batch(n, d, b=8)
@@ -419,8 +479,10 @@ def test_cluster_local_critic_starts_local_and_conditions_on_the_whole_cluster(t
     stream's output layer starts at zero, so at first a non-neighbour's action changes nothing; once that layer
     moves, every aircraft's action does (Eqs. 18-20). (The tiny run trains with it: the slow test below.)"""
     from glider_torchrl.keys import NEIGHBOR_INDEX
-    tr = Trainer(tiny_config("algo=maddpg_paper", "algo.critic_scope=cluster_local", "env.neighbors=1"),
-                 tmp_path / "cl")
+
+    tr = Trainer(
+        tiny_config("algo=maddpg_paper", "algo.critic_scope=cluster_local", "env.neighbors=1"), tmp_path / "cl"
+    )
     n, d = tr.env.base_env.n_agents, tr.env.base_env.obs_dim
     td = _batch(n, d, b=8)
     td.set(NEIGHBOR_INDEX, torch.tensor([[1], [0], [1]]).expand(8, n, 1).clone())  # 0 <-> 1, 2 -> 1
@@ -442,9 +504,14 @@ def test_cluster_local_critic_starts_local_and_conditions_on_the_whole_cluster(t
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("scope", [["algo.critic_scope=neighbors", "env.neighbors=1"],
-                                   ["algo=maddpg_paper", "algo.critic_scope=cluster_local", "env.neighbors=1"]],
-                         ids=["neighbors", "cluster_local"])
+@pytest.mark.parametrize(
+    "scope",
+    [
+        ["algo.critic_scope=neighbors", "env.neighbors=1"],
+        ["algo=maddpg_paper", "algo.critic_scope=cluster_local", "env.neighbors=1"],
+    ],
+    ids=["neighbors", "cluster_local"],
+)
 def test_the_tiny_run_trains_with_each_critic_scope(tmp_path, scope):
     """The tiny run end to end with the neighbour-action critic (the buffer carries the neighbour indices) and
     with the two-stream critic of the paper preset."""
@@ -455,8 +522,8 @@ def test_the_tiny_run_trains_with_each_critic_scope(tmp_path, scope):
 
 def test_training_and_flight_get_their_stacks_by_composition(tmp_path):
     """The training episodes fly the geofence and pay its override cost; the periodic evaluations fly the
-    planner switch, the barrier filter, then the geofence, as saved with the actors (so evaluate.py flies the same); actors
-    and critics read the observation, never the datalink."""
+    planner switch, the barrier filter, then the geofence, as saved with the actors (so evaluate.py flies the
+    same); actors and critics read the observation, never the datalink."""
     tr = Trainer(tiny_config("onboard.switch_m=800"), tmp_path / "a")
     assert [type(t) for t in tr.env.transform] == [Decode, Geofence, OverrideCost]
     assert [type(t) for t in tr.eval_env.transform] == [Decode, Geofence, Barrier, PlannerSwitch]
@@ -507,8 +574,10 @@ def test_actor_gradient_own_comes_from_its_own_critic_only(tmp_path, mode, scope
     replayed, so changing another aircraft's critic leaves actor i's gradient as it was; DDPGLoss's default
     (team) sums every critic's value, so it does not."""
     from glider_torchrl.keys import NEIGHBOR_INDEX, REPLAYED_ACTION
-    tr = Trainer(tiny_config("algo=maddpg_paper", f"algo.actor_gradient={mode}", f"algo.critic_scope={scope}"),
-                 tmp_path / mode)
+
+    tr = Trainer(
+        tiny_config("algo=maddpg_paper", f"algo.actor_gradient={mode}", f"algo.critic_scope={scope}"), tmp_path / mode
+    )
     n, d = tr.env.base_env.n_agents, tr.env.base_env.obs_dim
     td = _batch(n, d, b=32)
     td.set(REPLAYED_ACTION, td.get(ACTION))
@@ -533,6 +602,7 @@ def test_open_choices_of_the_paper_preset_act_as_stated(tmp_path):
     U(-0.003, 0.003)), both networks carry LayerNorms, and the critics learn from 0.1 x the reward."""
     from glider_torchrl.keys import REPLAYED_ACTION
     from glider_torchrl.rl.maddpg import as_learned
+
     tr = Trainer(tiny_config("algo=maddpg_paper", "algo.actor_last_init=0.003"), tmp_path / "p")
     n, d = tr.env.base_env.n_agents, tr.env.base_env.obs_dim
     td = _batch(n, d, b=64)

@@ -8,7 +8,8 @@ after a reassignment, from the evaluation directories that these commands wrote 
     python evaluate.py policy=both env.assignment=launch hydra.run.dir=outputs/issue18/launch
     python evaluate.py env.assignment=random onboard.switch_m=0 hydra.run.dir=outputs/issue18/random_alone
     python evaluate.py env.assignment=launch onboard.switch_m=0 hydra.run.dir=outputs/issue18/launch_alone
-    python evaluate.py policy=both wind.max=40 events.lose_aircraft=1@30 hydra.run.dir=outputs/issue18/preassigned40_lost
+    python evaluate.py policy=both wind.max=40 events.lose_aircraft=1@30 \
+        hydra.run.dir=outputs/issue18/preassigned40_lost
     python evaluate.py policy=both env.assignment=launch wind.max=40 events.lose_aircraft=1@30 "$V" \
         hydra.run.dir=outputs/issue18/launch40_lost
     python evaluate.py policy=both env.assignment=dynamic wind.max=40 events.lose_aircraft=1@30 "$V" \
@@ -21,6 +22,7 @@ after a reassignment, from the evaluation directories that these commands wrote 
     python docs/scripts/allocation.py --table outputs/issue18/<run> [<run> ...]
     python docs/scripts/allocation.py --figure outputs/issue18/dynamic40_lost --out docs/figures/reassignment.png
 """
+
 from __future__ import annotations
 
 import argparse
@@ -29,11 +31,18 @@ from pathlib import Path
 
 import numpy as np
 
-COLUMNS = [("mission success", "mission_success", "{:.2%}"), ("value reached", "value_success", "{:.2%}"),
-           ("value uncovered", "value_uncovered", "{:.2%}"), ("mean miss, covered (km)", "covered_mean_miss_km", "{:.3f}"),
-           ("hits", "hit_rate", "{:.2%}"), ("colliding pairs", "collisions", "{}"), ("out", "out_of_area", "{}"),
-           ("reassignments / round", "reassignments_per_round", "{:.2f}"),
-           ("retargeted / round", "retargeted_aircraft_per_round", "{:.2f}"), ("switch share", "switch_share", "{:.1%}")]
+COLUMNS = [
+    ("mission success", "mission_success", "{:.2%}"),
+    ("value reached", "value_success", "{:.2%}"),
+    ("value uncovered", "value_uncovered", "{:.2%}"),
+    ("mean miss, covered (km)", "covered_mean_miss_km", "{:.3f}"),
+    ("hits", "hit_rate", "{:.2%}"),
+    ("colliding pairs", "collisions", "{}"),
+    ("out", "out_of_area", "{}"),
+    ("reassignments / round", "reassignments_per_round", "{:.2f}"),
+    ("retargeted / round", "retargeted_aircraft_per_round", "{:.2f}"),
+    ("switch share", "switch_share", "{:.1%}"),
+]
 
 
 def table(dirs: list[Path]) -> str:
@@ -68,22 +77,37 @@ def figure(run: Path, out: Path, policy: str = "learned") -> None:
     moved = changed[r].any(0)
     fig, axes = plt.subplots(1, 2, figsize=(14, 6.6), sharex=True, sharey=True)
     colors = plt.get_cmap("tab20").colors[::2] + plt.get_cmap("tab20").colors[1::2]  # 20 distinct colours
-    for ax, (a, b), title in ((axes[0], (0, t_r), f"before: launch to {t_r * dt:.0f} s"),
-                              (axes[1], (t_r, pos.shape[1] - 1), f"after: {t_r * dt:.0f} s to t_f")):
+    for ax, (a, b), title in (
+        (axes[0], (0, t_r), f"before: launch to {t_r * dt:.0f} s"),
+        (axes[1], (t_r, pos.shape[1] - 1), f"after: {t_r * dt:.0f} s to t_f"),
+    ):
         for i in range(pos.shape[2]):
             col = colors[i % len(colors)]
             alive_to = b if not lost[r, b, i] else int(np.argmax(lost[r, :, i]))
-            seg = pos[r, a:max(alive_to, a) + 1, i]
+            seg = pos[r, a : max(alive_to, a) + 1, i]
             ax.plot(seg[:, 0], seg[:, 1], color=col, lw=2.2 if moved[i] else 1.0)
             if lost[r, b, i]:
-                ax.scatter(*pos[r, alive_to, i, :2], marker="X", s=90, color="k", zorder=4,
-                           label="lost aircraft" if i == int(np.argmax(lost[r, b])) else None)
+                ax.scatter(
+                    *pos[r, alive_to, i, :2],
+                    marker="X",
+                    s=90,
+                    color="k",
+                    zorder=4,
+                    label="lost aircraft" if i == int(np.argmax(lost[r, b])) else None,
+                )
                 continue
             if moved[i]:  # from where it stood at the first reassignment to its target before, and its final one
                 aim = tgt[r, a if a == 0 else -1, i]
                 ax.plot([pos[r, t_r, i, 0], aim[0]], [pos[r, t_r, i, 1], aim[1]], "--", color=col, lw=1.2)
-        ax.scatter(tset[:, 0], tset[:, 1], marker="s", s=25 + 12 * values, facecolors="none", edgecolors="k",
-                   label="targets (size: value)")
+        ax.scatter(
+            tset[:, 0],
+            tset[:, 1],
+            marker="s",
+            s=25 + 12 * values,
+            facecolors="none",
+            edgecolors="k",
+            label="targets (size: value)",
+        )
         for (x, y), v in zip(tset, values):
             ax.annotate(f"{v:g}", (x, y), textcoords="offset points", xytext=(5, 4), fontsize=7)
         ax.set_title(title)
@@ -91,8 +115,10 @@ def figure(run: Path, out: Path, policy: str = "learned") -> None:
         ax.set_aspect("equal")
     axes[0].set_ylabel("y (km)")
     axes[0].legend(loc="lower left", fontsize=8)
-    fig.suptitle(f"{run.name} ({policy}), round {r}: {int(moved.sum())} aircraft retargeted in flight (thick); "
-                 f"dashed: from where each stood at {t_r * dt:.0f} s to its target before, and to its final one")
+    fig.suptitle(
+        f"{run.name} ({policy}), round {r}: {int(moved.sum())} aircraft retargeted in flight (thick); "
+        f"dashed: from where each stood at {t_r * dt:.0f} s to its target before, and to its final one"
+    )
     fig.tight_layout(rect=(0, 0, 1, 0.95))
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)

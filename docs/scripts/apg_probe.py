@@ -12,6 +12,7 @@ separation term, w_sep (1 - d / 2R)^2 per pair closer than twice the collision r
 --check asks whether the gradient predicts the return at all: on one fixed batch, the loss after a step of
 eta along the normalised gradient against the first-order prediction -eta |g|.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -75,13 +76,18 @@ def main() -> None:
     loaded, payload = load_actors(a.checkpoint)
     base_spec = {k: v for k, v in payload["actor"].items() if k != "residual"}
     base = make_actor(base_spec)
-    base.module.load_state_dict((loaded.module.base if payload["actor"].get("residual") else loaded.module).state_dict())
+    base.module.load_state_dict(
+        (loaded.module.base if payload["actor"].get("residual") else loaded.module).state_dict()
+    )
     spec = dict(base_spec, residual={"hidden": 128, "depth": 2, "authority": a.authority})
     actor, spec = residual_on(base, spec)
     env_cfg = from_mapping(EnvConfig, payload["env"], ignore_unknown=True)
     scn = replace(env_cfg.scenario(), clusters=a.clusters, compile=False)
-    onboard, rc, wind = from_mapping(OnboardConfig, payload["onboard"]), from_mapping(RewardConfig, payload["reward"], ignore_unknown=True), \
-        WindConfig(**payload["wind"])
+    onboard, rc, wind = (
+        from_mapping(OnboardConfig, payload["onboard"]),
+        from_mapping(RewardConfig, payload["reward"], ignore_unknown=True),
+        WindConfig(**payload["wind"]),
+    )
     env = training_stack(GliderClusterEnv(scn, wind, rc, seed=a.seed + 1, datalink=True), onboard)
     world = env.base_env
     params = [q for q in actor.parameters() if q.requires_grad]
@@ -116,12 +122,22 @@ def main() -> None:
                 for q, s, gg in zip(params, start, g):
                     q.copy_(s - eta * gg / gn)
                 l1, m1, _ = episode(123)
-            print(json.dumps({"eta": eta, "loss_change": float(l1 - loss), "predicted": -eta * gn,
-                              "mean_miss_km": float(m1.mean())}))
+            print(
+                json.dumps(
+                    {
+                        "eta": eta,
+                        "loss_change": float(l1 - loss),
+                        "predicted": -eta * gn,
+                        "mean_miss_km": float(m1.mean()),
+                    }
+                )
+            )
         return
 
-    ev = flight_stack(GliderClusterEnv(replace(scn, clusters=a.eval_rounds), wind, rc, seed=10000, datalink=True),
-                      replace(onboard, switch_m=0.0))
+    ev = flight_stack(
+        GliderClusterEnv(replace(scn, clusters=a.eval_rounds), wind, rc, seed=10000, datalink=True),
+        replace(onboard, switch_m=0.0),
+    )
 
     def fixed_eval() -> dict:  # the actors alone behind the geofence, the same rounds every time
         ev.set_seed(10000)
@@ -138,14 +154,20 @@ def main() -> None:
         gn = float(torch.nn.utils.clip_grad_norm_(params, float("inf")))
         if math.isfinite(gn):
             opt.step()
-        row = {"iteration": it, "s": round(time.perf_counter() - t0, 1), "loss": float(loss),
-               "mean_miss_km": float(miss.mean()), "body_mean_km": float(miss[miss <= 1].mean()),
-               "tail_share": float((miss > 1).float().mean()), "separation_term": sep, "grad_norm": gn}
+        row = {
+            "iteration": it,
+            "s": round(time.perf_counter() - t0, 1),
+            "loss": float(loss),
+            "mean_miss_km": float(miss.mean()),
+            "body_mean_km": float(miss[miss <= 1].mean()),
+            "tail_share": float((miss > 1).float().mean()),
+            "separation_term": sep,
+            "grad_norm": gn,
+        }
         if it % a.eval_every == 0 or it == a.iters - 1:
             row.update(fixed_eval())
         print(json.dumps(row), flush=True)
-    torch.save({**payload, "actor": spec, "state_dict": {k: v.detach() for k, v in actor.state_dict().items()}},
-               a.out)
+    torch.save({**payload, "actor": spec, "state_dict": {k: v.detach() for k, v in actor.state_dict().items()}}, a.out)
 
 
 if __name__ == "__main__":

@@ -6,6 +6,7 @@ x 12 aircraft, gusty wind <= 30 m/s) under several evaluation seeds, one JSON li
 
 (--only SUBSTR keeps the gain sets whose name contains SUBSTR)
 """
+
 import json
 import sys
 
@@ -26,8 +27,10 @@ GAINS = {
     "intent to t_f": (PlannerGains(intent=True, avoid_horizon_s=100), ReflexGains()),
     "intent to t_f, pass sense": (PlannerGains(intent=True, avoid_horizon_s=100, sense=True), ReflexGains()),
     # the planner that the latched switch (onboard.switch_m=1000) hands an aircraft to
-    "intent to t_f, pass sense, 1 km": (PlannerGains(avoid_m=1000, intent=True, avoid_horizon_s=100, sense=True),
-                                        ReflexGains()),
+    "intent to t_f, pass sense, 1 km": (
+        PlannerGains(avoid_m=1000, intent=True, avoid_horizon_s=100, sense=True),
+        ReflexGains(),
+    ),
 }
 
 if __name__ == "__main__":
@@ -35,7 +38,7 @@ if __name__ == "__main__":
     only = ""
     if "--only" in args:
         only = args[args.index("--only") + 1]
-        args = args[:args.index("--only")]
+        args = args[: args.index("--only")]
     for seed in map(int, args or ["2024"]):
         env = TransformedEnv(GliderClusterEnv({"clusters": 100}, {}, {}, seed=seed, datalink=True))  # the paper's test
         for name, (planner, reflexes) in GAINS.items():
@@ -46,6 +49,23 @@ if __name__ == "__main__":
             with torch.no_grad():
                 td = env.rollout(env.base_env.max_steps, policy, break_when_any_done=False)
             m = rollout_metrics(td)
-            print(json.dumps({"seed": seed, "gains": name, **{k: m[k] for k in (
-                "mean_miss_km", "max_miss_km", "hit_rate", "collisions", "out_of_area", "min_separation_km")}}),
-                flush=True)
+            print(
+                json.dumps(
+                    {
+                        "seed": seed,
+                        "gains": name,
+                        **{
+                            k: m[k]
+                            for k in (
+                                "mean_miss_km",
+                                "max_miss_km",
+                                "hit_rate",
+                                "collisions",
+                                "out_of_area",
+                                "min_separation_km",
+                            )
+                        },
+                    }
+                ),
+                flush=True,
+            )

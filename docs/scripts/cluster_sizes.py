@@ -10,6 +10,7 @@ scenarios; one JSON line each. It does in one process (one compile of the planne
 usage: python docs/scripts/cluster_sizes.py --sizes 3 6 12 24 48 --runs models/reference [--baseline] [--out F]
        python docs/scripts/cluster_sizes.py --table F [F ...]     # the markdown table of such JSON lines
 """
+
 from __future__ import annotations
 
 import argparse
@@ -25,9 +26,20 @@ from glider_torchrl.config import EnvConfig, compose, to_object
 from glider_torchrl.eval.evaluate import evaluate, load_actors
 from glider_torchrl.safety import OnboardConfig
 
-KEYS = ("mean_miss_km", "hit_rate", "collisions", "out_of_area", "switch_share", "separation_share", "min_separation_km",
-        "decision_latency_ms", "density_per_1000km2", "closest_approach_p1_km", "closest_approach_p5_km",
-        "closest_approach_median_km")
+KEYS = (
+    "mean_miss_km",
+    "hit_rate",
+    "collisions",
+    "out_of_area",
+    "switch_share",
+    "separation_share",
+    "min_separation_km",
+    "decision_latency_ms",
+    "density_per_1000km2",
+    "closest_approach_p1_km",
+    "closest_approach_p5_km",
+    "closest_approach_median_km",
+)
 
 
 def main() -> None:
@@ -39,8 +51,12 @@ def main() -> None:
     p.add_argument("--rounds", type=int, default=100)
     p.add_argument("--seed", type=int, default=2024)
     p.add_argument("--threads", type=int, default=1)
-    p.add_argument("--dense-at", type=int, default=48,
-                   help="sizes above this fly a task space scaled to its density (env.area_scale = N / this)")
+    p.add_argument(
+        "--dense-at",
+        type=int,
+        default=48,
+        help="sizes above this fly a task space scaled to its density (env.area_scale = N / this)",
+    )
     p.add_argument("--out", type=Path, help="also append the JSON lines to this file")
     p.add_argument("--table", type=Path, nargs="+", help="print the markdown table of these JSON-line files, and stop")
     args = p.parse_args()
@@ -56,21 +72,46 @@ def main() -> None:
         jobs += [("baseline", "baseline")] if args.baseline else []
         for run, flight in jobs:
             if run == "baseline":
-                env_cfg = replace(to_object(compose("evaluate", [f"agents={n}", f"env.area_scale={scale:g}"])).env, record=False)
+                env_cfg = replace(
+                    to_object(compose("evaluate", [f"agents={n}", f"env.area_scale={scale:g}"])).env, record=False
+                )
                 onboard, policy, ckpt = ec.onboard, "baseline", None
             else:
                 _, payload = load_actors(run)
                 saved = {k: v for k, v in payload["env"].items() if k in EnvConfig.__dataclass_fields__}
-                env_cfg = EnvConfig(**(saved | {"agents": n, "record": False, "area_scale": scale}))  # the k neighbours it was trained with
-                onboard = replace(OnboardConfig(**payload["onboard"]), **({"switch_m": 0.0} if flight == "alone" else {}))
+                env_cfg = EnvConfig(
+                    **(saved | {"agents": n, "record": False, "area_scale": scale})
+                )  # the k neighbours it was trained with
+                onboard = replace(
+                    OnboardConfig(**payload["onboard"]), **({"switch_m": 0.0} if flight == "alone" else {})
+                )
                 policy, ckpt = "learned", run
-            torch._dynamo.reset()  # a fresh compile per cell: the earlier sizes' compiled code slowed the latency measured
+            # a fresh compile per cell: the earlier sizes' compiled code slowed the latency measured
+            torch._dynamo.reset()
             t0 = time.perf_counter()
-            rep = evaluate(env_cfg.validate(), ec.wind, ec.reward, policy=policy, checkpoint=ckpt, rounds=args.rounds,
-                           seed=args.seed, out_dir=tmp, figures=False, trajectories=False, baseline="planner",
-                           onboard_cfg=onboard)
-            row = {"agents": n, "area_scale": scale, "rounds": args.rounds, "run": run, "flight": flight, **{k: rep.get(k) for k in KEYS},
-                   "eval_s": round(time.perf_counter() - t0, 1)}
+            rep = evaluate(
+                env_cfg.validate(),
+                ec.wind,
+                ec.reward,
+                policy=policy,
+                checkpoint=ckpt,
+                rounds=args.rounds,
+                seed=args.seed,
+                out_dir=tmp,
+                figures=False,
+                trajectories=False,
+                baseline="planner",
+                onboard_cfg=onboard,
+            )
+            row = {
+                "agents": n,
+                "area_scale": scale,
+                "rounds": args.rounds,
+                "run": run,
+                "flight": flight,
+                **{k: rep.get(k) for k in KEYS},
+                "eval_s": round(time.perf_counter() - t0, 1),
+            }
             line = json.dumps(row)
             print(line, flush=True)
             if args.out:
@@ -80,7 +121,8 @@ def main() -> None:
 
 def table(rows: list[dict]) -> str:
     """One line per (policy, flight), one column group per cluster size: miss km / hit % / pairs / out / switch % /
-    separation layer % (of the aircraft) / closest approach p1 km / decision latency per aircraft (ms: the cluster decision's median over N)."""
+    separation layer % (of the aircraft) / closest approach p1 km / decision latency per aircraft (ms: the cluster
+    decision's median over N)."""
     sizes = sorted({r["agents"] for r in rows})
 
     def head(n):
@@ -88,8 +130,12 @@ def table(rows: list[dict]) -> str:
         scale = r.get("area_scale", 1.0)
         dens = r.get("density_per_1000km2")
         rounds = r.get("rounds", 100)
-        return (f"N'={n}" + (f" (area x{scale:g})" if scale != 1.0 else "") + (f", {dens:.1f}/1000 km^2" if dens else "")
-                + (f", {rounds} rounds" if rounds != 100 else ""))
+        return (
+            f"N'={n}"
+            + (f" (area x{scale:g})" if scale != 1.0 else "")
+            + (f", {dens:.1f}/1000 km^2" if dens else "")
+            + (f", {rounds} rounds" if rounds != 100 else "")
+        )
 
     lines = ["| policy | flight | " + " | ".join(head(n) for n in sizes) + " |", "|---|---|" + "---|" * len(sizes)]
     for key in dict.fromkeys((r["run"], r["flight"]) for r in rows):
@@ -103,8 +149,10 @@ def table(rows: list[dict]) -> str:
             sw += "" if r.get("separation_share") is None else f" / sep {100 * r['separation_share']:.1f}%"
             p1 = "" if r.get("closest_approach_p1_km") is None else f" / p1 {r['closest_approach_p1_km']:.2f} km"
             ms = "" if r.get("decision_latency_ms") is None else f" / {r['decision_latency_ms'] / n:.1f} ms"
-            cells.append(f"{r['mean_miss_km']:.3f} km / {100 * r['hit_rate']:.2f}% / {r['collisions']} pairs / "
-                         f"{r['out_of_area']} out{sw}{p1}{ms}")
+            cells.append(
+                f"{r['mean_miss_km']:.3f} km / {100 * r['hit_rate']:.2f}% / {r['collisions']} pairs / "
+                f"{r['out_of_area']} out{sw}{p1}{ms}"
+            )
         lines.append(f"| {key[0]} | {key[1]} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 

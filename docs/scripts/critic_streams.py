@@ -9,6 +9,7 @@ exploration noise) and prints a JSON line: over those transitions, the standard 
 output and of Q_i, averaged over the aircraft, and the share of Q_i's variance the whole-cluster stream
 explains (1 - Var(Q_i - joint_i) / Var(Q_i)).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -44,8 +45,14 @@ def streams(run_dir: Path) -> dict:
     q = joint + local  # [T, N, 1]
     std = lambda x: float(x.std(0).mean())  # noqa: E731  over the transitions, then the aircraft
     share = 1 - (local.var(0) / q.var(0)).mean()
-    return {"run": str(run_dir), "transitions": int(q.shape[0]), "std_q": std(q), "std_joint": std(joint),
-            "std_local": std(local), "joint_share_of_var_q": float(share)}
+    return {
+        "run": str(run_dir),
+        "transitions": int(q.shape[0]),
+        "std_q": std(q),
+        "std_joint": std(joint),
+        "std_local": std(local),
+        "joint_share_of_var_q": float(share),
+    }
 
 
 def main() -> None:

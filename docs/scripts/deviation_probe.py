@@ -8,13 +8,13 @@ then, for each decision k of --at, the same scenarios again with every aircraft'
 mean absolute change, and the share of aircraft whose miss moved by more than 10 m. Where the planner replans
 after the deviation, most of it is undone: that is the part of Q(s, a) the critic's action gradient reads.
 """
+
 from __future__ import annotations
 
 import argparse
 import json
 from dataclasses import replace
 
-import torch
 from tensordict.nn import TensorDictModuleBase
 
 from glider_torchrl.config import EnvConfig
@@ -58,10 +58,18 @@ def main() -> None:
     base = fly(env, Deviate(0.0, None), args.seed)[1]["miss_km"]
     for k in args.at:
         moved = fly(env, Deviate(args.delta, k), args.seed)[1]["miss_km"] - base
-        print(json.dumps({"at_decision": k, "delta": args.delta, "mean_change_km": round(float(moved.mean()), 5),
-                          "mean_abs_change_km": round(float(moved.abs().mean()), 5),
-                          "median_abs_change_km": round(float(moved.abs().median()), 5),
-                          "share_beyond_10m": round(float((moved.abs() > 0.01).float().mean()), 4)}))
+        print(
+            json.dumps(
+                {
+                    "at_decision": k,
+                    "delta": args.delta,
+                    "mean_change_km": round(float(moved.mean()), 5),
+                    "mean_abs_change_km": round(float(moved.abs().mean()), 5),
+                    "median_abs_change_km": round(float(moved.abs().median()), 5),
+                    "share_beyond_10m": round(float((moved.abs() > 0.01).float().mean()), 4),
+                }
+            )
+        )
 
 
 if __name__ == "__main__":

@@ -6,6 +6,7 @@ clone flies alone.
     GATE_LO=0.5 GATE_HI=0.55 python docs/scripts/gate_probe.py checkpoint=RUN onboard.switch_m=0 ...
     GATE_ON=time_to_go GATE_LO=0.3 GATE_HI=0.35 python docs/scripts/gate_probe.py checkpoint=RUN ...
 """
+
 import os
 import runpy
 import sys
@@ -23,7 +24,7 @@ RATE = observation_layout(ScenarioConfig()).slices[os.environ.get("GATE_ON", "ar
 def forward(self, obs, conflict_map=None):
     with torch.no_grad():
         clone = self.base(obs, conflict_map)
-    rate = obs[..., RATE:RATE + 1].abs()
+    rate = obs[..., RATE : RATE + 1].abs()
     gate = ((HI - rate) / (HI - LO)).clamp(0.0, 1.0)
     return (clone + gate * self.authority * torch.tanh(self.preact(obs, conflict_map))).clamp(-1.0, 1.0)
 

@@ -6,6 +6,7 @@ launch rule as configured; and how many the straight-track rule alone (env.launc
 
 96 flies in a space twice as wide (env.area_scale=2), at 48's density. Prints one line per size and a JSON line.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -38,8 +39,11 @@ def main() -> None:
             scn = env.sample_scenario()
             m = best_miss(scn["x0"].double(), scn["y0"].double(), scn["phi0"].double(), env.cfg, horizon_s=args.horizon)
             pairs = torch.triu(m < env.cfg.collision_radius, diagonal=1)
-            row[rule] = {"floor_pairs": int(pairs.sum()), "rounds_with_one": int(pairs.any(-1).any(-1).sum()),
-                         "least_best_miss_km": round(float(m.amin()) / 1000, 3)}
+            row[rule] = {
+                "floor_pairs": int(pairs.sum()),
+                "rounds_with_one": int(pairs.any(-1).any(-1).sum()),
+                "least_best_miss_km": round(float(m.amin()) / 1000, 3),
+            }
         out[n] = row
         print(n, json.dumps(row))
     print(json.dumps({"launch_floor": out, "rounds": args.rounds, "seed": args.seed, "horizon_s": args.horizon}))

@@ -5,6 +5,7 @@ encoder, here only). 100 rounds of the paper's test each; one JSON line each.
 
 usage: python docs/scripts/padding_choice.py
 """
+
 from __future__ import annotations
 
 import json
@@ -19,8 +20,12 @@ from glider_torchrl.eval.evaluate import evaluate, load_actors
 from glider_torchrl.safety import OnboardConfig
 
 RUN = "models/reference"
-ABSENT = (("neighbor_rel_pos", 2, (-3.0, 0.0)), ("neighbor_rel_vel", 2, (0.0, 0.0)), ("neighbor_distance", 1, (3.0,)),
-          ("neighbor_yaw_rate", 1, (0.0,)))  # in the observation's units: 3 x neighbor_scale = 60 km behind
+ABSENT = (
+    ("neighbor_rel_pos", 2, (-3.0, 0.0)),
+    ("neighbor_rel_vel", 2, (0.0, 0.0)),
+    ("neighbor_distance", 1, (3.0,)),
+    ("neighbor_yaw_rate", 1, (0.0,)),
+)  # in the observation's units: 3 x neighbor_scale = 60 km behind
 repeat = observation.encode
 
 
@@ -46,10 +51,24 @@ def main() -> None:
         for n in (2, 3):
             env_cfg = EnvConfig(**(saved | {"agents": n, "record": False})).validate()
             onboard = OnboardConfig(**(payload["onboard"] | {"switch_m": 0.0}))
-            rep = evaluate(env_cfg, ec.wind, ec.reward, policy="learned", checkpoint=RUN, rounds=100, seed=2024,
-                           onboard_cfg=onboard,
-                           out_dir=Path(tempfile.mkdtemp()), figures=False, trajectories=False)
-            print(json.dumps({"fill": mode, "agents": n, **{k: rep[k] for k in ("mean_miss_km", "hit_rate", "collisions")}}))
+            rep = evaluate(
+                env_cfg,
+                ec.wind,
+                ec.reward,
+                policy="learned",
+                checkpoint=RUN,
+                rounds=100,
+                seed=2024,
+                onboard_cfg=onboard,
+                out_dir=Path(tempfile.mkdtemp()),
+                figures=False,
+                trajectories=False,
+            )
+            print(
+                json.dumps(
+                    {"fill": mode, "agents": n, **{k: rep[k] for k in ("mean_miss_km", "hit_rate", "collisions")}}
+                )
+            )
     observation.encode = repeat
 
 

@@ -8,6 +8,7 @@ straight launch tracks bring within the collision radius in the flight, and how 
 
     python docs/scripts/pair_times.py DIR/trajectories.npz [--policy learned] [--k 3]
 """
+
 import argparse
 
 import numpy as np
@@ -37,7 +38,7 @@ def main() -> None:
     d_cpa = np.linalg.norm(rp + t_cpa[..., None] * rv, axis=-1)  # [rounds, pairs] m
     for r, k in zip(*np.nonzero(collided)):
         st = int(np.argmin(swept[r, :, k]))
-        gap = np.linalg.norm(xy[r, :st + 1, :, None] - xy[r, :st + 1, None, :], axis=-1)  # [decisions, N, N] m
+        gap = np.linalg.norm(xy[r, : st + 1, :, None] - xy[r, : st + 1, None, :], axis=-1)  # [decisions, N, N] m
         gap[:, np.arange(gap.shape[1]), np.arange(gap.shape[1])] = np.inf
         rank_a = (gap[:, i[k]] < gap[:, i[k], j[k], None]).sum(-1)  # others nearer to a than b is
         rank_b = (gap[:, j[k]] < gap[:, j[k], i[k], None]).sum(-1)
@@ -45,14 +46,20 @@ def main() -> None:
         seen = t[out[-1] + 1] if out.size else t[0]
         sw = "" if switched is None else f", switched {bool(switched[r, i[k]])} / {bool(switched[r, j[k]])}"
         lo = max(0, st - 4)  # the 5 decisions (10 s) up to the pass
-        swings = [int(np.sum((np.abs(a[1:]) > 0.8) & (np.abs(a[:-1]) > 0.8) & (np.sign(a[1:]) != np.sign(a[:-1]))))
-                  for a in (action[r, lo:st + 1, i[k]], action[r, lo:st + 1, j[k]])]
-        print(f"round {r}: aircraft {i[k]} and {j[k]}, least {swept[r, st, k]:.0f} m at t = {t[st]:.0f}-{t[st + 1]:.0f} s"
-              f"{sw}, in both aircraft's {args.k} nearest from t = {seen:.0f} s, straight launch tracks closest "
-              f"{d_cpa[r, k]:.0f} m at {t_cpa[r, k]:.0f} s, full swings {swings[0]} / {swings[1]}")
+        swings = [
+            int(np.sum((np.abs(a[1:]) > 0.8) & (np.abs(a[:-1]) > 0.8) & (np.sign(a[1:]) != np.sign(a[:-1]))))
+            for a in (action[r, lo : st + 1, i[k]], action[r, lo : st + 1, j[k]])
+        ]
+        print(
+            f"round {r}: aircraft {i[k]} and {j[k]}, least {swept[r, st, k]:.0f} m at t = {t[st]:.0f}-{t[st + 1]:.0f} s"
+            f"{sw}, in both aircraft's {args.k} nearest from t = {seen:.0f} s, straight launch tracks closest "
+            f"{d_cpa[r, k]:.0f} m at {t_cpa[r, k]:.0f} s, full swings {swings[0]} / {swings[1]}"
+        )
     onto = d_cpa < radius
-    print(f"{int(collided.sum())} colliding pairs; {int(onto.sum())} pairs launched on straight tracks within "
-          f"{radius:.0f} m, {int((onto & collided).sum())} of them colliding")
+    print(
+        f"{int(collided.sum())} colliding pairs; {int(onto.sum())} pairs launched on straight tracks within "
+        f"{radius:.0f} m, {int((onto & collided).sum())} of them colliding"
+    )
 
 
 if __name__ == "__main__":

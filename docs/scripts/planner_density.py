@@ -8,6 +8,7 @@ policy=baseline baseline=NAME agents=N seed=S` flies (the same scenarios), witho
 Also prints, for each aircraft that came within the collision radius, the decision at which it first did and
 its distance to its target then (km).
 """
+
 import argparse
 import json
 import time
@@ -22,8 +23,18 @@ from glider_torchrl.guidance import ClassicalPolicy, ReflexGains
 from glider_torchrl.guidance.gains import BASELINE_REFLEXES
 from glider_torchrl.guidance.policy import BASELINES
 
-KEYS = ("mean_miss_km", "hit_rate", "tail_share", "body_mean_km", "collisions", "out_of_area", "min_separation_km",
-        "closest_approach_p1_km", "closest_approach_p5_km", "closest_approach_median_km")
+KEYS = (
+    "mean_miss_km",
+    "hit_rate",
+    "tail_share",
+    "body_mean_km",
+    "collisions",
+    "out_of_area",
+    "min_separation_km",
+    "closest_approach_p1_km",
+    "closest_approach_p5_km",
+    "closest_approach_median_km",
+)
 
 
 def main() -> None:
@@ -37,9 +48,15 @@ def main() -> None:
     p.add_argument("--reflexes", default="{}", help="JSON: ReflexGains fields over the defaults")
     a = p.parse_args()
     torch.set_num_threads(1)
-    env = TransformedEnv(GliderClusterEnv({"clusters": a.rounds, "agents": a.agents, "neighbors": min(3, a.agents - 1),
-                                           "area_scale": a.area_scale},
-                                          {}, {}, seed=a.seed, datalink=True))
+    env = TransformedEnv(
+        GliderClusterEnv(
+            {"clusters": a.rounds, "agents": a.agents, "neighbors": min(3, a.agents - 1), "area_scale": a.area_scale},
+            {},
+            {},
+            seed=a.seed,
+            datalink=True,
+        )
+    )
     gains = replace(BASELINES[a.baseline], **json.loads(a.gains))
     reflexes = replace(BASELINE_REFLEXES.get(a.baseline, ReflexGains()), **json.loads(a.reflexes))
     policy = ClassicalPolicy(env.base_env.layout, gains, reflexes, datalink=env.base_env.datalink)
@@ -48,14 +65,29 @@ def main() -> None:
     with torch.no_grad():
         td = env.rollout(env.base_env.max_steps, policy, break_when_any_done=False)
     m = rollout_metrics(td)
-    print(json.dumps({"agents": a.agents, "rounds": a.rounds, "seed": a.seed, "area_scale": a.area_scale, "baseline": a.baseline,
-                      "gains": json.loads(a.gains), "reflexes": json.loads(a.reflexes), "wall_s": round(time.perf_counter() - t0, 1),
-                      **{k: round(m[k], 4) if isinstance(m[k], float) else m[k] for k in KEYS}}), flush=True)
+    print(
+        json.dumps(
+            {
+                "agents": a.agents,
+                "rounds": a.rounds,
+                "seed": a.seed,
+                "area_scale": a.area_scale,
+                "baseline": a.baseline,
+                "gains": json.loads(a.gains),
+                "reflexes": json.loads(a.reflexes),
+                "wall_s": round(time.perf_counter() - t0, 1),
+                **{k: round(m[k], 4) if isinstance(m[k], float) else m[k] for k in KEYS},
+            }
+        ),
+        flush=True,
+    )
     info = td["next", "agents", "info"]
     close = info["min_separation_km"].squeeze(-1) < 0.5  # [B, T, N]: the running closest approach
     first = close.float().argmax(1)
-    rows = [(int(b), int(i), int(first[b, i]) + 1, round(float(info["distance_km"][b, first[b, i], i, 0]), 1))
-            for b, i in torch.nonzero(close.any(1))]
+    rows = [
+        (int(b), int(i), int(first[b, i]) + 1, round(float(info["distance_km"][b, first[b, i], i, 0]), 1))
+        for b, i in torch.nonzero(close.any(1))
+    ]
     print("within the collision radius (round, aircraft, decision, km to target):", rows)
 
 

@@ -7,20 +7,23 @@ refit its frozen clone under the residual, the planner labelling the states thos
 clone plus residual; every flight perturbed as the teacher stage's (DART); then `teacher.epochs` passes at the
 teacher's rate of round --lr_k. OUT.pt is the run's actors.pt with the refitted clone.
 """
+
 import argparse
 import time
+from pathlib import Path
 
 import torch
-from pathlib import Path
+
 from glider_torchrl.config import compose, to_object
 from glider_torchrl.rl.checkpoint import atomic_save, load_actors, resolve_checkpoint, safe_load
 from glider_torchrl.rl.teacher import Teacher
 from glider_torchrl.rl.trainer import read_clone
 
 p = argparse.ArgumentParser()
-p.add_argument("run"); p.add_argument("out")
-p.add_argument("--rounds", type=int, default=2)   # rounds flown by the fine-tuned actors
-p.add_argument("--anchor", type=int, default=1)   # rounds flown by the clone
+p.add_argument("run")
+p.add_argument("out")
+p.add_argument("--rounds", type=int, default=2)  # rounds flown by the fine-tuned actors
+p.add_argument("--anchor", type=int, default=1)  # rounds flown by the clone
 p.add_argument("--epochs", type=int, default=20)
 p.add_argument("--lr_k", type=int, default=4)
 a = p.parse_args()
@@ -28,15 +31,33 @@ torch.set_num_threads(1)
 cfg = to_object(compose("train", ["seed=0", "threads=1"]))
 teacher = Teacher(cfg.teacher, cfg, torch.device("cpu"), cfg.algo.batch_size)
 full, payload = load_actors(a.run)
-clone, spec = read_clone(a.run, {k: payload["actor"][k] for k in ("obs_dim", "n_agents", "map_plans")}, torch.device("cpu"))
+clone, spec = read_clone(
+    a.run, {k: payload["actor"][k] for k in ("obs_dim", "n_agents", "map_plans")}, torch.device("cpu")
+)
 t0 = time.time()
 k = 1
 for _ in range(a.anchor):
-    td = teacher.fly(k, clone); k += 1
-    print("anchor round", k - 1, "miss", float(td["next", "agents", "info", "distance_km"][:, -1].mean()), time.time() - t0, flush=True)
+    td = teacher.fly(k, clone)
+    k += 1
+    print(
+        "anchor round",
+        k - 1,
+        "miss",
+        float(td["next", "agents", "info", "distance_km"][:, -1].mean()),
+        time.time() - t0,
+        flush=True,
+    )
 for _ in range(a.rounds):
-    td = teacher.fly(k, full); k += 1
-    print("fine-tuned round", k - 1, "miss", float(td["next", "agents", "info", "distance_km"][:, -1].mean()), time.time() - t0, flush=True)
+    td = teacher.fly(k, full)
+    k += 1
+    print(
+        "fine-tuned round",
+        k - 1,
+        "miss",
+        float(td["next", "agents", "info", "distance_km"][:, -1].mean()),
+        time.time() - t0,
+        flush=True,
+    )
 mse = teacher.fit(a.lr_k, clone, list(clone.parameters()))
 print("fit mse", mse, time.time() - t0, flush=True)
 full.module.base.load_state_dict(clone.module.state_dict())

@@ -3,6 +3,7 @@ the same rounds; per aircraft, which ones the residual takes past 1 km, and how 
 
 usage: python docs/scripts/residual_tail.py RUN [--seed 10000] [--rounds 20]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -53,14 +54,20 @@ def main() -> None:
     f, c = misses["final"], misses["clone"]
     new_tail = (f > 1.0) & (c <= 1.0)
     r_abs = residual.abs().mean(1)  # [R, N]
-    out = {"aircraft": int(f.numel()), "final_tail": int((f > 1).sum()), "clone_tail": int((c > 1).sum()),
-           "taken_past_1km": int(new_tail.sum()), "brought_inside_1km": int(((c > 1) & (f <= 1)).sum()),
-           "their_clone_miss_km": [round(float(x), 3) for x in c[new_tail]],
-           "their_final_miss_km": [round(float(x), 3) for x in f[new_tail]],
-           "mean_abs_residual_there": round(float(r_abs[new_tail].mean()), 4) if bool(new_tail.any()) else None,
-           "mean_abs_residual_elsewhere": round(float(r_abs[~new_tail].mean()), 4),
-           "residual_at_its_bound_share": round(float((residual.abs() > 0.14).float().mean()), 4),
-           "body_final_km": round(float(f[f <= 1].mean()), 4), "body_clone_km": round(float(c[c <= 1].mean()), 4)}
+    out = {
+        "aircraft": int(f.numel()),
+        "final_tail": int((f > 1).sum()),
+        "clone_tail": int((c > 1).sum()),
+        "taken_past_1km": int(new_tail.sum()),
+        "brought_inside_1km": int(((c > 1) & (f <= 1)).sum()),
+        "their_clone_miss_km": [round(float(x), 3) for x in c[new_tail]],
+        "their_final_miss_km": [round(float(x), 3) for x in f[new_tail]],
+        "mean_abs_residual_there": round(float(r_abs[new_tail].mean()), 4) if bool(new_tail.any()) else None,
+        "mean_abs_residual_elsewhere": round(float(r_abs[~new_tail].mean()), 4),
+        "residual_at_its_bound_share": round(float((residual.abs() > 0.14).float().mean()), 4),
+        "body_final_km": round(float(f[f <= 1].mean()), 4),
+        "body_clone_km": round(float(c[c <= 1].mean()), 4),
+    }
     print(json.dumps(out))
 
 

@@ -5,6 +5,7 @@
 The range excess at launch is E0 = v_xy t_f - |target - wind(0) t_f - position(0)| (km): the air path beyond the
 distance to the wind-corrected aim point that the aircraft must burn (guidance.law). One JSON line per policy.
 """
+
 import json
 import sys
 from pathlib import Path
@@ -22,13 +23,20 @@ def main(dirs) -> None:
             pos, wind, tgt = z[f"{name}/position"][:, 0, :, :2], z[f"{name}/wind"][:, 0], z[f"{name}/target"]
             e0 = (v * tf - np.hypot(*(tgt - wind * tf - pos).transpose(2, 0, 1))) / 1000.0
             miss = z[f"{name}/miss_km"]
-            row = {"dir": str(d), "policy": name, "mean_miss_km": round(float(miss.mean()), 4),
-                   "tail_e0_km": sorted(round(float(e), 1) for e in e0[miss > 1.0])}
+            row = {
+                "dir": str(d),
+                "policy": name,
+                "mean_miss_km": round(float(miss.mean()), 4),
+                "tail_e0_km": sorted(round(float(e), 1) for e in e0[miss > 1.0]),
+            }
             for lo, hi in BANDS:
                 sel = (e0 >= lo) & (e0 < hi)
                 key = f"e0_{lo:g}_{hi:g}" if hi < 1e9 else f"e0_{lo:g}_up"
-                row[key] = {"aircraft": int(sel.sum()), "mean_miss_km": round(float(miss[sel].mean()), 4),
-                            "beyond_1km": int((miss[sel] > 1.0).sum())}
+                row[key] = {
+                    "aircraft": int(sel.sum()),
+                    "mean_miss_km": round(float(miss[sel].mean()), 4),
+                    "beyond_1km": int((miss[sel] > 1.0).sum()),
+                }
             print(json.dumps(row))
 
 

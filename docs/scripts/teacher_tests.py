@@ -9,6 +9,7 @@ same scenarios; one JSON line each. It does in one process (one compile of the p
 
 usage: python docs/scripts/teacher_tests.py --seeds 2024 7 11 --runs outputs/issue16/seed0 ... [--baseline] [--clones]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -23,9 +24,21 @@ from glider_torchrl.config import EnvConfig, compose, to_object
 from glider_torchrl.eval.evaluate import evaluate, load_actors
 from glider_torchrl.safety import OnboardConfig
 
-KEYS = ("mean_miss_km", "hit_rate", "collisions", "out_of_area", "tail_share", "tail_add_km", "body_mean_km",
-        "closest_approach_p5_km", "closest_approach_median_km", "switch_share", "switch_decision_share",
-        "geofence_override_share", "decision_latency_ms")
+KEYS = (
+    "mean_miss_km",
+    "hit_rate",
+    "collisions",
+    "out_of_area",
+    "tail_share",
+    "tail_add_km",
+    "body_mean_km",
+    "closest_approach_p5_km",
+    "closest_approach_median_km",
+    "switch_share",
+    "switch_decision_share",
+    "geofence_override_share",
+    "decision_latency_ms",
+)
 
 
 def clone_of(run: str, out: Path) -> str:
@@ -47,8 +60,11 @@ def main() -> None:
     p.add_argument("--seeds", type=int, nargs="+", default=[2024, 7, 11])
     p.add_argument("--runs", nargs="*", default=[])
     p.add_argument("--baseline", action="store_true", help="also the classical planner (policy=baseline)")
-    p.add_argument("--clones", action="store_true",
-                   help="also each two-stage run's frozen clone alone (the teacher stage's actors, its residual dropped)")
+    p.add_argument(
+        "--clones",
+        action="store_true",
+        help="also each two-stage run's frozen clone alone (the teacher stage's actors, its residual dropped)",
+    )
     p.add_argument("--eager", action="store_true", help="the predictors uncompiled (onboard.compile=false)")
     args = p.parse_args()
     ec = to_object(compose("evaluate", ["onboard.compile=false"] if args.eager else []))
@@ -56,7 +72,7 @@ def main() -> None:
     runs = list(args.runs) + ([clone_of(run, out) for run in args.runs] if args.clones else [])
     for seed in args.seeds:
         jobs = [(run, flight) for run in args.runs for flight in ("default", "alone")]
-        jobs += [(run, "alone") for run in runs[len(args.runs):]]  # the clones: alone
+        jobs += [(run, "alone") for run in runs[len(args.runs) :]]  # the clones: alone
         jobs += [("baseline", "baseline")] if args.baseline else []
         for run, flight in jobs:
             if run == "baseline":
@@ -65,15 +81,34 @@ def main() -> None:
                 _, payload = load_actors(run)
                 env_cfg = from_mapping(EnvConfig, payload["env"], ignore_unknown=True)
                 env_cfg = replace(env_cfg, record=False)
-                onboard = replace(from_mapping(OnboardConfig, payload["onboard"]),
-                                  **({"switch_m": 0.0} if flight == "alone" else {}),
-                                  **({"compile": False} if args.eager else {}))
+                onboard = replace(
+                    from_mapping(OnboardConfig, payload["onboard"]),
+                    **({"switch_m": 0.0} if flight == "alone" else {}),
+                    **({"compile": False} if args.eager else {}),
+                )
                 policy, ckpt = "learned", run
             t0 = time.perf_counter()
-            rep = evaluate(env_cfg, ec.wind, ec.reward, policy=policy, checkpoint=ckpt, rounds=ec.rounds, seed=seed,
-                           out_dir=out, figures=False, trajectories=False, baseline="planner", onboard_cfg=onboard)
-            row = {"run": run, "flight": flight, "seed": seed, **{k: rep.get(k) for k in KEYS},
-                   "eval_s": round(time.perf_counter() - t0, 1)}
+            rep = evaluate(
+                env_cfg,
+                ec.wind,
+                ec.reward,
+                policy=policy,
+                checkpoint=ckpt,
+                rounds=ec.rounds,
+                seed=seed,
+                out_dir=out,
+                figures=False,
+                trajectories=False,
+                baseline="planner",
+                onboard_cfg=onboard,
+            )
+            row = {
+                "run": run,
+                "flight": flight,
+                "seed": seed,
+                **{k: rep.get(k) for k in KEYS},
+                "eval_s": round(time.perf_counter() - t0, 1),
+            }
             print(json.dumps(row), flush=True)
 
 

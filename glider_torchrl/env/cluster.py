@@ -20,6 +20,7 @@ of every pair (no separation, no collision), parked out of range in every neighb
 and flagged lost in the broadcast.
 Everything is tensor arithmetic over [B, N]: no Python loop over clusters or aircraft.
 """
+
 from __future__ import annotations
 
 import torch
@@ -43,9 +44,16 @@ SUBSTEPS = 1  # RK4 substeps per decision: the heading turns <= 0.09 rad per ste
 class GliderClusterEnv(EnvBase):
     batch_locked = True
 
-    def __init__(self, env: ScenarioConfig | dict | None = None, wind: WindConfig | dict | None = None,
-                 reward_cfg: RewardConfig | dict | None = None, device="cpu", seed: int | None = None,
-                 datalink: bool = False, lose: tuple[int, float] | None = None):
+    def __init__(
+        self,
+        env: ScenarioConfig | dict | None = None,
+        wind: WindConfig | dict | None = None,
+        reward_cfg: RewardConfig | dict | None = None,
+        device="cpu",
+        seed: int | None = None,
+        datalink: bool = False,
+        lose: tuple[int, float] | None = None,
+    ):
         """datalink: also emit ("agents", "datalink") (what the planner switch reads). lose: (k, t_s), k aircraft
         of each cluster, drawn per round from a generator of their own (the scenarios stay the seed's), are lost
         over the step that ends at or after t_s seconds."""
@@ -157,8 +165,10 @@ class GliderClusterEnv(EnvBase):
         B, N = self.batch_size[0], self.n_agents
         a = tensordict.get(ACTION)
         if a.shape != (B, N, 1):
-            raise ValueError(f"('agents', 'action') has shape {tuple(a.shape)}; expected {(B, N, 1)} "
-                             f"(clusters, agents, 1) with values in [-1, 1]")
+            raise ValueError(
+                f"('agents', 'action') has shape {tuple(a.shape)}; expected {(B, N, 1)} "
+                f"(clusters, agents, 1) with values in [-1, 1]"
+            )
         a = a.squeeze(-1).to(self.x.dtype).clamp(-1.0, 1.0)
         out, wind = self._advance(a, self._cached_wind())
         self._wind_cache = (wind_key(self.x, self.y, self.t, self.wind.version), wind)  # outside the compiled step
@@ -179,8 +189,19 @@ class GliderClusterEnv(EnvBase):
         t0 = (self.t.to(self.x.dtype) * c.dt).unsqueeze(-1)  # s, [B, 1]
         x0, y0 = self.x, self.y
         self.x, self.y, self.phi, self.r = dynamics.step(
-            self.x, self.y, self.phi, self.r, u, t0, c.dt, SUBSTEPS, c.v_xy, self.r_max, self.wind,
-            wind_start=wind_start)
+            self.x,
+            self.y,
+            self.phi,
+            self.r,
+            u,
+            t0,
+            c.dt,
+            SUBSTEPS,
+            c.v_xy,
+            self.r_max,
+            self.wind,
+            wind_start=wind_start,
+        )
         self.phi = dynamics.wrap_angle(self.phi)
         self.t = self.t + 1
         self.z = (c.z0 - c.v_z * c.dt * self.t.to(self.x.dtype)).clamp_min(0.0).unsqueeze(-1).expand(B, N).clone()
@@ -192,7 +213,9 @@ class GliderClusterEnv(EnvBase):
         r_u = reward.control_reward(a, self.a_prev)  # Eq. 7
         r_f = torch.where(done, reward.terminal_reward(dist_km, rc), torch.zeros_like(d))  # Eqs. 9-10
         sep, close = self._separation(x0, y0)
-        outside = ((self.x - 0.5 * c.space_x).abs() > 0.5 * c.space_x) | ((self.y - 0.5 * c.space_y).abs() > 0.5 * c.space_y)
+        outside = ((self.x - 0.5 * c.space_x).abs() > 0.5 * c.space_x) | (
+            (self.y - 0.5 * c.space_y).abs() > 0.5 * c.space_y
+        )
         outside = outside & ~self.lost
         r_a = reward.safety_penalty(sep < c.collision_radius, outside, rc)  # nearest closer than the radius
         self.min_sep = torch.minimum(self.min_sep, sep)
@@ -212,14 +235,20 @@ class GliderClusterEnv(EnvBase):
         return out
 
     def _pack(self, out: dict, with_reward: bool) -> TensorDictBase:
-        return pack(out, (self.batch_size[0], self.n_agents), self.device,
-                    self._neighbor_index if int(self.cfg.neighbors) > 0 else None, with_reward)
+        return pack(
+            out,
+            (self.batch_size[0], self.n_agents),
+            self.device,
+            self._neighbor_index if int(self.cfg.neighbors) > 0 else None,
+            with_reward,
+        )
 
     def _separation(self, x0=None, y0=None):
         """Nearest-neighbour distance [B, N] (m) and pairs inside the collision radius [N, B, N], over the
         step from (x0, y0) where given (`closest_pairs`); caches the current pair offsets for the observation."""
         self._rx, self._ry, self._pd, sep, close = closest_pairs(
-            self.x, self.y, self._diag_inf, self.cfg.collision_radius, x0, y0, self.lost if self.lose else None)
+            self.x, self.y, self._diag_inf, self.cfg.collision_radius, x0, y0, self.lost if self.lose else None
+        )
         return sep, close
 
     def _cached_wind(self):
@@ -235,11 +264,20 @@ class GliderClusterEnv(EnvBase):
     def _outputs(self, terms, dist_km, d, done, total=None, wind=None) -> dict:
         info = dict(terms)
         collisions = self.pair_hit.sum(0).to(d.dtype)  # other aircraft met so far
-        info.update(distance_km=dist_km, path_error_km=d, min_separation_km=self.min_sep / 1000.0,
-                    collisions=collisions, collided=(collisions > 0).to(d.dtype),
-                    out_of_area=self.out.to(d.dtype), lost=self.lost.to(d.dtype))
-        out = {"info": {k: v.unsqueeze(-1) for k, v in info.items()}, "done": done.unsqueeze(-1),
-               **self._observe(dist_km, wind)}
+        info.update(
+            distance_km=dist_km,
+            path_error_km=d,
+            min_separation_km=self.min_sep / 1000.0,
+            collisions=collisions,
+            collided=(collisions > 0).to(d.dtype),
+            out_of_area=self.out.to(d.dtype),
+            lost=self.lost.to(d.dtype),
+        )
+        out = {
+            "info": {k: v.unsqueeze(-1) for k, v in info.items()},
+            "done": done.unsqueeze(-1),
+            **self._observe(dist_km, wind),
+        }
         if total is not None:
             out["reward"] = total.unsqueeze(-1)
         return out
@@ -249,17 +287,32 @@ class GliderClusterEnv(EnvBase):
         wx, wy = self._wind_now() if wind is None else wind
         cphi, sphi = torch.cos(self.phi), torch.sin(self.phi)  # once per step, for every feature
         wcx, wcy = (wx, wy) if self.cfg.wind_estimate == "sensed" else self.wind_mean.unbind(0)  # the wind cue
-        s = dict(x=self.x, y=self.y, z=self.z, phi=self.phi, r=self.r, xf=self.xf, yf=self.yf, a_prev=self.a_prev,
-                 wcx=wcx, wcy=wcy, cphi=cphi, sphi=sphi, gvx=self.cfg.v_xy * cphi + wx, gvy=self.cfg.v_xy * sphi + wy,
-                 dist_km=dist_km)
+        s = dict(
+            x=self.x,
+            y=self.y,
+            z=self.z,
+            phi=self.phi,
+            r=self.r,
+            xf=self.xf,
+            yf=self.yf,
+            a_prev=self.a_prev,
+            wcx=wcx,
+            wcy=wcy,
+            cphi=cphi,
+            sphi=sphi,
+            gvx=self.cfg.v_xy * cphi + wx,
+            gvy=self.cfg.v_xy * sphi + wy,
+            dist_km=dist_km,
+        )
         pairs = dict(rx=self._rx, ry=self._ry, pd=self._pd, slot=self._slot)
         obs, self._neighbor_index = observation.encode(self.cfg, s, pairs, self.r_max)
         out = {"observation": obs}
         if self.datalink is not None:
             out["datalink"] = observation.encode_datalink(self.cfg, s, pairs, self.r_max)
         if self.mission is not None:
-            out["mission"] = observation.encode_mission(self.cfg, dict(
-                s, lost=self.lost, target=self.target_index, targets=self.targets, values=self.values))
+            out["mission"] = observation.encode_mission(
+                self.cfg, dict(s, lost=self.lost, target=self.target_index, targets=self.targets, values=self.values)
+            )
         return out
 
     def retarget(self, index: torch.Tensor) -> TensorDictBase:
@@ -281,8 +334,9 @@ class GliderClusterEnv(EnvBase):
             self.recording.retarget(self)
         agents = self._observe(dist_km, self._cached_wind())
         agents.update({"neighbor_index": self._neighbor_index} if int(self.cfg.neighbors) > 0 else {})
-        agents["info"] = TensorDict({"distance_km": dist_km.unsqueeze(-1), "path_error_km": d.unsqueeze(-1)},
-                                    batch_size=(B, N))
+        agents["info"] = TensorDict(
+            {"distance_km": dist_km.unsqueeze(-1), "path_error_km": d.unsqueeze(-1)}, batch_size=(B, N)
+        )
         return TensorDict({AGENTS: TensorDict(agents, batch_size=(B, N))}, batch_size=(B,), device=self.device)
 
     def trajectory(self) -> dict:

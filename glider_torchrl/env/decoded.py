@@ -7,6 +7,7 @@ safety.Geofence) and the classical planner read it instead of decoding the obser
     ("agents", "link")  [B, N]  the datalink's tracks (Layout.tracks) [B, N, k, ...], with gv (env with datalink)
     ("agents", "seen")  [B, N]  the observation's neighbour slots (Layout.tracks), with gv (env.neighbors > 0)
 """
+
 from __future__ import annotations
 
 import torch
@@ -70,5 +71,7 @@ class Decode(Transform):
         for key, fields in self._decoded(TensorDict(example, batch_size=obs.shape[:-1])).items():
             observation_spec[key] = Composite(
                 {k: Unbounded(shape=v.shape, dtype=v.dtype, device=obs.device) for k, v in fields.items()},
-                shape=obs.shape[:-1], device=obs.device)
+                shape=obs.shape[:-1],
+                device=obs.device,
+            )
         return observation_spec

@@ -3,12 +3,12 @@
 A rollout TensorDict has shape [B, T] (B clusters, T = t_f/dt decisions). The terminal miss
 D_f (Eq. 9, km) of each aircraft is its distance to target at the last step.
 """
+
 from __future__ import annotations
 
-import math
-
+import numpy as np
 import torch
-from scipy.stats import binomtest
+from scipy.stats import bootstrap
 from tensordict import TensorDictBase
 
 from ..keys import DONE, INFO
@@ -26,24 +26,50 @@ def terminal_info(rollout: TensorDictBase) -> dict:
         "out_of_area": info["out_of_area"].squeeze(-1),
         "min_separation_km": info["min_separation_km"].squeeze(-1),
         # the aircraft lost in flight (events.lose_aircraft); none in a rollout that carries no flag
-        "lost": (info["lost"].squeeze(-1) > 0.5) if "lost" in info.keys() else
-        torch.zeros(info["distance_km"].shape[:-1], dtype=torch.bool, device=info.device),
+        "lost": (info["lost"].squeeze(-1) > 0.5)
+        if "lost" in info.keys()
+        else torch.zeros(info["distance_km"].shape[:-1], dtype=torch.bool, device=info.device),
     }
 
 
 TAIL_KM = 1.0  # km: a miss beyond it is the tail of the distribution (the body is the rest)
 
 
-def hit_rate_ci95(hits: int, n: int) -> list[float]:
-    """The hit rate's 95% Wilson score interval (scipy's; nan for no aircraft)."""
-    if n == 0:
+BOOTSTRAP_RESAMPLES = 2000  # resampled draws of the rounds: the interval's ends move by well under its width's 1%
+
+
+def round_ci95(values: torch.Tensor, counted: torch.Tensor | None = None) -> list[float]:
+    """The 95% interval of the mean of `values` [B, N] over the counted aircraft, resampling whole rounds: a
+    round's aircraft share wind and neighbours, so they are not independent draws (scipy.stats.bootstrap, BCa,
+    fixed seed). nan for fewer than 2 rounds."""
+    counted = torch.ones_like(values, dtype=torch.bool) if counted is None else counted
+    if values.shape[0] < 2:
         return [float("nan"), float("nan")]
-    ci = binomtest(int(hits), int(n)).proportion_ci(confidence_level=0.95, method="wilson")
+    sums = torch.where(counted, values.double(), 0.0).sum(-1).cpu().numpy()
+    counts = counted.sum(-1).double().cpu().numpy()
+    if np.ptp(sums / np.maximum(counts, 1)) == 0:  # every round alike: the interval is the point
+        return [float(sums.sum() / counts.sum())] * 2
+    ci = bootstrap(
+        (sums, counts),
+        lambda s, c, axis: s.sum(axis) / c.sum(axis),
+        paired=True,
+        vectorized=True,
+        n_resamples=BOOTSTRAP_RESAMPLES,
+        confidence_level=0.95,
+        method="BCa",
+        random_state=0,
+    ).confidence_interval
     return [float(ci.low), float(ci.high)]
 
 
-def summarize(miss_km: torch.Tensor, collisions: torch.Tensor, out_of_area: torch.Tensor,
-              min_separation_km: torch.Tensor, hit_km: float = 5.0, lost: torch.Tensor | None = None) -> dict:
+def summarize(
+    miss_km: torch.Tensor,
+    collisions: torch.Tensor,
+    out_of_area: torch.Tensor,
+    min_separation_km: torch.Tensor,
+    hit_km: float = 5.0,
+    lost: torch.Tensor | None = None,
+) -> dict:
     """The paper's table and more, from per-aircraft terminal values [B, N].
 
     collisions: per aircraft, the number of other aircraft it came within the collision radius of;
@@ -54,8 +80,7 @@ def summarize(miss_km: torch.Tensor, collisions: torch.Tensor, out_of_area: torc
     n = m.numel()
     hits = float((m <= hit_km).sum())
     mean = float(m.mean())
-    std = float(m.std()) if n > 1 else 0.0
-    half = 1.96 * std / math.sqrt(n) if n > 1 else float("nan")
+    counted = torch.ones_like(miss_km, dtype=torch.bool) if lost is None else ~lost
     tail = m > TAIL_KM
     return {
         "rounds": int(miss_km.shape[0]),
@@ -79,13 +104,19 @@ def summarize(miss_km: torch.Tensor, collisions: torch.Tensor, out_of_area: torc
         "closest_approach_p5_km": float(torch.quantile(min_separation_km.reshape(-1).double(), 0.05)),
         "closest_approach_median_km": float(min_separation_km.reshape(-1).double().median()),
         "out_of_area": int(out_of_area.sum()),
-        "mean_miss_km_ci95": [mean - half, mean + half],
-        "hit_rate_ci95": hit_rate_ci95(hits, n),
+        "mean_miss_km_ci95": round_ci95(miss_km, counted),
+        "hit_rate_ci95": round_ci95((miss_km <= hit_km).double(), counted),
     }
 
 
-def mission_summary(position: torch.Tensor, lost: torch.Tensor, targets: torch.Tensor, values: torch.Tensor,
-                    index: torch.Tensor, hit_km: float = 5.0) -> dict:
+def mission_summary(
+    position: torch.Tensor,
+    lost: torch.Tensor,
+    targets: torch.Tensor,
+    values: torch.Tensor,
+    index: torch.Tensor,
+    hit_km: float = 5.0,
+) -> dict:
     """The mission's figures at t_f from the aircraft's final positions [B, N, 2] (m), which were lost [B, N],
     the target set [B, M, 2] (m) and its values [B, M], and the set member each aircraft flew to [B, N]:
 
@@ -99,11 +130,13 @@ def mission_summary(position: torch.Tensor, lost: torch.Tensor, targets: torch.T
     covered = torch.zeros_like(values).scatter_add(-1, index, alive.to(values.dtype)) > 0
     own = d.gather(-1, index.unsqueeze(-1)).squeeze(-1)[alive]
     total = float(values.sum())
-    return {"mission_success": float(reached.double().mean()),
-            "value_success": float((values * reached).sum()) / total,
-            "value_uncovered": float((values * ~covered).sum()) / total,
-            "covered_mean_miss_km": float(own.double().mean()) if own.numel() else float("nan"),
-            "lost_aircraft": int(lost.sum())}
+    return {
+        "mission_success": float(reached.double().mean()),
+        "value_success": float((values * reached).sum()) / total,
+        "value_uncovered": float((values * ~covered).sum()) / total,
+        "covered_mean_miss_km": float(own.double().mean()) if own.numel() else float("nan"),
+        "lost_aircraft": int(lost.sum()),
+    }
 
 
 def control_effort(rollout: TensorDictBase) -> float:

@@ -13,6 +13,7 @@ Two keys come out of the env for each aircraft:
 All are built here from the cluster's state (`encode`, `encode_datalink`) and read back here in SI
 units (`Layout.own_state`, `Layout.tracks`): the scales below are written once.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -66,11 +67,15 @@ class Layout:
         and the wind wx, wy (m/s: the wind cue, env.wind_estimate, else ground velocity less air velocity)."""
         c, v = self.cfg, self.cfg.v_xy
         pos, hd, tgt = self.get(obs, "position_xyz"), self.get(obs, "heading_cos_sin"), self.get(obs, "target_xy")
-        st = dict(x=(pos[..., 0] + 1) * 0.5 * c.space_x, y=(pos[..., 1] + 1) * 0.5 * c.space_y,
-                  phi=torch.atan2(hd[..., 1], hd[..., 0]),
-                  xf=(tgt[..., 0] + 1) * 0.5 * c.space_x, yf=(tgt[..., 1] + 1) * 0.5 * c.space_y,
-                  r=self.get(obs, "yaw_rate")[..., 0] * c.yaw_rate_max,
-                  t_go=(self.get(obs, "time_to_go")[..., 0] * c.t_f).clamp_min(0.0))
+        st = dict(
+            x=(pos[..., 0] + 1) * 0.5 * c.space_x,
+            y=(pos[..., 1] + 1) * 0.5 * c.space_y,
+            phi=torch.atan2(hd[..., 1], hd[..., 0]),
+            xf=(tgt[..., 0] + 1) * 0.5 * c.space_x,
+            yf=(tgt[..., 1] + 1) * 0.5 * c.space_y,
+            r=self.get(obs, "yaw_rate")[..., 0] * c.yaw_rate_max,
+            t_go=(self.get(obs, "time_to_go")[..., 0] * c.t_f).clamp_min(0.0),
+        )
         if "wind_cue" in self:
             w = self.get(obs, "wind_cue") * WIND_SCALE
             st["wx"], st["wy"] = w[..., 0], w[..., 1]
@@ -88,24 +93,35 @@ class Layout:
         [..., k, 2], yaw_rate (rad/s) [..., k]; with the intent blocks also target (m, world frame)
         [..., k, 2] and precedes [..., k] (1 where the neighbour's callsign comes first)."""
         c, k = self.cfg, self.k
-        out = dict(rel=self.get(x, "neighbor_rel_pos").unflatten(-1, (k, 2)) * c.neighbor_scale,
-                   relv=self.get(x, "neighbor_rel_vel").unflatten(-1, (k, 2)) * c.v_xy,
-                   yaw_rate=self.get(x, "neighbor_yaw_rate") * c.yaw_rate_max)
+        out = dict(
+            rel=self.get(x, "neighbor_rel_pos").unflatten(-1, (k, 2)) * c.neighbor_scale,
+            relv=self.get(x, "neighbor_rel_vel").unflatten(-1, (k, 2)) * c.v_xy,
+            yaw_rate=self.get(x, "neighbor_yaw_rate") * c.yaw_rate_max,
+        )
         if "neighbor_target_xy" in self:
             t = self.get(x, "neighbor_target_xy").unflatten(-1, (k, 2))
             out["target"] = torch.stack([(t[..., 0] + 1) * 0.5 * c.space_x, (t[..., 1] + 1) * 0.5 * c.space_y], -1)
             out["precedes"] = self.get(x, "neighbor_precedes")
         return out
 
-
     def mission(self, x: torch.Tensor) -> dict:
         """The mission broadcast (mission_layout) in SI units: x, y (m), phi (rad), the wind cue each has wx, wy
-        (m/s), lost (bool), target (index) [..., N] of every aircraft in callsign order; tx, ty (m), value [..., M] of the target set; t_go (s) [...]."""
+        (m/s), lost (bool), target (index) [..., N] of every aircraft in callsign order; tx, ty (m), value [..., M]
+        of the target set; t_go (s) [...]."""
         g = lambda n: self.get(x, n)  # noqa: E731
-        return dict(x=g("cluster_x"), y=g("cluster_y"), phi=g("cluster_heading"), wx=g("cluster_wind_x"),
-                    wy=g("cluster_wind_y"), lost=g("cluster_lost") > 0.5,
-                    target=g("cluster_target").round().long(), tx=g("set_x"), ty=g("set_y"), value=g("set_value"),
-                    t_go=g("time_to_go")[..., 0])
+        return dict(
+            x=g("cluster_x"),
+            y=g("cluster_y"),
+            phi=g("cluster_heading"),
+            wx=g("cluster_wind_x"),
+            wy=g("cluster_wind_y"),
+            lost=g("cluster_lost") > 0.5,
+            target=g("cluster_target").round().long(),
+            tx=g("set_x"),
+            ty=g("set_y"),
+            value=g("set_value"),
+            t_go=g("time_to_go")[..., 0],
+        )
 
 
 def layout_signature(entries) -> str:
@@ -115,9 +131,18 @@ def layout_signature(entries) -> str:
 def observation_layout(cfg: ScenarioConfig) -> Layout:
     """What each aircraft senses: its own state, the wind cue, the arcs, its k nearest neighbours."""
     entries = [
-        ("position_xyz", 3), ("heading_cos_sin", 2), ("v_z", 1), ("target_xy", 2), ("yaw_rate", 1),
-        ("ground_velocity", 2), ("target_body", 2), ("distance", 1), ("los_cos_sin", 2),
-        ("range_excess", 1), ("time_to_go", 1), ("previous_action", 1),
+        ("position_xyz", 3),
+        ("heading_cos_sin", 2),
+        ("v_z", 1),
+        ("target_xy", 2),
+        ("yaw_rate", 1),
+        ("ground_velocity", 2),
+        ("target_body", 2),
+        ("distance", 1),
+        ("los_cos_sin", 2),
+        ("range_excess", 1),
+        ("time_to_go", 1),
+        ("previous_action", 1),
     ]
     if cfg.wind_cue:
         entries += [("wind_cue", 2), ("aim_body", 2), ("aim_excess", 1)]
@@ -136,14 +161,33 @@ def datalink_layout(cfg: ScenarioConfig) -> Layout:
 def mission_layout(cfg: ScenarioConfig) -> Layout:
     """The mission broadcast: every aircraft's world state and target in callsign order, the target set."""
     n = int(cfg.agents)
-    return Layout([("cluster_x", n), ("cluster_y", n), ("cluster_heading", n), ("cluster_wind_x", n),
-                   ("cluster_wind_y", n), ("cluster_lost", n), ("cluster_target", n), ("set_x", n), ("set_y", n), ("set_value", n), ("time_to_go", 1)], cfg)
+    return Layout(
+        [
+            ("cluster_x", n),
+            ("cluster_y", n),
+            ("cluster_heading", n),
+            ("cluster_wind_x", n),
+            ("cluster_wind_y", n),
+            ("cluster_lost", n),
+            ("cluster_target", n),
+            ("set_x", n),
+            ("set_y", n),
+            ("set_value", n),
+            ("time_to_go", 1),
+        ],
+        cfg,
+    )
 
 
 def _track_entries(k: int) -> list:
     if k <= 0:
         return []
-    return [("neighbor_rel_pos", 2 * k), ("neighbor_rel_vel", 2 * k), ("neighbor_distance", k), ("neighbor_yaw_rate", k)]
+    return [
+        ("neighbor_rel_pos", 2 * k),
+        ("neighbor_rel_vel", 2 * k),
+        ("neighbor_distance", k),
+        ("neighbor_yaw_rate", k),
+    ]
 
 
 # ---------------------------------------------------------------------- encoders
@@ -186,8 +230,12 @@ def _track_blocks(cfg, s: dict, pairs: dict, k: int, r_max: float, intent: bool)
     inv = 1.0 / cfg.neighbor_scale
     bx, by = (cphi * rx + sphi * ry) * inv, (cphi * ry - sphi * rx) * inv  # body frame
     bvx, bvy = (cphi * rvx + sphi * rvy) / v, (cphi * rvy - sphi * rvx) / v
-    blocks = [torch.stack([bx, by], 1).reshape(2 * k, B, N), torch.stack([bvx, bvy], 1).reshape(2 * k, B, N),
-              nd * inv, r_j / r_max]
+    blocks = [
+        torch.stack([bx, by], 1).reshape(2 * k, B, N),
+        torch.stack([bvx, bvy], 1).reshape(2 * k, B, N),
+        nd * inv,
+        r_j / r_max,
+    ]
     if intent:
         tgt = torch.stack([theirs(s["xf"] / cfg.space_x * 2 - 1), theirs(s["yf"] / cfg.space_y * 2 - 1)], 1)
         # whether the neighbour's callsign (aircraft index) comes before this aircraft's: an order both
@@ -213,19 +261,38 @@ def encode(cfg: ScenarioConfig, s: dict, pairs: dict, r_max: float):
     dx, dy = s["xf"] - x, s["yf"] - y
     dist = s["dist_km"] * 1000.0
     los = torch.atan2(dy, dx) - phi
-    f = [x / cfg.space_x * 2 - 1, y / cfg.space_y * 2 - 1, z / cfg.z0,
-         cphi, sphi, torch.full_like(x, cfg.v_z / v),
-         s["xf"] / cfg.space_x * 2 - 1, s["yf"] / cfg.space_y * 2 - 1, r / r_max,
-         gvx / v, gvy / v,
-         (cphi * dx + sphi * dy) / total, (-sphi * dx + cphi * dy) / total,  # target in the body frame
-         dist / total, torch.cos(los), torch.sin(los),
-         (path_left - dist) / EXCESS_SCALE, t_go / cfg.t_f, s["a_prev"]]
+    f = [
+        x / cfg.space_x * 2 - 1,
+        y / cfg.space_y * 2 - 1,
+        z / cfg.z0,
+        cphi,
+        sphi,
+        torch.full_like(x, cfg.v_z / v),
+        s["xf"] / cfg.space_x * 2 - 1,
+        s["yf"] / cfg.space_y * 2 - 1,
+        r / r_max,
+        gvx / v,
+        gvy / v,
+        (cphi * dx + sphi * dy) / total,
+        (-sphi * dx + cphi * dy) / total,  # target in the body frame
+        dist / total,
+        torch.cos(los),
+        torch.sin(los),
+        (path_left - dist) / EXCESS_SCALE,
+        t_go / cfg.t_f,
+        s["a_prev"],
+    ]
     ex, ey = s["wcx"], s["wcy"]  # m/s, the wind cue (env.wind_estimate)
     ax, ay = dx - ex * t_go, dy - ey * t_go  # m, aim point that cancels the estimated drift
     aim = torch.hypot(ax, ay)
     if cfg.wind_cue:
-        f += [ex / WIND_SCALE, ey / WIND_SCALE, (cphi * ax + sphi * ay) / total, (-sphi * ax + cphi * ay) / total,
-              (path_left - aim) / EXCESS_SCALE]
+        f += [
+            ex / WIND_SCALE,
+            ey / WIND_SCALE,
+            (cphi * ax + sphi * ay) / total,
+            (-sphi * ax + cphi * ay) / total,
+            (path_left - aim) / EXCESS_SCALE,
+        ]
     if cfg.arc_features:
         # the two circular arcs of length path_left that end at the aim point (they burn the range excess
         # exactly; dynamics.arc_half_angle): heading error to the one leaving the line of sight on the left
@@ -267,6 +334,20 @@ def encode_mission(cfg: ScenarioConfig, s: dict) -> torch.Tensor:
     target (index) [B, N]; targets [B, M, 2] (m), values [B, M]; z (m) [B, N]."""
     B, N = s["x"].shape
     wx, wy = s["wcx"], s["wcy"]  # m/s, the wind cue (env.wind_estimate)
-    row = torch.cat([s["x"], s["y"], s["phi"], wx, wy, s["lost"].to(s["x"].dtype), s["target"].to(s["x"].dtype),
-                     s["targets"][..., 0], s["targets"][..., 1], s["values"], s["z"][:, :1] / cfg.v_z], -1)
+    row = torch.cat(
+        [
+            s["x"],
+            s["y"],
+            s["phi"],
+            wx,
+            wy,
+            s["lost"].to(s["x"].dtype),
+            s["target"].to(s["x"].dtype),
+            s["targets"][..., 0],
+            s["targets"][..., 1],
+            s["values"],
+            s["z"][:, :1] / cfg.v_z,
+        ],
+        -1,
+    )
     return row.unsqueeze(1).expand(B, N, row.shape[-1]).clone()

@@ -1,5 +1,6 @@
 """The batched tensor parts of the env: its keys and specs, the pair geometry of every cluster, the reset mask,
 the packing of its outputs, and the compile of its step."""
+
 from __future__ import annotations
 
 import warnings
@@ -45,8 +46,10 @@ def loss_event(lose, n: int, t_f: float):
         return None
     k, t = int(lose[0]), float(lose[1])
     if not (1 <= k < n and 0 <= t < t_f):
-        raise ConfigError(f"events.lose_aircraft={k}@{t:g} is invalid: allowed range is 1 <= k < agents={n} aircraft, "
-                         f"0 <= t < t_f={t_f:g} s")
+        raise ConfigError(
+            f"events.lose_aircraft={k}@{t:g} is invalid: allowed range is 1 <= k < agents={n} aircraft, "
+            f"0 <= t < t_f={t_f:g} s"
+        )
     return k, t
 
 
@@ -62,11 +65,19 @@ def make_specs(B: int, N: int, obs_dim: int, k: int, datalink, dev, mission=None
         agents["mission"] = Unbounded(shape=(B, N, mission.width), device=dev)
     group = lambda **v: Composite(agents=Composite(**v, shape=(B, N), device=dev), shape=(B,), device=dev)  # noqa: E731
     flag = lambda *s: Categorical(2, shape=s, dtype=torch.bool, device=dev)  # noqa: E731
-    done = Composite(done=flag(B, 1), terminated=flag(B, 1),
-                     agents=Composite(done=flag(B, N, 1), terminated=flag(B, N, 1), shape=(B, N), device=dev),
-                     shape=(B,), device=dev)
-    return (group(**agents), group(action=Bounded(-1.0, 1.0, shape=(B, N, 1), device=dev)),
-            group(reward=Unbounded(shape=(B, N, 1), device=dev)), done)
+    done = Composite(
+        done=flag(B, 1),
+        terminated=flag(B, 1),
+        agents=Composite(done=flag(B, N, 1), terminated=flag(B, N, 1), shape=(B, N), device=dev),
+        shape=(B,),
+        device=dev,
+    )
+    return (
+        group(**agents),
+        group(action=Bounded(-1.0, 1.0, shape=(B, N, 1), device=dev)),
+        group(reward=Unbounded(shape=(B, N, 1), device=dev)),
+        done,
+    )
 
 
 def reset_mask(tensordict: TensorDictBase | None, batch: int, device) -> torch.Tensor:
@@ -90,8 +101,11 @@ def compile_step(step, *args):
     try:
         return compiled(*args), compiled
     except Exception as e:  # noqa: BLE001  (any backend failure: missing compiler, unsupported op)
-        warnings.warn(f"env.compile=true but torch.compile failed ({type(e).__name__}: {e}); "
-                      f"stepping in eager mode", RuntimeWarning, stacklevel=4)
+        warnings.warn(
+            f"env.compile=true but torch.compile failed ({type(e).__name__}: {e}); stepping in eager mode",
+            RuntimeWarning,
+            stacklevel=4,
+        )
         return step(*args), step
 
 
@@ -104,8 +118,12 @@ def pack(out: dict, batch: tuple, device, neighbor_index=None, with_reward: bool
     """The env's outputs (GliderClusterEnv._outputs) as its agent-grouped TensorDict; batch = (B, N)."""
     B, N = batch
     done = out["done"]
-    agents = {"observation": out["observation"], "info": TensorDict(out["info"], batch_size=(B, N)),
-              "done": done.clone(), "terminated": done.clone()}
+    agents = {
+        "observation": out["observation"],
+        "info": TensorDict(out["info"], batch_size=(B, N)),
+        "done": done.clone(),
+        "terminated": done.clone(),
+    }
     if neighbor_index is not None:
         agents["neighbor_index"] = neighbor_index
     for key in ("datalink", "mission"):
@@ -114,5 +132,8 @@ def pack(out: dict, batch: tuple, device, neighbor_index=None, with_reward: bool
     if with_reward:
         agents["reward"] = out["reward"]
     root_done = done.all(-2)
-    return TensorDict({AGENTS: TensorDict(agents, batch_size=(B, N)), "done": root_done,
-                       "terminated": root_done.clone()}, batch_size=(B,), device=device)
+    return TensorDict(
+        {AGENTS: TensorDict(agents, batch_size=(B, N)), "done": root_done, "terminated": root_done.clone()},
+        batch_size=(B,),
+        device=device,
+    )

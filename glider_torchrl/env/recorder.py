@@ -1,4 +1,5 @@
 """Whole trajectories of every cluster (env.record=true): the env's state after each reset and decision."""
+
 from __future__ import annotations
 
 import torch
@@ -11,10 +12,17 @@ class Recorder:
     def add(self, env, a: torch.Tensor, wind) -> None:
         """The state of `env` (a GliderClusterEnv) now; a: the action that led to it; wind: (wx, wy) there (m/s)."""
         wx, wy = wind
-        self.steps.append({
-            "position": torch.stack([env.x, env.y, env.z], -1).cpu(), "heading": env.phi.cpu(),
-            "yaw_rate": env.r.cpu(), "action": a.cpu(), "wind": torch.stack([wx, wy], -1).cpu(),
-            "assigned_target": torch.stack([env.xf, env.yf], -1).cpu(), "lost": env.lost.cpu()})
+        self.steps.append(
+            {
+                "position": torch.stack([env.x, env.y, env.z], -1).cpu(),
+                "heading": env.phi.cpu(),
+                "yaw_rate": env.r.cpu(),
+                "action": a.cpu(),
+                "wind": torch.stack([wx, wy], -1).cpu(),
+                "assigned_target": torch.stack([env.xf, env.yf], -1).cpu(),
+                "lost": env.lost.cpu(),
+            }
+        )
 
     def retarget(self, env) -> None:
         """The state just recorded is flown on to the targets `env` now holds."""

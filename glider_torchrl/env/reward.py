@@ -4,6 +4,7 @@ Distances enter in km as in the paper; positions and speeds are in m and m/s. Th
 elementwise on tensors of any shape. The defaults are the project's recipe (`reward=dense`);
 `reward=paper` (conf/reward/paper.yaml) sets Eq. 6 and Eq. 10 back to the constants as printed.
 """
+
 from __future__ import annotations
 
 import math
@@ -45,8 +46,13 @@ class RewardConfig:
             check(math.isfinite(v), p + f, v, "a finite number")
         # Eq. 10 must fall with the miss: a miss (M) may never pay more than the worst hit, K - terminal_gain hit_km
         worst_hit = self.K - self.terminal_gain * self.hit_km
-        check(self.M <= worst_hit, p + "M", self.M, f"<= reward.K - reward.terminal_gain x reward.hit_km = {worst_hit:g} "
-              f"(a miss must not pay more than the worst hit)")
+        check(
+            self.M <= worst_hit,
+            p + "M",
+            self.M,
+            f"<= reward.K - reward.terminal_gain x reward.hit_km = {worst_hit:g} "
+            f"(a miss must not pay more than the worst hit)",
+        )
         return self
 
 

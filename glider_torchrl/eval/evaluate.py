@@ -4,6 +4,7 @@ Only the actors are rebuilt, from `actors.pt`; each aircraft's action comes from
 observation, through the flight stack (planner switch, separation layer, then geofence) the checkpoint was trained
 to fly with. Every policy flies the same scenarios (same seed, one cluster per round).
 """
+
 from __future__ import annotations
 
 import json
@@ -19,7 +20,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from ..env.cluster import GliderClusterEnv
 from ..env.decoded import Decode
-from ..env.metrics import action_effort, mission_summary, summarize, terminal_info
+from ..env.metrics import action_effort, mission_summary, round_ci95, summarize, terminal_info
 from ..guidance.conflict_map import ConflictMap
 from ..guidance.policy import BASELINES, baseline_policy
 from ..keys import DATALINK, FENCE, LATCH, MAP, OBS, RETARGETED, SEPARATED, SWITCH_ACTIVE
@@ -36,21 +37,28 @@ def check_compatible(payload: dict, env, source: str) -> None:
         spec = env.observation_spec
         have = int(spec[MAP].shape[-1]) if MAP in spec.keys(True) else 0
         if have != plans:
-            raise CheckpointError(f"{source}: its actors read a conflict map {plans} wide; this flight stack gives "
-                                  f"{have}")
+            raise CheckpointError(
+                f"{source}: its actors read a conflict map {plans} wide; this flight stack gives {have}"
+            )
     env = getattr(env, "base_env", env)
     n = payload["actor"]["n_agents"]
     if n != env.n_agents:  # load_actors(agents=...) rebuilds shared actors at the env's size
-        raise CheckpointError(f"{source}: its actors were built for agents={n}, but the evaluation has "
-                              f"agents={env.n_agents}; load them with load_actors(..., agents={env.n_agents})")
+        raise CheckpointError(
+            f"{source}: its actors were built for agents={n}, but the evaluation has "
+            f"agents={env.n_agents}; load them with load_actors(..., agents={env.n_agents})"
+        )
     if payload.get("layout_signature") != env.layout.signature():
         trained = (payload.get("env") or {}).get("wind_estimate")
         if payload.get("layout") == env.layout.to_list() and trained != env.cfg.wind_estimate:
-            raise CheckpointError(f"{source} was trained on the wind cue env.wind_estimate={trained}; this env's is "
-                                  f"{env.cfg.wind_estimate}: fly it with env.wind_estimate={trained}")
+            raise CheckpointError(
+                f"{source} was trained on the wind cue env.wind_estimate={trained}; this env's is "
+                f"{env.cfg.wind_estimate}: fly it with env.wind_estimate={trained}"
+            )
         raise CheckpointError(
             f"{source} was trained on another observation layout ({payload.get('layout')}) than this env's "
-            f"({env.layout.to_list()}); match env.neighbors/env.wind_cue/env.wind_estimate/env.arc_features to the training config")
+            f"({env.layout.to_list()}); match env.neighbors/env.wind_cue/env.wind_estimate/env.arc_features to the "
+            f"training config"
+        )
 
 
 @torch.no_grad()
@@ -60,11 +68,15 @@ def decision_latency_ms(policy, env: TransformedEnv, repeats: int = 200) -> floa
     `env` (its transforms' inverse pass)."""
     base = env.base_env
     N = base.n_agents
-    td = TensorDict({OBS: torch.randn(1, N, base.obs_dim), LATCH: torch.zeros(1, N, 1, dtype=torch.bool)}, batch_size=[1])
+    td = TensorDict(
+        {OBS: torch.randn(1, N, base.obs_dim), LATCH: torch.zeros(1, N, 1, dtype=torch.bool)}, batch_size=[1]
+    )
     if base.datalink is not None:
         td.set(DATALINK, torch.randn(1, N, base.datalink.width))
 
-    features = [t for t in getattr(env.transform, "transforms", [env.transform]) if isinstance(t, (Decode, ConflictMap))]
+    features = [
+        t for t in getattr(env.transform, "transforms", [env.transform]) if isinstance(t, (Decode, ConflictMap))
+    ]
 
     def decide(x):
         for t in features:  # the decoded view and the features the actors read, computed onboard before they act
@@ -96,8 +108,16 @@ def fly(env: TransformedEnv, policy, seed: int) -> tuple[dict, dict]:
     metrics = summarize(**terminal, hit_km=hit_km)
     metrics.update(action_effort(traj["action"][1:]))  # after the reset's entry: one row per decision
     metrics["density_per_1000km2"] = env.base_env.cfg.density
-    metrics.update(mission_summary(traj["position"][-1, ..., :2], traj["lost"][-1], traj["target_set"],
-                                   traj["target_values"], traj["target_index"], hit_km))
+    metrics.update(
+        mission_summary(
+            traj["position"][-1, ..., :2],
+            traj["lost"][-1],
+            traj["target_set"],
+            traj["target_values"],
+            traj["target_index"],
+            hit_km,
+        )
+    )
     if RETARGETED in td["next"].keys(True):  # in-flight reallocations (env.assignment=dynamic)
         flags = td.get(("next",) + RETARGETED).squeeze(-1)  # [B, T, N]
         metrics["reassignments_per_round"] = float(flags.any(-1).sum()) / flags.shape[0]
@@ -129,35 +149,68 @@ def exported_flight(path: Path, scn: ScenarioConfig, wind_cfg, reward_cfg, seed:
 
     run, meta = load_step(path)
     if scn.assignment != "preassigned":
-        raise CheckpointError(f"onboard_step={path}: the onboard step flies the preassigned targets; env.assignment="
-                              f"{scn.assignment} needs the eager flight stack")
+        raise CheckpointError(
+            f"onboard_step={path}: the onboard step flies the preassigned targets; env.assignment="
+            f"{scn.assignment} needs the eager flight stack"
+        )
     base = GliderClusterEnv(scn, wind_cfg, reward_cfg, seed=seed, datalink=True, lose=lose)
     if meta.get("layout_signature") != base.layout.signature():
-        raise CheckpointError(f"onboard_step={path} was exported for another observation layout "
-                              f"({meta.get('observation_layout')}) than this env's ({base.layout.to_list()})")
+        raise CheckpointError(
+            f"onboard_step={path} was exported for another observation layout "
+            f"({meta.get('observation_layout')}) than this env's ({base.layout.to_list()})"
+        )
     link = next(i for i in json.loads(meta["inputs"]) if i["name"] == "datalink")
     if link["shape"][-1] != base.datalink.width:
-        raise CheckpointError(f"onboard_step={path} was exported for a datalink {link['shape'][-1]} wide (a cluster of "
-                              f"{json.loads(meta['scenario'])['agents']}); agents={scn.agents} gives "
-                              f"{base.datalink.width}: it flies clusters of its own size")
+        raise CheckpointError(
+            f"onboard_step={path} was exported for a datalink {link['shape'][-1]} wide (a cluster of "
+            f"{json.loads(meta['scenario'])['agents']}); agents={scn.agents} gives "
+            f"{base.datalink.width}: it flies clusters of its own size"
+        )
     env = TransformedEnv(base, ExportedStep(run))
-    fill = TensorDictModule(lambda obs: torch.zeros(obs.shape[:-1] + (1,), dtype=obs.dtype), in_keys=[OBS],
-                            out_keys=[ACTION])
-    return env, fill, {"checkpoint": meta.get("source"), "onboard_step": str(path), "algo": meta.get("algo"),
-                       "trained_episodes": meta.get("episodes"), "onboard_layers": True}
+    fill = TensorDictModule(
+        lambda obs: torch.zeros(obs.shape[:-1] + (1,), dtype=obs.dtype), in_keys=[OBS], out_keys=[ACTION]
+    )
+    return (
+        env,
+        fill,
+        {
+            "checkpoint": meta.get("source"),
+            "onboard_step": str(path),
+            "algo": meta.get("algo"),
+            "trained_episodes": meta.get("episodes"),
+            "onboard_layers": True,
+        },
+    )
 
 
-BASELINE_LABELS = {"planner": "classical planner: range-excess law, shared intent to t_f, pass sense, 1 km",
-                   "broadcast": "classical planner, planning again on the broadcast plans of the neighbours before it",
-                   "law": "range-excess law on the observation (3 nearest neighbours), no intent",
-                   "dense": "classical planner, with the 0.6 km separation layer as its only reflex"}
+BASELINE_LABELS = {
+    "planner": "classical planner: range-excess law, shared intent to t_f, pass sense, 1 km",
+    "broadcast": "classical planner, planning again on the broadcast plans of the neighbours before it",
+    "law": "range-excess law on the observation (3 nearest neighbours), no intent",
+    "dense": "classical planner, with the 0.6 km separation layer as its only reflex",
+}
 
 
-def evaluate(env_cfg, wind_cfg: WindConfig, reward_cfg, *, policy: str, checkpoint, rounds: int, seed: int,
-             out_dir: Path, report_path: Path | None = None, figures: bool = True, trajectories: bool = True,
-             device="cpu", baseline: str = "planner", lose: tuple[int, float] | None = None,
-             onboard_step: Path | None = None, onboard_cfg: OnboardConfig | None = None,
-             latency_repeats: int = 200) -> dict:
+def evaluate(
+    env_cfg,
+    wind_cfg: WindConfig,
+    reward_cfg,
+    *,
+    policy: str,
+    checkpoint,
+    rounds: int,
+    seed: int,
+    out_dir: Path,
+    report_path: Path | None = None,
+    figures: bool = True,
+    trajectories: bool = True,
+    device="cpu",
+    baseline: str = "planner",
+    lose: tuple[int, float] | None = None,
+    onboard_step: Path | None = None,
+    onboard_cfg: OnboardConfig | None = None,
+    latency_repeats: int = 200,
+) -> dict:
     """env_cfg: a glider_torchrl.config.EnvConfig (the scenario); onboard_cfg: the onboard layers (default: the
     checkpoint's, those its actors were trained to fly with; OnboardConfig() without one); baseline: the name of
     the classical baseline (guidance.gains.BASELINES); lose: (k, t_s), k aircraft of each cluster lost at t_s
@@ -174,42 +227,77 @@ def evaluate(env_cfg, wind_cfg: WindConfig, reward_cfg, *, policy: str, checkpoi
     elif policy in ("learned", "both"):
         actor, payload = load_actors(checkpoint, device, agents=scn.agents)
         onboard = flown_onboard(payload, onboard_cfg)
-        env = flight_stack(GliderClusterEnv(scn, wind_cfg, reward_cfg, device=device, seed=seed,
-                                            datalink=onboard.datalink, lose=lose), onboard)
+        env = flight_stack(
+            GliderClusterEnv(scn, wind_cfg, reward_cfg, device=device, seed=seed, datalink=onboard.datalink, lose=lose),
+            onboard,
+        )
         check_compatible(payload, env, str(resolve_checkpoint(checkpoint)))
-        policies["learned"] = (env, actor, {"checkpoint": str(resolve_checkpoint(checkpoint)),
-                                            "algo": payload.get("algo"), "trained_episodes": payload.get("episodes"),
-                                            "trained_agents": payload.get("trained_agents", scn.agents),
-                                            "onboard_layers": onboard.layers})
+        policies["learned"] = (
+            env,
+            actor,
+            {
+                "checkpoint": str(resolve_checkpoint(checkpoint)),
+                "algo": payload.get("algo"),
+                "trained_episodes": payload.get("episodes"),
+                "trained_agents": payload.get("trained_agents", scn.agents),
+                "onboard_layers": onboard.layers,
+            },
+        )
     if policy in ("baseline", "both"):  # the classical law flies its own layers, not the learned policy's
         # it observes every other aircraft of a cluster smaller than the actors' k, never a repeated one
         base_scn = replace(scn, neighbors=min(int(scn.neighbors), max(int(scn.agents) - 1, 0)))
-        base = GliderClusterEnv(base_scn, wind_cfg, reward_cfg, device=device, seed=seed,
-                                datalink=BASELINES[baseline].intent, lose=lose)
+        base = GliderClusterEnv(
+            base_scn, wind_cfg, reward_cfg, device=device, seed=seed, datalink=BASELINES[baseline].intent, lose=lose
+        )
         env = TransformedEnv(base, Compose(*allocation(base, onboard)))  # it allocates as the actors do
-        policies["baseline"] = (env, baseline_policy(env, baseline), {"baseline": baseline, "law": BASELINE_LABELS[baseline],
-                                                                      "onboard_layers": False})
-    scenario = {"env": asdict(env_cfg), "onboard": asdict(onboard), "wind": vars(wind_cfg),
-                "reward": vars(reward_cfg), "seed": seed, "t_f_s": scn.t_f, "decisions": scn.steps,
-                "yaw_rate_max_rad_s": scn.yaw_rate_max, "lose_aircraft": None if lose is None else list(lose),
-                "torch_threads": torch.get_num_threads()}
+        policies["baseline"] = (
+            env,
+            baseline_policy(env, baseline),
+            {"baseline": baseline, "law": BASELINE_LABELS[baseline], "onboard_layers": False},
+        )
+    scenario = {
+        "env": asdict(env_cfg),
+        "onboard": asdict(onboard),
+        "wind": vars(wind_cfg),
+        "reward": vars(reward_cfg),
+        "seed": seed,
+        "t_f_s": scn.t_f,
+        "decisions": scn.steps,
+        "yaw_rate_max_rad_s": scn.yaw_rate_max,
+        "lose_aircraft": None if lose is None else list(lose),
+        "torch_threads": torch.get_num_threads(),
+    }
     reports, trajs = {}, {}
     for name, (env, pol, info) in policies.items():
         metrics, traj = fly(env, pol, seed)
         if latency_repeats > 0:
-            metrics["decision_latency_ms"] = decision_latency_ms(pol.to("cpu") if device == "cpu" else pol, env,
-                                                                 repeats=latency_repeats)
+            metrics["decision_latency_ms"] = decision_latency_ms(
+                pol.to("cpu") if device == "cpu" else pol, env, repeats=latency_repeats
+            )
         reports[name] = {**metrics, "policy": name, **info, "scenario": scenario}
         trajs[name] = traj
     first = reports[next(iter(reports))]
     result = first if len(reports) == 1 else {"policies": reports, "rounds": first["rounds"], "agents": first["agents"]}
+    if len(trajs) == 2:  # the same scenarios: the paired difference, its interval over whole rounds
+        diff = trajs["learned"]["miss_km"] - trajs["baseline"]["miss_km"]
+        counted = ~(trajs["learned"]["lost"][-1].cpu() | trajs["baseline"]["lost"][-1].cpu())  # both fly the rest
+        result["learned_minus_baseline_km"] = {
+            "mean": float(diff[counted].double().mean()),
+            "ci95": round_ci95(diff, counted),
+        }
     report_path = Path(report_path) if report_path else out_dir / "report.json"
     report_path.parent.mkdir(parents=True, exist_ok=True)
     report_path.write_text(json.dumps(result, indent=2))
     md = markdown_table(reports)
+    if "learned_minus_baseline_km" in result:
+        d = result["learned_minus_baseline_km"]
+        md += (
+            f"\nlearned - baseline, mean miss: {d['mean']:+.3f} km, 95% CI [{d['ci95'][0]:+.3f}, {d['ci95'][1]:+.3f}]\n"
+        )
     (out_dir / "report.md").write_text(
         f"# Evaluation: {rounds} rounds x {scn.agents} aircraft, wind {wind_cfg.mode} up to {wind_cfg.max} m/s, "
-        f"seed {seed}\n\n" + md)
+        f"seed {seed}\n\n" + md
+    )
     print(md)
     base = next(iter(policies.values()))[0].base_env
     if trajectories:

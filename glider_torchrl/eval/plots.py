@@ -1,4 +1,5 @@
 """Figures of an evaluation (matplotlib PNG): the paper's Figs. 6-8 and miss distributions."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -38,8 +39,14 @@ def ground_tracks(path: Path, tracks: dict[str, dict], round_idx: int, space, ti
     for name, traj in tracks.items():
         pos = _km(traj["position"][:, round_idx])
         for i in range(pos.shape[1]):
-            ax.plot(pos[:, i, 0], pos[:, i, 1], styles.get(name, "-"), color=colors[i % len(colors)], lw=1.2,
-                    label=name if i == 0 else None)
+            ax.plot(
+                pos[:, i, 0],
+                pos[:, i, 1],
+                styles.get(name, "-"),
+                color=colors[i % len(colors)],
+                lw=1.2,
+                label=name if i == 0 else None,
+            )
     first = next(iter(tracks.values()))
     tgt = _km(first["target"][round_idx])
     start = _km(first["position"][0, round_idx])
@@ -94,8 +101,9 @@ def make_all(out_dir: Path, trajs: dict[str, dict], env, round_idx: int = 0) -> 
     for name, traj in trajs.items():
         p3, p2, pw = (out_dir / f"{name}_{k}.png" for k in ("trajectories_3d", "ground_tracks", "wind_speed"))
         miss = np.asarray(traj["miss_km"][round_idx])
-        trajectories_3d(p3, traj, round_idx, f"{name}: 3D trajectories, round {round_idx} "
-                                              f"(mean miss {miss.mean():.2f} km)")
+        trajectories_3d(
+            p3, traj, round_idx, f"{name}: 3D trajectories, round {round_idx} (mean miss {miss.mean():.2f} km)"
+        )
         ground_tracks(p2, {name: traj}, round_idx, space, f"{name}: ground tracks, round {round_idx}")
         wind_speed(pw, traj, round_idx, env.cfg.dt, f"wind speed at each aircraft, round {round_idx}")
         written += [p3, p2, pw]
@@ -117,6 +125,7 @@ def read_progress(run_dir: Path) -> dict[str, np.ndarray]:
         rows = list(csv.DictReader(f))
     if not rows:
         raise ValueError(f"{run_dir}/progress.csv has no rows")
+
     def num(v):
         try:
             return float(v)
@@ -126,8 +135,13 @@ def read_progress(run_dir: Path) -> dict[str, np.ndarray]:
     return {k: np.array([num(r.get(k)) for r in rows]) for k in rows[0]}
 
 
-def learning_curves(path: Path, runs: dict[str, Path], hit_km: float = 5.0, paper: dict | None = None,
-                    levels: dict[str, float] | None = None) -> None:
+def learning_curves(
+    path: Path,
+    runs: dict[str, Path],
+    hit_km: float = 5.0,
+    paper: dict | None = None,
+    levels: dict[str, float] | None = None,
+) -> None:
     """Deterministic evaluation miss and hit rate (eval/* of progress.csv) of several runs, against
     episodes (left) and training wall-clock (right), with the paper's figures as dashed lines; and a
     third row, colliding pairs and aircraft out of the area per evaluation, where the runs log them.
@@ -140,19 +154,28 @@ def learning_curves(path: Path, runs: dict[str, Path], hit_km: float = 5.0, pape
     fig, axes = plt.subplots(rows, 2, figsize=(12, 3.4 * rows), sharey="row")
     for (name, p), color in zip(progress.items(), plt.rcParams["axes.prop_cycle"].by_key()["color"] * 4):
         ok = np.isfinite(p["eval/mean_miss_km"])
-        for col, xkey, xlabel in ((0, "episodes", "training episodes"), (1, "wall_time_s", "training wall-clock (min)")):
+        for col, xkey, xlabel in (
+            (0, "episodes", "training episodes"),
+            (1, "wall_time_s", "training wall-clock (min)"),
+        ):
             x = p[xkey][ok] / (60.0 if xkey == "wall_time_s" else 1.0)
             axes[0, col].plot(x, p["eval/mean_miss_km"][ok], label=name, color=color)
             if "eval/mean_miss_km_no_switch" in p and np.isfinite(p["eval/mean_miss_km_no_switch"][ok]).any():
-                axes[0, col].plot(x, p["eval/mean_miss_km_no_switch"][ok], ls="--", color=color,
-                                  label=f"{name}: planner switch off")
+                axes[0, col].plot(
+                    x, p["eval/mean_miss_km_no_switch"][ok], ls="--", color=color, label=f"{name}: planner switch off"
+                )
             axes[1, col].plot(x, 100 * p["eval/hit_rate"][ok], label=name, color=color)
             if safety and "eval/collisions" in p:
                 axes[2, col].plot(x, p["eval/collisions"][ok], label=f"{name}: colliding pairs", color=color)
                 axes[2, col].plot(x, p["eval/out_of_area"][ok], ls=":", label=f"{name}: out of area", color=color)
                 if "eval/collisions_no_switch" in p and np.isfinite(p["eval/collisions_no_switch"][ok]).any():
-                    axes[2, col].plot(x, p["eval/collisions_no_switch"][ok], ls="--", color=color,
-                                      label=f"{name}: colliding pairs, planner switch off")
+                    axes[2, col].plot(
+                        x,
+                        p["eval/collisions_no_switch"][ok],
+                        ls="--",
+                        color=color,
+                        label=f"{name}: colliding pairs, planner switch off",
+                    )
             if switch and "eval/switch_share" in p:
                 axes[3, col].plot(x, 100 * p["eval/switch_share"][ok], label=name, color=color)
             axes[-1, col].set_xlabel(xlabel)
@@ -160,8 +183,9 @@ def learning_curves(path: Path, runs: dict[str, Path], hit_km: float = 5.0, pape
                 first = _stage_start(runs[name])
                 if first is not None:
                     for r in range(rows):
-                        axes[r, col].axvline(p[xkey][first] / (60.0 if xkey == "wall_time_s" else 1.0),
-                                             color=color, lw=0.6, ls=":")
+                        axes[r, col].axvline(
+                            p[xkey][first] / (60.0 if xkey == "wall_time_s" else 1.0), color=color, lw=0.6, ls=":"
+                        )
     for col in (0, 1):
         for (label, km), ls in zip((levels or {}).items(), (":", "-.", "--")):
             axes[0, col].axhline(km, color="0.4", ls=ls, lw=1.2, label=f"{label} ({km:.3f} km)")

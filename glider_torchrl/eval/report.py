@@ -1,4 +1,5 @@
 """The evaluation report: the paper's table beside ours (report.md) and the flown tracks (trajectories.npz)."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -6,29 +7,43 @@ from pathlib import Path
 import numpy as np
 
 PAPER = {"mean_miss_km": 2.1, "min_miss_km": 0.06, "max_miss_km": 6.3, "hit_rate": 0.966}
-REPORT_ROWS = [("mean miss (km)", "mean_miss_km"), ("median miss (km)", "median_miss_km"),
-               ("p95 miss (km)", "p95_miss_km"),
-               ("aircraft missing by > 1 km (share)", "tail_share"), ("  what they add to the mean (km)", "tail_add_km"),
-               ("  mean miss of the rest (km)", "body_mean_km"), ("min miss (km)", "min_miss_km"), ("max miss (km)", "max_miss_km"),
-               ("hit rate (<= 5 km)", "hit_rate"), ("hit rate (<= 1 km)", "hit_rate_1km"),
-               ("density (aircraft per 1000 km^2 of task space)", "density_per_1000km2"),
-               ("collisions (pairs)", "collisions"), ("min separation (km)", "min_separation_km"),
-               ("closest approach per aircraft, p1 (km)", "closest_approach_p1_km"),
-               ("closest approach per aircraft, p5 (km)", "closest_approach_p5_km"),
-               ("closest approach per aircraft, median (km)", "closest_approach_median_km"),
-               ("control |a| per decision (Eq. 7)", "control_abs"), ("control |a - a_prev| per decision (Eq. 7)", "control_rate"),
-               ("out of area (aircraft)", "out_of_area"), ("decision latency (ms)", "decision_latency_ms"),
-               ("geofence overrides (share of decisions)", "geofence_override_share"),
-               ("aircraft the planner switch flew", "switched_aircraft"), ("  share of aircraft", "switch_share"),
-               ("  share of decisions", "switch_decision_share"),
-               ("  their mean miss (km)", "switched_mean_miss_km"), ("  the others' mean miss (km)", "unswitched_mean_miss_km"),
-               ("separation layer overrides (share of decisions)", "separation_decision_share"),
-               ("  share of aircraft", "separation_share"),
-               ("mission success (targets reached <= 5 km)", "mission_success"),
-               ("target value reached", "value_success"), ("target value uncovered", "value_uncovered"),
-               ("mean miss of the covered targets (km)", "covered_mean_miss_km"), ("aircraft lost", "lost_aircraft"),
-               ("reassignments per round", "reassignments_per_round"),
-               ("  aircraft retargeted per round", "retargeted_aircraft_per_round")]
+REPORT_ROWS = [
+    ("mean miss (km)", "mean_miss_km"),
+    ("median miss (km)", "median_miss_km"),
+    ("p95 miss (km)", "p95_miss_km"),
+    ("aircraft missing by > 1 km (share)", "tail_share"),
+    ("  what they add to the mean (km)", "tail_add_km"),
+    ("  mean miss of the rest (km)", "body_mean_km"),
+    ("min miss (km)", "min_miss_km"),
+    ("max miss (km)", "max_miss_km"),
+    ("hit rate (<= 5 km)", "hit_rate"),
+    ("hit rate (<= 1 km)", "hit_rate_1km"),
+    ("density (aircraft per 1000 km^2 of task space)", "density_per_1000km2"),
+    ("collisions (pairs)", "collisions"),
+    ("min separation (km)", "min_separation_km"),
+    ("closest approach per aircraft, p1 (km)", "closest_approach_p1_km"),
+    ("closest approach per aircraft, p5 (km)", "closest_approach_p5_km"),
+    ("closest approach per aircraft, median (km)", "closest_approach_median_km"),
+    ("control |a| per decision (Eq. 7)", "control_abs"),
+    ("control |a - a_prev| per decision (Eq. 7)", "control_rate"),
+    ("out of area (aircraft)", "out_of_area"),
+    ("decision latency (ms)", "decision_latency_ms"),
+    ("geofence overrides (share of decisions)", "geofence_override_share"),
+    ("aircraft the planner switch flew", "switched_aircraft"),
+    ("  share of aircraft", "switch_share"),
+    ("  share of decisions", "switch_decision_share"),
+    ("  their mean miss (km)", "switched_mean_miss_km"),
+    ("  the others' mean miss (km)", "unswitched_mean_miss_km"),
+    ("separation layer overrides (share of decisions)", "separation_decision_share"),
+    ("  share of aircraft", "separation_share"),
+    ("mission success (targets reached <= 5 km)", "mission_success"),
+    ("target value reached", "value_success"),
+    ("target value uncovered", "value_uncovered"),
+    ("mean miss of the covered targets (km)", "covered_mean_miss_km"),
+    ("aircraft lost", "lost_aircraft"),
+    ("reassignments per round", "reassignments_per_round"),
+    ("  aircraft retargeted per round", "retargeted_aircraft_per_round"),
+]
 
 
 def markdown_table(reports: dict[str, dict]) -> str:
@@ -45,8 +60,10 @@ def markdown_table(reports: dict[str, dict]) -> str:
         lines.append(f"| {label} | {'' if paper is None else paper} | " + " | ".join(cells) + " |")
     for n in names:
         r = reports[n]
-        lines.append(f"\n{n}: mean miss 95% CI [{r['mean_miss_km_ci95'][0]:.3f}, {r['mean_miss_km_ci95'][1]:.3f}] km, "
-                     f"hit rate 95% CI [{r['hit_rate_ci95'][0]:.4f}, {r['hit_rate_ci95'][1]:.4f}]")
+        lines.append(
+            f"\n{n}: mean miss 95% CI [{r['mean_miss_km_ci95'][0]:.3f}, {r['mean_miss_km_ci95'][1]:.3f}] km, "
+            f"hit rate 95% CI [{r['hit_rate_ci95'][0]:.4f}, {r['hit_rate_ci95'][1]:.4f}]"
+        )
     return "\n".join(lines) + "\n"
 
 

@@ -16,6 +16,7 @@ turn-on (rad). The coarse plans are the map's own, so the choice costs the finer
 The map is what the actors of teacher=dagger read beside their observation: from the depths a network learns
 the planner's avoidance, and from the regrets its precision (docs/results.md, "Actors taught by the planner").
 """
+
 from __future__ import annotations
 
 import torch
@@ -39,12 +40,18 @@ def choice_action(cmap: torch.Tensor) -> torch.Tensor:
 
 def depths_regrets(cmap: torch.Tensor, plans: int) -> tuple[torch.Tensor, torch.Tensor]:
     """The depths and regrets [..., plans] each, of a map with or without the choice."""
-    return cmap[..., :plans], cmap[..., plans:2 * plans]
+    return cmap[..., :plans], cmap[..., plans : 2 * plans]
 
 
 class ConflictMap(Transform):
-    def __init__(self, layout: Layout, datalink: Layout, gains: PlannerGains, compile: bool = False,
-                 choice: ReflexGains | None = None):
+    def __init__(
+        self,
+        layout: Layout,
+        datalink: Layout,
+        gains: PlannerGains,
+        compile: bool = False,
+        choice: ReflexGains | None = None,
+    ):
         """choice: the reflex gains of the planner's own action, appended to the map (None: the map alone)."""
         super().__init__(in_keys=[], out_keys=[])
         if datalink is None:

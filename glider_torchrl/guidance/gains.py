@@ -2,6 +2,7 @@
 
 Units: m, s, rad (deg where a name says so); plan costs in km. Each default carries its reason.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
@@ -12,6 +13,7 @@ from ..checks import check
 @dataclass(frozen=True)
 class LawGains:
     """The excess-matching law's loop (guidance.law.command)."""
+
     kp: float = 4.6  # heading error (rad) -> yaw-rate demand in units of r_max: 1 / (5 s * r_max)
     kd: float = 1.0  # yaw-rate error (units of r_max) -> normalised yaw acceleration; r_max / (u_max dt) = 1.08
     final_s: float = 2.0  # s: fly straight at the aim point when t_go is below this
@@ -26,6 +28,7 @@ class LawGains:
 @dataclass(frozen=True)
 class PlannerGains:
     """The predictor over turn-ons (guidance.planner.Planner): grid, and the cost of a plan."""
+
     turn_step_deg: float = 10.0  # spacing of the candidate turn-ons over [-max_turn_deg, max_turn_deg]
     max_turn_deg: float = 170.0  # largest candidate turn-on (below 180: the turn direction stays unambiguous)
     fine_step_deg: float = 2.5  # then candidates this far apart around the best one (0: none)
@@ -52,14 +55,33 @@ class PlannerGains:
     w_curv: float = 1.0  # ... cost this much (km per unit beyond it): a margin for later corrections
 
     def validate(self) -> "PlannerGains":
-        check(0 < self.turn_step_deg <= self.max_turn_deg < 180, "turn_step_deg/max_turn_deg",
-              (self.turn_step_deg, self.max_turn_deg), "0 < turn_step_deg <= max_turn_deg < 180 deg")
-        for n in ("fine_step_deg", "reach_deg", "boundary_m", "w_boundary", "avoid_m", "w_avoid", "w_turn",
-                  "curv_soft", "w_curv", "avoid_fade_mps", "sense_penalty"):
+        check(
+            0 < self.turn_step_deg <= self.max_turn_deg < 180,
+            "turn_step_deg/max_turn_deg",
+            (self.turn_step_deg, self.max_turn_deg),
+            "0 < turn_step_deg <= max_turn_deg < 180 deg",
+        )
+        for n in (
+            "fine_step_deg",
+            "reach_deg",
+            "boundary_m",
+            "w_boundary",
+            "avoid_m",
+            "w_avoid",
+            "w_turn",
+            "curv_soft",
+            "w_curv",
+            "avoid_fade_mps",
+            "sense_penalty",
+        ):
             check(getattr(self, n) >= 0, n, getattr(self, n), ">= 0")
         check(self.exchanges >= 1, "exchanges", self.exchanges, ">= 1 (rounds of planning per decision)")
-        check(self.exchanges == 1 or self.intent, "exchanges", self.exchanges, "1 without intent (the plans are "
-              "broadcast on the datalink)")
+        check(
+            self.exchanges == 1 or self.intent,
+            "exchanges",
+            self.exchanges,
+            "1 without intent (the plans are broadcast on the datalink)",
+        )
         check(self.avoid_horizon_s > 0, "avoid_horizon_s", self.avoid_horizon_s, "> 0 s")
         return self
 
@@ -86,6 +108,7 @@ BASELINE_NAMES = tuple(BASELINES)
 @dataclass(frozen=True)
 class ReflexGains:
     """The law's own reactive layers (guidance.reflexes), on by default in the classical baseline."""
+
     escape_m: float = 600.0  # m, a straight-line closest approach below this ... (0: off)
     escape_s: float = 8.0  # s, ... within this many seconds overrides the plan with a full-rate turn away
     sep_m: float = 800.0  # m, separation layer: a predicted approach below this ... (0: off)

@@ -13,6 +13,7 @@
 
 Everything is elementwise over any leading shape; the law reads only what the aircraft senses.
 """
+
 from __future__ import annotations
 
 import torch
@@ -88,4 +89,3 @@ class Law:
     def turn_rate_action(self, rate, r):
         """Normalised action that tracks the yaw-rate demand `rate` (units of r_max) from the yaw rate r (rad/s)."""
         return (self.g.kd * (rate - r / self.cfg.yaw_rate_max)).clamp(-1.0, 1.0)
-

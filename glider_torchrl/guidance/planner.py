@@ -16,6 +16,7 @@ Inputs are the aircraft's own state (`Layout.own_state`) and its neighbour track
 observation or of the datalink) over any leading shape [...]; Python loops run over predicted time steps
 only, never over aircraft.
 """
+
 from __future__ import annotations
 
 import math
@@ -27,11 +28,12 @@ from ..sim.config import ScenarioConfig
 from .gains import LawGains, PlannerGains
 from .law import Law, swept_closest, wrap
 
-
 _COMPILED: dict = {}  # (scenario, gains, law) -> one compiled Planner, shared by every layer of a process
 
 
-def compiled_planner(cfg: ScenarioConfig, gains: PlannerGains = PlannerGains(), law: LawGains = LawGains()) -> "Planner":
+def compiled_planner(
+    cfg: ScenarioConfig, gains: PlannerGains = PlannerGains(), law: LawGains = LawGains()
+) -> "Planner":
     """A compiled Planner of these constants, built once per process: the maps of a run's training and evaluation
     envs share one compiled predictor (dynamic shapes: any batch), instead of compiling it once per layer."""
     key = (repr(cfg), repr(gains), repr(law))
@@ -72,8 +74,11 @@ class Planner:
             try:
                 return compiled(*args)
             except Exception as e:  # noqa: BLE001  (any backend failure: missing compiler, unsupported op)
-                warnings.warn(f"the planner's compiled predictor failed ({type(e).__name__}: {e}); running it "
-                              f"eager", RuntimeWarning, stacklevel=3)
+                warnings.warn(
+                    f"the planner's compiled predictor failed ({type(e).__name__}: {e}); running it eager",
+                    RuntimeWarning,
+                    stacklevel=3,
+                )
                 self.compiled = False
                 return self._plan_step(*args)
 
@@ -89,7 +94,9 @@ class Planner:
         a, best = self.evaluate(st, nb, d, nominal_plan=self.straight)[:2]
         return self.refine(st, nb, a, best)
 
-    def refine(self, st: dict, nb: dict | None, a: torch.Tensor, best: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def refine(
+        self, st: dict, nb: dict | None, a: torch.Tensor, best: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """The finer grid around the best coarse turn-on `best` [...] (rad; `a` its first action): the best plan's
         first action and turn-on [...]. The second half of `plan`, for a caller that has the coarse plans."""
         fine = torch.tensor(self.fine, dtype=best.dtype, device=best.device)
@@ -119,13 +126,19 @@ class Planner:
         rec = first.unsqueeze(-1).expand_as(d)
         if chosen is None:
             own = torch.full_like(d, float("nan"))  # NaN: the law's own first action
-            *_, close, cost = self.evaluate(st, nb, torch.cat([d, d], -1), first=torch.cat([rec, own], -1),
-                                            nominal_plan=J + straight)
+            *_, close, cost = self.evaluate(
+                st, nb, torch.cat([d, d], -1), first=torch.cat([rec, own], -1), nominal_plan=J + straight
+            )
             chosen = torch.gather(close[..., J:], -1, cost[..., J:].argmin(-1, keepdim=True)).squeeze(-1)
         else:
             own = torch.full_like(d[..., :1], float("nan"))
-            close = self.evaluate(st, nb, torch.cat([d, d[..., straight:straight + 1]], -1),
-                                  first=torch.cat([rec, own], -1), nominal_plan=J)[3]
+            close = self.evaluate(
+                st,
+                nb,
+                torch.cat([d, d[..., straight : straight + 1]], -1),
+                first=torch.cat([rec, own], -1),
+                nominal_plan=J,
+            )[3]
         return close[..., :J].amin(-1) > chosen + self.CONFLICT_TOL
 
     # depth (of avoid_m) by which the best recovery may be worse than the planner's choice: float rounding only
@@ -147,7 +160,11 @@ class Planner:
         s["demand"] = torch.where(track_demand, demand, s["demand"])
         if first is not None:
             f = first.to(a.dtype)
-            a = torch.where(torch.isnan(f), a, f) if f.shape == a.shape else torch.cat([f.unsqueeze(-1), a[..., 1:]], -1)
+            a = (
+                torch.where(torch.isnan(f), a, f)
+                if f.shape == a.shape
+                else torch.cat([f.unsqueeze(-1), a[..., 1:]], -1)
+            )
         s["turning"] = s["turning"] & (err.abs() > math.radians(self.g.reach_deg))
         px, py = x, y
         x, y, phi, r = law.advance(x, y, phi, r, a, wx, wy, live)
@@ -223,8 +240,9 @@ class Planner:
             if steps == 0:  # t_go = 0 everywhere
                 return torch.zeros_like(like), s
         # the first decision (which may fly `first`) eager, the rest compiled with `compile`: one graph
-        a0, s = self._plan_step(s, const, first, track_flags[False], watch and c.dt <= g.avoid_horizon_s, intent,
-                                radius)
+        a0, s = self._plan_step(
+            s, const, first, track_flags[False], watch and c.dt <= g.avoid_horizon_s, intent, radius
+        )
         if not self.traced:
             step = self._plan_step_compiled if self.compiled else self._plan_step
             for k in range(1, steps):  # loop over predicted time steps, never over aircraft
@@ -243,11 +261,15 @@ class Planner:
         def body(k, *vals):
             old = dict(zip(keys, vals))
             new = self._plan_step(old, const, None, k >= 2, watch, intent, radius)[1]
-            near = (k + 1).to(like.dtype) * c.dt <= horizon  # past the horizon nothing watched moves: the eager loop's `near`
+            near = (k + 1).to(
+                like.dtype
+            ) * c.dt <= horizon  # past the horizon nothing watched moves: the eager loop's `near`
             new = {n: torch.where(near, v, old[n]) if n in watched else v for n, v in new.items()}
             # a loop's outputs may not alias its inputs, and keep their layout
-            new = {n: v.clone(memory_format=torch.contiguous_format) if v is old[n] else v.contiguous()
-                   for n, v in new.items()}
+            new = {
+                n: v.clone(memory_format=torch.contiguous_format) if v is old[n] else v.contiguous()
+                for n, v in new.items()
+            }
             return (k + 1, *(new[n] for n in keys))
 
         # as the Python loop, in double precision as Python's float: to the latest landing
@@ -259,15 +281,24 @@ class Planner:
     def evaluate(self, st: dict, nb: dict | None, d: torch.Tensor, first=None, nominal_plan=0):
         """Simulate the plans "turn on by d [..., J] (rad), then the law" to t_f; returns the first action of
         the cheapest plan, its turn-on, its cost, every plan's approach to the neighbours [..., J] (0 =
-        clear of avoid_m) and every plan's cost [..., J]. With `first` [...], plan 0 flies that action for the first decision instead; with
-        `first` [..., J], every plan does."""
+        clear of avoid_m) and every plan's cost [..., J]. With `first` [...], plan 0 flies that action for the first
+        decision instead; with `first` [..., J], every plan does."""
         g = self.g
         J = d.shape[-1]
         e = lambda t: t.unsqueeze(-1).expand(*t.shape, J)  # noqa: E731
         x = e(st["x"])
-        s = dict(x=x, y=e(st["y"]), phi=e(st["phi"]), r=e(st["r"]), t_go=e(st["t_go"]), head=e(st["phi"]) + d,
-                 turning=d.abs() > math.radians(g.reach_deg), margin=torch.full_like(x, float("inf")),
-                 close=torch.zeros_like(x), demand=torch.zeros_like(x))
+        s = dict(
+            x=x,
+            y=e(st["y"]),
+            phi=e(st["phi"]),
+            r=e(st["r"]),
+            t_go=e(st["t_go"]),
+            head=e(st["phi"]) + d,
+            turning=d.abs() > math.radians(g.reach_deg),
+            margin=torch.full_like(x, float("inf")),
+            close=torch.zeros_like(x),
+            demand=torch.zeros_like(x),
+        )
         const = dict(xf=e(st["xf"]), yf=e(st["yf"]), wx=e(st["wx"]), wy=e(st["wy"]))
         watch = nb is not None and nb["rel"].shape[-2] > 0 and g.avoid_m > 0
         intent = False
@@ -285,8 +316,13 @@ class Planner:
         if watch and g.sense:
             close = sensed_depth(s["dmin_k"], s["sense"], const["ok"], nominal_plan, g.avoid_m, g.sense_penalty)
         miss = torch.sqrt((s["x"] - const["xf"]) ** 2 + (s["y"] - const["yf"]) ** 2)
-        cost = (miss / 1000.0 + g.w_boundary * (g.boundary_m - s["margin"]).clamp_min(0.0) / 1000.0
-                + g.w_avoid * close + g.w_turn * d.abs() + g.w_curv * (s["demand"] - g.curv_soft).clamp_min(0.0))
+        cost = (
+            miss / 1000.0
+            + g.w_boundary * (g.boundary_m - s["margin"]).clamp_min(0.0) / 1000.0
+            + g.w_avoid * close
+            + g.w_turn * d.abs()
+            + g.w_curv * (s["demand"] - g.curv_soft).clamp_min(0.0)
+        )
         best = torch.argmin(cost, -1, keepdim=True)
         pick = lambda t: torch.gather(t, -1, best).squeeze(-1)  # noqa: E731
         return pick(a0), pick(d), pick(cost), close, cost
@@ -318,8 +354,19 @@ def neighbour_action(law: Law, s: dict, const: dict, reach: float) -> torch.Tens
     was heard (s["n_head"]), turning to it first (its `n_turning` updated in s)."""
     planned = "n_head" in s
     head, turning = (s["n_head"], s["n_turning"]) if planned else (s["n_psi"], const["no_turn"])
-    na, err, _ = law.command(s["nx"], s["ny"], s["n_psi"], s["n_r"], s["n_tgo"], const["nxf"], const["nyf"],
-                             const["wxk"], const["wyk"], head, turning)
+    na, err, _ = law.command(
+        s["nx"],
+        s["ny"],
+        s["n_psi"],
+        s["n_r"],
+        s["n_tgo"],
+        const["nxf"],
+        const["nyf"],
+        const["wxk"],
+        const["wyk"],
+        head,
+        turning,
+    )
     if planned:
         s["n_turning"] = turning & (err.abs() > reach)
     return na
@@ -329,5 +376,7 @@ def track_positions(st: dict, rel: torch.Tensor) -> tuple[torch.Tensor, torch.Te
     """World-frame positions (m) [..., k] of the neighbour tracks at `rel` [..., k, 2] (m, in each aircraft's
     body frame)."""
     c0, s0 = torch.cos(st["phi"]).unsqueeze(-1), torch.sin(st["phi"]).unsqueeze(-1)
-    return (st["x"].unsqueeze(-1) + c0 * rel[..., 0] - s0 * rel[..., 1],
-            st["y"].unsqueeze(-1) + s0 * rel[..., 0] + c0 * rel[..., 1])
+    return (
+        st["x"].unsqueeze(-1) + c0 * rel[..., 0] - s0 * rel[..., 1],
+        st["y"].unsqueeze(-1) + s0 * rel[..., 0] + c0 * rel[..., 1],
+    )

@@ -5,6 +5,7 @@
 
 Each aircraft reads only its own rows; the wind is never read, only the sensed wind cue.
 """
+
 from __future__ import annotations
 
 import torch
@@ -22,8 +23,14 @@ from .reflexes import Reflexes
 class ClassicalPolicy(TensorDictModuleBase):
     """policy=baseline: the range-excess law with its planner over turn-ons and its reflex layers."""
 
-    def __init__(self, layout: Layout, planner: PlannerGains = PlannerGains(), reflexes: ReflexGains = ReflexGains(),
-                 law: LawGains = LawGains(), datalink: Layout | None = None):
+    def __init__(
+        self,
+        layout: Layout,
+        planner: PlannerGains = PlannerGains(),
+        reflexes: ReflexGains = ReflexGains(),
+        law: LawGains = LawGains(),
+        datalink: Layout | None = None,
+    ):
         super().__init__()
         if planner.intent and datalink is None:
             raise ValueError("PlannerGains.intent=True needs the datalink layout (GliderClusterEnv(datalink=True))")
@@ -65,8 +72,9 @@ def broadcast_heading(st: dict, nb: dict, heading: torch.Tensor) -> torch.Tensor
     carries its track: a receiver pairs a message with the track at the sender's position (the datalink's slots
     are ordered by distance, not by callsign)."""
     nx, ny = track_positions(st, nb["rel"])  # [..., N, k]
-    gap = torch.hypot(nx.unsqueeze(-1) - st["x"].unsqueeze(-2).unsqueeze(-2),
-                      ny.unsqueeze(-1) - st["y"].unsqueeze(-2).unsqueeze(-2))  # [..., N, k, N]
+    gap = torch.hypot(
+        nx.unsqueeze(-1) - st["x"].unsqueeze(-2).unsqueeze(-2), ny.unsqueeze(-1) - st["y"].unsqueeze(-2).unsqueeze(-2)
+    )  # [..., N, k, N]
     sender = gap.nan_to_num(float("inf")).argmin(-1)  # [..., N, k]
     got = torch.gather(heading.unsqueeze(-2).expand(*sender.shape[:-1], heading.shape[-1]), -1, sender)
     return torch.where(torch.isfinite(nx), got, torch.full_like(got, float("nan")))
@@ -79,4 +87,6 @@ def baseline_policy(env, name: str = "law") -> ClassicalPolicy:
     if name not in BASELINES:
         raise ValueError(f"baseline={name!r} is invalid: allowed range is one of {sorted(BASELINES)}")
     base = getattr(env, "base_env", env)
-    return ClassicalPolicy(base.layout, BASELINES[name], BASELINE_REFLEXES.get(name, ReflexGains()), datalink=base.datalink)
+    return ClassicalPolicy(
+        base.layout, BASELINES[name], BASELINE_REFLEXES.get(name, ReflexGains()), datalink=base.datalink
+    )

@@ -9,6 +9,7 @@
 Inputs: the own state (`Layout.own_state`), the observation's neighbour tracks (`Layout.tracks`) and the
 action [...]; everything is elementwise over the leading shape.
 """
+
 from __future__ import annotations
 
 import math

@@ -1,4 +1,5 @@
 """The onboard target allocation: who flies to which target of the cluster's set (env.assignment)."""
+
 from .allocation import allocate
 from .transform import TargetAllocation
 

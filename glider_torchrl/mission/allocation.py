@@ -21,6 +21,7 @@ covers the most valuable targets they reach). The conflicts an assignment create
 layers: a pairwise term on the chords to the targets, untangled by 2-opt swaps, left as many colliding pairs
 (docs/results.md, "What was tried").
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -52,7 +53,7 @@ def unary_costs(m: dict, cfg: ScenarioConfig, wind_max: float, hit_km: float, in
         cx, cy = x - side * cfg.turn_radius * torch.sin(phi), y + side * cfg.turn_radius * torch.cos(phi)
         near = torch.hypot(tx - cx, ty - cy) < cfg.turn_radius
         length = torch.where(near & own, torch.hypot(tx - x, ty - y), length)
-    weight = (m["value"] / m["value"].mean(-1, keepdim=True))  # [P, M]
+    weight = m["value"] / m["value"].mean(-1, keepdim=True)  # [P, M]
     reach = cfg.v_xy * t_go if in_flight else (cfg.v_xy - wind_max) * t_go - cfg.reach_margin
     short = ((length - reach).clamp_min(0.0) / 1000.0).clamp(max=hit_km)  # inf (inside both circles) -> hit_km
     c = weight.unsqueeze(-2) * short
@@ -88,8 +89,9 @@ def solve(c: torch.Tensor, U: torch.Tensor, lost: torch.Tensor, fallback: torch.
     return torch.as_tensor(out, device=c.device)
 
 
-def allocate(m: dict, cfg: ScenarioConfig, wind_max: float, hit_km: float, in_flight: bool = False,
-             switch_km: float = 0.0):
+def allocate(
+    m: dict, cfg: ScenarioConfig, wind_max: float, hit_km: float, in_flight: bool = False, switch_km: float = 0.0
+):
     """The assignment [P, N] of every problem of the broadcast m, and its cost [P] (km); also the cost of the
     assignment the broadcast holds (the hysteresis of the in-flight allocation). switch_km: the cost of each
     aircraft that changes target (in flight: a change must pay for itself, and of the many assignments of

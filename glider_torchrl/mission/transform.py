@@ -11,6 +11,7 @@ covers every target while the cluster has an aircraft for it; with fewer aircraf
 
 Key: ("agents", "retargeted") [B, N, 1], the aircraft changed its target at this decision.
 """
+
 from __future__ import annotations
 
 import torch
@@ -24,8 +25,9 @@ from .allocation import allocate
 
 
 class TargetAllocation(Transform):
-    def __init__(self, mission: Layout, wind_max: float, hit_km: float, dynamic: bool, every_s: float,
-                 switch_km: float):
+    def __init__(
+        self, mission: Layout, wind_max: float, hit_km: float, dynamic: bool, every_s: float, switch_km: float
+    ):
         super().__init__(in_keys=[], out_keys=[])
         if mission is None:
             raise ValueError("TargetAllocation needs the mission broadcast: env.assignment=launch or dynamic")
@@ -40,8 +42,9 @@ class TargetAllocation(Transform):
         assignment flown now [B, N] (km). Every aircraft solves from its own row only."""
         B, N, W = mission.shape
         m = self.layout.mission(mission.reshape(B * N, W))
-        index, cost, current = allocate(m, self.cfg, self.wind_max, self.hit_km, in_flight,
-                                        self.switch_km if in_flight else 0.0)
+        index, cost, current = allocate(
+            m, self.cfg, self.wind_max, self.hit_km, in_flight, self.switch_km if in_flight else 0.0
+        )
         return index.view(B, N, N), cost.view(B, N), current.view(B, N)
 
     @staticmethod
@@ -91,6 +94,5 @@ class TargetAllocation(Transform):
 
     def transform_observation_spec(self, observation_spec):
         obs = observation_spec[OBS]
-        observation_spec[RETARGETED] = Categorical(2, shape=obs.shape[:-1] + (1,), dtype=torch.bool,
-                                                   device=obs.device)
+        observation_spec[RETARGETED] = Categorical(2, shape=obs.shape[:-1] + (1,), dtype=torch.bool, device=obs.device)
         return observation_spec

@@ -1,5 +1,6 @@
 """best_actors.pt: the actors of the periodic evaluation (scenarios apart from the test's) with the lowest
 validation score, km of mean miss plus `best_safety_km` per colliding pair or aircraft out per round."""
+
 from __future__ import annotations
 
 import math

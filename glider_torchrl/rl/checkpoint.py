@@ -5,6 +5,7 @@ kill during a save leaves the previous good file. They hold plain data only (ten
 strings, lists, dicts) and are read with `torch.load(weights_only=True)`: a file that carries any
 other pickled object is refused, never executed.
 """
+
 from __future__ import annotations
 
 import os
@@ -57,13 +58,16 @@ def safe_load(path, map_location="cpu"):
     except pickle.UnpicklingError as e:
         raise CheckpointError(
             f"refused to load {path}: it holds objects other than plain tensors, numbers and strings "
-            f"(weights_only=True): {str(e).splitlines()[0]}") from e
+            f"(weights_only=True): {str(e).splitlines()[0]}"
+        ) from e
     except Exception as e:
         raise CheckpointError(f"corrupt or unreadable checkpoint {path}: {type(e).__name__}: {e}") from e
 
 
 # ---------------------------------------------------------------------- versioned migration of actors.pt
 DATALINK_V1 = ("neighbor_target_xy", "neighbor_precedes")  # v1 kept the intent at the observation's end
+
+
 def _drop_removed(out: dict, source: str, parts=("env", "reward")) -> None:
     """The fields of removed options (glider_torchrl/removed.py) leave the payload's `parts`, where they hold
     the value the current code flies; otherwise the file is refused."""
@@ -75,8 +79,10 @@ def _drop_removed(out: dict, source: str, parts=("env", "reward")) -> None:
                 continue
             value = fields.pop(name)
             if entry.flies is not None and value != entry.flies and value is not None:
-                raise CheckpointError(f"{source} was trained with {part}.{name}={value!r}, an option since "
-                                      f"removed ({entry.reason}); check out commit {entry.commit} to fly it")
+                raise CheckpointError(
+                    f"{source} was trained with {part}.{name}={value!r}, an option since "
+                    f"removed ({entry.reason}); check out commit {entry.commit} to fly it"
+                )
         if part in out:
             out[part] = fields
 
@@ -100,15 +106,18 @@ def migrate_actors(payload: dict, source: str) -> dict:
         out.update(format=ACTORS_FORMAT, env=moved["env"], onboard=moved["onboard"])
         return out
     if fmt != ACTORS_V1:
-        raise CheckpointError(f"{source} is not an actors.pt of this project (format {fmt!r}; expected {ACTORS_FORMAT!r})")
+        raise CheckpointError(
+            f"{source} is not an actors.pt of this project (format {fmt!r}; expected {ACTORS_FORMAT!r})"
+        )
     from ..env.observation import layout_signature
 
     out = dict(payload)
     _drop_removed(out, source, ("env", "reward", "actor"))  # v1's "actor" held algo.actor_residual
     layout = [list(e) for e in payload["layout"] if e[0] not in DATALINK_V1]
     if sum(int(s) for _, s in layout) != int(out["actor"]["obs_dim"]):
-        raise CheckpointError(f"{source}: its layout {layout} does not match its actor's obs_dim "
-                              f"{out['actor']['obs_dim']}")
+        raise CheckpointError(
+            f"{source}: its layout {layout} does not match its actor's obs_dim {out['actor']['obs_dim']}"
+        )
     out.update(format=ACTORS_V2, layout=layout, layout_signature=layout_signature(layout))
     return migrate_actors(out, source)
 
@@ -122,12 +131,18 @@ def flown_onboard(payload: dict, base: OnboardConfig | None = None, **changes) -
         then, now = from_mapping(PlannerGains, payload["map_gains"]), saved.map_gains
         if then != now:
             diff = {k: (v, getattr(now, k)) for k, v in vars(then).items() if getattr(now, k) != v}
-            raise CheckpointError(f"its actors read the conflict map of baseline {saved.map_baseline!r} as it was "
-                                  f"when they were trained; its gains have changed since (field: (then, now)): {diff}")
+            raise CheckpointError(
+                f"its actors read the conflict map of baseline {saved.map_baseline!r} as it was "
+                f"when they were trained; its gains have changed since (field: (then, now)): {diff}"
+            )
     base = saved if base is None else base
-    return replace(base, conflict_map=int(payload["actor"].get("map_plans", 0)) > 0,
-                   planner_choice=float(payload["actor"].get("planner_authority", 0)) > 0,
-                   map_baseline=saved.map_baseline, **changes)
+    return replace(
+        base,
+        conflict_map=int(payload["actor"].get("map_plans", 0)) > 0,
+        planner_choice=float(payload["actor"].get("planner_authority", 0)) > 0,
+        map_baseline=saved.map_baseline,
+        **changes,
+    )
 
 
 # ---------------------------------------------------------------------- the actors alone, rebuilt
@@ -149,7 +164,8 @@ def load_actors(path, device="cpu", agents: int | None = None) -> tuple[TensorDi
             raise CheckpointError(
                 f"{file} holds one actor network per aircraft (share_params=false), trained for agents={trained}: "
                 f"it flies only that size, not agents={int(agents)}; pass agents={trained}, or train with "
-                f"shared actors (algo.share_actor_params=true) to fly any cluster size")
+                f"shared actors (algo.share_actor_params=true) to fly any cluster size"
+            )
         payload = {**payload, "actor": {**payload["actor"], "n_agents": int(agents)}, "trained_agents": trained}
     try:
         actor = make_actor(payload["actor"], device)

@@ -3,6 +3,7 @@
 The defaults are the project's recipe (`algo=maddpg`); `algo=maddpg_paper` and `algo=iddpg`
 (conf/algo/) hold only what they change. Each default carries its reason (docs/results.md has the evidence).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -57,7 +58,8 @@ class AlgoConfig:
     residual_authority: float = 0.0
     residual_hidden: int = 128  # the residual network, per aircraft (shared with share_actor_params)
     residual_depth: int = 2
-    # the neighbour-action critic also reads its aircraft's conflict map, what the actor reads (needs onboard.conflict_map)
+    # the neighbour-action critic also reads its aircraft's conflict map, what the actor reads (needs
+    # onboard.conflict_map)
     critic_map: bool = False
     # Cal-QL: the critic's TD(0) target is at least the Monte-Carlo return of the episode flown (rl.maddpg)
     q_lower_bound: bool = False
@@ -74,26 +76,43 @@ class AlgoConfig:
         check(self.updates_per_iter >= 0, p + "updates_per_iter", self.updates_per_iter, ">= 0")
         for n in ("actor_hidden", "actor_depth", "critic_hidden", "critic_depth"):
             check(getattr(self, n) >= 1, p + n, getattr(self, n), ">= 1")
-        check(self.critic_scope in ("cluster", "neighbors", "cluster_local"), p + "critic_scope", self.critic_scope,
-              "one of ['cluster', 'neighbors', 'cluster_local']")
-        check(self.actor_gradient in ("own", "team"), p + "actor_gradient", self.actor_gradient,
-              "one of ['own', 'team']")
+        check(
+            self.critic_scope in ("cluster", "neighbors", "cluster_local"),
+            p + "critic_scope",
+            self.critic_scope,
+            "one of ['cluster', 'neighbors', 'cluster_local']",
+        )
+        check(
+            self.actor_gradient in ("own", "team"), p + "actor_gradient", self.actor_gradient, "one of ['own', 'team']"
+        )
         check(self.activation in ACTIVATIONS, p + "activation", self.activation, f"one of {list(ACTIVATIONS)}")
-        check(self.sigma_init >= 0 and self.sigma_end >= 0, p + "sigma_init/sigma_end",
-              (self.sigma_init, self.sigma_end), ">= 0")
+        check(
+            self.sigma_init >= 0 and self.sigma_end >= 0,
+            p + "sigma_init/sigma_end",
+            (self.sigma_init, self.sigma_end),
+            ">= 0",
+        )
         check(0 < self.anneal_frac <= 1, p + "anneal_frac", self.anneal_frac, "(0, 1]")
         check(self.grad_clip >= 0, p + "grad_clip", self.grad_clip, ">= 0")
         check(self.warmup_episodes >= 0, p + "warmup_episodes", self.warmup_episodes, ">= 0")
         check(self.reward_scale > 0, p + "reward_scale", self.reward_scale, "> 0")
         check(self.actor_last_init >= 0, p + "actor_last_init", self.actor_last_init, ">= 0")
         check(self.actor_preact_reg >= 0, p + "actor_preact_reg", self.actor_preact_reg, ">= 0")
-        check(0 <= self.residual_authority <= 1, p + "residual_authority", self.residual_authority,
-              "[0, 1] (a share of the normalised action range; 0: no residual)")
+        check(
+            0 <= self.residual_authority <= 1,
+            p + "residual_authority",
+            self.residual_authority,
+            "[0, 1] (a share of the normalised action range; 0: no residual)",
+        )
         for n in ("residual_hidden", "residual_depth"):
             check(getattr(self, n) >= 1, p + n, getattr(self, n), ">= 1")
-        check(not self.critic_map or not self.centralized_critic or self.critic_scope == "neighbors",
-              p + "critic_map", self.critic_map, "false for a centralised critic unless critic_scope=neighbors "
-              "(its own aircraft's map beside the whole cluster is not built)")
+        check(
+            not self.critic_map or not self.centralized_critic or self.critic_scope == "neighbors",
+            p + "critic_map",
+            self.critic_map,
+            "false for a centralised critic unless critic_scope=neighbors "
+            "(its own aircraft's map beside the whole cluster is not built)",
+        )
         return self
 
 
@@ -101,6 +120,7 @@ class AlgoConfig:
 class TeacherConfig:
     """The `teacher` group: `teacher=planner` (the recipe: MADDPG trains a correction of the planner flown onboard),
     `teacher=dagger` (the actors imitate the planner first) or `teacher=none` (MADDPG from scratch)."""
+
     name: str = "dagger"  # planner | dagger | none
     baseline: str = "planner"  # the teacher: the strongest classical planner (guidance.gains.BASELINES)
     rounds: int = 4  # DAgger rounds on the actors' own states after the teacher's round
@@ -139,8 +159,12 @@ class TeacherConfig:
         check(self.batch >= 1, p + "batch", self.batch, ">= 1")
         check(self.bc_weight >= 0, p + "bc_weight", self.bc_weight, ">= 0")
         check(self.critic_warmup_episodes >= 0, p + "critic_warmup_episodes", self.critic_warmup_episodes, ">= 0")
-        check(all(int(n) >= 2 for n in self.agents), p + "agents", list(self.agents),
-              "a list of cluster sizes >= 2 (empty: the run's agents)")
+        check(
+            all(int(n) >= 2 for n in self.agents),
+            p + "agents",
+            list(self.agents),
+            "a list of cluster sizes >= 2 (empty: the run's agents)",
+        )
         return self
 
     @property
@@ -165,8 +189,12 @@ class LoggerConfig:
     project: str = "glider-torchrl"
 
     def validate(self) -> "LoggerConfig":
-        check(self.backend in ("tensorboard", "csv", "wandb", "none"), "logger.backend", self.backend,
-              "one of tensorboard, csv, wandb, none")
+        check(
+            self.backend in ("tensorboard", "csv", "wandb", "none"),
+            "logger.backend",
+            self.backend,
+            "one of tensorboard, csv, wandb, none",
+        )
         return self
 
 

@@ -8,6 +8,7 @@ are any n aircraft (one onboard computer runs n = 1); with one network per aircr
 aircraft of the cluster, in callsign order. The file's metadata (`metadata`) names the observation layout,
 the scenario constants its features are scaled by, and the action's meaning.
 """
+
 from __future__ import annotations
 
 import json
@@ -21,11 +22,11 @@ from torch import nn
 from ..checks import from_mapping
 from ..env.cluster import GliderClusterEnv
 from ..env.reward import RewardConfig
+from ..guidance.conflict_map import choice_action
 from ..keys import MAP, OBS
 from ..safety.stack import flight_stack
 from ..sim.config import ScenarioConfig, WindConfig
 from .checkpoint import CheckpointError, flown_onboard, load_actors, resolve_checkpoint
-from ..guidance.conflict_map import choice_action
 from .models import Actor, PlannerResidual, ResidualActor
 
 FORMATS = {"onnx": ".onnx", "pt2": ".pt2"}
@@ -96,23 +97,37 @@ def metadata(payload: dict, source: str, fmt: str) -> dict[str, str]:
     plans = int(spec.get("map_plans", 0))
     inputs = [{"name": "observation", "shape": ["n", int(spec["obs_dim"])], "dtype": "float32"}]
     if plans:
-        inputs.append({"name": "conflict_map", "shape": ["n", plans], "dtype": "float32",
-                       "layout": "conflict depth (km) of each of the planner's turn-on plans, then each plan's "
-                                 "regret (its cost above the cheapest, capped): glider_torchrl.guidance.conflict_map"})
+        inputs.append(
+            {
+                "name": "conflict_map",
+                "shape": ["n", plans],
+                "dtype": "float32",
+                "layout": "conflict depth (km) of each of the planner's turn-on plans, then each plan's "
+                "regret (its cost above the cheapest, capped): glider_torchrl.guidance.conflict_map",
+            }
+        )
     return {
         "format": METADATA_FORMAT,
         "export": fmt,
         "source": source,
         "algo": str(payload.get("algo")),
         "episodes": str(payload.get("episodes")),
-        "rows": "any number of aircraft, each on its own observation" if shared else
-                f"the {spec['n_agents']} aircraft of the cluster, in callsign order (one network each)",
+        "rows": "any number of aircraft, each on its own observation"
+        if shared
+        else f"the {spec['n_agents']} aircraft of the cluster, in callsign order (one network each)",
         "shared": json.dumps(shared),
         "inputs": json.dumps(inputs),
         "observation_layout": json.dumps(payload["layout"]),
         "layout_signature": str(payload.get("layout_signature")),
-        "action": json.dumps({"name": "action", "shape": ["n", 1], "meaning": "normalised yaw acceleration u/u_max in "
-                              "[-1, 1]", "u_max_rad_s2": env.get("u_max"), "decision_interval_s": env.get("dt")}),
+        "action": json.dumps(
+            {
+                "name": "action",
+                "shape": ["n", 1],
+                "meaning": "normalised yaw acceleration u/u_max in [-1, 1]",
+                "u_max_rad_s2": env.get("u_max"),
+                "decision_interval_s": env.get("dt"),
+            }
+        ),
         "scenario": json.dumps(env),
         "onboard": json.dumps(payload.get("onboard")),
     }
@@ -145,7 +160,7 @@ def export_actor(checkpoint, fmt: str, out: Path | None = None) -> Path:
     module = OnboardActor(actor.module).eval()
     spec = payload["actor"]
     args = example_inputs(spec)
-    names = list(INPUTS[:len(args)])
+    names = list(INPUTS[: len(args)])
     meta = metadata(payload, str(file), fmt)
     out = Path(out) if out else file.parent / f"actor{FORMATS[fmt]}"
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -154,9 +169,15 @@ def export_actor(checkpoint, fmt: str, out: Path | None = None) -> Path:
     try:
         with torch.no_grad():
             if fmt == "onnx":
-                program = torch.onnx.export(module, args, input_names=names, output_names=["action"],
-                                            dynamic_shapes=_dynamic_shapes(spec, len(args)), dynamo=True,
-                                            external_data=False)
+                program = torch.onnx.export(
+                    module,
+                    args,
+                    input_names=names,
+                    output_names=["action"],
+                    dynamic_shapes=_dynamic_shapes(spec, len(args)),
+                    dynamo=True,
+                    external_data=False,
+                )
                 program.model.metadata_props.update(meta)
                 program.save(str(tmp), external_data=False)
             else:
@@ -201,8 +222,9 @@ def load_exported(path):
 
 
 @torch.no_grad()
-def recorded_inputs(checkpoint, agents: int | None = None, clusters: int = 2, seed: int = 0,
-                    compile: bool = False) -> tuple[torch.Tensor, ...]:
+def recorded_inputs(
+    checkpoint, agents: int | None = None, clusters: int = 2, seed: int = 0, compile: bool = False
+) -> tuple[torch.Tensor, ...]:
     """What the actors read in flight: their observations (and conflict maps) over `clusters` rounds of their own
     scenario at `agents` aircraft (default: the trained size), flown by them in the default flight (gusty wind
     up to 30 m/s), one cluster-decision per row: [M, N, obs_dim] (and [M, N, map width])."""
@@ -212,7 +234,8 @@ def recorded_inputs(checkpoint, agents: int | None = None, clusters: int = 2, se
         saved["agents"] = int(agents)
     scn = from_mapping(ScenarioConfig, saved, ignore_unknown=True)
     onboard = flown_onboard(payload, compile=compile)
-    env = flight_stack(GliderClusterEnv(scn, WindConfig(), RewardConfig(), seed=seed, datalink=onboard.datalink),
-                       onboard)
+    env = flight_stack(
+        GliderClusterEnv(scn, WindConfig(), RewardConfig(), seed=seed, datalink=onboard.datalink), onboard
+    )
     td = env.rollout(env.base_env.max_steps, actor, break_when_any_done=False)
-    return tuple(td[k].flatten(0, 1).float() for k in (OBS, MAP)[:len(actor.in_keys)])
+    return tuple(td[k].flatten(0, 1).float() for k in (OBS, MAP)[: len(actor.in_keys)])

@@ -1,4 +1,5 @@
 """The run's scalar logger: TorchRL's own loggers, in the run directory (wandb only offline)."""
+
 from __future__ import annotations
 
 import os
@@ -36,20 +37,27 @@ def log_scalars(logger, scalars: dict, step: int) -> None:
                 logger.log_scalar(k, v, step=step)
 
 
-def train_scalars(data, losses: list, t_collect: float, t_update: float, hit_km: float, sigma: float,
-                  counters: dict) -> dict:
+def train_scalars(
+    data, losses: list, t_collect: float, t_update: float, hit_km: float, sigma: float, counters: dict
+) -> dict:
     """The scalars of one training iteration: its episodes [B, T] (train/*), the losses of its updates (loss/*),
     its speed (perf/*) and the run's counters (time/*)."""
     nxt = data["next", "agents"]
     m = rollout_metrics(data, hit_km)
-    s = {"train/episode_return": float(nxt["reward"].sum(1).mean()),
-         "train/mean_miss_km": m["mean_miss_km"], "train/min_miss_km": m["min_miss_km"],
-         "train/max_miss_km": m["max_miss_km"], "train/hit_rate": m["hit_rate"],
-         "train/collisions": m["collisions"], "train/out_of_area": m["out_of_area"],
-         "train/exploration_sigma": sigma,
-         "perf/env_frames_per_s": data.numel() / max(t_collect, 1e-9),
-         "perf/agent_steps_per_s": data.numel() * nxt["reward"].shape[-2] / max(t_collect, 1e-9),
-         "time/wall_s": counters["wall_time"], "time/updates": counters["updates"]}
+    s = {
+        "train/episode_return": float(nxt["reward"].sum(1).mean()),
+        "train/mean_miss_km": m["mean_miss_km"],
+        "train/min_miss_km": m["min_miss_km"],
+        "train/max_miss_km": m["max_miss_km"],
+        "train/hit_rate": m["hit_rate"],
+        "train/collisions": m["collisions"],
+        "train/out_of_area": m["out_of_area"],
+        "train/exploration_sigma": sigma,
+        "perf/env_frames_per_s": data.numel() / max(t_collect, 1e-9),
+        "perf/agent_steps_per_s": data.numel() * nxt["reward"].shape[-2] / max(t_collect, 1e-9),
+        "time/wall_s": counters["wall_time"],
+        "time/updates": counters["updates"],
+    }
     for term in TERMS:
         if ("info", term) in nxt.keys(True):
             s[f"train/return_{term}"] = float(nxt["info", term].sum(1).mean())

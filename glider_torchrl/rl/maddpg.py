@@ -5,6 +5,7 @@ Centralised critics Q_i (`make_critic`), `DDPGLoss` with target actors and targe
 the exploring actors through the training stack. The trainer builds them when the MADDPG stage starts (at once
 with teacher=none; after the teacher stage otherwise), so the teacher stage builds none of them.
 """
+
 from __future__ import annotations
 
 import math
@@ -33,8 +34,16 @@ def buffer_keys(algo, map_keys: list) -> list:
     """What a transition holds: the observation, action, reward and flags, the conflict map where the actors read
     it, the Monte-Carlo return where it bounds the critic's target, and, for the neighbour-action critic, which
     aircraft fill each neighbour slot, now and next."""
-    return BUFFER_KEYS + map_keys + ([MC_RETURN] if algo.q_lower_bound else []) + (
-        [NEIGHBOR_INDEX, ("next",) + NEIGHBOR_INDEX] if reads_neighbors(algo.centralized_critic, algo.critic_scope) else [])
+    return (
+        BUFFER_KEYS
+        + map_keys
+        + ([MC_RETURN] if algo.q_lower_bound else [])
+        + (
+            [NEIGHBOR_INDEX, ("next",) + NEIGHBOR_INDEX]
+            if reads_neighbors(algo.centralized_critic, algo.critic_scope)
+            else []
+        )
+    )
 
 
 def monte_carlo_return(data: TensorDict, gamma: float) -> torch.Tensor:
@@ -97,18 +106,34 @@ class Maddpg:
         a = self.algo = cfg.algo
         world = env.base_env
         plans = int(env.observation_spec[MAP].shape[-1]) if a.critic_map else 0
-        self.critic = make_critic(world.obs_dim, world.n_agents, a.critic_hidden, a.critic_depth, a.centralized_critic,
-                                  a.share_critic_params, a.activation, device, scope=a.critic_scope,
-                                  neighbors=int(world.cfg.neighbors), layer_norm=a.critic_layer_norm, map_plans=plans)
+        self.critic = make_critic(
+            world.obs_dim,
+            world.n_agents,
+            a.critic_hidden,
+            a.critic_depth,
+            a.centralized_critic,
+            a.share_critic_params,
+            a.activation,
+            device,
+            scope=a.critic_scope,
+            neighbors=int(world.cfg.neighbors),
+            layer_norm=a.critic_layer_norm,
+            map_plans=plans,
+        )
         frames_per_batch = world.batch_size[0] * world.max_steps
         # Eq. 13: Gaussian noise on the action, clipped to the action bounds, sigma annealed
         self.noise = AdditiveGaussianModule(
-            spec=env.full_action_spec_unbatched[ACTION], sigma_init=a.sigma_init, sigma_end=a.sigma_end,
+            spec=env.full_action_spec_unbatched[ACTION],
+            sigma_init=a.sigma_init,
+            sigma_end=a.sigma_end,
             annealing_num_steps=max(1, int(a.anneal_frac * rl_iterations * frames_per_batch)),
-            action_key=ACTION, device=device)
+            action_key=ACTION,
+            device=device,
+        )
         # DDPG loss per aircraft with target actors and target critics; TD(0) on per-aircraft terminated
-        self.loss = DDPGLoss(actor_network=actor, value_network=self.critic, delay_actor=True, delay_value=True,
-                             loss_function="l2")
+        self.loss = DDPGLoss(
+            actor_network=actor, value_network=self.critic, delay_actor=True, delay_value=True, loss_function="l2"
+        )
         self.loss.set_keys(state_action_value=Q_VALUE, reward=REWARD, done=DONE, terminated=TERMINATED)
         self.loss.make_value_estimator(ValueEstimators.TD0, gamma=a.gamma)
         if a.q_lower_bound:
@@ -126,17 +151,29 @@ class Maddpg:
         self.opt_critic = torch.optim.Adam(self.critic_params, lr=a.lr_critic)
         self.rl_iterations = rl_iterations
         self.keys = keys
-        self.buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(a.buffer_size, device=device),
-                                             sampler=RandomSampler(), batch_size=a.batch_size)
-        self.env, self.explore, self.device, self.frames_per_batch = env, TensorDictSequential(actor, self.noise), \
-            device, frames_per_batch
+        self.buffer = TensorDictReplayBuffer(
+            storage=LazyTensorStorage(a.buffer_size, device=device), sampler=RandomSampler(), batch_size=a.batch_size
+        )
+        self.env, self.explore, self.device, self.frames_per_batch = (
+            env,
+            TensorDictSequential(actor, self.noise),
+            device,
+            frames_per_batch,
+        )
         self.collector = None
 
     def start_collector(self) -> None:
         """reset_at_each_iter: each batch is exactly one episode per cluster, drawn from the env's generator at the
         start of the iteration, so a resumed run draws the same scenarios."""
-        self.collector = Collector(self.env, self.explore, frames_per_batch=self.frames_per_batch, total_frames=-1,
-                                   device=self.device, reset_at_each_iter=True, auto_register_policy_transforms=False)
+        self.collector = Collector(
+            self.env,
+            self.explore,
+            frames_per_batch=self.frames_per_batch,
+            total_frames=-1,
+            device=self.device,
+            reset_at_each_iter=True,
+            auto_register_policy_transforms=False,
+        )
 
     def store(self, data: TensorDict) -> None:
         """One iteration's episodes [B, T] into the buffer, with their Monte-Carlo returns where they bound Q."""
@@ -169,8 +206,12 @@ class Maddpg:
         self.opt_actor.zero_grad(set_to_none=True)
         self.opt_critic.zero_grad(set_to_none=True)
         self.target_updater.step()
-        return {"loss_actor": float(actor_loss.detach()), "loss_critic": float(critic_loss.detach()),
-                "q_mean": float(losses["pred_value"].detach().mean()), **extra}
+        return {
+            "loss_actor": float(actor_loss.detach()),
+            "loss_critic": float(critic_loss.detach()),
+            "q_mean": float(losses["pred_value"].detach().mean()),
+            **extra,
+        }
 
     def set_learning_rates(self, k: int) -> None:
         """Linear decay from lr to lr_end_frac * lr over the stage's iterations, at its iteration k (from 1);
@@ -182,8 +223,12 @@ class Maddpg:
                 group["lr"] = lr * frac
 
     def state_dict(self, save_buffer: bool) -> dict:
-        state = {"loss": self.loss.state_dict(), "opt_actor": self.opt_actor.state_dict(),
-                 "opt_critic": self.opt_critic.state_dict(), "noise": self.noise.state_dict()}
+        state = {
+            "loss": self.loss.state_dict(),
+            "opt_actor": self.opt_actor.state_dict(),
+            "opt_critic": self.opt_critic.state_dict(),
+            "noise": self.noise.state_dict(),
+        }
         if save_buffer and len(self.buffer):
             state["buffer"] = self.buffer[:].to("cpu").to_dict()
         return state
@@ -194,8 +239,9 @@ class Maddpg:
         self.opt_critic.load_state_dict(state["opt_critic"])
         self.noise.load_state_dict(state["noise"])
         if "buffer" in state:
-            self.buffer.extend(TensorDict(state["buffer"], batch_size=[state["buffer"][OBS[0]][OBS[1]].shape[0]])
-                               .to(self.device))
+            self.buffer.extend(
+                TensorDict(state["buffer"], batch_size=[state["buffer"][OBS[0]][OBS[1]].shape[0]]).to(self.device)
+            )
 
     @staticmethod
     def iterations(episodes: int, clusters: int) -> int:

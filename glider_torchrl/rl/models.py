@@ -5,6 +5,7 @@
 - Critic i: Q_i(x, a_1..a_N) with x = (o_1..o_N), Eqs. 18-20 (`centralized=True`); with
   `centralized_critic=False` each critic sees only its own aircraft (the IDDPG ablation).
 """
+
 from __future__ import annotations
 
 import torch
@@ -18,23 +19,44 @@ from ..keys import ACTION, LOCAL_INPUT, MAP, NEIGHBOR_INDEX, OBS, OBS_ACTION, Q_
 ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU, "silu": nn.SiLU}
 
 
-def actor_spec_dict(obs_dim: int, n_agents: int, hidden: int, depth: int, share_params: bool,
-                    activation: str, map_plans: int = 0, input_norm: bool = False, layer_norm: bool = False,
-                    residual: dict | None = None, planner_authority: float = 0.0) -> dict:
+def actor_spec_dict(
+    obs_dim: int,
+    n_agents: int,
+    hidden: int,
+    depth: int,
+    share_params: bool,
+    activation: str,
+    map_plans: int = 0,
+    input_norm: bool = False,
+    layer_norm: bool = False,
+    residual: dict | None = None,
+    planner_authority: float = 0.0,
+) -> dict:
     """Everything needed to rebuild an actor (stored beside its weights in actors.pt): plain data only.
     map_plans: the width of the conflict map the actor reads beside its observation (0: none); input_norm: its
     inputs are standardised by a location and scale held in its state (set from the teacher's demonstrations);
     layer_norm: a LayerNorm after each hidden layer; residual: {"hidden", "depth", "authority"} of a bounded
     residual network on top of this (frozen) actor (`ResidualActor`), None for the actor alone; planner_authority
     > 0: the network is a correction of the planner's own action, read from the map (`PlannerResidual`)."""
-    spec = {"obs_dim": int(obs_dim), "n_agents": int(n_agents), "hidden": int(hidden), "depth": int(depth),
-            "share_params": bool(share_params), "activation": str(activation), "map_plans": int(map_plans),
-            "input_norm": bool(input_norm), "layer_norm": bool(layer_norm)}
+    spec = {
+        "obs_dim": int(obs_dim),
+        "n_agents": int(n_agents),
+        "hidden": int(hidden),
+        "depth": int(depth),
+        "share_params": bool(share_params),
+        "activation": str(activation),
+        "map_plans": int(map_plans),
+        "input_norm": bool(input_norm),
+        "layer_norm": bool(layer_norm),
+    }
     if planner_authority > 0:
         spec["planner_authority"] = float(planner_authority)
     if residual:
-        spec["residual"] = {"hidden": int(residual["hidden"]), "depth": int(residual["depth"]),
-                            "authority": float(residual["authority"])}
+        spec["residual"] = {
+            "hidden": int(residual["hidden"]),
+            "depth": int(residual["depth"]),
+            "authority": float(residual["authority"]),
+        }
     return spec
 
 
@@ -166,19 +188,28 @@ def make_actor(spec: dict, device="cpu") -> TensorDictModule:
 
     def mlp(hidden: int, depth: int, layer_norm: bool) -> MultiAgentMLP:
         return MultiAgentMLP(
-            n_agent_inputs=width, n_agent_outputs=1, n_agents=spec["n_agents"],
-            centralized=False, share_params=spec["share_params"], device=device,
-            depth=depth, num_cells=hidden, activation_class=ACTIVATIONS[spec["activation"]],
-            **hidden_norm(layer_norm, hidden))
+            n_agent_inputs=width,
+            n_agent_outputs=1,
+            n_agents=spec["n_agents"],
+            centralized=False,
+            share_params=spec["share_params"],
+            device=device,
+            depth=depth,
+            num_cells=hidden,
+            activation_class=ACTIVATIONS[spec["activation"]],
+            **hidden_norm(layer_norm, hidden),
+        )
 
     if spec.get("planner_authority", 0) > 0:
         if not plans:
             raise ValueError("a correction of the planner reads the planner's action in the map: map_plans > 0")
-        actor = PlannerResidual(mlp(spec["hidden"], spec["depth"], spec.get("layer_norm", False)),
-                                spec["planner_authority"])
+        actor = PlannerResidual(
+            mlp(spec["hidden"], spec["depth"], spec.get("layer_norm", False)), spec["planner_authority"]
+        )
         return TensorDictModule(actor.to(device), in_keys=[OBS, MAP], out_keys=[ACTION])
-    actor = Actor(mlp(spec["hidden"], spec["depth"], spec.get("layer_norm", False)),
-                  width if spec.get("input_norm", False) else 0)
+    actor = Actor(
+        mlp(spec["hidden"], spec["depth"], spec.get("layer_norm", False)), width if spec.get("input_norm", False) else 0
+    )
     res = spec.get("residual")
     if res:
         residual = mlp(res["hidden"], res["depth"], False)
@@ -233,8 +264,11 @@ class JointInput(nn.Module):
         n = obs.shape[-2]
         if replayed is None:  # every critic is fed the same actions: no per-critic copy of the cluster
             z = torch.cat([obs, action], dim=-1)  # [..., N, D]
-            joint = (z[..., self.idx.to(z.device), :] if self.ego
-                     else z.unsqueeze(-3).expand(*z.shape[:-2], n, n, z.shape[-1]))  # callsign order: a view
+            joint = (
+                z[..., self.idx.to(z.device), :]
+                if self.ego
+                else z.unsqueeze(-3).expand(*z.shape[:-2], n, n, z.shape[-1])
+            )  # callsign order: a view
             return joint.flatten(-2)  # [..., N, N * D]
         seen = actions_seen(action, replayed)  # [..., N, N]
         z = torch.cat([obs.unsqueeze(-3).expand(*obs.shape[:-2], n, n, obs.shape[-1]), seen.unsqueeze(-1)], -1)
@@ -248,8 +282,14 @@ class NeighborActionInput(nn.Module):
     the other aircraft's actions (Eqs. 18-20) where they act on i's return, through the neighbours,
     at 48 + k inputs instead of the cluster's N x 48."""
 
-    def forward(self, obs: torch.Tensor, action: torch.Tensor, neighbor_index: torch.Tensor,
-                replayed: torch.Tensor | None = None, conflict_map: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(
+        self,
+        obs: torch.Tensor,
+        action: torch.Tensor,
+        neighbor_index: torch.Tensor,
+        replayed: torch.Tensor | None = None,
+        conflict_map: torch.Tensor | None = None,
+    ) -> torch.Tensor:
         """conflict_map: where the critic reads it (algo.critic_map), i's own map beside its observation: what
         its actor reads, so the critic can rate the avoidance the actor does."""
         seen = actions_seen(action, replayed)  # [..., N, N]: row i, what critic i is fed
@@ -278,9 +318,20 @@ def reads_neighbors(centralized: bool, scope: str) -> bool:
     return centralized and scope in ("neighbors", "cluster_local")
 
 
-def make_critic(obs_dim: int, n_agents: int, hidden: int, depth: int, centralized: bool, share_params: bool,
-                activation: str, device="cpu", scope: str = "cluster", neighbors: int = 0,
-                layer_norm: bool = False, map_plans: int = 0) -> TensorDictSequential:
+def make_critic(
+    obs_dim: int,
+    n_agents: int,
+    hidden: int,
+    depth: int,
+    centralized: bool,
+    share_params: bool,
+    activation: str,
+    device="cpu",
+    scope: str = "cluster",
+    neighbors: int = 0,
+    layer_norm: bool = False,
+    map_plans: int = 0,
+) -> TensorDictSequential:
     """Q_i for every aircraft: ("agents", obs, action) -> ("agents","state_action_value") [.., N, 1].
 
     centralized and not share_params: N critics, each on the whole cluster (the paper).
@@ -289,34 +340,49 @@ def make_critic(obs_dim: int, n_agents: int, hidden: int, depth: int, centralize
     scope="neighbors" (centralized): each critic on its own (o, a) and its k neighbours' actions.
     scope="cluster_local" (centralized): each critic on the whole cluster, plus a local stream (`TwoStream`).
     layer_norm: a LayerNorm after each hidden layer; map_plans > 0 (IDDPG, or scope="neighbors"): each critic also
-    reads its own aircraft's conflict map, map_plans wide. Critics read ("agents", "observation"), never the datalink."""
+    reads its own aircraft's conflict map, map_plans wide. Critics read ("agents", "observation"), never the
+    datalink."""
     act = ACTIVATIONS[activation]
     norm = hidden_norm(layer_norm, hidden)
     if reads_neighbors(centralized, scope) and neighbors <= 0:
         raise ValueError(f"algo.critic_scope={scope} needs env.neighbors >= 1")
 
     def per_aircraft(width: int) -> MultiAgentMLP:  # one network per aircraft (or one shared), `width` inputs
-        return MultiAgentMLP(n_agent_inputs=width, n_agent_outputs=1, n_agents=n_agents, centralized=False,
-                             share_params=share_params, device=device, depth=depth, num_cells=hidden,
-                             activation_class=act, **norm)
+        return MultiAgentMLP(
+            n_agent_inputs=width,
+            n_agent_outputs=1,
+            n_agents=n_agents,
+            centralized=False,
+            share_params=share_params,
+            device=device,
+            depth=depth,
+            num_cells=hidden,
+            activation_class=act,
+            **norm,
+        )
 
     if map_plans and centralized and scope != "neighbors":
         raise ValueError("algo.critic_map: a centralised critic reads the map only with critic_scope=neighbors")
-    local_cat = TensorDictModule(NeighborActionInput(),
-                                 in_keys=[OBS, ACTION, NEIGHBOR_INDEX, REPLAYED_ACTION] + ([MAP] if map_plans else []),
-                                 out_keys=[LOCAL_INPUT if scope == "cluster_local" else OBS_ACTION])
-    joint_cat = TensorDictModule(JointInput(n_agents, ego=share_params), in_keys=[OBS, ACTION, REPLAYED_ACTION],
-                                 out_keys=[OBS_ACTION])
+    local_cat = TensorDictModule(
+        NeighborActionInput(),
+        in_keys=[OBS, ACTION, NEIGHBOR_INDEX, REPLAYED_ACTION] + ([MAP] if map_plans else []),
+        out_keys=[LOCAL_INPUT if scope == "cluster_local" else OBS_ACTION],
+    )
+    joint_cat = TensorDictModule(
+        JointInput(n_agents, ego=share_params), in_keys=[OBS, ACTION, REPLAYED_ACTION], out_keys=[OBS_ACTION]
+    )
     if centralized and scope == "cluster_local":
         two = TwoStream(per_aircraft(n_agents * (obs_dim + 1)), per_aircraft(obs_dim + 1 + neighbors))
-        return TensorDictSequential(joint_cat, local_cat,
-                                    ValueOperator(two, in_keys=[OBS_ACTION, LOCAL_INPUT], out_keys=[Q_VALUE]))
+        return TensorDictSequential(
+            joint_cat, local_cat, ValueOperator(two, in_keys=[OBS_ACTION, LOCAL_INPUT], out_keys=[Q_VALUE])
+        )
     if centralized and scope == "neighbors":
         mlp, cat = per_aircraft(obs_dim + map_plans + 1 + neighbors), local_cat
     elif centralized:
         mlp, cat = per_aircraft(n_agents * (obs_dim + 1)), joint_cat
     else:  # IDDPG: its own (o, a) only, and its own map where it reads one
         mlp = per_aircraft(obs_dim + map_plans + 1)
-        cat = TensorDictModule(ObsActionInput(), in_keys=[OBS] + ([MAP] if map_plans else []) + [ACTION],
-                               out_keys=[OBS_ACTION])
+        cat = TensorDictModule(
+            ObsActionInput(), in_keys=[OBS] + ([MAP] if map_plans else []) + [ACTION], out_keys=[OBS_ACTION]
+        )
     return TensorDictSequential(cat, ValueOperator(mlp, in_keys=[OBS_ACTION], out_keys=[Q_VALUE]))

@@ -14,6 +14,7 @@ time loops are torch while_loops, so that torch.export sees one step of the pred
 compiles it to C++ (`export_onboard`). `ExportedStep` flies such an artefact inside the env in place of the eager
 stack (`python evaluate.py onboard_step=<artefact>`); `redecide` makes an eager flight's decisions again with a step.
 """
+
 from __future__ import annotations
 
 import json
@@ -30,8 +31,8 @@ from ..env.cluster import GliderClusterEnv
 from ..env.decoded import decode
 from ..guidance.conflict_map import ConflictMap
 from ..keys import ACTION, DATALINK, FENCE, LATCH, LINK, OBS, OWN, SEEN, SWITCH_ACTIVE
-from ..safety.geofence import Geofence
 from ..safety.barrier import Barrier
+from ..safety.geofence import Geofence
 from ..safety.separation import Separation
 from ..safety.stack import OnboardConfig, flight_stack
 from ..safety.switch import PlannerSwitch, SwitchLatch
@@ -46,8 +47,16 @@ STEP_OUTPUTS = ("action", "switch_active", "geofence_override", "switched")
 class OnboardStep(nn.Module):
     """One decision of the flight stack for n aircraft, each row on its own inputs (module docstring)."""
 
-    def __init__(self, layout, datalink, actor: nn.Module, cmap: ConflictMap | None, switch: PlannerSwitch | None,
-                 fence: Geofence | None, sep: Barrier | Separation | None = None):
+    def __init__(
+        self,
+        layout,
+        datalink,
+        actor: nn.Module,
+        cmap: ConflictMap | None,
+        switch: PlannerSwitch | None,
+        fence: Geofence | None,
+        sep: Barrier | Separation | None = None,
+    ):
         super().__init__()
         self.layout, self.datalink, self.actor = layout, datalink, actor
         self.cmap, self.switch, self.fence, self.sep = cmap, switch, fence, sep
@@ -87,14 +96,23 @@ def onboard_step(checkpoint) -> tuple[OnboardStep, dict, GliderClusterEnv]:
     actor, payload = load_actors(checkpoint)
     onboard = eager_onboard(payload)
     if not onboard.datalink:
-        raise CheckpointError(f"{checkpoint}: its flight stack reads no datalink (no switch, no map); export the "
-                              f"network alone (python export.py)")
+        raise CheckpointError(
+            f"{checkpoint}: its flight stack reads no datalink (no switch, no map); export the "
+            f"network alone (python export.py)"
+        )
     saved = dict(payload["env"]) | {"clusters": 1, "record": False}
     base = GliderClusterEnv(from_mapping(ScenarioConfig, saved, ignore_unknown=True), seed=0, datalink=True)
     layers = list(flight_stack(base, onboard).transform)
     pick = lambda kind: next((t for t in layers if isinstance(t, kind)), None)  # noqa: E731
-    step = OnboardStep(base.layout, base.datalink, OnboardActor(actor.module).eval(), pick(ConflictMap),
-                       pick(PlannerSwitch), pick(Geofence), pick((Barrier, Separation)))
+    step = OnboardStep(
+        base.layout,
+        base.datalink,
+        OnboardActor(actor.module).eval(),
+        pick(ConflictMap),
+        pick(PlannerSwitch),
+        pick(Geofence),
+        pick((Barrier, Separation)),
+    )
     return step, payload, base
 
 
@@ -106,8 +124,9 @@ def redecide(checkpoint, run, rounds: int, seed: int, latched_from: int | None =
     along the flight. latched_from: aircraft 0 of each cluster latched from that decision on (the planner's
     recovery is compared where the flight would not switch)."""
     actor, payload = load_actors(checkpoint)
-    scn = from_mapping(ScenarioConfig, dict(payload["env"]) | {"clusters": rounds, "record": False},
-                       ignore_unknown=True)
+    scn = from_mapping(
+        ScenarioConfig, dict(payload["env"]) | {"clusters": rounds, "record": False}, ignore_unknown=True
+    )
     env = flight_stack(GliderClusterEnv(scn, seed=seed, datalink=True), eager_onboard(payload))
     env.set_seed(seed)
     with set_exploration_type(ExplorationType.DETERMINISTIC):
@@ -139,22 +158,43 @@ def export_program(step: OnboardStep, args, rows: int | None = None) -> torch.ex
         args = tuple(a[:1].expand(rows, *a.shape[1:]).contiguous() for a in args)
     n = torch.export.Dim("n", min=1, max=4096)
     with torch.no_grad():
-        return torch.export.export(step.traced(), args,
-                                   dynamic_shapes=None if rows is not None else tuple({0: n} for _ in args))
+        return torch.export.export(
+            step.traced(), args, dynamic_shapes=None if rows is not None else tuple({0: n} for _ in args)
+        )
 
 
 def step_metadata(payload: dict, source: str, step: OnboardStep, rows: int | None = None) -> dict[str, str]:
     meta = metadata(payload, source, "pt2")
-    meta.update(format=STEP_FORMAT, rows="any number of aircraft, each on its own inputs" if rows is None else
-                f"exactly {rows} (static shapes)",
-                inputs=json.dumps([{"name": "observation", "shape": ["n", step.layout.width], "dtype": "float32"},
-                                   {"name": "datalink", "shape": ["n", step.datalink.width], "dtype": "float32",
-                                    "layout": step.datalink.to_list()},
-                                   {"name": "switched", "shape": ["n"], "dtype": "bool",
-                                    "meaning": "the planner switch's latch: False at launch, then the last output"}]),
-                outputs=json.dumps(list(STEP_OUTPUTS)),
-                layers=json.dumps({"conflict_map": step.cmap is not None, "switch": step.switch is not None,
-                                   "geofence": step.fence is not None, "separation": step.sep is not None}))
+    meta.update(
+        format=STEP_FORMAT,
+        rows="any number of aircraft, each on its own inputs" if rows is None else f"exactly {rows} (static shapes)",
+        inputs=json.dumps(
+            [
+                {"name": "observation", "shape": ["n", step.layout.width], "dtype": "float32"},
+                {
+                    "name": "datalink",
+                    "shape": ["n", step.datalink.width],
+                    "dtype": "float32",
+                    "layout": step.datalink.to_list(),
+                },
+                {
+                    "name": "switched",
+                    "shape": ["n"],
+                    "dtype": "bool",
+                    "meaning": "the planner switch's latch: False at launch, then the last output",
+                },
+            ]
+        ),
+        outputs=json.dumps(list(STEP_OUTPUTS)),
+        layers=json.dumps(
+            {
+                "conflict_map": step.cmap is not None,
+                "switch": step.switch is not None,
+                "geofence": step.fence is not None,
+                "separation": step.sep is not None,
+            }
+        ),
+    )
     return meta
 
 
@@ -171,8 +211,11 @@ def export_onboard(checkpoint, out: Path | None = None, rows: int | None = None)
     tmp_dir = Path(tempfile.mkdtemp(dir=out.parent, prefix=".export-"))
     try:
         tmp = tmp_dir / out.name
-        aoti_compile_and_package(program, package_path=str(tmp),
-                                 inductor_configs={"aot_inductor.metadata": step_metadata(payload, str(file), step, rows)})
+        aoti_compile_and_package(
+            program,
+            package_path=str(tmp),
+            inductor_configs={"aot_inductor.metadata": step_metadata(payload, str(file), step, rows)},
+        )
         tmp.replace(out)
     finally:
         shutil.rmtree(tmp_dir, ignore_errors=True)
@@ -206,7 +249,8 @@ def load_step(path):
     package = torch._inductor.aoti_load_package(str(path))
     meta = dict(package.get_metadata())
     if meta.get("format") != STEP_FORMAT:
-        raise CheckpointError(f"onboard_step={path}: not an onboard step (format {meta.get('format')!r}, expected "
-                              f"{STEP_FORMAT!r})")
+        raise CheckpointError(
+            f"onboard_step={path}: not an onboard step (format {meta.get('format')!r}, expected {STEP_FORMAT!r})"
+        )
     loader = package.loader
     return (lambda *xs: loader.run(list(xs))), meta

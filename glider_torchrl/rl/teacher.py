@@ -13,6 +13,7 @@
 The teacher reads what the aircraft read (its observation and the datalink); the wind is never read. Its
 planner runs batched over every cluster of a round, one decision slice at a time.
 """
+
 from __future__ import annotations
 
 import time
@@ -64,9 +65,12 @@ class Teacher:
         rows = (cfg.rounds + 1) * cfg.clusters * self.env.base_env.max_steps
         if self.mixed:  # one row per aircraft decision; the critic's neighbour indices mean nothing across sizes
             self.keys = [k for k in self.keys if k != NEIGHBOR_INDEX]
-            rows = self.env.base_env.max_steps * sum(self._clusters(n) * n for n in map(self.size, range(cfg.rounds + 1)))
-        self.demos = TensorDictReplayBuffer(storage=LazyTensorStorage(rows, device=device),
-                                            sampler=RandomSampler(), batch_size=batch_size)
+            rows = self.env.base_env.max_steps * sum(
+                self._clusters(n) * n for n in map(self.size, range(cfg.rounds + 1))
+            )
+        self.demos = TensorDictReplayBuffer(
+            storage=LazyTensorStorage(rows, device=device), sampler=RandomSampler(), batch_size=batch_size
+        )
         self.tick = lambda n=1: None  # progress: called per decision step flown or labelled and per fitting pass
 
     def _env(self, n: int):
@@ -75,8 +79,12 @@ class Teacher:
             c, tc = self.cfg, self.train_cfg
             scn = replace(tc.env.scenario(), clusters=self._clusters(n), agents=n)  # the k neighbours trained with
             # its own scenarios: a seed apart from the MADDPG episodes' and the evaluations'
-            env = training_stack(GliderClusterEnv(scn, tc.wind, tc.reward, device=self.device, seed=tc.seed + 7919 + n
-                                                  - self.n_train, datalink=True), tc.onboard)
+            env = training_stack(
+                GliderClusterEnv(
+                    scn, tc.wind, tc.reward, device=self.device, seed=tc.seed + 7919 + n - self.n_train, datalink=True
+                ),
+                tc.onboard,
+            )
             self.envs[n], self.policies[n] = env, baseline_policy(env, c.baseline)
             if tc.onboard.compile:
                 self.policies[n].planner.compile()
@@ -108,23 +116,30 @@ class Teacher:
         the aggregate. Returns the rollout [B, T]."""
         n = self.size(k)
         env, teacher = self._env(n), self.policies[n]
-        pilot = teacher if k == 0 else actor if n == self.n_train else TensorDictModule(
-            AnySize(actor.module, self.n_train), in_keys=actor.in_keys, out_keys=actor.out_keys)
+        pilot = (
+            teacher
+            if k == 0
+            else actor
+            if n == self.n_train
+            else TensorDictModule(AnySize(actor.module, self.n_train), in_keys=actor.in_keys, out_keys=actor.out_keys)
+        )
         noisy = self.cfg.noise > 0
         if noisy:
             pilot = Perturbed(pilot, self.cfg.noise, seed=self.train_cfg.seed + 7919 + k)
         t0 = time.perf_counter()
         with set_exploration_type(ExplorationType.DETERMINISTIC):
-            td = env.rollout(env.base_env.max_steps, pilot, callback=lambda *_: self.tick(1),
-                             break_when_any_done=False)
+            td = env.rollout(env.base_env.max_steps, pilot, callback=lambda *_: self.tick(1), break_when_any_done=False)
         t1 = time.perf_counter()
         if k == 0 and not noisy:
             td.set(TEACHER, td.get(ACTION))
         elif k > 0:  # the teacher's action on the states the actors reached (with a noisy k = 0: Perturbed's)
             td.set(TEACHER, self.label(td, teacher))
         # s: the round's flight (with the conflict map and the geofence) and the teacher's labels, all clusters
-        self.timing = {"perf/round_flight_s": t1 - t0, "perf/teacher_label_s": time.perf_counter() - t1,
-                       "train/teacher_agents": float(n)}
+        self.timing = {
+            "perf/round_flight_s": t1 - t0,
+            "perf/teacher_label_s": time.perf_counter() - t1,
+            "train/teacher_agents": float(n),
+        }
         demos = td.select(*self.keys).reshape(-1)
         if self.mixed:
             rows = demos.get(AGENTS).reshape(-1)
@@ -138,7 +153,11 @@ class Teacher:
         """DAgger round k: fly and label, then fit; the rollout, the fit's last-pass loss and the flight's time
         (s, flight and labels)."""
         data = self.fly(k, actor)
-        return data, self.fit(k, actor, params), self.timing["perf/round_flight_s"] + self.timing["perf/teacher_label_s"]
+        return (
+            data,
+            self.fit(k, actor, params),
+            self.timing["perf/round_flight_s"] + self.timing["perf/teacher_label_s"],
+        )
 
     def rng_states(self) -> dict:
         return {str(n): env.base_env.rng.get_state() for n, env in self.envs.items()}
@@ -151,7 +170,7 @@ class Teacher:
         """Mean-squared error of the actors to the teacher over the aggregate, `epochs` passes; the last pass's
         mean loss."""
         c = self.cfg
-        opt = torch.optim.Adam(params, lr=c.lr * c.lr_decay ** k)
+        opt = torch.optim.Adam(params, lr=c.lr * c.lr_decay**k)
         data = self.demos[:]
         n = len(data)
         batch = c.batch * self.n_train if self.mixed else c.batch  # rows: aircraft decisions, else cluster decisions
@@ -160,7 +179,7 @@ class Teacher:
             perm = torch.randperm(n, device=data.device)
             total = 0.0
             for i in range(0, n, batch):
-                b = data[perm[i:i + batch]]
+                b = data[perm[i : i + batch]]
                 pred = rows(b.get(OBS), b.get(MAP, None)) if self.mixed else actor(b.select(*self.inputs)).get(ACTION)
                 loss = (pred - b.get(TEACHER)).pow(2).mean()
                 opt.zero_grad(set_to_none=True)

@@ -8,6 +8,7 @@ bounded residual on the frozen clone (`algo.residual_authority`), its critics fi
 (`teacher.critic_warmup_episodes`). With teacher=none, stage 2 alone: MADDPG from scratch.
 Read top to bottom: build -> (resume) -> loop { DAgger round | collect, update; log, evaluate, save }.
 """
+
 from __future__ import annotations
 
 import json
@@ -40,16 +41,27 @@ STATE_FORMAT = "glider-torchrl/train_state/v2"
 def make_envs(cfg, device):
     """The training env (the geofence and its override cost around the world), the evaluation env (the flight
     stack: planner switch, separation layer, then geofence) on fixed scenarios of their own seed, and, where the
-    switch flies, the same scenarios with the actors alone behind the geofence (what the actors keep apart themselves)."""
+    switch flies, the same scenarios with the actors alone behind the geofence (what the actors keep apart
+    themselves)."""
     scn = cfg.env.scenario()
     onboard = cfg.onboard
-    train_scn = replace(scn, clusters=max(1, min(scn.clusters, cfg.episodes)))  # no more clusters than episodes asked for
-    train = training_stack(GliderClusterEnv(train_scn, cfg.wind, cfg.reward, device=device, seed=cfg.seed,
-                                            datalink=onboard.conflict_map), onboard)
+    train_scn = replace(
+        scn, clusters=max(1, min(scn.clusters, cfg.episodes))
+    )  # no more clusters than episodes asked for
+    train = training_stack(
+        GliderClusterEnv(train_scn, cfg.wind, cfg.reward, device=device, seed=cfg.seed, datalink=onboard.conflict_map),
+        onboard,
+    )
 
     def fixed_scenarios(datalink: bool) -> GliderClusterEnv:
-        return GliderClusterEnv(replace(scn, clusters=cfg.eval.rounds), cfg.wind, cfg.reward, device=device,
-                                seed=cfg.eval.seed, datalink=datalink)
+        return GliderClusterEnv(
+            replace(scn, clusters=cfg.eval.rounds),
+            cfg.wind,
+            cfg.reward,
+            device=device,
+            seed=cfg.eval.seed,
+            datalink=datalink,
+        )
 
     evaluation = flight_stack(fixed_scenarios(onboard.datalink), onboard)
     alone_onboard = replace(onboard, switch_m=0.0)
@@ -75,8 +87,20 @@ def evaluate_actors(actor, eval_env, alone_env, steps: int, seed: int, hit_km: f
             if ("next",) + LATCH in td.keys(True):
                 out["switch_share"] = float(td.get(("next",) + LATCH)[:, -1].float().mean())
         else:
-            out.update({f"{k}{suffix}": m[k] for k in ("mean_miss_km", "hit_rate", "collisions", "out_of_area",
-                                                        "tail_share", "tail_add_km", "body_mean_km")})
+            out.update(
+                {
+                    f"{k}{suffix}": m[k]
+                    for k in (
+                        "mean_miss_km",
+                        "hit_rate",
+                        "collisions",
+                        "out_of_area",
+                        "tail_share",
+                        "tail_add_km",
+                        "body_mean_km",
+                    )
+                }
+            )
     return out
 
 
@@ -89,8 +113,10 @@ def read_clone(path, spec: dict, device) -> tuple:
     clone_spec = {k: v for k, v in payload["actor"].items() if k != "residual"}
     keys = ("obs_dim", "n_agents", "map_plans")
     if not clone_spec.get("input_norm") or {k: clone_spec[k] for k in keys} != {k: spec[k] for k in keys}:
-        raise CheckpointError(f"teacher.clone={path}: its actors ({clone_spec}) are not a clone for this run's "
-                              f"aircraft, observation and conflict map ({spec})")
+        raise CheckpointError(
+            f"teacher.clone={path}: its actors ({clone_spec}) are not a clone for this run's "
+            f"aircraft, observation and conflict map ({spec})"
+        )
     clone = make_actor(clone_spec, device)
     clone.module.load_state_dict((actor.module.base if payload["actor"].get("residual") else actor.module).state_dict())
     return clone, clone_spec
@@ -126,10 +152,18 @@ class Trainer:
         self.map_keys = [MAP, ("next",) + MAP] if MAP in self.env.observation_spec.keys(True) else []
         plans = int(self.env.observation_spec[MAP].shape[-1]) if self.map_keys else 0
         # actors mu_i(o_i), with the conflict map where the aircraft compute it
-        self.actor_spec = actor_spec_dict(world.obs_dim, world.n_agents, a.actor_hidden, a.actor_depth,
-                                          a.share_actor_params, a.activation, map_plans=plans, input_norm=t.imitates,
-                                          layer_norm=a.actor_layer_norm,
-                                          planner_authority=a.residual_authority if t.corrects else 0.0)
+        self.actor_spec = actor_spec_dict(
+            world.obs_dim,
+            world.n_agents,
+            a.actor_hidden,
+            a.actor_depth,
+            a.share_actor_params,
+            a.activation,
+            map_plans=plans,
+            input_norm=t.imitates,
+            layer_norm=a.actor_layer_norm,
+            planner_authority=a.residual_authority if t.corrects else 0.0,
+        )
         self.actor = make_actor(self.actor_spec, self.device)
         if a.actor_last_init > 0 and not t.corrects:
             init_last_layer(self.actor.module.mlp, a.actor_last_init)
@@ -153,15 +187,23 @@ class Trainer:
         layer at zero: the stage starts exactly at the clone)."""
         a = self.cfg.algo
         if self.cfg.teacher.imitates and a.residual_authority > 0 and not self.actor_spec.get("residual"):
-            spec = actor_spec_dict(**{k: v for k, v in self.actor_spec.items() if k != "residual"},
-                                   residual={"hidden": a.residual_hidden, "depth": a.residual_depth,
-                                             "authority": a.residual_authority})
+            spec = actor_spec_dict(
+                **{k: v for k, v in self.actor_spec.items() if k != "residual"},
+                residual={"hidden": a.residual_hidden, "depth": a.residual_depth, "authority": a.residual_authority},
+            )
             self.actor, self.actor_spec = residual_on(self.actor, spec, self.device)
         m = self.maddpg = Maddpg(self.cfg, self.env, self.actor, self.device, self.rl_iterations, self.buffer_keys)
         if state is not None and "maddpg" in state:
             m.load_state_dict(state["maddpg"])
-        self.loss, self.critic, self.target_updater, self.noise, self.buffer, self.opt_actor, self.opt_critic = \
-            m.loss, m.critic, m.target_updater, m.noise, m.buffer, m.opt_actor, m.opt_critic
+        self.loss, self.critic, self.target_updater, self.noise, self.buffer, self.opt_actor, self.opt_critic = (
+            m.loss,
+            m.critic,
+            m.target_updater,
+            m.noise,
+            m.buffer,
+            m.opt_actor,
+            m.opt_critic,
+        )
         m.start_collector()
         if state is not None and "maddpg" in state:  # after the collector's first reset: the next iteration
             self.env.base_env.rng.set_state(state["rng_env"].cpu())  # draws what it would have
@@ -176,14 +218,18 @@ class Trainer:
     def update(self) -> dict:
         cloning = None
         if self.teacher is not None and self.cfg.teacher.bc_weight > 0:
+
             def cloning(actor_loss, losses):
                 loss, bc = self.teacher.actor_loss(actor_loss, losses, self.actor, self.critic, Q_VALUE)
                 return loss, {"loss_bc": bc}
+
         try:
             out = self.maddpg.update(self.actor, cloning, actor_step=not self._critic_only())
         except NonFiniteLossError as e:
-            raise NonFiniteLossError(f"at update {self.counters['updates']}: {e}; stopping. The last good checkpoint "
-                                     f"in {self.run_dir} is kept.") from e
+            raise NonFiniteLossError(
+                f"at update {self.counters['updates']}: {e}; stopping. The last good checkpoint "
+                f"in {self.run_dir} is kept."
+            ) from e
         self.counters["updates"] += 1
         return out
 
@@ -193,8 +239,9 @@ class Trainer:
         return self.cfg.teacher.active and rl_episodes <= self.cfg.teacher.critic_warmup_episodes
 
     def evaluate(self) -> dict:
-        return evaluate_actors(self.actor, self.eval_env, self.alone_env, self.steps, self.cfg.eval.seed,
-                               self.cfg.reward.hit_km)
+        return evaluate_actors(
+            self.actor, self.eval_env, self.alone_env, self.steps, self.cfg.eval.seed, self.cfg.reward.hit_km
+        )
 
     # ------------------------------------------------------------------ the loop
     def train(self) -> dict:
@@ -210,10 +257,15 @@ class Trainer:
             if self.maddpg is not None:
                 self.maddpg.collector.shutdown()
         final = self.evaluate()
-        final.update(episodes=c["episodes"], frames=c["frames"], updates=c["updates"], wall_time_s=c["wall_time"],
-                     best_score=None if math.isinf(self.best.score) else self.best.score,
-                     best_episodes=self.best.episodes,
-                     final_score=selection_score(final, self.cfg.checkpoint.best_safety_km))
+        final.update(
+            episodes=c["episodes"],
+            frames=c["frames"],
+            updates=c["updates"],
+            wall_time_s=c["wall_time"],
+            best_score=None if math.isinf(self.best.score) else self.best.score,
+            best_episodes=self.best.episodes,
+            final_score=selection_score(final, self.cfg.checkpoint.best_safety_km),
+        )
         if self.planner_eval is not None:  # the planner's figures on the same scenarios
             final["planner"] = self.planner_eval
         (self.run_dir / "final.json").write_text(json.dumps(final, indent=2))
@@ -225,9 +277,15 @@ class Trainer:
         passes, so that it moves within seconds."""
         t = self.cfg.teacher
         work = [self.steps * (1 if k == 0 else 2) + t.epochs for k in range(self.teacher_iters)]
-        done = sum(work[:self.counters["iteration"]])
-        bar = tqdm(total=sum(work), initial=done, disable=not self.cfg.progress, unit="step",
-                   desc=f"stage 1/{1 + bool(self.rl_iterations)}: teacher (DAgger)", dynamic_ncols=True)
+        done = sum(work[: self.counters["iteration"]])
+        bar = tqdm(
+            total=sum(work),
+            initial=done,
+            disable=not self.cfg.progress,
+            unit="step",
+            desc=f"stage 1/{1 + bool(self.rl_iterations)}: teacher (DAgger)",
+            dynamic_ncols=True,
+        )
         self.teacher.tick = bar.update
         try:
             while self.counters["iteration"] < self.teacher_iters:
@@ -242,8 +300,14 @@ class Trainer:
         warmup_iters = math.ceil(cfg.algo.warmup_episodes / self.clusters)
         rl_done = (c["iteration"] - self.teacher_iters) * self.clusters
         stage = "stage 2/2: MADDPG" if self.cfg.teacher.active else "MADDPG"
-        bar = tqdm(total=self.rl_iterations * self.clusters, initial=rl_done, disable=not cfg.progress,
-                   unit="episode", desc=stage, dynamic_ncols=True)
+        bar = tqdm(
+            total=self.rl_iterations * self.clusters,
+            initial=rl_done,
+            disable=not cfg.progress,
+            unit="episode",
+            desc=stage,
+            dynamic_ncols=True,
+        )
         if rl_done == 0 and self.cfg.teacher.corrects and self.last_eval is None:
             self.last_eval = self.planner_eval = planner_line(self.evaluate(), self.logger, self.progress)
         data_iter = iter(m.collector)
@@ -270,7 +334,9 @@ class Trainer:
                 scalars["train/critic_only"] = float(self._critic_only())
                 if cfg.eval.interval and k % cfg.eval.interval == 0:
                     self.last_eval = self.evaluate()
-                    scalars.update({f"eval/{key}": v for key, v in self.last_eval.items() if isinstance(v, (int, float))})
+                    scalars.update(
+                        {f"eval/{key}": v for key, v in self.last_eval.items() if isinstance(v, (int, float))}
+                    )
                     self.best.offer(self.last_eval, self.actors_payload(), c["episodes"])
                 self._log(scalars, bar, steps=self.clusters)
         finally:
@@ -284,8 +350,15 @@ class Trainer:
         c["episodes"] += data.shape[0]
         c["iteration"] += 1
         c["wall_time"] += time.perf_counter() - t0
-        scalars = train_scalars(data, [], t_collect, time.perf_counter() - t0 - t_collect, self.cfg.reward.hit_km,
-                                self.cfg.algo.sigma_init, c)
+        scalars = train_scalars(
+            data,
+            [],
+            t_collect,
+            time.perf_counter() - t0 - t_collect,
+            self.cfg.reward.hit_km,
+            self.cfg.algo.sigma_init,
+            c,
+        )
         scalars.update({"loss/bc_mse": mse, "train/teacher_flies": float(k == 0), **self.teacher.timing})
         self.last_eval = self.evaluate()
         scalars.update({f"eval/{key}": v for key, v in self.last_eval.items() if isinstance(v, (int, float))})
@@ -296,31 +369,51 @@ class Trainer:
     def _log(self, scalars: dict, bar, save: bool = False, steps: int = 1) -> None:
         c = self.counters
         log_scalars(self.logger, scalars, c["episodes"])
-        self.progress.append({"iteration": c["iteration"], "episodes": c["episodes"], "wall_time_s": c["wall_time"],
-                              "stage": "teacher" if c["iteration"] <= self.teacher_iters and self.teacher_iters
-                              else "maddpg", **scalars})
-        bar.set_postfix(miss_km=f"{scalars['train/mean_miss_km']:.3f}", hit=f"{scalars['train/hit_rate']:.3f}",
-                        eval_miss=f"{self.last_eval['mean_miss_km']:.3f}" if self.last_eval else "-")
+        self.progress.append(
+            {
+                "iteration": c["iteration"],
+                "episodes": c["episodes"],
+                "wall_time_s": c["wall_time"],
+                "stage": "teacher" if c["iteration"] <= self.teacher_iters and self.teacher_iters else "maddpg",
+                **scalars,
+            }
+        )
+        bar.set_postfix(
+            miss_km=f"{scalars['train/mean_miss_km']:.3f}",
+            hit=f"{scalars['train/hit_rate']:.3f}",
+            eval_miss=f"{self.last_eval['mean_miss_km']:.3f}" if self.last_eval else "-",
+        )
         bar.update(steps)
         if save or c["iteration"] % self.cfg.checkpoint.interval == 0 or c["iteration"] == self.iterations:
             self.save()
 
     # ------------------------------------------------------------------ checkpoints
     def actors_payload(self) -> dict:
-        return {"format": ACTORS_FORMAT, "actor": dict(self.actor_spec),
-                "state_dict": {k: v.detach().cpu() for k, v in self.actor.state_dict().items()},
-                "layout": self.env.base_env.layout.to_list(),
-                "layout_signature": self.env.base_env.layout.signature(),
-                "env": asdict(self.cfg.env), "onboard": asdict(self.cfg.onboard),  # the scenario, the layers it flies with
-                "map_gains": asdict(self.cfg.onboard.map_gains),  # the planner the map was read in
-                "wind": asdict(self.cfg.wind),
-                "reward": asdict(self.cfg.reward), "algo": self.cfg.algo.name,
-                "episodes": self.counters["episodes"], "seed": self.cfg.seed}
+        return {
+            "format": ACTORS_FORMAT,
+            "actor": dict(self.actor_spec),
+            "state_dict": {k: v.detach().cpu() for k, v in self.actor.state_dict().items()},
+            "layout": self.env.base_env.layout.to_list(),
+            "layout_signature": self.env.base_env.layout.signature(),
+            "env": asdict(self.cfg.env),
+            "onboard": asdict(self.cfg.onboard),  # the scenario, the layers it flies with
+            "map_gains": asdict(self.cfg.onboard.map_gains),  # the planner the map was read in
+            "wind": asdict(self.cfg.wind),
+            "reward": asdict(self.cfg.reward),
+            "algo": self.cfg.algo.name,
+            "episodes": self.counters["episodes"],
+            "seed": self.cfg.seed,
+        }
 
     def save(self) -> None:
-        state = {"format": STATE_FORMAT, "actor_spec": dict(self.actor_spec), "actor": self.actor.state_dict(),
-                 "counters": dict(self.counters) | {"best_score": self.best.score, "best_episodes": self.best.episodes},
-                 "rng_torch": torch.get_rng_state(), "rng_env": self.env.base_env.rng.get_state()}
+        state = {
+            "format": STATE_FORMAT,
+            "actor_spec": dict(self.actor_spec),
+            "actor": self.actor.state_dict(),
+            "counters": dict(self.counters) | {"best_score": self.best.score, "best_episodes": self.best.episodes},
+            "rng_torch": torch.get_rng_state(),
+            "rng_env": self.env.base_env.rng.get_state(),
+        }
         if self.maddpg is not None:
             state["maddpg"] = self.maddpg.state_dict(self.cfg.checkpoint.save_buffer)
         if self.teacher is not None:  # the DAgger rounds' scenarios continue where they stopped
@@ -335,8 +428,10 @@ class Trainer:
     def _load_state(self, path: Path) -> dict:
         state = safe_load(path, map_location=self.device)
         if state.get("format") != STATE_FORMAT:
-            raise RuntimeError(f"{path} is not a train_state.pt of this version of the project (format "
-                               f"{state.get('format')!r}, expected {STATE_FORMAT!r})")
+            raise RuntimeError(
+                f"{path} is not a train_state.pt of this version of the project (format "
+                f"{state.get('format')!r}, expected {STATE_FORMAT!r})"
+            )
         self.actor_spec = dict(state["actor_spec"])
         self.actor = make_actor(self.actor_spec, self.device)
         self.actor.load_state_dict(state["actor"])

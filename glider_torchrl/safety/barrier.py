@@ -27,6 +27,7 @@ a pair moving in the same decision.
 Each aircraft filters its own action from its own state and its datalink tracks: decentralised.
 Key: ("agents", "separation_override") [B, N, 1], the filter changed this aircraft's action at this decision.
 """
+
 from __future__ import annotations
 
 import math
@@ -35,8 +36,8 @@ import torch
 
 from ..env.decoded import view
 from ..env.observation import Layout
-from ..keys import LINK, OWN, SEPARATED
 from ..guidance.law import swept_distance
+from ..keys import LINK, OWN, SEPARATED
 from ..sim.dynamics import yaw_at
 from .layer import ActionLayer
 
@@ -63,8 +64,11 @@ def backup_track(x, y, phi, r, u_hold, t_hold: float, n: int, h: float, v: float
         xs.append(x)
         ys.append(y)
     radius = v / r_max
-    return (torch.stack(xs, -1), torch.stack(ys, -1),
-            (x - radius * torch.sin(phi), y + radius * torch.cos(phi), phi - r_max * n * h))
+    return (
+        torch.stack(xs, -1),
+        torch.stack(ys, -1),
+        (x - radius * torch.sin(phi), y + radius * torch.cos(phi), phi - r_max * n * h),
+    )
 
 
 def circle_approach(ci, cj, t0, t1, radius: float, omega: float, farthest: bool = False):
@@ -76,11 +80,15 @@ def circle_approach(ci, cj, t0, t1, radius: float, omega: float, farthest: bool 
     g0 = 0.5 * (ci[2] + cj[2]) + omega * t0 - torch.atan2(dcy, dcx) + torch.where(rho < 0, math.pi, 0.0)
     sweep = omega * (t1 - t0)
     if farthest:  # the largest cos(gamma) over the sweep: 1 where it crosses gamma = 0
-        cos_ext = torch.where(torch.remainder(-g0, 2 * math.pi) <= sweep, 1.0,
-                              torch.maximum(torch.cos(g0), torch.cos(g0 + sweep)))
+        cos_ext = torch.where(
+            torch.remainder(-g0, 2 * math.pi) <= sweep, 1.0, torch.maximum(torch.cos(g0), torch.cos(g0 + sweep))
+        )
     else:
-        cos_ext = torch.where(torch.remainder(math.pi - g0, 2 * math.pi) <= sweep, -1.0,
-                              torch.minimum(torch.cos(g0), torch.cos(g0 + sweep)))
+        cos_ext = torch.where(
+            torch.remainder(math.pi - g0, 2 * math.pi) <= sweep,
+            -1.0,
+            torch.minimum(torch.cos(g0), torch.cos(g0 + sweep)),
+        )
     rho = rho.abs()
     return torch.sqrt((dc * dc + rho * rho + 2.0 * rho * dc * cos_ext).clamp_min(0.0))
 
@@ -91,7 +99,9 @@ def path_approach(pi, pj, t0: float, h: float, t_go):
     rx, ry = pj[0] - pi[0], pj[1] - pi[1]
     n = rx.shape[-1] - 1
     k0 = int(round(t0 / h))
-    d = swept_distance(rx[..., k0:n], ry[..., k0:n], rx[..., k0 + 1:] - rx[..., k0:n], ry[..., k0 + 1:] - ry[..., k0:n])
+    d = swept_distance(
+        rx[..., k0:n], ry[..., k0:n], rx[..., k0 + 1 :] - rx[..., k0:n], ry[..., k0 + 1 :] - ry[..., k0:n]
+    )
     starts = torch.arange(k0, n, dtype=rx.dtype, device=rx.device) * h
     live = starts < t_go.unsqueeze(-1)
     return torch.where(live, d, torch.full_like(d, float("inf"))).amin(-1)
@@ -103,14 +113,27 @@ class Barrier(ActionLayer):
     flag_keys = (SEPARATED,)
     reads = LINK  # the datalink's tracks: every other aircraft, not the observation's nearest slots
 
-    def __init__(self, layout: Layout, datalink: Layout, margin_m: float, alpha: float, range_m: float,
-                 horizon_s: float, candidates: int = 9, pairs: int = 16):
+    def __init__(
+        self,
+        layout: Layout,
+        datalink: Layout,
+        margin_m: float,
+        alpha: float,
+        range_m: float,
+        horizon_s: float,
+        candidates: int = 9,
+        pairs: int = 16,
+    ):
         super().__init__()
         if datalink is None:
-            raise ValueError("the barrier filter reads the datalink: build the env with GliderClusterEnv(datalink=True)")
+            raise ValueError(
+                "the barrier filter reads the datalink: build the env with GliderClusterEnv(datalink=True)"
+            )
         if margin_m < 0 or alpha <= 0 or range_m <= 0 or candidates < 2:
-            raise ValueError(f"Barrier(margin_m={margin_m}, alpha={alpha}, range_m={range_m}, candidates="
-                             f"{candidates}): margin_m >= 0 m, alpha > 0 1/s, range_m > 0 m, candidates >= 2")
+            raise ValueError(
+                f"Barrier(margin_m={margin_m}, alpha={alpha}, range_m={range_m}, candidates="
+                f"{candidates}): margin_m >= 0 m, alpha > 0 1/s, range_m > 0 m, candidates >= 2"
+            )
         self.layout, self.datalink, self.cfg = layout, datalink, layout.cfg
         self.D = float(layout.cfg.collision_radius) + float(margin_m)
         self.kappa = min(0.5, 0.5 * float(alpha) * float(layout.cfg.dt))  # each aircraft's half of alpha dt
@@ -129,8 +152,9 @@ class Barrier(ActionLayer):
         tn = self.n * self.h
         near = path_approach(pi, pj, t0, self.h, t_go)
         t1 = t_go.clamp_min(tn)
-        far = circle_approach(ci, cj, torch.full_like(t1, tn), t1, self.cfg.v_xy / self.cfg.yaw_rate_max,
-                              self.cfg.yaw_rate_max)
+        far = circle_approach(
+            ci, cj, torch.full_like(t1, tn), t1, self.cfg.v_xy / self.cfg.yaw_rate_max, self.cfg.yaw_rate_max
+        )
         return torch.minimum(near, torch.where(t_go > tn, far, torch.full_like(far, float("inf"))))
 
     def barriers(self, st: dict, nb: dict, a: torch.Tensor):
@@ -145,8 +169,9 @@ class Barrier(ActionLayer):
         left out have a larger bound; `unchecked` says whether one of them could fail."""
         flip = lambda t: torch.stack([t[..., 0], -t[..., 1]], -1)  # noqa: E731  mirror about the body x axis
         left = self._sense(st, nb, a)
-        right = self._sense(dict(st, r=-st["r"]), dict(nb, rel=flip(nb["rel"]), relv=flip(nb["relv"]),
-                                                       yaw_rate=-nb["yaw_rate"]), -a)
+        right = self._sense(
+            dict(st, r=-st["r"]), dict(nb, rel=flip(nb["rel"]), relv=flip(nb["relv"]), yaw_rate=-nb["yaw_rate"]), -a
+        )
         lefts = left["h_now"] >= right["h_now"]  # [..., k]
         pick = lambda k: torch.where(lefts, left[k], right[k])  # noqa: E731
         h_now, need = pick("h_now"), self.floor(pick("h_now"))
@@ -161,8 +186,17 @@ class Barrier(ActionLayer):
             takes = lambda t: torch.gather(t, -2, order.unsqueeze(-1).expand(*order.shape, t.shape[-1]))  # noqa: E731
             pj = [takes(t).unsqueeze(-3) for t in side["pj"]]  # [..., 1, P, n + 1]
             cj = [take(t).unsqueeze(-2) for t in side["cj"]]  # [..., 1, P]
-            h = self._approach([t.unsqueeze(-2) for t in side["po"]], [t.unsqueeze(-1) for t in side["co"]], pj, cj,
-                               float(self.cfg.dt), side["t_end"]) - self.D  # [..., O, P]
+            h = (
+                self._approach(
+                    [t.unsqueeze(-2) for t in side["po"]],
+                    [t.unsqueeze(-1) for t in side["co"]],
+                    pj,
+                    cj,
+                    float(self.cfg.dt),
+                    side["t_end"],
+                )
+                - self.D
+            )  # [..., O, P]
             d = side["dev"].unsqueeze(-1)  # [..., O, 1]
             if mirrored:  # the grid's options run the other way (the grid is symmetric about 0); the action stays first
                 h = torch.cat([h[..., :1, :], h[..., 1:, :].flip(-2)], -2)
@@ -172,7 +206,9 @@ class Barrier(ActionLayer):
         ok = torch.gather(torch.isfinite(h_now), -1, order).unsqueeze(-2)
         chosen = torch.gather(lefts, -1, order).unsqueeze(-2)
         inf = torch.full_like(h_opt[0], float("inf"))
-        cbf = torch.where(ok, torch.where(chosen, h_opt[0], h_opt[1]) - torch.gather(need, -1, order).unsqueeze(-2), inf)
+        cbf = torch.where(
+            ok, torch.where(chosen, h_opt[0], h_opt[1]) - torch.gather(need, -1, order).unsqueeze(-2), inf
+        )
         # or: the option departs from the own backup path by at most half the pair's h over the longer window
         spare = 0.5 * torch.gather(pick("h_ext"), -1, order).unsqueeze(-2) - torch.where(chosen, devs[0], devs[1])
         return h_now, torch.maximum(cbf, torch.where(ok, spare, inf)), left["opts"]
@@ -202,15 +238,26 @@ class Barrier(ActionLayer):
         h_ext = torch.where(ok, self._approach(*mine, pj, cj, 0.0, t_end) - self.D, inf)
         # departure over the longer window: on the sampled paths from dt on, then between the two circles
         k0 = self.n_hold
-        on_path = torch.hypot(po[0][..., k0:] - pi[0].unsqueeze(-2)[..., k0:],
-                              po[1][..., k0:] - pi[1].unsqueeze(-2)[..., k0:]).amax(-1)
+        on_path = torch.hypot(
+            po[0][..., k0:] - pi[0].unsqueeze(-2)[..., k0:], po[1][..., k0:] - pi[1].unsqueeze(-2)[..., k0:]
+        ).amax(-1)
         tn = self.n * self.h
         t1 = t_end.clamp_min(tn)
-        on_circle = circle_approach([t.unsqueeze(-1) for t in ci], co, torch.full_like(t1, tn), t1, v / r_max, r_max,
-                                    farthest=True)
+        on_circle = circle_approach(
+            [t.unsqueeze(-1) for t in ci], co, torch.full_like(t1, tn), t1, v / r_max, r_max, farthest=True
+        )
         on_circle = torch.where(t_end > tn, on_circle, torch.zeros_like(on_circle))
-        return dict(pj=pj, cj=cj, po=po, co=co, opts=opts, h_now=h_now, h_ext=h_ext, t_end=t_end.unsqueeze(-1),
-                    dev=torch.maximum(on_path, on_circle))
+        return dict(
+            pj=pj,
+            cj=cj,
+            po=po,
+            co=co,
+            opts=opts,
+            h_now=h_now,
+            h_ext=h_ext,
+            t_end=t_end.unsqueeze(-1),
+            dev=torch.maximum(on_path, on_circle),
+        )
 
     def floor(self, h_now: torch.Tensor) -> torch.Tensor:
         """m, the least h each aircraft of a pair may leave after its decision: half of the pair's allowed fall,

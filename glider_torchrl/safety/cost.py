@@ -1,6 +1,7 @@
 """The training cost of an onboard override: `w_override` per step a layer changed an aircraft's action
 (reward.w_override), so the actor learns to keep clear of what the layer guards. It is a reward term of
 its own, ("agents", "info", "r_override"), added to ("agents", "reward")."""
+
 from __future__ import annotations
 
 import torch

@@ -7,6 +7,7 @@ if that turn keeps `fence_m`, else to the side that keeps the most margin. Check
 action (not from the current state) is what makes this the last moment: the action is held for dt before
 the next decision can turn back.
 """
+
 from __future__ import annotations
 
 import math
@@ -70,6 +71,7 @@ class Geofence(ActionLayer):
         los = torch.atan2(st["yf"] - st["y"], st["xf"] - st["x"]) - st["phi"]
         toward = torch.where(torch.sin(los) >= 0, 0, 1)  # 0 = left, 1 = right
         now = margin[..., 2:]
-        best = torch.where(now.gather(-1, toward.unsqueeze(-1)).squeeze(-1) >= self.fence_m, toward,
-                           torch.argmax(now, -1))
+        best = torch.where(
+            now.gather(-1, toward.unsqueeze(-1)).squeeze(-1) >= self.fence_m, toward, torch.argmax(now, -1)
+        )
         return torch.where(need, side[best], a)

@@ -2,6 +2,7 @@
 pass (the way TorchRL's action transforms do), from each aircraft's own observation, and records what it
 did under its own keys. TorchRL keeps the policy's action in the rollout, so a replay buffer learns on the
 actor's action, while the env flies the rewritten one."""
+
 from __future__ import annotations
 
 import torch
@@ -47,8 +48,7 @@ class ActionLayer(Transform):
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         obs = observation_spec[OBS]
         for k in self.flag_keys:
-            observation_spec[k] = Categorical(2, shape=obs.shape[:-1] + (1,), dtype=torch.bool,
-                                                        device=obs.device)
+            observation_spec[k] = Categorical(2, shape=obs.shape[:-1] + (1,), dtype=torch.bool, device=obs.device)
         return observation_spec
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:  # a policy-side use: rewrite in place

@@ -9,6 +9,7 @@ neighbours in a dense cluster).
 
 Key: ("agents", "separation_override") [B, N, 1], the layer changed this aircraft's action at this decision.
 """
+
 from __future__ import annotations
 
 import torch
@@ -30,8 +31,9 @@ class Separation(ActionLayer):
             raise ValueError("the separation layer reads the observation's neighbour slots: env.neighbors must be > 0")
         self.layout = layout
         # the separation layer alone: the escape reflex measured as no gain on top of it (docs/results.md)
-        self.reflexes = Reflexes(layout.cfg, ReflexGains(escape_m=0.0, sep_m=sep_m, sep_horizon_s=horizon_s),
-                                 LawGains())
+        self.reflexes = Reflexes(
+            layout.cfg, ReflexGains(escape_m=0.0, sep_m=sep_m, sep_horizon_s=horizon_s), LawGains()
+        )
 
     def decide(self, st: dict, seen: dict, a: torch.Tensor):
         """The action flown [...] and whether this layer changed it [...] bool, from the decoded own state and the

@@ -7,6 +7,7 @@ observation; with env.assignment=launch | dynamic, first of all the onboard Targ
 later layer and the actors see the allocated targets. `onboard.layers=false` flies the bare env (the paper's setting);
 `onboard.switch_m=0` flies neither the switch nor a separation layer: the actors alone.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
@@ -20,12 +21,11 @@ from ..guidance.conflict_map import ConflictMap
 from ..guidance.gains import BASELINE_REFLEXES, PlannerGains, ReflexGains
 from ..guidance.policy import BASELINES
 from ..mission.transform import TargetAllocation
+from .barrier import Barrier
 from .cost import OverrideCost
 from .geofence import Geofence
-from .barrier import Barrier
 from .separation import Separation
 from .switch import PlannerSwitch
-
 
 # the planners the map and the switch can be in the terms of: one round of planning, neighbours on their intent
 MAP_BASELINES = tuple(n for n, g in BASELINES.items() if g.intent and g.exchanges == 1)
@@ -34,6 +34,7 @@ MAP_BASELINES = tuple(n for n, g in BASELINES.items() if g.intent and g.exchange
 @dataclass
 class OnboardConfig:
     """The aircraft's onboard layers (the `onboard` config node), flown around the env, never inside it."""
+
     # the layers that rewrite a learned policy's action, geofence and planner switch (false: the paper's setting,
     # the policy alone): the actors learn neither the boundary from r_a nor separation from any penalty tried
     layers: bool = True
@@ -77,17 +78,37 @@ class OnboardConfig:
             check(getattr(self, f) >= 0, "onboard." + f, getattr(self, f), ">= 0 m (0 = that layer off)")
         for f in ("fence_s", "switch_s", "separation_s", "separation_dense_s"):
             check(getattr(self, f) >= 1, "onboard." + f, getattr(self, f), ">= 1 s")
-        check(self.dense_per_1000km2 > 0, "onboard.dense_per_1000km2", self.dense_per_1000km2,
-              "> 0 aircraft per 1000 km^2")
-        check(self.map_baseline in MAP_BASELINES, "onboard.map_baseline", self.map_baseline,
-              " or ".join(MAP_BASELINES) + " (one round of planning on the neighbours' intent)")
-        check(self.conflict_map or not self.planner_choice, "onboard.planner_choice", self.planner_choice,
-              "false without onboard.conflict_map (the choice is carried in the map)")
-        check(self.separation in ("barrier", "reflex", "none"), "onboard.separation", self.separation,
-              "barrier, reflex or none")
+        check(
+            self.dense_per_1000km2 > 0,
+            "onboard.dense_per_1000km2",
+            self.dense_per_1000km2,
+            "> 0 aircraft per 1000 km^2",
+        )
+        check(
+            self.map_baseline in MAP_BASELINES,
+            "onboard.map_baseline",
+            self.map_baseline,
+            " or ".join(MAP_BASELINES) + " (one round of planning on the neighbours' intent)",
+        )
+        check(
+            self.conflict_map or not self.planner_choice,
+            "onboard.planner_choice",
+            self.planner_choice,
+            "false without onboard.conflict_map (the choice is carried in the map)",
+        )
+        check(
+            self.separation in ("barrier", "reflex", "none"),
+            "onboard.separation",
+            self.separation,
+            "barrier, reflex or none",
+        )
         check(self.barrier_margin_m >= 0, "onboard.barrier_margin_m", self.barrier_margin_m, ">= 0 m")
-        check(0 < self.barrier_alpha <= 0.5, "onboard.barrier_alpha", self.barrier_alpha,
-              "(0, 0.5] 1/s (alpha dt <= 1 at dt = 2 s: the pair's h may fall to 0, not below)")
+        check(
+            0 < self.barrier_alpha <= 0.5,
+            "onboard.barrier_alpha",
+            self.barrier_alpha,
+            "(0, 0.5] 1/s (alpha dt <= 1 at dt = 2 s: the pair's h may fall to 0, not below)",
+        )
         check(self.barrier_horizon_s >= 1, "onboard.barrier_horizon_s", self.barrier_horizon_s, ">= 1 s")
         check(self.barrier_range_m > 0, "onboard.barrier_range_m", self.barrier_range_m, "> 0 m")
         check(self.assign_every_s > 0, "onboard.assign_every_s", self.assign_every_s, "> 0 s")
@@ -128,8 +149,11 @@ def same_gains(onboard: OnboardConfig) -> bool:
 def conflict_map(env: GliderClusterEnv, onboard: OnboardConfig) -> list:
     """The conflict map in the terms of the planner `onboard.map_baseline` (the actors' teacher's gains)."""
     choice = BASELINE_REFLEXES.get(onboard.map_baseline, ReflexGains()) if onboard.planner_choice else None
-    return [ConflictMap(env.layout, env.datalink, onboard.map_gains, compile=onboard.compile, choice=choice)] \
-        if onboard.conflict_map else []
+    return (
+        [ConflictMap(env.layout, env.datalink, onboard.map_gains, compile=onboard.compile, choice=choice)]
+        if onboard.conflict_map
+        else []
+    )
 
 
 def allocation(env: GliderClusterEnv, onboard: OnboardConfig) -> list:
@@ -137,8 +161,16 @@ def allocation(env: GliderClusterEnv, onboard: OnboardConfig) -> list:
     mode = env.cfg.assignment
     if mode not in ("launch", "dynamic"):
         return []
-    return [TargetAllocation(env.mission, env.wind_cfg.max, env.reward_cfg.hit_km, mode == "dynamic",
-                             onboard.assign_every_s, onboard.assign_switch_km)]
+    return [
+        TargetAllocation(
+            env.mission,
+            env.wind_cfg.max,
+            env.reward_cfg.hit_km,
+            mode == "dynamic",
+            onboard.assign_every_s,
+            onboard.assign_switch_km,
+        )
+    ]
 
 
 def decoded(env: GliderClusterEnv, layers: list) -> list:
@@ -151,16 +183,21 @@ def training_stack(env: GliderClusterEnv, onboard: OnboardConfig) -> Transformed
     """The env of the training episodes: the geofence on every action, and its override cost."""
     layers = conflict_map(env, onboard)
     if onboard.layers and onboard.fence_m > 0:
-        layers += [Geofence(env.layout, onboard.fence_m, onboard.fence_s),
-                   OverrideCost(env.reward_cfg.w_override)]
+        layers += [Geofence(env.layout, onboard.fence_m, onboard.fence_s), OverrideCost(env.reward_cfg.w_override)]
     return TransformedEnv(env, Compose(*allocation(env, onboard), *decoded(env, layers)))
 
 
 def separation_layer(env: GliderClusterEnv, onboard: OnboardConfig):
     """The flight stack's separation layer (onboard.separation)."""
     if onboard.separation == "barrier":
-        return Barrier(env.layout, env.datalink, onboard.barrier_margin_m, onboard.barrier_alpha,
-                       onboard.barrier_range_m, onboard.barrier_horizon_s)
+        return Barrier(
+            env.layout,
+            env.datalink,
+            onboard.barrier_margin_m,
+            onboard.barrier_alpha,
+            onboard.barrier_range_m,
+            onboard.barrier_horizon_s,
+        )
     return Separation(env.layout, onboard.separation_m, onboard.separation_look_ahead_s(env.cfg.density))
 
 
@@ -174,7 +211,15 @@ def flight_stack(env: GliderClusterEnv, onboard: OnboardConfig) -> TransformedEn
     if onboard.separates:
         layers.append(separation_layer(env, onboard))
     if onboard.switch:
-        layers.append(PlannerSwitch(env.layout, env.datalink, onboard.switch_m, onboard.switch_s,
-                                    compile=onboard.compile, read_map=onboard.conflict_map and same_gains(onboard),
-                                    gains=onboard.map_gains))
+        layers.append(
+            PlannerSwitch(
+                env.layout,
+                env.datalink,
+                onboard.switch_m,
+                onboard.switch_s,
+                compile=onboard.compile,
+                read_map=onboard.conflict_map and same_gains(onboard),
+                gains=onboard.map_gains,
+            )
+        )
     return TransformedEnv(env, Compose(*allocation(env, onboard), *decoded(env, layers)))

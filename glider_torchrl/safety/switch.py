@@ -12,6 +12,7 @@ clearest plan (which the planner trades for miss): so the planner flown as pilot
 Keys: ("agents", "switched") [B, N, 1], the latch (the switch has flown this aircraft; False after a reset
 of its cluster), and ("agents", "switch_active") [B, N, 1], the switch flew this decision.
 """
+
 from __future__ import annotations
 
 from dataclasses import replace
@@ -56,8 +57,16 @@ class SwitchLatch(ActionLayer):
 
 
 class PlannerSwitch(SwitchLatch):
-    def __init__(self, layout: Layout, datalink: Layout, switch_m: float, switch_s: float, compile: bool = False,
-                 read_map: bool = False, gains: PlannerGains = PLANNER):
+    def __init__(
+        self,
+        layout: Layout,
+        datalink: Layout,
+        switch_m: float,
+        switch_s: float,
+        compile: bool = False,
+        read_map: bool = False,
+        gains: PlannerGains = PLANNER,
+    ):
         """gains: the planner's (its radius and horizon are switch_m, switch_s); read_map: take the planner's own
         choice from ("agents", "conflict_map") (a ConflictMap of the same gains in the stack) instead of
         predicting it again: the same decisions, half the plans."""
@@ -72,8 +81,9 @@ class PlannerSwitch(SwitchLatch):
 
     def rewrite(self, td, a):
         v = view(td, self.layout, self.datalink)
-        out, fly = self.decide(v[OWN], v[LINK], a, td.get(LATCH).squeeze(-1),
-                               td.get(MAP).to(a.dtype) if self.read_map else None)
+        out, fly = self.decide(
+            v[OWN], v[LINK], a, td.get(LATCH).squeeze(-1), td.get(MAP).to(a.dtype) if self.read_map else None
+        )
         return out, {SWITCH_ACTIVE: fly}
 
     def decide(self, st: dict, nb: dict, a: torch.Tensor, latch: torch.Tensor, cmap: torch.Tensor | None = None):
@@ -96,7 +106,7 @@ class PlannerSwitch(SwitchLatch):
         out = a
         if bool(fly.any()):  # in one flat batch
             out = a.clone()
-            out[fly] = self.planner.with_first({k: v[fly] for k, v in st.items()},
-                                               {k: v[fly] for k, v in nb.items()}, a[fly])
+            out[fly] = self.planner.with_first(
+                {k: v[fly] for k, v in st.items()}, {k: v[fly] for k, v in nb.items()}, a[fly]
+            )
         return out, fly
-

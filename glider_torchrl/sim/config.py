@@ -3,6 +3,7 @@
 Each default carries its one-line reason; `validate()` turns an out-of-range value into an error that
 names the field and its allowed range. Units: m, s, rad (deg where a name says so).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
@@ -98,8 +99,13 @@ class ScenarioConfig:
         k = float(self.area_scale)
         if k == 1.0:
             return self
-        return replace(self, area_scale=1.0, space_y=k * self.space_y, start_y=[k * float(v) for v in self.start_y],
-                       target_y=[k * float(v) for v in self.target_y])
+        return replace(
+            self,
+            area_scale=1.0,
+            space_y=k * self.space_y,
+            start_y=[k * float(v) for v in self.start_y],
+            target_y=[k * float(v) for v in self.target_y],
+        )
 
     def validate(self) -> "ScenarioConfig":
         p = "env."
@@ -110,8 +116,12 @@ class ScenarioConfig:
         check(self.v_z > 0, p + "v_z", self.v_z, "> 0 m/s")
         check(0 < self.z0 <= self.space_z, p + "z0", self.z0, f"(0, space_z={self.space_z}] m")
         check(self.dt > 0, p + "dt", self.dt, "> 0 s")
-        check(abs(self.t_f / self.dt - self.steps) < 1e-6 and self.steps >= 1, p + "dt", self.dt,
-              f"a divisor of t_f = z0/v_z = {self.t_f:g} s")
+        check(
+            abs(self.t_f / self.dt - self.steps) < 1e-6 and self.steps >= 1,
+            p + "dt",
+            self.dt,
+            f"a divisor of t_f = z0/v_z = {self.t_f:g} s",
+        )
         check(self.u_max > 0, p + "u_max", self.u_max, "> 0 rad/s^2")
         check(self.load_factor_max > 0, p + "load_factor_max", self.load_factor_max, "> 0 g")
         for n in ("space_x", "space_y", "space_z"):
@@ -122,23 +132,46 @@ class ScenarioConfig:
         check_interval(p + "target_y", self.target_y, 0.0, self.space_y)
         check_interval(p + "heading_deg", self.heading_deg, -180.0, 180.0)
         check(0.0 <= self.min_path_frac < 1.0, p + "min_path_frac", self.min_path_frac, "[0, 1)")
-        for n in ("reach_margin", "min_start_separation", "min_target_separation", "launch_clear_m",
-                  "collision_radius"):
+        for n in (
+            "reach_margin",
+            "min_start_separation",
+            "min_target_separation",
+            "launch_clear_m",
+            "collision_radius",
+        ):
             check(getattr(self, n) >= 0, p + n, getattr(self, n), ">= 0 m")
         check(self.launch_clear_s >= 0, p + "launch_clear_s", self.launch_clear_s, ">= 0 s")
         # past agents-1, the slots repeat the farthest other aircraft (env.observation.nearest): a shared
         # actor trained with k neighbours flies a smaller cluster with the layout it was trained on
-        check(int(self.neighbors) >= 0 and (int(self.agents) >= 2 or int(self.neighbors) == 0),
-              p + "neighbors", self.neighbors, "integer >= 0, and 0 for a single aircraft")
+        check(
+            int(self.neighbors) >= 0 and (int(self.agents) >= 2 or int(self.neighbors) == 0),
+            p + "neighbors",
+            self.neighbors,
+            "integer >= 0, and 0 for a single aircraft",
+        )
         check(self.neighbor_scale > 0, p + "neighbor_scale", self.neighbor_scale, "> 0 m")
-        check(self.wind_estimate in self.WIND_ESTIMATES, p + "wind_estimate", self.wind_estimate,
-              f"one of {list(self.WIND_ESTIMATES)}")
-        check(self.assignment in self.ASSIGNMENTS, p + "assignment", self.assignment, f"one of {list(self.ASSIGNMENTS)}")
+        check(
+            self.wind_estimate in self.WIND_ESTIMATES,
+            p + "wind_estimate",
+            self.wind_estimate,
+            f"one of {list(self.WIND_ESTIMATES)}",
+        )
+        check(
+            self.assignment in self.ASSIGNMENTS, p + "assignment", self.assignment, f"one of {list(self.ASSIGNMENTS)}"
+        )
         values = list(self.target_values)
-        check(not values or (len(values) == int(self.agents) and all(float(v) > 0 for v in values)),
-              p + "target_values", values, f"[] or {int(self.agents)} values > 0 (one per target, env.agents)")
-        check(not values or self.assignment != "preassigned", p + "target_values", values,
-              "[] with env.assignment=preassigned (values weigh the allocation of a target set)")
+        check(
+            not values or (len(values) == int(self.agents) and all(float(v) > 0 for v in values)),
+            p + "target_values",
+            values,
+            f"[] or {int(self.agents)} values > 0 (one per target, env.agents)",
+        )
+        check(
+            not values or self.assignment != "preassigned",
+            p + "target_values",
+            values,
+            "[] with env.assignment=preassigned (values weigh the allocation of a target set)",
+        )
         return self
 
     def values(self) -> list[float]:

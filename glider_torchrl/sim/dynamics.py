@@ -8,6 +8,7 @@ integrated exactly (piecewise: a parabola until the rate saturates, then a line)
 position by classical RK4 on substeps, which is exact for constant heading and constant wind and
 4th-order accurate otherwise. Every function works on tensors of any batch shape [..., N].
 """
+
 from __future__ import annotations
 
 import math
@@ -33,8 +34,20 @@ def yaw_at(phi0: torch.Tensor, r0: torch.Tensor, u: torch.Tensor, tau, r_max: fl
     return phi, r1
 
 
-def step(x, y, phi, r, u, t0: float | torch.Tensor, dt: float, substeps: int, v_xy: float, r_max: float,
-         wind: WindFn, wind_start: tuple[torch.Tensor, torch.Tensor] | None = None):
+def step(
+    x,
+    y,
+    phi,
+    r,
+    u,
+    t0: float | torch.Tensor,
+    dt: float,
+    substeps: int,
+    v_xy: float,
+    r_max: float,
+    wind: WindFn,
+    wind_start: tuple[torch.Tensor, torch.Tensor] | None = None,
+):
     """Advance the horizontal state by one decision step of length dt (s).
 
     x, y: m; phi: rad; r: rad/s; u: rad/s^2, all [..., N]. t0: s at the start of the step

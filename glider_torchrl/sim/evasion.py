@@ -8,6 +8,7 @@ acceleration bound from its current rate) of the closest approach over `horizon_
 alike). It is the best of those nine, so a pair counted under the radius could at best be saved by a
 control outside them; over a draw of launches it bounds the pairs no policy can keep apart.
 """
+
 from __future__ import annotations
 
 import torch

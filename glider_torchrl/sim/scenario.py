@@ -7,6 +7,7 @@ apart, whose shortest turn-then-straight path length lies in
 [min_path_frac * v_xy t_f, v_xy t_f - wind.max t_f - reach_margin]: reachable in t_f whatever the wind.
 Rejection sampling is done for all aircraft of all clusters at once; the retry loop runs over rounds only.
 """
+
 from __future__ import annotations
 
 import math
@@ -62,7 +63,8 @@ def sample(env: ScenarioConfig, wind: WindConfig, batch: int, gen: torch.Generat
         raise ConfigError(
             f"env: no reachable target: the path window [{lo:.0f}, {hi:.0f}] m is empty "
             f"(v_xy*t_f={env.v_xy * env.t_f:.0f} m minus wind.max*t_f={wind.max * env.t_f:.0f} m and "
-            f"env.reach_margin={env.reach_margin:.0f} m must exceed env.min_path_frac*v_xy*t_f)")
+            f"env.reach_margin={env.reach_margin:.0f} m must exceed env.min_path_frac*v_xy*t_f)"
+        )
     out = {k: torch.zeros(batch, n, device=device, dtype=dtype) for k in ("x0", "y0", "phi0", "xf", "yf")}
     acc = torch.zeros(batch, n, dtype=torch.bool, device=device)
     h_lo, h_hi = (math.radians(float(v)) for v in env.heading_deg)
@@ -82,19 +84,33 @@ def sample(env: ScenarioConfig, wind: WindConfig, batch: int, gen: torch.Generat
         tx = x0.unsqueeze(-1) + dist * torch.cos(bearing)
         ty = y0.unsqueeze(-1) + dist * torch.sin(bearing)
         length = turn_then_straight_length(x0.unsqueeze(-1), y0.unsqueeze(-1), phi0.unsqueeze(-1), tx, ty, radius)
-        ok = ((length >= lo) & (length <= hi)
-              & (tx >= env.target_x[0]) & (tx <= env.target_x[1])
-              & (ty >= env.target_y[0]) & (ty <= env.target_y[1]))
+        ok = (
+            (length >= lo)
+            & (length <= hi)
+            & (tx >= env.target_x[0])
+            & (tx <= env.target_x[1])
+            & (ty >= env.target_y[0])
+            & (ty <= env.target_y[1])
+        )
         first = torch.argmax(ok.to(torch.int8), dim=-1, keepdim=True)  # first valid candidate
-        for k, v in (("x0", x0), ("y0", y0), ("phi0", phi0), ("xf", tx.gather(-1, first).squeeze(-1)),
-                     ("yf", ty.gather(-1, first).squeeze(-1))):
+        for k, v in (
+            ("x0", x0),
+            ("y0", y0),
+            ("phi0", phi0),
+            ("xf", tx.gather(-1, first).squeeze(-1)),
+            ("yf", ty.gather(-1, first).squeeze(-1)),
+        ):
             out[k][redo] = v
         found = torch.zeros_like(acc)
         found[redo] = ok.any(-1)
-        conflict = ((_pair_distance(out["x0"], out["y0"]) < env.min_start_separation)
-                    | (_pair_distance(out["xf"], out["yf"]) < env.min_target_separation)
-                    | (straight_track_clearance(out["x0"], out["y0"], out["phi0"], env.v_xy, env.launch_clear_s)
-                       < env.launch_clear_m))  # [b, i, j]
+        conflict = (
+            (_pair_distance(out["x0"], out["y0"]) < env.min_start_separation)
+            | (_pair_distance(out["xf"], out["yf"]) < env.min_target_separation)
+            | (
+                straight_track_clearance(out["x0"], out["y0"], out["phi0"], env.v_xy, env.launch_clear_s)
+                < env.launch_clear_m
+            )
+        )  # [b, i, j]
         conflict &= ~torch.eye(n, dtype=torch.bool, device=device)
         blocking = acc.unsqueeze(1) | (redo.unsqueeze(1) & lower)  # j accepted, or redrawn with j < i
         acc = acc | (redo & found & ~(conflict & blocking).any(-1))
@@ -108,7 +124,8 @@ def sample(env: ScenarioConfig, wind: WindConfig, batch: int, gen: torch.Generat
         f"launches env.min_start_separation={env.min_start_separation:.0f} m apart, targets "
         f"env.min_target_separation={env.min_target_separation:.0f} m apart, straight launch tracks "
         f"env.launch_clear_m={env.launch_clear_m:.0f} m apart for env.launch_clear_s={env.launch_clear_s:g} s, path "
-        f"lengths in [{lo:.0f}, {hi:.0f}] m. Fewer aircraft, a larger space (env.area_scale) or looser rules place them")
+        f"lengths in [{lo:.0f}, {hi:.0f}] m. Fewer aircraft, a larger space (env.area_scale) or looser rules place them"
+    )
 
 
 def _km2(xs, ys) -> float:

@@ -8,6 +8,7 @@
 All parameters live in tensors of shape [B, ...], so a field is evaluated for every aircraft of
 every cluster in one call and can be re-evaluated on a grid for plots.
 """
+
 from __future__ import annotations
 
 import math
