@@ -314,5 +314,26 @@ def test_evaluate_options_out_of_range_fail_naming_the_field(bad):
         to_object(compose("evaluate", [bad]))
 
 
-def test_latency_repeats_zero_is_accepted():
-    assert to_object(compose("evaluate", ["latency_repeats=0"])).latency_repeats == 0
+def test_latency_repeats_zero_leaves_the_latency_out_and_more_times_it(tmp_path):
+    """evaluate(): latency_repeats=0 flies without timing (no decision_latency_ms in the report); 3 repeats time
+    the decision, a positive duration."""
+    from glider_torchrl.eval.evaluate import evaluate
+
+    ec = to_object(compose("evaluate", ["agents=3", "rounds=1", "latency_repeats=0"]))
+    assert ec.latency_repeats == 0
+    reports = {}
+    for repeats in (0, 3):
+        reports[repeats] = evaluate(
+            ec.env,
+            ec.wind,
+            ec.reward,
+            policy="baseline",
+            checkpoint=None,
+            rounds=1,
+            seed=0,
+            out_dir=tmp_path / str(repeats),
+            figures=False,
+            trajectories=False,
+            latency_repeats=repeats,
+        )
+    assert "decision_latency_ms" not in reports[0] and reports[3]["decision_latency_ms"] > 0

@@ -780,13 +780,35 @@ def test_the_switch_needs_the_datalink():
         flight_stack(env, NO_COMPILE)
 
 
-def test_evaluate_flies_the_default_recipes_shipped_actors_when_no_checkpoint_is_given():
-    """With no checkpoint, evaluate.py flies models/default: the default recipe's actors (a correction of the planner,
-    whose action they read in the conflict map)."""
-    import evaluate as cli
+def test_evaluate_flies_the_default_recipes_shipped_actors_when_no_checkpoint_is_given(tmp_path):
+    """evaluate.py with no checkpoint flies models/default: its report (one round, actors alone) is the one of
+    checkpoint=models/default, figure for figure, and that checkpoint is the default recipe's (a correction of the
+    planner, whose action the actors read in the conflict map)."""
     from glider_torchrl.rl.models import PlannerResidual
 
-    assert cli.SHIPPED == ROOT / "models" / "default" / "actors.pt"
-    actor, payload = load_actors(cli.SHIPPED)
-    assert isinstance(actor.module, PlannerResidual) and payload["actor"]["map_plans"] == 72  # depths, regrets, choice
-    assert payload["algo"] == "maddpg" and payload["episodes"] == 1280 and payload["onboard"]["planner_choice"]
+    args = [
+        "rounds=1",
+        "agents=6",
+        "figures=false",
+        "trajectories=false",
+        "latency_repeats=0",
+        "onboard.switch_m=0",
+        "onboard.compile=false",
+        "threads=1",
+    ]
+    out = {}
+    for name, extra in (("none", []), ("explicit", ["checkpoint=models/default"])):
+        report = tmp_path / f"{name}.json"
+        r = subprocess.run(
+            [sys.executable, "evaluate.py", *args, *extra, f"report={report}", f"hydra.run.dir={tmp_path / name}"],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+        )
+        assert r.returncode == 0, r.stderr[-2000:]
+        out[name] = json.loads(report.read_text())
+    drop = lambda r: {k: v for k, v in r.items() if k not in ("checkpoint", "scenario")}  # noqa: E731
+    assert drop(out["none"]) == drop(out["explicit"])
+    assert Path(out["none"]["checkpoint"]).resolve() == (ROOT / "models" / "default" / "actors.pt").resolve()
+    actor, payload = load_actors(ROOT / "models" / "default")
+    assert isinstance(actor.module, PlannerResidual) and payload["onboard"]["planner_choice"]
