@@ -55,7 +55,7 @@ class OnboardConfig:
     # the separation layer, flown with the switch: "barrier", the barrier filter over every aircraft the datalink
     # shows within range (safety.barrier); "reflex", the short-range layer above on the observation's nearest slots
     separation: str = "barrier"
-    barrier_margin_m: float = 100.0  # m, beyond the collision radius: a decision's wind difference and ramp
+    barrier_margin_m: float = 200.0  # m, beyond the collision radius: the wind difference, the two aircraft moving at once
     barrier_alpha: float = 0.5  # 1/s, the barrier's rate: h may fall by alpha dt of itself per decision, at most all
     barrier_range_m: float = 40000.0  # m, the aircraft it filters against: any that 100 s of circling can reach
     barrier_horizon_s: float = 15.0  # s, how far ahead the backup is checked (to t_f at most)
