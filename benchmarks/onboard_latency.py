@@ -69,7 +69,8 @@ def main() -> None:
     eager = PlannerSwitch(base.layout, base.datalink, onboard.switch_m, onboard.switch_s, gains=gains)
     fused = PlannerSwitch(base.layout, base.datalink, onboard.switch_m, onboard.switch_s, compile=True, gains=gains)
     dec = Decode(base.layout, base.datalink)
-    sep = separation_layer(base, onboard) if onboard.separates else (lambda td: td)
+    layer = separation_layer(base, onboard)
+    sep = layer if layer is not None else (lambda td: td)
 
     def stack(compile: bool):
         """The whole stack (the map where the actors read one, the actor, the switch, the separation layer, the
@@ -96,7 +97,7 @@ def main() -> None:
         "geofence": lambda td: fence(actor(dec(td))),
         "switch_eager": lambda td: eager(actor(dec(td))),
         "switch_compiled": lambda td: fused(actor(dec(td))),
-        **({"separation": lambda td: sep(actor(dec(td)))} if onboard.separates else {}),
+        **({"separation": lambda td: sep(actor(dec(td)))} if layer is not None else {}),
         **({"conflict_map_compiled": lambda td: cmap(dec(td))} if reads_map else {}),
         "stack_compiled": stack_compiled,
         "stack_eager": stack_eager,

@@ -19,6 +19,9 @@ class Removed:
 
 
 REMOVED = {
+    "onboard.separation_dense_s": Removed(
+        "above onboard.dense_per_1000km2 the barrier filter flies, not the reflex layer", None, "48ebc1b"
+    ),
     "env.substeps": Removed("one RK4 substep is mm-accurate", 1),
     "env.conflict_features": Removed("no fewer collisions", False),
     "env.conflict_scale": Removed("with env.conflict_features"),

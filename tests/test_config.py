@@ -307,7 +307,7 @@ def test_a_saved_config_of_the_old_names_reads_as_the_new():
 
 
 @pytest.mark.parametrize(
-    "bad", ["latency_repeats=-1", "threads=-1", "onboard.separation_dense_s=0.5", "onboard.dense_per_1000km2=0"]
+    "bad", ["latency_repeats=-1", "threads=-1", "onboard.separation_s=0.5", "onboard.dense_per_1000km2=0"]
 )
 def test_evaluate_options_out_of_range_fail_naming_the_field(bad):
     with pytest.raises(ConfigError, match=re.escape(bad.split("=")[0])):

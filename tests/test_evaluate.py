@@ -745,7 +745,7 @@ def test_fly_reports_the_aircraft_the_planner_switch_flew():
     """With the planner switch on, fly() counts the aircraft the switch flew at one decision or more, and
     splits the mean miss between them and the others; the split recombines to the mean."""
     env = _switch_env(fence_m=0.0, switch_m=2000.0, datalink=True)
-    assert [type(t).__name__ for t in env.transform] == ["Decode", "Barrier", "PlannerSwitch"]
+    assert [type(t).__name__ for t in env.transform] == ["Decode", "Separation", "PlannerSwitch"]
     # the law without avoidance as the "actor": the switch has conflicts to resolve on a 2 km radius
     actor = ClassicalPolicy(env.base_env.layout, PlannerGains(avoid_m=0.0), ReflexGains(escape_m=0.0, sep_m=0.0))
     metrics, traj = fly(env, actor, seed=5)

@@ -211,23 +211,19 @@ def test_separation_layer_turns_the_crossing_pair_apart_within_its_horizon_only(
     assert not bool(clear["next"][SEPARATED].any())
 
 
-def test_the_flight_stack_looks_further_ahead_in_a_dense_cluster():
-    """The crossing pair (0.25 aircraft per 1000 km^2) under the flight stack's separation layer (the switch at 1 m
-    does nothing here): at the default threshold the layer looks 10 s ahead and first turns 30 s in; with the
-    cluster counted dense (threshold below its density) it looks 15 s ahead and turns 6 s (3 decisions) sooner."""
-    first = {}
-    for dense in (OnboardConfig.dense_per_1000km2, 0.1):
+def test_the_flight_stack_flies_the_barrier_above_the_density_threshold_and_the_reflex_layer_below():
+    """onboard.separation=auto: the crossing pair (0.25 aircraft per 1000 km^2) flies the reflex layer at the default
+    threshold and the barrier filter with the threshold below its density; each, alone on the straight law (the
+    switch at 1 m does nothing), turns both aircraft and keeps the pair 0.5 km apart."""
+    for dense, kind in ((OnboardConfig.dense_per_1000km2, Separation), (0.1, Barrier)):
         base, scn = _crossing_45()
-        env = flight_stack(
-            base, OnboardConfig(fence_m=0.0, switch_m=1.0, compile=False, dense_per_1000km2=dense, separation="reflex")
-        )
+        env = flight_stack(base, OnboardConfig(fence_m=0.0, switch_m=1.0, compile=False, dense_per_1000km2=dense))
+        assert [type(t) for t in env.transform][1] is kind
         flown = _fly(env, scn, _straight_law(base), base.max_steps)
         sep = flown["next"][SEPARATED].squeeze(-1)[0]  # [T, 2]
         assert bool(sep.any(0).all()) and not bool(flown["next", "agents", "switch_active"].any())
         assert float(flown["next", "agents", "info", "min_separation_km"].min()) > 0.5
-        first[dense] = (sep.float().argmax(0) * base.cfg.dt).tolist()  # s, each aircraft's first override
     assert base.cfg.density < OnboardConfig.dense_per_1000km2
-    assert first == {OnboardConfig.dense_per_1000km2: [30.0, 30.0], 0.1: [24.0, 24.0]}
 
 
 def _crowded_env() -> GliderClusterEnv:
@@ -293,7 +289,13 @@ def test_stacks_have_valid_specs_and_bad_layers_say_why():
     check_env_specs(flight_stack(base, ONBOARD))
     check_env_specs(training_stack(GliderClusterEnv({"agents": 3, "clusters": 2, "neighbors": 2}, seed=0), ONBOARD))
     assert len(flight_stack(base, OnboardConfig(layers=False)).transform) == 0
-    assert [type(t) for t in flight_stack(base, ONBOARD).transform] == [Decode, Geofence, Barrier, PlannerSwitch]
+    assert [type(t) for t in flight_stack(base, ONBOARD).transform] == [Decode, Geofence, Separation, PlannerSwitch]
+    assert [type(t) for t in flight_stack(base, OnboardConfig(separation="barrier", compile=False)).transform] == [
+        Decode,
+        Geofence,
+        Barrier,
+        PlannerSwitch,
+    ]
     # the actors alone (no switch) fly no separation layer either; the layer off leaves the switch
     assert [type(t) for t in flight_stack(base, OnboardConfig(switch_m=0.0)).transform] == [Decode, Geofence]
     assert [type(t) for t in flight_stack(base, OnboardConfig(separation="none", compile=False)).transform] == [

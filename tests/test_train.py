@@ -23,7 +23,7 @@ from glider_torchrl.keys import ACTION, OBS, Q_VALUE
 from glider_torchrl.rl.checkpoint import safe_load
 from glider_torchrl.rl.models import make_critic
 from glider_torchrl.rl.trainer import NonFiniteLossError, Trainer
-from glider_torchrl.safety import Barrier, Geofence, OverrideCost, PlannerSwitch
+from glider_torchrl.safety import Geofence, OverrideCost, PlannerSwitch, Separation
 
 ROOT = Path(__file__).resolve().parents[1]
 # MADDPG itself, from scratch (teacher=none); the teacher is tested in test_teacher.py
@@ -522,11 +522,11 @@ def test_the_tiny_run_trains_with_each_critic_scope(tmp_path, scope):
 
 def test_training_and_flight_get_their_stacks_by_composition(tmp_path):
     """The training episodes fly the geofence and pay its override cost; the periodic evaluations fly the
-    planner switch, the barrier filter, then the geofence, as saved with the actors (so evaluate.py flies the
+    planner switch, the separation layer, then the geofence, as saved with the actors (so evaluate.py flies the
     same); actors and critics read the observation, never the datalink."""
     tr = Trainer(tiny_config("onboard.switch_m=800"), tmp_path / "a")
     assert [type(t) for t in tr.env.transform] == [Decode, Geofence, OverrideCost]
-    assert [type(t) for t in tr.eval_env.transform] == [Decode, Geofence, Barrier, PlannerSwitch]
+    assert [type(t) for t in tr.eval_env.transform] == [Decode, Geofence, Separation, PlannerSwitch]
     assert tr.env.base_env.datalink is None and tr.eval_env.base_env.datalink is not None
     payload = tr.actors_payload()
     env, onboard = payload["env"], payload["onboard"]

@@ -44,18 +44,16 @@ class OnboardConfig:
     # and 24 aircraft with the switch on 0.4-0.9% of 12 (1 km: 2.3-3.5%, and then it reads its choice from the map)
     switch_m: float = 600.0
     switch_s: float = 100.0  # s, the switch's look-ahead: to t_f
-    # m, separation layer (0 = off), flown with the switch: the baseline's short-range layer on every aircraft; the
-    # switch's planner predicts actor-flown neighbours on the law, wrong in a dense launch box (docs/results.md)
-    separation_m: float = 600.0
-    separation_s: float = 10.0  # s, its look-ahead (both aircraft on their current turn rates): the baseline's
-    # s, its look-ahead in a cluster denser than dense_per_1000km2: fewer pairs at 48 aircraft in the paper's
-    # space, where full-rate turns converge slowly, and more miss and pairs at 24 (docs/results.md)
-    separation_dense_s: float = 15.0
-    dense_per_1000km2: float = 4.5  # aircraft per 1000 km^2 of task space: between the densities of 24 and 48 there
     # the separation layer, flown with the switch: "barrier", the barrier filter over every aircraft the datalink
-    # shows within range (safety.barrier); "reflex", the short-range layer above on the observation's nearest slots
-    separation: str = "barrier"
-    barrier_margin_m: float = 200.0  # m, beyond the collision radius: the wind difference, the two aircraft moving at once
+    # shows within range (safety.barrier); "reflex", the baseline's short-range layer on the observation's 3 nearest
+    # slots; "auto", the reflex layer up to dense_per_1000km2 and the barrier above (each is the better there)
+    separation: str = "auto"
+    dense_per_1000km2: float = 4.5  # aircraft per 1000 km^2 of task space: between the densities of 24 and 48
+    separation_m: float = 600.0  # m, the reflex layer's radius (the baseline's)
+    separation_s: float = 10.0  # s, the reflex layer's look-ahead, both aircraft on their current turn rates
+    barrier_margin_m: float = (
+        200.0  # m, beyond the collision radius: the wind difference, the two aircraft moving at once
+    )
     barrier_alpha: float = 0.5  # 1/s, the barrier's rate: h may fall by alpha dt of itself per decision, at most all
     barrier_range_m: float = 40000.0  # m, the aircraft it filters against: any that 100 s of circling can reach
     barrier_horizon_s: float = 15.0  # s, how far ahead the backup is checked (to t_f at most)
@@ -76,7 +74,7 @@ class OnboardConfig:
     def validate(self) -> "OnboardConfig":
         for f in ("fence_m", "switch_m", "separation_m"):
             check(getattr(self, f) >= 0, "onboard." + f, getattr(self, f), ">= 0 m (0 = that layer off)")
-        for f in ("fence_s", "switch_s", "separation_s", "separation_dense_s"):
+        for f in ("fence_s", "switch_s", "separation_s"):
             check(getattr(self, f) >= 1, "onboard." + f, getattr(self, f), ">= 1 s")
         check(
             self.dense_per_1000km2 > 0,
@@ -97,10 +95,10 @@ class OnboardConfig:
             "false without onboard.conflict_map (the choice is carried in the map)",
         )
         check(
-            self.separation in ("barrier", "reflex", "none"),
+            self.separation in ("auto", "barrier", "reflex", "none"),
             "onboard.separation",
             self.separation,
-            "barrier, reflex or none",
+            "auto, barrier, reflex or none",
         )
         check(self.barrier_margin_m >= 0, "onboard.barrier_margin_m", self.barrier_margin_m, ">= 0 m")
         check(
@@ -119,19 +117,20 @@ class OnboardConfig:
     def switch(self) -> bool:
         return self.layers and self.switch_m > 0
 
-    @property
-    def separates(self) -> bool:
-        """A separation layer flies, with the switch (`switch_m=0` flies the actors alone)."""
-        return self.switch and (self.separation == "barrier" or (self.separation == "reflex" and self.separation_m > 0))
+    def separation_kind(self, density: float) -> str:
+        """The separation layer flown in a cluster of `density` aircraft per 1000 km^2: barrier, reflex or none
+        (with the switch only: `switch_m=0` flies the actors alone)."""
+        kind = self.separation
+        if kind == "auto":
+            kind = "barrier" if density > self.dense_per_1000km2 else "reflex"
+        if not self.switch or (kind == "reflex" and self.separation_m <= 0):
+            return "none"
+        return kind
 
     @property
     def map_gains(self) -> PlannerGains:
         """The gains of the planner the map and the switch are in the terms of (BASELINES[map_baseline])."""
         return BASELINES[self.map_baseline]
-
-    def separation_look_ahead_s(self, density: float) -> float:
-        """The separation layer's look-ahead (s) in a cluster of `density` aircraft per 1000 km^2 of task space."""
-        return self.separation_dense_s if density > self.dense_per_1000km2 else self.separation_s
 
     @property
     def datalink(self) -> bool:
@@ -188,8 +187,11 @@ def training_stack(env: GliderClusterEnv, onboard: OnboardConfig) -> Transformed
 
 
 def separation_layer(env: GliderClusterEnv, onboard: OnboardConfig):
-    """The flight stack's separation layer (onboard.separation)."""
-    if onboard.separation == "barrier":
+    """The flight stack's separation layer at the env's density (onboard.separation_kind), or None."""
+    kind = onboard.separation_kind(env.cfg.density)
+    if kind == "none":
+        return None
+    if kind == "barrier":
         return Barrier(
             env.layout,
             env.datalink,
@@ -198,7 +200,7 @@ def separation_layer(env: GliderClusterEnv, onboard: OnboardConfig):
             onboard.barrier_range_m,
             onboard.barrier_horizon_s,
         )
-    return Separation(env.layout, onboard.separation_m, onboard.separation_look_ahead_s(env.cfg.density))
+    return Separation(env.layout, onboard.separation_m, onboard.separation_s)
 
 
 def flight_stack(env: GliderClusterEnv, onboard: OnboardConfig) -> TransformedEnv:
@@ -208,8 +210,9 @@ def flight_stack(env: GliderClusterEnv, onboard: OnboardConfig) -> TransformedEn
     layers = conflict_map(env, onboard)
     if onboard.layers and onboard.fence_m > 0:
         layers.append(Geofence(env.layout, onboard.fence_m, onboard.fence_s))
-    if onboard.separates:
-        layers.append(separation_layer(env, onboard))
+    sep = separation_layer(env, onboard)
+    if sep is not None:
+        layers.append(sep)
     if onboard.switch:
         layers.append(
             PlannerSwitch(
