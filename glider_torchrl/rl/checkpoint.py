@@ -68,7 +68,7 @@ def safe_load(path, map_location="cpu"):
 DATALINK_V1 = ("neighbor_target_xy", "neighbor_precedes")  # v1 kept the intent at the observation's end
 
 
-def _drop_removed(out: dict, source: str, parts=("env", "reward")) -> None:
+def _drop_removed(out: dict, source: str, parts=("env", "reward", "onboard")) -> None:
     """The fields of removed options (glider_torchrl/removed.py) leave the payload's `parts`, where they hold
     the value the current code flies; otherwise the file is refused."""
     for part in parts:
@@ -112,7 +112,7 @@ def migrate_actors(payload: dict, source: str) -> dict:
     from ..env.observation import layout_signature
 
     out = dict(payload)
-    _drop_removed(out, source, ("env", "reward", "actor"))  # v1's "actor" held algo.actor_residual
+    _drop_removed(out, source, ("env", "reward", "onboard", "actor"))  # v1's "actor" held algo.actor_residual
     layout = [list(e) for e in payload["layout"] if e[0] not in DATALINK_V1]
     if sum(int(s) for _, s in layout) != int(out["actor"]["obs_dim"]):
         raise CheckpointError(
