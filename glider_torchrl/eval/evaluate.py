@@ -191,6 +191,14 @@ BASELINE_LABELS = {
 }
 
 
+def paired_difference(learned: dict, baseline: dict) -> dict:
+    """The learned policy's miss less the baseline's on the same scenarios (km): the mean over the aircraft both
+    fly to t_f, and its 95% interval resampling whole rounds (env.metrics.round_ci95)."""
+    diff = learned["miss_km"] - baseline["miss_km"]
+    counted = ~(learned["lost"][-1].cpu() | baseline["lost"][-1].cpu())
+    return {"mean": float(diff[counted].double().mean()), "ci95": round_ci95(diff, counted)}
+
+
 def evaluate(
     env_cfg,
     wind_cfg: WindConfig,
@@ -278,22 +286,12 @@ def evaluate(
         trajs[name] = traj
     first = reports[next(iter(reports))]
     result = first if len(reports) == 1 else {"policies": reports, "rounds": first["rounds"], "agents": first["agents"]}
-    if len(trajs) == 2:  # the same scenarios: the paired difference, its interval over whole rounds
-        diff = trajs["learned"]["miss_km"] - trajs["baseline"]["miss_km"]
-        counted = ~(trajs["learned"]["lost"][-1].cpu() | trajs["baseline"]["lost"][-1].cpu())  # both fly the rest
-        result["learned_minus_baseline_km"] = {
-            "mean": float(diff[counted].double().mean()),
-            "ci95": round_ci95(diff, counted),
-        }
+    if len(trajs) == 2:
+        result["learned_minus_baseline_km"] = paired_difference(trajs["learned"], trajs["baseline"])
     report_path = Path(report_path) if report_path else out_dir / "report.json"
     report_path.parent.mkdir(parents=True, exist_ok=True)
     report_path.write_text(json.dumps(result, indent=2))
-    md = markdown_table(reports)
-    if "learned_minus_baseline_km" in result:
-        d = result["learned_minus_baseline_km"]
-        md += (
-            f"\nlearned - baseline, mean miss: {d['mean']:+.3f} km, 95% CI [{d['ci95'][0]:+.3f}, {d['ci95'][1]:+.3f}]\n"
-        )
+    md = markdown_table(reports, result.get("learned_minus_baseline_km"))
     (out_dir / "report.md").write_text(
         f"# Evaluation: {rounds} rounds x {scn.agents} aircraft, wind {wind_cfg.mode} up to {wind_cfg.max} m/s, "
         f"seed {seed}\n\n" + md

@@ -46,7 +46,8 @@ REPORT_ROWS = [
 ]
 
 
-def markdown_table(reports: dict[str, dict]) -> str:
+def markdown_table(reports: dict[str, dict], difference: dict | None = None) -> str:
+    """The report's table, each policy's intervals, and (difference: evaluate.paired_difference) the paired one."""
     names = list(reports)
     lines = ["| metric | paper | " + " | ".join(names) + " |", "|---|---|" + "---|" * len(names)]
     for label, key in REPORT_ROWS:
@@ -64,6 +65,9 @@ def markdown_table(reports: dict[str, dict]) -> str:
             f"\n{n}: mean miss 95% CI [{r['mean_miss_km_ci95'][0]:.3f}, {r['mean_miss_km_ci95'][1]:.3f}] km, "
             f"hit rate 95% CI [{r['hit_rate_ci95'][0]:.4f}, {r['hit_rate_ci95'][1]:.4f}]"
         )
+    if difference is not None:
+        lo, hi = difference["ci95"]
+        lines.append(f"\nlearned - baseline, mean miss: {difference['mean']:+.3f} km, 95% CI [{lo:+.3f}, {hi:+.3f}]")
     return "\n".join(lines) + "\n"
 
 
