@@ -111,7 +111,6 @@ class Barrier(ActionLayer):
     """The barrier filter (module docstring) as the flight stack's separation layer."""
 
     flag_keys = (SEPARATED,)
-    reads = LINK  # the datalink's tracks: every other aircraft, not the observation's nearest slots
 
     def __init__(
         self,
