@@ -1,7 +1,7 @@
 """Evaluate trained actors (decentralised) and/or the classical baseline on the paper's test.
 
 python evaluate.py                                  # the shipped actors of the default recipe, models/default
-python evaluate.py checkpoint=models/reference      # MADDPG from scratch (teacher=none)
+python evaluate.py checkpoint=models/reference      # MADDPG from scratch (experiment=scratch)
 python evaluate.py checkpoint=outputs/train/<run>   # a run directory or an actors.pt
 python evaluate.py policy=baseline                  # the classical planner with shared intent
 python evaluate.py policy=baseline baseline=law     # the range-excess law without intent

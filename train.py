@@ -24,18 +24,23 @@ register()
 
 def _resume_config(cfg: DictConfig) -> DictConfig:
     """The run's own saved config; only `episodes`, `device`, `threads` and `progress` may be
-    changed on the command line when resuming."""
+    changed on the command line when resuming. A removed option it holds goes where it holds the value the code
+    flies; otherwise the run is refused, naming the commit to resume it at."""
     run_dir = Path(cfg.resume)
     saved = run_dir / "config.yaml"
     if not saved.is_file():
         raise ConfigError(f"resume={cfg.resume!r} is invalid: {saved} does not exist (expected a run directory)")
     old = OmegaConf.load(saved)
-    stale = {
-        f"{part}.{k}": removed_field(part, k).commit
-        for part in ("env", "reward", "algo")
-        for k in old.get(part, {})
-        if removed_field(part, k)
-    }
+    stale = {}
+    for part in ("env", "reward", "algo", "teacher", "onboard"):
+        for k in list(old.get(part, {})):
+            entry = removed_field(part, k)
+            if entry is None:
+                continue
+            if entry.flies is None or old[part][k] == entry.flies:
+                del old[part][k]  # it held the value the code flies (as rl.checkpoint drops it from an actors.pt)
+            else:
+                stale[f"{part}.{k}"] = entry.commit
     if stale:
         raise ConfigError(
             f"resume={cfg.resume!r}: the run was started before its options {sorted(stale)} were "

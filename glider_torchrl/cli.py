@@ -13,7 +13,7 @@ from .rl.checkpoint import CheckpointError
 MODELS = Path(__file__).resolve().parents[1] / "models"  # the repository's shipped actors (models/*/README.md)
 SHIPPED = MODELS / "default" / "actors.pt"  # the default recipe's seed 0: what a script flies when given none
 DAGGER = MODELS / "dagger" / "actors.pt"  # the default recipe's teacher stage alone (the clone)
-REFERENCE = MODELS / "reference" / "actors.pt"  # MADDPG from scratch (teacher=none), the pinned regression
+REFERENCE = MODELS / "reference" / "actors.pt"  # MADDPG from scratch (experiment=scratch), the pinned regression
 
 
 @contextmanager

@@ -43,11 +43,17 @@ class TrainConfig:
     algo: AlgoConfig = MISSING
     logger: LoggerConfig = MISSING
     teacher: TeacherConfig = MISSING
-    onboard: OnboardConfig = field(default_factory=OnboardConfig)
+    # the correction reads the planner's conflict map and its own action in it (its base), in the terms of the
+    # planner it corrects
+    onboard: OnboardConfig = field(
+        default_factory=lambda: OnboardConfig(
+            conflict_map=True, planner_choice=True, map_baseline=II("teacher.baseline")
+        )
+    )
     agents: int = PAPER_AGENTS  # aircraft per cluster; env.agents follows it
-    # episodes in all (one cluster flown from launch to t_f each), the teacher's included where it teaches
-    # (teacher=dagger sets its own): Table 1 says 3000; from scratch more episodes still lift the hit rate
-    episodes: int = 12000
+    # episodes in all (one cluster flown from launch to t_f each), a teacher's rounds included: 40 iterations, the
+    # run within 10 minutes on 2 CPU cores (Table 1 says 3000)
+    episodes: int = 1280
     seed: int = 0
     device: str = "auto"  # auto | cpu | cuda | cuda:N
     resume: Optional[str] = None  # run directory to continue
@@ -61,7 +67,7 @@ class TrainConfig:
             self.episodes >= (0 if self.teacher.imitates else 1),
             "episodes",
             self.episodes,
-            "integer >= 0 with teacher=dagger, >= 1 otherwise",
+            "integer >= 0 with teacher=dagger (experiment=two_stage, dense), >= 1 otherwise",
         )
         if self.teacher.imitates and list(self.teacher.agents):
             # mixed sizes keep per-aircraft demonstrations: the fine-tuning's critic reads whole clusters of `agents`

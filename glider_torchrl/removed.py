@@ -22,19 +22,19 @@ REMOVED = {
     "onboard.separation_dense_s": Removed(
         "above onboard.dense_per_1000km2 the barrier filter flies, not the reflex layer", None, "48ebc1b"
     ),
-    "env.substeps": Removed("one RK4 substep is mm-accurate", 1),
+    "env.substeps": Removed("one RK4 substep is accurate to the millimetre", 1),
     "env.conflict_features": Removed("no fewer collisions", False),
     "env.conflict_scale": Removed("with env.conflict_features"),
     "env.conflict_horizon_s": Removed("with env.conflict_features"),
     "env.edge_features": Removed("no fewer exits", False),
     "env.edge_scale": Removed("with env.edge_features"),
-    "env.shield_escape_m": Removed("the reactive layers cost 2-4% of hits", 0.0),
-    "env.shield_sep_m": Removed("the reactive layers cost 2-4% of hits", 0.0),
-    "env.shield_dc_m": Removed("left 4-8 pairs, cost 1-2.5% of hits", 0.0),
+    "env.shield_escape_m": Removed("the reactive layers cost hits", 0.0),
+    "env.shield_sep_m": Removed("the reactive layers cost hits", 0.0),
+    "env.shield_dc_m": Removed("left colliding pairs and cost hits", 0.0),
     "env.shield_dc_s": Removed("with env.shield_dc_m"),
-    "env.shield_switch_train": Removed("twice the training time, no gain"),
-    "env.shield_switch_latch": Removed("the switch is always latched (unlatched: 99.17-99.58% hits)"),
-    "env.shield_neighbors": Removed("the switch always reads the whole cluster's datalink (3 nearest: 2-4 pairs)"),
+    "env.shield_switch_train": Removed("no gain for its training time"),
+    "env.shield_switch_latch": Removed("the switch is always latched (unlatched, it cost hits)"),
+    "env.shield_neighbors": Removed("the switch always reads the whole cluster's datalink (the 3 nearest left pairs)"),
     "env.neighbor_intent": Removed("the datalink always carries the intent"),
     "env.conflict_map_regret": Removed("the conflict map always carries each plan's regret", True, "3b7fd21"),
     "env.assign_conflict_km": Removed("the chord-conflict term left as many colliding pairs", None, "7cf1c94"),
@@ -53,6 +53,15 @@ REMOVED = {
     ),
     "teacher.noise_bias": Removed("a bias held per aircraft in the DAgger flights gave a worse clone", 0.0, "80b9d59"),
     "algo.n_step": Removed("n-step targets did not stop the residual's tail growing", 1, "957fda8"),
+    # set by no recipe, test or documented choice: each flies the value it held
+    "algo.activation": Removed("no recipe chose another nonlinearity than relu", "relu", "9eae0fd"),
+    "algo.anneal_frac": Removed("no recipe changed it: the noise anneals over the first half", 0.5, "9eae0fd"),
+    "algo.warmup_episodes": Removed("no recipe set it: updates start with the first full batch", 0, "9eae0fd"),
+    "algo.residual_hidden": Removed("no recipe set it: the clone's residual is 2 x 128", 128, "9eae0fd"),
+    "algo.residual_depth": Removed("with algo.residual_hidden", 2, "9eae0fd"),
+    "teacher.lr_decay": Removed("no recipe set it: the cloning rate falls by 0.6 per round", 0.6, "9eae0fd"),
+    "teacher.bc_weight": Removed("the bounded residual keeps the clone; no recipe set a cloning term", 0.0, "9eae0fd"),
+    "teacher.q_filter": Removed("with teacher.bc_weight", None, "9eae0fd"),
 }
 # old key -> new key: the onboard layers' options left the env group for their own node (`onboard`), under one
 # name; evaluate.py's exported step is `onboard_step`

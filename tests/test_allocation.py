@@ -383,7 +383,7 @@ def test_the_trainers_envs_fly_the_allocation(tmp_path):
     from glider_torchrl.rl.trainer import Trainer
 
     cfg = to_object(
-        compose("train", ["experiment=tiny", "teacher=none", "env.assignment=launch", "logger=none", "progress=false"])
+        compose("train", ["experiment=[scratch,tiny]", "env.assignment=launch", "logger=none", "progress=false"])
     )
     tr = Trainer(cfg, tmp_path)
     tr.maddpg.collector.shutdown()

@@ -13,14 +13,13 @@ import yaml
 from hydra import compose as hydra_compose
 from hydra import initialize_config_dir
 from hydra.utils import get_class
-from omegaconf import OmegaConf
+from omegaconf import II, OmegaConf
 
 from glider_torchrl.checks import ConfigError
 from glider_torchrl.config import REMOVED, EnvConfig, TrainConfig, check_overrides, compose, register, to_object
 from glider_torchrl.env.reward import RewardConfig
 from glider_torchrl.removed import RENAMED, renamed
 from glider_torchrl.rl.config import AlgoConfig, LoggerConfig, TeacherConfig
-from glider_torchrl.safety import OnboardConfig
 from glider_torchrl.sim.config import WindConfig
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -131,11 +130,10 @@ def _validated(app: str, cfg):
 
 
 def check_yaml(path: Path, conf: Path = CONF) -> int:
-    """Compose `path` with Hydra (the compose API on `conf`) in every app that selects its group (a group no app
-    selects, such as budget/, is added with `+group=name`), validate the result through the project's schema and
-    its validate(), and check that each value the yaml writes is what the validated config holds. In train, a
-    group other than teacher is checked with teacher=none (teacher=dagger writes into env, algo and reward), and
-    must also compose with the default recipe. Returns the number of compositions checked."""
+    """Compose `path` with Hydra (the compose API on `conf`) in every app that selects its group, validate the
+    result through the project's schema and its validate(), and check that each value the yaml writes is what the
+    validated config holds. In train, a choice the default recipe refuses must name the field, and compose with
+    teacher=none. Returns the number of compositions checked."""
     register()
     rel = path.relative_to(conf).with_suffix("")
     group, name = "/".join(rel.parts[:-1]), rel.parts[-1]
@@ -164,13 +162,16 @@ def check_yaml(path: Path, conf: Path = CONF) -> int:
             assert with_hydra.hydra.job.chdir is False  # outputs/ and models/ are read from the repository root
             return 1
         apps = [a for a, groups in _app_groups(conf).items() if group in groups]
-        runs = [(a, [f"{group}={name}"]) for a in apps] or [("train", [f"+{group}={name}"])]  # a preset others pull in
-        recipe = [o for a, o in runs if a == "train" and group != "teacher"]
-        runs = [(a, o + ["teacher=none"] if a == "train" and o in recipe else o) for a, o in runs]
-        for app, overrides in runs:
+        for app in apps:
+            overrides = [f"{group}={name}"]
             check_overrides(overrides)
-            obj = _validated(app, hydra_compose(app, overrides))
-            if app == "train" or not apps:
+            try:
+                obj = _validated(app, hydra_compose(app, overrides))
+            except ConfigError as e:  # a choice the default recipe refuses (e.g. algo=maddpg_paper) names the field
+                assert "is invalid: allowed range is" in str(e) and app == "train" and group != "experiment", e
+                overrides.append("teacher=none")  # and composes without the planner to correct
+                obj = _validated(app, hydra_compose(app, overrides))
+            if app == "train":
                 validated = OmegaConf.structured(obj)
                 for key, value in _leaves(raw):
                     full = f"{package}.{key}" if package else key
@@ -178,13 +179,6 @@ def check_yaml(path: Path, conf: Path = CONF) -> int:
                         value = min(value, int(validated.env.agents) - 1)
                     value = _interpolated(value, validated)
                     assert OmegaConf.select(validated, full) == value, f"{rel} with {overrides}: {full}"
-            checked += 1
-        for overrides in recipe:  # with the default recipe (teacher=dagger): it composes, and where it does not
-            cfg = hydra_compose("train", overrides)  # validate, the refusal names the field (e.g. algo=maddpg_paper)
-            try:
-                to_object(cfg)
-            except ConfigError as e:
-                assert "is invalid: allowed range is" in str(e)
             checked += 1
     return checked
 
@@ -197,10 +191,10 @@ def test_every_yaml_composes_into_a_config_the_schema_validates(path):
 @pytest.mark.parametrize(
     "rel,text,match",
     [
-        ("teacher/dagger.yaml", "teacher:\n  epochs: 0\n", "teacher.epochs=0 is invalid"),  # out of range
+        ("experiment/two_stage.yaml", "teacher:\n  epochs: 0\n", "teacher.epochs=0 is invalid"),  # out of range
         ("teacher/dagger.yaml", "episodez: 3\n", "episodez"),  # a key the schema does not have
         ("experiment/tiny.yaml", "sed: 1\n", "sed"),
-        ("budget/paper.yaml", "seed: zero\n", "seed"),  # the wrong type
+        ("experiment/paper.yaml", "seed: zero\n", "seed"),  # the wrong type
         ("algo/maddpg_paper.yaml", "gamma: 1.5\n", "algo.gamma=1.5 is invalid"),
         ("env/tiny.yaml", "v_z: -1.0\n", "env.v_z=-1.0 is invalid"),
         ("wind/gusty.yaml", "max: -3.0\n", "wind.max=-3.0 is invalid"),
@@ -218,57 +212,66 @@ def test_a_broken_yaml_fails_the_check(tmp_path, rel, text, match):
         check_yaml(conf / rel, conf)
 
 
-def test_the_composed_default_is_the_schema_and_agents_is_written_once():
-    # teacher=none is the schema's MADDPG; the default teacher=planner changes what its yaml writes, nothing else
-    cfg = to_object(compose("train", ["teacher=none"]))
-    assert cfg.env == EnvConfig(agents=12) and cfg.algo == AlgoConfig() and cfg.reward == RewardConfig()
-    assert cfg.teacher == TeacherConfig(name="none") and cfg.episodes == 12000
-    default = to_object(compose("train", []))
-    recipe = yaml.safe_load((ROOT / "conf" / "teacher" / "planner.yaml").read_text())  # the one place it is set
-    assert default.teacher == TeacherConfig(**recipe["teacher"]) and default.episodes == recipe["episodes"] > 0
-    onboard = {k: _interpolated(v, OmegaConf.structured(default)) for k, v in recipe["onboard"].items()}
-    assert default.env == EnvConfig(agents=12, **recipe["env"]) and default.onboard == OnboardConfig(**onboard)
-    assert default.onboard.map_baseline == default.teacher.baseline == "planner"  # the planner it corrects
-    assert default.onboard.conflict_map is True and default.onboard.planner_choice is True
-    assert default.algo == AlgoConfig(**recipe["algo"]) and default.algo.residual_authority > 0
-    assert default.reward == RewardConfig(**recipe.get("reward", {}))
-    dagger = to_object(compose("train", ["teacher=dagger"]))
-    recipe = yaml.safe_load((ROOT / "conf" / "teacher" / "dagger.yaml").read_text())
-    assert dagger.teacher == TeacherConfig() and dagger.episodes == recipe["episodes"] > 0  # both stages
-    assert dagger.algo == AlgoConfig(**recipe["algo"]) and not dagger.onboard.planner_choice
-    small = to_object(compose("train", ["agents=6"]))
-    assert small.env.agents == 6 and small.agents == 6
-    paper = to_object(compose("train", ["algo=maddpg_paper", "reward=paper"]))
+def _schema_default(**changes) -> dict:
+    """TrainConfig's own defaults, resolved, as `train.py --cfg job --resolve` prints them."""
+    groups = dict(
+        env=EnvConfig(agents=II("agents")),
+        wind=WindConfig(),
+        reward=RewardConfig(),
+        algo=AlgoConfig(),
+        logger=LoggerConfig(),
+    )
+    cfg = OmegaConf.structured(TrainConfig(**groups, teacher=TeacherConfig()))
+    for key, value in changes.items():
+        OmegaConf.update(cfg, key, value)
+    return OmegaConf.to_container(cfg, resolve=True)
+
+
+def test_python_train_py_trains_with_the_schema_defaults():
+    """The recipe is the schema: `python train.py --cfg job` on the defaults is TrainConfig's defaults, value for
+    value (the env's agents follow `agents`, the map's planner the teacher's); overrides change only their value."""
+    for argv, changes in (([], {}), (["agents=6", "wind.max=40"], {"agents": 6, "wind.max": 40.0})):
+        r = subprocess.run(
+            [sys.executable, "train.py", "--cfg", "job", "--resolve", *argv],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert r.returncode == 0, r.stderr[-2000:]
+        assert yaml.safe_load(r.stdout) == _schema_default(**changes)
+    shown = yaml.safe_load(r.stdout)
+    assert shown["env"]["agents"] == 6 and shown["onboard"]["map_baseline"] == shown["teacher"]["baseline"]
+    default = to_object(compose("train", []))  # and it validates: a correction of the planner, trained by MADDPG
+    assert default.teacher.corrects and default.algo.residual_authority > 0 and default.onboard.planner_choice
+
+
+def test_the_presets_write_only_their_own_file():
+    """Each preset (conf/experiment/) sets what it writes and leaves every other value at the schema's; the
+    command line still wins over it."""
+    scratch = to_object(compose("train", ["experiment=scratch"]))
+    assert scratch.teacher.name == "none" and scratch.episodes == 12000 and not scratch.onboard.conflict_map
+    assert scratch.algo.actor_hidden == 64 and scratch.algo.residual_authority == 0.0
+    assert scratch.algo.lr_critic == AlgoConfig().lr_critic  # not written by the preset: the schema's
+    two = to_object(compose("train", ["experiment=two_stage"]))
+    assert two.teacher == TeacherConfig(name="dagger") and two.episodes == 640 and not two.onboard.planner_choice
+    assert (two.algo.actor_hidden, two.algo.actor_depth, two.algo.residual_authority) == (256, 3, 0.15)
+    dense = to_object(compose("train", ["experiment=dense"]))
+    assert dense.teacher.baseline == dense.onboard.map_baseline == "dense" and dense.episodes == 0
+    assert dense.algo == two.algo  # the two-stage recipe's networks
+    paper = to_object(compose("train", ["experiment=paper"]))
     assert (paper.algo.lr_actor, paper.algo.share_actor_params, paper.algo.share_critic_params) == (1e-3, False, False)
     assert paper.algo.critic_scope == "cluster_local"  # every critic on the whole cluster (Eqs. 18-20)
     assert (paper.teacher.name, paper.episodes, paper.algo.actor_gradient) == ("none", 3000, "own")  # Table 1, Eq. 18
-    assert paper.onboard.conflict_map is False and paper.algo.actor_hidden == AlgoConfig().actor_hidden
-    # the command line still wins; the recipe's critic reads the map, which the paper's whole-cluster critic cannot
-    with pytest.raises(ConfigError, match="algo.critic_map"):
-        to_object(compose("train", ["algo=maddpg_paper", "teacher=dagger"]))
-    taught = to_object(compose("train", ["algo=maddpg_paper", "teacher=dagger", "algo.critic_map=false"]))
-    assert taught.teacher.name == "dagger" and taught.algo.actor_hidden == 256
+    assert paper.onboard.layers is False and paper.onboard.conflict_map is False
     assert (paper.reward.d_gain, paper.reward.M, paper.reward.terminal_gain) == (0.1, -10.0, 1.0)
-
-
-def test_cfg_job_shows_what_the_code_runs_with():
-    r = subprocess.run(
-        [sys.executable, "train.py", "--cfg", "job", "--resolve", "agents=6", "wind.max=40"],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert r.returncode == 0, r.stderr[-2000:]
-    shown = yaml.safe_load(r.stdout)
-    assert shown["env"]["agents"] == 6 and shown["wind"]["max"] == 40.0 and shown["episodes"] > 0  # the MADDPG stage
-    recipe = yaml.safe_load((ROOT / "conf" / "teacher" / "planner.yaml").read_text())
-    assert (
-        shown["onboard"]["switch_m"] == OnboardConfig().switch_m
-        and shown["algo"]["lr_actor"] == recipe["algo"]["lr_actor"]
-    )
-    assert shown["teacher"]["name"] == "planner" and shown["onboard"]["planner_choice"] is True
-    assert shown["algo"]["actor_hidden"] == recipe["algo"]["actor_hidden"] != AlgoConfig().actor_hidden
+    tiny = to_object(compose("train", ["experiment=[two_stage,tiny]", "episodes=4"]))
+    assert tiny.teacher.name == "dagger" and tiny.algo.actor_hidden == 16 and tiny.episodes == 4
+    # the paper's actors have no planner to correct: with the default teacher the refusal names the field
+    with pytest.raises(ConfigError, match="algo.residual_authority"):
+        to_object(compose("train", ["algo=maddpg_paper"]))
+    small = to_object(compose("train", ["agents=6"]))
+    assert small.env.agents == 6 and small.agents == 6
 
 
 def test_removed_options_fail_naming_why():

@@ -584,16 +584,19 @@ def test_reward_functions_by_hand():
     )
 
 
-def test_default_reward_is_the_recipe():
-    """RewardConfig()'s defaults are the project's recipe (reward=dense): Eq. 6 with a progress gain of 1
-    per km paid inside the window too, Eq. 10 with 5 per km of miss and M = -20."""
+def test_the_default_reward_falls_with_the_miss_and_its_progress_terms_telescope():
+    """The recipe's reward (RewardConfig()): Eq. 10 never pays more for a larger miss, and any miss beyond hit_km
+    pays less than the worst hit; Eq. 6 paid inside the window too, the progress terms of a whole path sum to
+    d_gain (d_0 - D_f) plus the bonus for each step that starts and ends inside the window, whatever the path."""
     cfg = RewardConfig()
-    f = lambda *v: torch.tensor(v)  # noqa: E731
-    # 10 - 5 D_f for a hit; -20 beyond 5 km
-    torch.testing.assert_close(reward.terminal_reward(f(0.0, 1.0, 5.0, 5.5), cfg), f(10.0, 5.0, -15.0, -20.0))
-    # inside the window: 2 + (d' - d); outside: (d' - d)
-    torch.testing.assert_close(reward.path_reward(f(0.5, 3.0), f(0.9, 3.5), cfg), f(2.4, 0.5))
-    assert cfg.w_override == 2.0
+    d = torch.linspace(0.0, 3 * cfg.hit_km, 3001)
+    r = reward.terminal_reward(d, cfg)
+    assert bool((r[1:] <= r[:-1]).all()) and float(r[d > cfg.hit_km].max()) < float(r[d <= cfg.hit_km].min())
+    path = torch.rand(200, generator=torch.Generator().manual_seed(0)) * 3.0  # km, any path error, steps 1..199
+    paid = reward.path_reward(path[1:], path[:-1], cfg).sum()
+    inside = int(((path[1:] < cfg.d_window_km) & (path[:-1] < cfg.d_window_km)).sum())  # both ends of the step
+    expected = cfg.d_gain * (path[0] - path[-1]) + cfg.d_bonus * inside
+    torch.testing.assert_close(paid, expected, rtol=1e-5, atol=1e-4)
 
 
 REWARD_CFG = {"K1": 1.5, "K2": 0.2, "K": 10.0, "r_a": -2.0, **PAPER_REWARD}

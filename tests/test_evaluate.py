@@ -83,11 +83,9 @@ def run(script, *args, timeout=300):
 @pytest.fixture(scope="module")
 def tiny_ckpt(tmp_path_factory):
     """A run directory of experiment=tiny (3 aircraft, dt = 10 s, the recipe's onboard layers), 8 episodes of
-    MADDPG (teacher=none: actors on the observation alone; test_teacher.py evaluates the map's actors)."""
+    MADDPG (experiment=scratch: actors on the observation alone; test_teacher.py evaluates the map's actors)."""
     run_dir = tmp_path_factory.mktemp("tiny_for_eval")
-    cfg = to_object(
-        compose("train", ["experiment=tiny", "teacher=none", "episodes=8", "logger=none", "progress=false"])
-    )
+    cfg = to_object(compose("train", ["experiment=[scratch,tiny]", "episodes=8", "logger=none", "progress=false"]))
     Trainer(cfg, run_dir).train()
     for name in ("actors.pt", "best_actors.pt", "final.json", "progress.csv", "train_state.pt"):
         assert (run_dir / name).is_file(), name

@@ -23,7 +23,9 @@ TINY = ["experiment=tiny", "logger=none", "progress=false", "device=cpu"]
 
 
 def tiny_config(*extra):
-    return to_object(compose("train", TINY + list(extra)))
+    """TINY with `extra`; an experiment= in extra replaces TINY's preset."""
+    mine = any(e.startswith("experiment=") for e in extra)
+    return to_object(compose("train", [o for o in TINY if not (mine and o.startswith("experiment="))] + list(extra)))
 
 
 def planner_env(clusters=3, agents=4, seed=3, **onboard):

@@ -1,4 +1,4 @@
-"""The two-stage recipe (teacher=dagger): the teacher's clone, then MADDPG on a bounded residual of it."""
+"""The two-stage recipe (experiment=two_stage): the teacher's clone, then MADDPG on a bounded residual of it."""
 
 from __future__ import annotations
 
@@ -14,11 +14,13 @@ from glider_torchrl.rl.maddpg import CalibratedTD0, monte_carlo_return
 from glider_torchrl.rl.models import actor_spec_dict, make_actor, make_critic, residual_on
 from glider_torchrl.rl.trainer import Trainer
 
-TINY = ["experiment=tiny", "teacher=dagger", "logger=none", "progress=false", "device=cpu", "eval.interval=0"]
+TINY = ["experiment=[two_stage,tiny]", "logger=none", "progress=false", "device=cpu", "eval.interval=0"]
 
 
 def tiny_config(*extra):
-    return to_object(compose("train", TINY + list(extra)))
+    """TINY with `extra`; an experiment= in extra replaces TINY's preset."""
+    mine = any(e.startswith("experiment=") for e in extra)
+    return to_object(compose("train", [o for o in TINY if not (mine and o.startswith("experiment="))] + list(extra)))
 
 
 @pytest.fixture(scope="module")
@@ -201,7 +203,7 @@ def test_a_clone_from_a_file_skips_the_teacher_stage(two_weights, tmp_path, sour
 
 def test_the_trainers_critic_target_is_bounded_by_the_flown_return(tmp_path):
     """algo.q_lower_bound: on a batch the trainer stored, every TD(0) target is at least its Monte-Carlo return."""
-    tr = Trainer(tiny_config("algo.q_lower_bound=true", "teacher=none"), tmp_path)
+    tr = Trainer(tiny_config("experiment=[scratch,tiny]", "algo.q_lower_bound=true"), tmp_path)
     m = tr.maddpg
     m.store(next(iter(m.collector)))
     m.collector.shutdown()

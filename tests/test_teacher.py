@@ -7,7 +7,6 @@ from dataclasses import asdict, replace
 import pytest
 import torch
 from tensordict import TensorDict
-from tensordict.nn import TensorDictModule
 
 from glider_torchrl.config import compose, to_object
 from glider_torchrl.env.cluster import GliderClusterEnv
@@ -16,17 +15,19 @@ from glider_torchrl.eval.evaluate import check_compatible, evaluate, fly, load_a
 from glider_torchrl.guidance.conflict_map import ConflictMap
 from glider_torchrl.guidance.gains import PlannerGains
 from glider_torchrl.guidance.policy import BASELINES
-from glider_torchrl.keys import ACTION, MAP, OBS, Q_VALUE, TEACHER
+from glider_torchrl.keys import ACTION, MAP, OBS, TEACHER
 from glider_torchrl.rl.checkpoint import CheckpointError, flown_onboard
 from glider_torchrl.rl.trainer import Trainer
 from glider_torchrl.safety.stack import flight_stack
 from glider_torchrl.safety.switch import PlannerSwitch
 
-TINY = ["experiment=tiny", "teacher=dagger", "logger=none", "progress=false", "device=cpu"]
+TINY = ["experiment=[two_stage,tiny]", "logger=none", "progress=false", "device=cpu"]
 
 
 def tiny_config(*extra):
-    return to_object(compose("train", TINY + list(extra)))
+    """TINY with `extra`; an experiment= in extra replaces TINY's preset."""
+    mine = any(e.startswith("experiment=") for e in extra)
+    return to_object(compose("train", [o for o in TINY if not (mine and o.startswith("experiment="))] + list(extra)))
 
 
 @pytest.fixture(scope="module")
@@ -35,7 +36,7 @@ def trainer(tmp_path_factory):
 
 
 def test_teacher_none_is_maddpg_from_scratch_on_the_observation(tmp_path):
-    tr = Trainer(tiny_config("teacher=none"), tmp_path)
+    tr = Trainer(tiny_config("experiment=[scratch,tiny]"), tmp_path)
     assert tr.teacher is None and tr.teacher_iters == 0
     assert tr.actor.in_keys == [OBS] and tr.actor_spec["map_plans"] == 0 and not tr.actor_spec["input_norm"]
     assert MAP not in tr.env.observation_spec.keys(True) and tr.env.base_env.datalink is None
@@ -110,28 +111,6 @@ def test_cloning_brings_the_actors_to_the_teacher(trainer):
     t.cfg = replace(t.cfg, epochs=40)
     last_pass = t.fit(0, trainer.actor, trainer.actor_params)
     assert mse() < 0.5 * before and last_pass < before
-
-
-class _Critic(torch.nn.Module):
-    """Q = the action: the critic prefers the larger action."""
-
-    def forward(self, obs, action):
-        return action
-
-
-def test_q_filter_clones_only_where_the_critic_prefers_the_teacher(trainer):
-    t = trainer.teacher
-    critic = TensorDictModule(_Critic(), in_keys=[OBS, ACTION], out_keys=[Q_VALUE])
-    torch.manual_seed(0)
-    b = t.demos.sample()
-    torch.manual_seed(0)
-    got = t.bc_term(trainer.actor, critic, Q_VALUE)
-    with torch.no_grad():
-        a_pi = trainer.actor(b.select(OBS, MAP).clone()).get(ACTION)
-    a_t = b.get(TEACHER)
-    expected = ((a_t > a_pi).float() * (a_pi - a_t).pow(2)).mean()
-    assert torch.allclose(got, expected, atol=1e-6)
-    assert 0 < float(got) < float((a_pi - a_t).pow(2).mean())  # some, not all, samples filtered out
 
 
 def test_actors_stay_decentralised_with_the_map(trainer):

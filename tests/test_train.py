@@ -26,8 +26,8 @@ from glider_torchrl.rl.trainer import NonFiniteLossError, Trainer
 from glider_torchrl.safety import Geofence, OverrideCost, PlannerSwitch, Separation
 
 ROOT = Path(__file__).resolve().parents[1]
-# MADDPG itself, from scratch (teacher=none); the teacher is tested in test_teacher.py
-TINY = ["experiment=tiny", "teacher=none", "logger=none", "progress=false", "device=cpu"]
+# MADDPG itself, from scratch (experiment=scratch); the teacher is tested in test_teacher.py
+TINY = ["experiment=[scratch,tiny]", "logger=none", "progress=false", "device=cpu"]
 
 
 def run_cli(*args, cwd=ROOT, timeout=300):
@@ -38,13 +38,15 @@ def run_cli(*args, cwd=ROOT, timeout=300):
 
 
 def tiny_config(*extra):
-    return to_object(compose("train", TINY + list(extra)))
+    """TINY with `extra`; an experiment= in extra replaces TINY's preset."""
+    mine = any(e.startswith("experiment=") for e in extra)
+    return to_object(compose("train", [o for o in TINY if not (mine and o.startswith("experiment="))] + list(extra)))
 
 
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
     run_dir = tmp_path_factory.mktemp("tiny_run")
-    r = run_cli("experiment=tiny", "teacher=none", "progress=false", f"hydra.run.dir={run_dir}")
+    r = run_cli("experiment=[scratch,tiny]", "progress=false", f"hydra.run.dir={run_dir}")
     assert r.returncode == 0, r.stderr[-3000:]
     return run_dir
 
@@ -275,10 +277,13 @@ def test_resume_continues_counters_and_reproduces_the_next_update(tmp_path, monk
 @pytest.mark.slow
 def test_cli_resume_continues_a_run(tiny_run, tmp_path):
     run_dir = tmp_path / "resumed"
-    r = run_cli(
-        "experiment=tiny", "teacher=none", "progress=false", "episodes=8", "logger=csv", f"hydra.run.dir={run_dir}"
-    )
+    r = run_cli("experiment=[scratch,tiny]", "progress=false", "episodes=8", "logger=csv", f"hydra.run.dir={run_dir}")
     assert r.returncode == 0, r.stderr[-2000:]
+    import yaml
+
+    saved = yaml.safe_load((run_dir / "config.yaml").read_text())
+    saved["algo"]["activation"] = "relu"  # a removed option at the value the code flies: it goes, the run goes on
+    (run_dir / "config.yaml").write_text(yaml.safe_dump(saved))
     r = run_cli(f"resume={run_dir}", "episodes=16", "progress=false")
     assert r.returncode == 0, r.stderr[-2000:]
     state = safe_load(run_dir / "train_state.pt")
@@ -293,7 +298,7 @@ def test_resume_of_a_run_with_a_removed_option_is_refused(tiny_run, tmp_path):
     import yaml
 
     cfg = yaml.safe_load((tiny_run / "config.yaml").read_text())
-    cfg["env"]["substeps"] = 1  # written by the code before the option was removed
+    cfg["env"]["substeps"] = 4  # a removed option at a value the code no longer flies (it flies 1)
     (tmp_path / "config.yaml").write_text(yaml.safe_dump(cfg))
     r = run_cli(f"resume={tmp_path}", timeout=120)
     assert r.returncode == 2
@@ -305,8 +310,7 @@ def test_multirun_writes_summary(tmp_path):
     sweep = tmp_path / "sweep"
     r = run_cli(
         "-m",
-        "experiment=tiny",
-        "teacher=none",
+        "experiment=[scratch,tiny]",
         "episodes=4",
         "logger=none",
         "progress=false",
@@ -333,8 +337,7 @@ def test_ray_sweep_runs_two_jobs_and_writes_summary(tmp_path):
     r = run_cli(
         "-m",
         "hydra/launcher=ray_local",
-        "experiment=tiny",
-        "teacher=none",
+        "experiment=[scratch,tiny]",
         "episodes=4",
         "threads=1",
         "logger=none",
@@ -481,7 +484,7 @@ def test_cluster_local_critic_starts_local_and_conditions_on_the_whole_cluster(t
     from glider_torchrl.keys import NEIGHBOR_INDEX
 
     tr = Trainer(
-        tiny_config("algo=maddpg_paper", "algo.critic_scope=cluster_local", "env.neighbors=1"), tmp_path / "cl"
+        tiny_config("experiment=[paper,tiny]", "algo.critic_scope=cluster_local", "env.neighbors=1"), tmp_path / "cl"
     )
     n, d = tr.env.base_env.n_agents, tr.env.base_env.obs_dim
     td = _batch(n, d, b=8)
@@ -508,16 +511,27 @@ def test_cluster_local_critic_starts_local_and_conditions_on_the_whole_cluster(t
     "scope",
     [
         ["algo.critic_scope=neighbors", "env.neighbors=1"],
-        ["algo=maddpg_paper", "algo.critic_scope=cluster_local", "env.neighbors=1"],
+        ["experiment=[paper,tiny]", "algo.critic_scope=cluster_local", "env.neighbors=1"],
     ],
     ids=["neighbors", "cluster_local"],
 )
 def test_the_tiny_run_trains_with_each_critic_scope(tmp_path, scope):
-    """The tiny run end to end with the neighbour-action critic (the buffer carries the neighbour indices) and
-    with the two-stream critic of the paper preset."""
+    """The tiny run end to end with the neighbour-action critic (the buffer carries the neighbour indices, now and
+    next) and with the two-stream critic of the paper preset (its whole-cluster stream, at zero at the start, is
+    trained): every critic weight the updates reach moves."""
+    from glider_torchrl.keys import NEIGHBOR_INDEX
+
     tr = Trainer(tiny_config(*scope), tmp_path)
+    before = {k: v.detach().clone() for k, v in tr.critic.state_dict().items()}
     tr.train()
-    assert json.loads((tmp_path / "final.json").read_text())["episodes"] == 16
+    assert json.loads((tmp_path / "final.json").read_text())["episodes"] == 16 and tr.counters["updates"] > 0
+    assert {NEIGHBOR_INDEX, ("next",) + NEIGHBOR_INDEX} <= set(tr.maddpg.buffer.sample().keys(True))
+    moved = {k for k, v in tr.critic.state_dict().items() if v.is_floating_point() and not torch.equal(v, before[k])}
+    assert moved and all(k in moved for k in before if "weight" in k), sorted(set(before) - moved)
+    if "algo.critic_scope=cluster_local" in scope:
+        joint = tr.critic.module[-1].module.joint
+        last = max({k[0] for k in joint.params.keys(True, True)}, key=int)
+        assert float(joint.params[last, "weight"].abs().sum()) > 0  # its output layer left zero: it learnt
 
 
 def test_training_and_flight_get_their_stacks_by_composition(tmp_path):
@@ -576,7 +590,8 @@ def test_actor_gradient_own_comes_from_its_own_critic_only(tmp_path, mode, scope
     from glider_torchrl.keys import NEIGHBOR_INDEX, REPLAYED_ACTION
 
     tr = Trainer(
-        tiny_config("algo=maddpg_paper", f"algo.actor_gradient={mode}", f"algo.critic_scope={scope}"), tmp_path / mode
+        tiny_config("experiment=[paper,tiny]", f"algo.actor_gradient={mode}", f"algo.critic_scope={scope}"),
+        tmp_path / mode,
     )
     n, d = tr.env.base_env.n_agents, tr.env.base_env.obs_dim
     td = _batch(n, d, b=32)
@@ -603,10 +618,10 @@ def test_open_choices_of_the_paper_preset_act_as_stated(tmp_path):
     from glider_torchrl.keys import REPLAYED_ACTION
     from glider_torchrl.rl.maddpg import as_learned
 
-    tr = Trainer(tiny_config("algo=maddpg_paper", "algo.actor_last_init=0.003"), tmp_path / "p")
+    tr = Trainer(tiny_config("experiment=[paper,tiny]", "algo.actor_last_init=0.003"), tmp_path / "p")
     n, d = tr.env.base_env.n_agents, tr.env.base_env.obs_dim
     td = _batch(n, d, b=64)
-    default = Trainer(tiny_config("algo=maddpg_paper", "algo.actor_last_init=0"), tmp_path / "d")
+    default = Trainer(tiny_config("experiment=[paper,tiny]", "algo.actor_last_init=0"), tmp_path / "d")
     # 16 normalised ReLU features of order one through weights and a bias below 0.003 (PyTorch's: 1/sqrt(16))
     assert 0 < tr.actor(td.clone()).get(ACTION).abs().max() < 0.05 < default.actor(td.clone()).get(ACTION).abs().max()
     names = {type(m).__name__ for m in list(tr.actor.modules()) + list(tr.critic.modules())}

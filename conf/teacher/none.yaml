@@ -1,4 +1,5 @@
-# MADDPG from scratch, the recipe before the teacher: the actors (2 x 64) on their observation alone.
+# No teacher: MADDPG on the actors' own weights. The recipe from scratch is the preset experiment=scratch.
 defaults:
   - teacher_schema
+  - _self_
 name: none

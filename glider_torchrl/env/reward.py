@@ -20,13 +20,15 @@ class RewardConfig:
     K1: float = 1.0  # weight of the path term r_d, Eq. 8
     K2: float = 0.1  # weight of the control term r_u, Eq. 8: small, accuracy comes first
     K: float = 10.0  # terminal bonus, Eq. 10: r_f = K - terminal_gain D_f for a hit
-    M: float = -20.0  # terminal value of a miss (D_f > hit_km), Eq. 10: below the worst hit K - 5 * 5 = -15
+    M: float = -250.0  # terminal value of a miss (D_f > hit_km), Eq. 10: below the worst hit K - 50 * 5 = -240
     r_a: float = -2.0  # per step and aircraft, for a pair closer than the collision radius or leaving the space
     d_window_km: float = 1.0  # km, the "d < 1" window of Eq. 6
     d_gain: float = 1.0  # Eq. 6's 0.1 raised to 1 per km of path error removed: the terminal term's scale
     d_bonus: float = 2.0  # the 2 of Eq. 6
     hit_km: float = 5.0  # km, miss threshold (paper Sec. 5)
-    terminal_gain: float = 5.0  # multiplies D_f in Eq. 10 (paper: 1): 5 per km sharpens precision below 1 km
+    # multiplies D_f in Eq. 10 (paper: 1): 50 per km, so precision outweighs the control term r_u within the
+    # correction's range
+    terminal_gain: float = 50.0
     # Eq. 6 pays the bonus instead of the progress term inside the window; true pays d_gain (d' - d) there
     # too, so that (d = D_f at t_f) the progress terms sum to d_gain (d_0 - D_f): a dense signal for the miss
     shaping_inside_window: bool = True

@@ -13,8 +13,9 @@ With `choice` (the actors of teacher=planner), two columns follow: the classical
 baseline's whole decision (its finer grid around the cheapest coarse plan, then its reflex layers), and that plan's
 turn-on (rad). The coarse plans are the map's own, so the choice costs the finer grid and the reflexes only.
 
-The map is what the actors of teacher=dagger read beside their observation: from the depths a network learns
-the planner's avoidance, and from the regrets its precision (docs/results.md, "Actors taught by the planner").
+The map is what the actors of teacher=planner and teacher=dagger read beside their observation: from the depths
+a network learns the planner's avoidance, and from the regrets its precision (docs/results.md, "Actors taught by
+the planner").
 """
 
 from __future__ import annotations

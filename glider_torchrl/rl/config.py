@@ -1,7 +1,8 @@
 """Typed configuration of the learner: MADDPG's constants, the run's evaluations, checkpoints and logger.
 
-The defaults are the project's recipe (`algo=maddpg`); `algo=maddpg_paper` and `algo=iddpg`
-(conf/algo/) hold only what they change. Each default carries its reason (docs/results.md has the evidence).
+The defaults are the project's recipe, `python train.py` (a correction of the planner, trained by MADDPG);
+`algo=maddpg_paper` and `algo=iddpg` (conf/algo/) hold only what they change, and the other recipes are presets
+(conf/experiment/). Each default carries its reason (docs/results.md has the evidence).
 """
 
 from __future__ import annotations
@@ -11,8 +12,6 @@ from typing import Optional
 
 from ..checks import check
 from ..guidance.gains import BASELINE_NAMES
-
-ACTIVATIONS = ("tanh", "relu", "elu", "silu")
 
 
 @dataclass
@@ -27,42 +26,41 @@ class AlgoConfig:
     critic_scope: str = "neighbors"
     # what drives actor i (Eq. 18): "own" = its own critic Q_i at a_i = mu_i(o_i), the others' actions as replayed
     # (the paper); "team" = DDPGLoss's default, every critic's value with every action the actors' current one
-    actor_gradient: str = "team"
+    actor_gradient: str = "own"
     gamma: float = 0.99  # Table 1
     tau: float = 0.01  # Table 1, Eq. 14
-    lr_actor: float = 3e-4  # Table 1: 1e-3; at 1e-3 the shared tanh actor can saturate early and stall
+    # Table 1: 1e-3; a slow actor: faster, the critic's noisy action gradient moves the body away from the planner
+    lr_actor: float = 3e-5
     lr_critic: float = 5e-4  # Table 1
     lr_end_frac: float = 0.1  # both rates fall linearly to this fraction over the run (1: constant, Table 1)
     buffer_size: int = 500000  # Table 1, transitions (one cluster step each)
     batch_size: int = 256  # Table 1
-    updates_per_iter: int = 32  # gradient steps after each iteration (16 episodes, 800 transitions)
-    actor_hidden: int = 64  # teacher=dagger: 3 x 256 (conf/teacher/dagger.yaml)
+    updates_per_iter: int = 64  # gradient steps after each iteration (32 episodes, 1600 transitions)
+    actor_hidden: int = 128  # the correction, 2 x 128
     actor_depth: int = 2
-    critic_hidden: int = 128
+    critic_hidden: int = 256
     critic_depth: int = 2
-    activation: str = "relu"
-    sigma_init: float = 0.3  # exploration std (normalised action), Eq. 13
-    sigma_end: float = 0.05
-    anneal_frac: float = 0.5  # share of the training frames over which sigma is annealed
+    sigma_init: float = 0.1  # exploration std (normalised action), Eq. 13: on the scale of the correction's authority
+    sigma_end: float = 0.02
     grad_clip: float = 1.0  # max gradient norm, 0 disables
-    warmup_episodes: int = 0  # episodes collected before the first update
-    # weight of mean(pre-tanh action^2) in the actor loss: keeps the shared tanh actor out of saturation,
-    # where its gradient vanishes (DDPGLoss has no such term)
-    actor_preact_reg: float = 0.02
+    # weight of mean(pre-tanh action^2) in the actor loss (DDPGLoss has no such term): the correction is pulled to
+    # zero, so it moves off the planner only for a clear gain (from scratch, 0.02 keeps tanh out of saturation)
+    actor_preact_reg: float = 1.0
     actor_layer_norm: bool = False  # a LayerNorm after each hidden layer of the actor
-    critic_layer_norm: bool = False  # a LayerNorm after each hidden layer of the critic
-    reward_scale: float = 1.0  # the critics' targets use reward_scale x r (Eq. 8): Q in units Adam moves quickly
+    # a LayerNorm after each hidden layer of the critic: against a cold critic's extrapolation (RLPD, DAWN)
+    critic_layer_norm: bool = True
+    reward_scale: float = 0.1  # the critics' targets use reward_scale x r (Eq. 8): Q of order 5, which Adam moves
     actor_last_init: float = 0.0  # > 0: the actor's output layer drawn from U(-x, x); 0: PyTorch's default
-    # after a teacher stage: the MADDPG stage trains a residual on the frozen clone (models.ResidualActor), which
-    # moves each action by at most this share of [-1, 1]; 0: MADDPG trains the clone's own weights
-    residual_authority: float = 0.0
-    residual_hidden: int = 128  # the residual network, per aircraft (shared with share_actor_params)
-    residual_depth: int = 2
-    # the neighbour-action critic also reads its aircraft's conflict map, what the actor reads (needs
-    # onboard.conflict_map)
-    critic_map: bool = False
-    # Cal-QL: the critic's TD(0) target is at least the Monte-Carlo return of the episode flown (rl.maddpg)
-    q_lower_bound: bool = False
+    # the correction of the planner moves its action by at most this share of [-1, 1] (models.PlannerResidual): room
+    # for the reward to trade; after a teacher stage, the residual on the frozen clone (models.ResidualActor);
+    # 0 (from scratch, or a clone fine-tuned whole): none
+    residual_authority: float = 0.3
+    # the neighbour-action critic also reads its aircraft's conflict map, what the actor reads, the planner's action
+    # included (needs onboard.conflict_map)
+    critic_map: bool = True
+    # Cal-QL: the critic's TD(0) target is at least the Monte-Carlo return of the episode flown (rl.maddpg), so it
+    # is warm when the actor moves
+    q_lower_bound: bool = True
 
     def validate(self) -> "AlgoConfig":
         p = "algo."
@@ -85,16 +83,13 @@ class AlgoConfig:
         check(
             self.actor_gradient in ("own", "team"), p + "actor_gradient", self.actor_gradient, "one of ['own', 'team']"
         )
-        check(self.activation in ACTIVATIONS, p + "activation", self.activation, f"one of {list(ACTIVATIONS)}")
         check(
             self.sigma_init >= 0 and self.sigma_end >= 0,
             p + "sigma_init/sigma_end",
             (self.sigma_init, self.sigma_end),
             ">= 0",
         )
-        check(0 < self.anneal_frac <= 1, p + "anneal_frac", self.anneal_frac, "(0, 1]")
         check(self.grad_clip >= 0, p + "grad_clip", self.grad_clip, ">= 0")
-        check(self.warmup_episodes >= 0, p + "warmup_episodes", self.warmup_episodes, ">= 0")
         check(self.reward_scale > 0, p + "reward_scale", self.reward_scale, "> 0")
         check(self.actor_last_init >= 0, p + "actor_last_init", self.actor_last_init, ">= 0")
         check(self.actor_preact_reg >= 0, p + "actor_preact_reg", self.actor_preact_reg, ">= 0")
@@ -104,8 +99,6 @@ class AlgoConfig:
             self.residual_authority,
             "[0, 1] (a share of the normalised action range; 0: no residual)",
         )
-        for n in ("residual_hidden", "residual_depth"):
-            check(getattr(self, n) >= 1, p + n, getattr(self, n), ">= 1")
         check(
             not self.critic_map or not self.centralized_critic or self.critic_scope == "neighbors",
             p + "critic_map",
@@ -119,20 +112,16 @@ class AlgoConfig:
 @dataclass
 class TeacherConfig:
     """The `teacher` group: `teacher=planner` (the recipe: MADDPG trains a correction of the planner flown onboard),
-    `teacher=dagger` (the actors imitate the planner first) or `teacher=none` (MADDPG from scratch)."""
+    `teacher=dagger` (the actors imitate the planner first: experiment=two_stage, experiment=dense) or
+    `teacher=none` (MADDPG on the actors' own weights: experiment=scratch, experiment=paper)."""
 
-    name: str = "dagger"  # planner | dagger | none
+    name: str = "planner"  # planner | dagger | none
     baseline: str = "planner"  # the teacher: the strongest classical planner (guidance.gains.BASELINES)
     rounds: int = 4  # DAgger rounds on the actors' own states after the teacher's round
     clusters: int = 128  # clusters flown per round: 6400 labelled decisions of 12 aircraft
     epochs: int = 20  # passes over the aggregate after each round
-    lr: float = 1e-3  # Adam, cloning; x lr_decay after each round (the aggregate grows, the fit settles)
-    lr_decay: float = 0.6
+    lr: float = 1e-3  # Adam, cloning; x 0.6 after each round (the aggregate grows, the fit settles)
     batch: int = 128  # cluster decisions per cloning step (1536 aircraft samples at 12 aircraft)
-    # weight of the Q-filtered cloning term in the MADDPG stage's actor loss, beside the Q term divided by its mean
-    # magnitude (TD3+BC's normalisation); 0: none, the residual's bound keeps the clone (algo.residual_authority)
-    bc_weight: float = 0.0
-    q_filter: bool = True  # the term only where Q(teacher's action) > Q(actor's action)
     # MADDPG episodes after the teacher whose updates fit the critics only: a young critic's gradient would undo
     # the clone (the critic burn-in)
     critic_warmup_episodes: int = 320
@@ -155,9 +144,7 @@ class TeacherConfig:
         check(self.epochs >= 1, p + "epochs", self.epochs, ">= 1")
         check(self.lr > 0, p + "lr", self.lr, "> 0")
         check(0 <= self.noise <= 1, p + "noise", self.noise, "[0, 1] (std, normalised action)")
-        check(0 < self.lr_decay <= 1, p + "lr_decay", self.lr_decay, "(0, 1]")
         check(self.batch >= 1, p + "batch", self.batch, ">= 1")
-        check(self.bc_weight >= 0, p + "bc_weight", self.bc_weight, ">= 0")
         check(self.critic_warmup_episodes >= 0, p + "critic_warmup_episodes", self.critic_warmup_episodes, ">= 0")
         check(
             all(int(n) >= 2 for n in self.agents),
@@ -200,7 +187,7 @@ class LoggerConfig:
 
 @dataclass
 class EvalConfig:
-    interval: int = 10  # iterations between deterministic evaluations (0: only at the end)
+    interval: int = 2  # iterations between deterministic evaluations (0: only at the end): a point every minute
     rounds: int = 20  # fixed scenarios (one cluster each) of the evaluation during training
     seed: int = 10_000  # seed of those fixed scenarios, distinct from the training and test seeds
 

@@ -3,7 +3,7 @@
 Centralised critics Q_i (`make_critic`), `DDPGLoss` with target actors and target critics (TD(0), Eqs. 15-20),
 `SoftUpdate` (Eq. 14), Gaussian exploration (Eq. 13), a `TensorDictReplayBuffer` and the `Collector` that flies
 the exploring actors through the training stack. The trainer builds them when the MADDPG stage starts (at once
-with teacher=none; after the teacher stage otherwise), so the teacher stage builds none of them.
+without a teacher stage; after it otherwise), so the teacher stage builds none of them.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 from torchrl.objectives.value import TD0Estimator
 
 from ..keys import ACTION, DONE, MAP, MC_RETURN, NEIGHBOR_INDEX, OBS, Q_VALUE, REPLAYED_ACTION, REWARD, TERMINATED
-from .models import make_critic, reads_neighbors
+from .models import ACTIVATION, make_critic, reads_neighbors
 
 BUFFER_KEYS = [OBS, ACTION, ("next",) + OBS, ("next",) + REWARD, ("next",) + DONE, ("next",) + TERMINATED]
 
@@ -113,7 +113,7 @@ class Maddpg:
             a.critic_depth,
             a.centralized_critic,
             a.share_critic_params,
-            a.activation,
+            ACTIVATION,
             device,
             scope=a.critic_scope,
             neighbors=int(world.cfg.neighbors),
@@ -121,12 +121,12 @@ class Maddpg:
             map_plans=plans,
         )
         frames_per_batch = world.batch_size[0] * world.max_steps
-        # Eq. 13: Gaussian noise on the action, clipped to the action bounds, sigma annealed
+        # Eq. 13: Gaussian noise on the action, clipped to the action bounds, sigma annealed over the first half
         self.noise = AdditiveGaussianModule(
             spec=env.full_action_spec_unbatched[ACTION],
             sigma_init=a.sigma_init,
             sigma_end=a.sigma_end,
-            annealing_num_steps=max(1, int(a.anneal_frac * rl_iterations * frames_per_batch)),
+            annealing_num_steps=max(1, int(0.5 * rl_iterations * frames_per_batch)),
             action_key=ACTION,
             device=device,
         )
@@ -181,17 +181,13 @@ class Maddpg:
             data.set(MC_RETURN, monte_carlo_return(data, self.algo.gamma))
         self.buffer.extend(data.select(*self.keys).reshape(-1))
 
-    def update(self, actor, extra_loss=None, actor_step: bool = True) -> dict:
-        """One gradient step of both networks on a sampled batch. extra_loss(losses, batch) -> (actor loss, {name:
-        value}) replaces the actor loss (the teacher's cloning term); actor_step=False fits the critics only."""
+    def update(self, actor, actor_step: bool = True) -> dict:
+        """One gradient step of both networks on a sampled batch; actor_step=False fits the critics only."""
         batch = as_learned(self.buffer.sample(), self.algo)
         losses = self.loss(batch)
         actor_loss, critic_loss = losses["loss_actor"], losses["loss_value"]
         if self.algo.actor_preact_reg > 0:
             actor_loss = actor_loss + self.algo.actor_preact_reg * preact_penalty(actor, batch)
-        extra = {}
-        if extra_loss is not None:
-            actor_loss, extra = extra_loss(actor_loss, losses)
         if not (torch.isfinite(actor_loss) and torch.isfinite(critic_loss)):
             raise NonFiniteLossError(f"non-finite loss (actor {float(actor_loss)}, critic {float(critic_loss)})")
         # DDPGLoss detaches the critic in the actor loss and the actors in the critic target,
@@ -210,7 +206,6 @@ class Maddpg:
             "loss_actor": float(actor_loss.detach()),
             "loss_critic": float(critic_loss.detach()),
             "q_mean": float(losses["pred_value"].detach().mean()),
-            **extra,
         }
 
     def set_learning_rates(self, k: int) -> None:

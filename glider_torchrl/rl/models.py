@@ -16,7 +16,10 @@ from torchrl.modules import MultiAgentMLP, ValueOperator
 from ..guidance.conflict_map import choice_action
 from ..keys import ACTION, LOCAL_INPUT, MAP, NEIGHBOR_INDEX, OBS, OBS_ACTION, Q_VALUE, REPLAYED_ACTION
 
-ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU, "silu": nn.SiLU}
+ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU, "silu": nn.SiLU}  # what an actors.pt may name
+ACTIVATION = "relu"  # the hidden layers of every network the trainer builds
+# the bounded residual on the two-stage recipe's frozen clone (ResidualActor): 2 x 128 per aircraft
+RESIDUAL_HIDDEN, RESIDUAL_DEPTH = 128, 2
 
 
 def actor_spec_dict(

@@ -1,14 +1,9 @@
-"""The classical planner as teacher: DAgger before MADDPG, then a Q-filtered cloning term beside it.
+"""The classical planner as teacher: DAgger (Ross et al. 2011) before the MADDPG stage (`teacher=dagger`).
 
-1. DAgger (Ross et al. 2011). Round 0 flies the teacher itself; every later round flies the current actors
-   (deterministic, through the training stack) and the teacher labels each state they visited. With
-   `teacher.noise` every round's pilot flies its action plus white noise (DART, Laskey et al. 2017), and the label
-   stays the teacher's noise-free action. The actors are fitted by mean-squared error to the teacher's actions on
-   every labelled state so far (the aggregate).
-2. The MADDPG stage after it (the trainer's loop, rl.maddpg). With `teacher.bc_weight` > 0 the aggregate stays
-   as a demonstration buffer (DDPGfD, Vecerik et al. 2017); on a batch of it the actor loss gains a cloning
-   term that counts only where the critic rates the teacher's action higher than the actor's (the Q-filter of
-   Nair et al. 2018), weighted as TD3+BC does (the Q term divided by its mean magnitude).
+Round 0 flies the teacher itself; every later round flies the current actors (deterministic, through the training
+stack) and the teacher labels each state they visited. With `teacher.noise` every round's pilot flies its action
+plus white noise (DART, Laskey et al. 2017), and the label stays the teacher's noise-free action. The actors are
+fitted by mean-squared error to the teacher's actions on every labelled state so far (the aggregate).
 
 The teacher reads what the aircraft read (its observation and the datalink); the wind is never read. Its
 planner runs batched over every cluster of a round, one decision slice at a time.
@@ -31,6 +26,8 @@ from ..keys import ACTION, AGENTS, DATALINK, LINK, MAP, NEIGHBOR_INDEX, OBS, OWN
 from ..safety.stack import training_stack
 from .config import TeacherConfig
 from .models import AnySize
+
+LR_DECAY = 0.6  # the cloning rate's factor per round: the aggregate grows, the fit settles
 
 
 class Perturbed(torch.nn.Module):
@@ -170,7 +167,7 @@ class Teacher:
         """Mean-squared error of the actors to the teacher over the aggregate, `epochs` passes; the last pass's
         mean loss."""
         c = self.cfg
-        opt = torch.optim.Adam(params, lr=c.lr * c.lr_decay**k)
+        opt = torch.optim.Adam(params, lr=c.lr * LR_DECAY**k)
         data = self.demos[:]
         n = len(data)
         batch = c.batch * self.n_train if self.mixed else c.batch  # rows: aircraft decisions, else cluster decisions
@@ -188,26 +185,3 @@ class Teacher:
                 total += float(loss.detach()) * len(b)
             self.tick(1)
         return total / n
-
-    def bc_term(self, actor, critic, q_key) -> torch.Tensor:
-        """The Q-filtered cloning term on a batch of demonstrations: mean over aircraft of
-        1[Q(o, a_teacher) > Q(o, mu(o))] (mu(o) - a_teacher)^2, each critic given its neighbours' actions of the
-        same kind (the teacher's with the teacher's, the actors' with the actors')."""
-        b = self.demos.sample()
-        a_pi = actor(b.select(*self.inputs)).get(ACTION)
-        a_t = b.get(TEACHER)
-        err = (a_pi - a_t).pow(2)
-        if not self.cfg.q_filter:
-            return err.mean()
-        with torch.no_grad():
-            q_t = critic(b.select(OBS, NEIGHBOR_INDEX).set(ACTION, a_t)).get(q_key)
-            q_pi = critic(b.select(OBS, NEIGHBOR_INDEX).set(ACTION, a_pi.detach())).get(q_key)
-        return ((q_t > q_pi).to(err.dtype) * err).mean()
-
-    def actor_loss(self, actor_loss: torch.Tensor, losses, actor, critic, q_key) -> tuple[torch.Tensor, float]:
-        """TD3+BC: DDPGLoss's Q term (losses["loss_actor"], within actor_loss) divided by the critic's mean
-        magnitude, plus bc_weight x the Q-filtered cloning term; the new actor loss and the term's value."""
-        q_scale = losses["pred_value"].detach().abs().mean().clamp_min(1e-3)
-        bc = self.bc_term(actor, critic, q_key)
-        q = losses["loss_actor"]
-        return actor_loss - q + q / q_scale + self.cfg.bc_weight * bc, float(bc.detach())

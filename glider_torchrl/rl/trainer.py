@@ -1,11 +1,12 @@
-"""The trainer: the teacher stage (DAgger of the classical planner), then the MADDPG stage (paper Algorithm 1).
+"""The trainer: a teacher stage where the recipe has one (DAgger of the planner), then MADDPG (paper Algorithm 1).
 
-Stage 1, with a teacher (`teacher=dagger`, rl.teacher): the planner's round and DAgger rounds fit the actors to
-the planner (the clone). Stage 2, MADDPG (rl.maddpg): one iteration = one episode of every cluster, collected by
-`Collector` with the exploring actors (Eq. 13), stored in a `TensorDictReplayBuffer`, followed by
-`updates_per_iter` gradient steps of `DDPGLoss` and `SoftUpdate`. After a teacher, the MADDPG stage trains a
-bounded residual on the frozen clone (`algo.residual_authority`), its critics first fitted alone
-(`teacher.critic_warmup_episodes`). With teacher=none, stage 2 alone: MADDPG from scratch.
+Stage 1, `teacher=dagger` only (experiment=two_stage, rl.teacher): the planner's round and DAgger rounds fit the
+actors to the planner (the clone). Stage 2, MADDPG (rl.maddpg): one iteration = one episode of every cluster,
+collected by `Collector` with the exploring actors (Eq. 13), stored in a `TensorDictReplayBuffer`, followed by
+`updates_per_iter` gradient steps of `DDPGLoss` and `SoftUpdate`. The default (`teacher=planner`): stage 2 alone,
+on a bounded correction of the planner's own action (`algo.residual_authority`), its critics first fitted alone
+(`teacher.critic_warmup_episodes`). After a clone, the same on a residual of the frozen clone; with teacher=none,
+MADDPG from scratch (experiment=scratch).
 Read top to bottom: build -> (resume) -> loop { DAgger round | collect, update; log, evaluate, save }.
 """
 
@@ -24,14 +25,22 @@ from tqdm import tqdm
 
 from ..env.cluster import GliderClusterEnv
 from ..env.metrics import rollout_metrics
-from ..keys import LATCH, MAP, OBS, Q_VALUE
+from ..keys import LATCH, MAP, OBS
 from ..safety.stack import flight_stack, training_stack
 from .best import BestActors, selection_score
 from .checkpoint import ACTORS_FORMAT, atomic_save, safe_load
 from .config import resolve_device
 from .logging import log_scalars, make_logger, train_scalars
 from .maddpg import Maddpg, NonFiniteLossError, buffer_keys
-from .models import actor_spec_dict, init_last_layer, make_actor, residual_on
+from .models import (
+    ACTIVATION,
+    RESIDUAL_DEPTH,
+    RESIDUAL_HIDDEN,
+    actor_spec_dict,
+    init_last_layer,
+    make_actor,
+    residual_on,
+)
 from .progress import ProgressFile
 from .teacher import Teacher
 
@@ -158,7 +167,7 @@ class Trainer:
             a.actor_hidden,
             a.actor_depth,
             a.share_actor_params,
-            a.activation,
+            ACTIVATION,
             map_plans=plans,
             input_norm=t.imitates,
             layer_norm=a.actor_layer_norm,
@@ -189,7 +198,7 @@ class Trainer:
         if self.cfg.teacher.imitates and a.residual_authority > 0 and not self.actor_spec.get("residual"):
             spec = actor_spec_dict(
                 **{k: v for k, v in self.actor_spec.items() if k != "residual"},
-                residual={"hidden": a.residual_hidden, "depth": a.residual_depth, "authority": a.residual_authority},
+                residual={"hidden": RESIDUAL_HIDDEN, "depth": RESIDUAL_DEPTH, "authority": a.residual_authority},
             )
             self.actor, self.actor_spec = residual_on(self.actor, spec, self.device)
         m = self.maddpg = Maddpg(self.cfg, self.env, self.actor, self.device, self.rl_iterations, self.buffer_keys)
@@ -216,15 +225,8 @@ class Trainer:
 
     # ------------------------------------------------------------------ one update (Algorithm 1, lines 10-14)
     def update(self) -> dict:
-        cloning = None
-        if self.teacher is not None and self.cfg.teacher.bc_weight > 0:
-
-            def cloning(actor_loss, losses):
-                loss, bc = self.teacher.actor_loss(actor_loss, losses, self.actor, self.critic, Q_VALUE)
-                return loss, {"loss_bc": bc}
-
         try:
-            out = self.maddpg.update(self.actor, cloning, actor_step=not self._critic_only())
+            out = self.maddpg.update(self.actor, actor_step=not self._critic_only())
         except NonFiniteLossError as e:
             raise NonFiniteLossError(
                 f"at update {self.counters['updates']}: {e}; stopping. The last good checkpoint "
@@ -297,7 +299,6 @@ class Trainer:
     def maddpg_stage(self) -> None:
         """Stage 2: MADDPG iterations; the bar counts the episodes flown."""
         cfg, c, m = self.cfg, self.counters, self.maddpg
-        warmup_iters = math.ceil(cfg.algo.warmup_episodes / self.clusters)
         rl_done = (c["iteration"] - self.teacher_iters) * self.clusters
         stage = "stage 2/2: MADDPG" if self.cfg.teacher.active else "MADDPG"
         bar = tqdm(
@@ -324,7 +325,7 @@ class Trainer:
                 k = c["iteration"] - self.teacher_iters  # the MADDPG iteration, from 1
                 t1 = time.perf_counter()
                 losses = []
-                if k > warmup_iters and len(m.buffer) >= cfg.algo.batch_size:
+                if len(m.buffer) >= cfg.algo.batch_size:
                     m.set_learning_rates(k)
                     losses = [self.update() for _ in range(cfg.algo.updates_per_iter)]
                 m.collector.update_policy_weights_()

@@ -59,10 +59,10 @@ class OnboardConfig:
     barrier_horizon_s: float = 15.0  # s, how far ahead the backup is checked (to t_f at most)
     compile: bool = True  # torch.compile the switch's and the map's predictor step: its ops dominate a decision
     # the planner's conflict map beside each actor's observation (guidance.conflict_map): from it a network
-    # learns the planner's avoidance; on with teacher=dagger (conf/teacher/dagger.yaml)
+    # learns the planner's avoidance; on in training's schema (config.TrainConfig), off in the baseline's flight
     conflict_map: bool = False
-    # the classical planner whose map the actors read (guidance.gains.BASELINES): the teacher's, set by
-    # conf/teacher/dagger.yaml, so the map shows the choice the actors are taught; saved with the actors
+    # the classical planner whose map the actors read (guidance.gains.BASELINES): in training the teacher's
+    # (teacher.baseline), so the map shows the choice the actors correct or are taught; saved with the actors
     map_baseline: str = "planner"
     # the map also carries the planner's own action and turn-on: the base teacher=planner's actors correct
     planner_choice: bool = False

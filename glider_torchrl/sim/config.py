@@ -17,7 +17,7 @@ PAPER_AGENTS = 12  # aircraft per cluster (paper Sec. 5); the one place this def
 @dataclass
 class ScenarioConfig:
     agents: int = PAPER_AGENTS  # aircraft per cluster
-    clusters: int = 16  # clusters stepped together (batch size B): 16 episodes per training iteration
+    clusters: int = 32  # clusters stepped together (batch size B): 32 episodes per training iteration
     v_xy: float = 680.0  # m/s, Mach 2 at 340 m/s (paper Sec. 5)
     v_z: float = 150.0  # m/s, sink rate: t_f = z0/v_z = 100 s gives 68 km of path, fits the 105 km space
     z0: float = 15000.0  # m, initial altitude (paper Sec. 5)

@@ -1,10 +1,11 @@
 # @package _global_
-# The recipe for dense clusters: the planner for dense clusters (guidance.gains.BASELINES["dense"]) teaches the
-# actors by DAgger on clusters of 12, 24 and 48 aircraft, and their map is its map (dagger.yaml). Each value with
-# its reason (the figures: docs/results.md, "One shared actor, any cluster size", the paragraph "Actors taught by
-# the planner for dense clusters"):
+# The recipe for dense clusters (models/dense): the planner for dense clusters (guidance.gains.BASELINES["dense"])
+# teaches the actors by DAgger on clusters of 12, 24 and 48 aircraft, and their map is its map. Each value with
+# its reason (the figures: docs/results.md, "One shared actor, any cluster size"):
+#   python train.py experiment=dense
 defaults:
-  - dagger
+  - two_stage
+  - _self_
 teacher:
   baseline: dense  # the strongest classical planner from 24 aircraft up, and level with the planner at 12
   agents: [12, 24, 48]  # trained where they fly: one size per round, each labelling as many aircraft decisions

@@ -1,2 +1,0 @@
-# @package _global_
-episodes: 3000  # Table 1: number of training episodes
