@@ -55,7 +55,7 @@ def main(cfg: DictConfig) -> None:
     with exit_on_user_error():
         checkpoint = None
         if cfg.policy in ("learned", "both") and cfg.onboard_step:  # the scenario the step was exported with
-            from glider_torchrl.rl.onboard import load_step
+            from glider_torchrl.deploy.step import load_step
 
             meta = load_step(cfg.onboard_step)[1]
             cfg = _with_checkpoint_scenario(cfg, json.loads(meta["scenario"]), json.loads(meta.get("onboard", "null")))

@@ -28,9 +28,9 @@ register()
 def main(cfg: DictConfig) -> None:
     with exit_on_user_error():
         ec = OmegaConf.to_object(cfg).validate()
+        from glider_torchrl.deploy.export import export_actor, read_metadata
+        from glider_torchrl.deploy.step import export_onboard
         from glider_torchrl.rl.checkpoint import load_actors
-        from glider_torchrl.rl.export import export_actor, read_metadata
-        from glider_torchrl.rl.onboard import export_onboard
 
         source = Path(ec.checkpoint) if ec.checkpoint else SHIPPED
         load_actors(source)  # a missing, corrupt or foreign checkpoint is named before the format's needs

@@ -32,7 +32,7 @@ def _resume_config(cfg: DictConfig) -> DictConfig:
         raise ConfigError(f"resume={cfg.resume!r} is invalid: {saved} does not exist (expected a run directory)")
     old = OmegaConf.load(saved)
     stale = {}
-    for part in ("env", "reward", "algo", "teacher", "onboard"):
+    for part in ("env", "wind", "reward", "algo", "teacher", "onboard"):
         for k in list(old.get(part, {})):
             entry = removed_field(part, k)
             if entry is None:

@@ -24,8 +24,8 @@ from pathlib import Path
 import torch
 
 from glider_torchrl.cli import DAGGER
+from glider_torchrl.deploy.export import export_actor, load_exported, recorded_inputs
 from glider_torchrl.rl.checkpoint import load_actors
-from glider_torchrl.rl.export import export_actor, load_exported, recorded_inputs
 
 
 def median_ms(fn, inputs: list, repeats: int) -> float:

@@ -22,7 +22,7 @@ import torch
 
 from glider_torchrl.env import GliderClusterEnv
 from glider_torchrl.mission.allocation import solve, unary_costs
-from glider_torchrl.safety.stack import OnboardConfig, allocation
+from glider_torchrl.onboard.stack import OnboardConfig, allocation
 
 
 def median_ms(fn, repeats: int) -> float:

@@ -2,8 +2,8 @@
 
     python benchmarks/barrier_latency.py [--agents 96] [--area-scale 2] [--states 10] [--repeats 20]
 
-Two AOTInductor packages are built from the same code the onboard step runs (rl.onboard: env.decoded.decode, then
-safety.Barrier.decide): the decode alone (the reference) and the decode with the filter. Both are timed on one CPU
+Two AOTInductor packages are built from the same code the onboard step runs (deploy.step: env.decoded.decode, then
+onboard.Barrier.decide): the decode alone (the reference) and the decode with the filter. Both are timed on one CPU
 thread, one call per cluster decision (every aircraft a row, each on its own observation and datalink), on the
 states of a flight by the range-excess law through the paper's scenarios (seed 2024). The filter's cost is the
 difference. Last line, JSON: {"agents", "ms_per_cluster_decision": {"decode", "decode_and_barrier",
@@ -26,8 +26,8 @@ from glider_torchrl.env import GliderClusterEnv
 from glider_torchrl.env.decoded import decode
 from glider_torchrl.guidance.policy import baseline_policy
 from glider_torchrl.keys import ACTION, DATALINK, LINK, OBS, OWN
-from glider_torchrl.safety import OnboardConfig
-from glider_torchrl.safety.stack import separation_layer
+from glider_torchrl.onboard import OnboardConfig
+from glider_torchrl.onboard.stack import separation_layer
 
 
 class Step(nn.Module):

@@ -46,6 +46,7 @@ from glider_torchrl.env.reward import RewardConfig
 from glider_torchrl.sim.config import ScenarioConfig as EnvConfig
 from glider_torchrl.sim.config import WindConfig
 from glider_torchrl.sim.scenario import path_window
+from glider_torchrl.sim.wind import GUST_FRACTION, GUST_MODES, GUST_PERIOD_S, GUST_WAVELENGTH_KM
 
 N_AGENTS = 12
 ENV_BATCHES = (1, 64, 1024)
@@ -211,16 +212,16 @@ class LoopCluster:
         if w.mode == "none" or w.max == 0:
             self.mean = (0.0, 0.0)
             return
-        gust = w.gust_fraction if w.mode == "gusty" else 0.0
+        gust = GUST_FRACTION if w.mode == "gusty" else 0.0
         speed, ang = u() * w.max * (1.0 - gust), u() * 2 * math.pi
         self.mean = (speed * math.cos(ang), speed * math.sin(ang))
         if gust == 0.0:
             return
-        m = int(w.modes)
+        m = GUST_MODES
         ws = [u() for _ in range(m)]
         total, share = sum(ws), u()
-        lo, hi = (float(v) * 1000.0 for v in w.wavelength_km)
-        plo, phi_ = (float(v) for v in w.period_s)
+        lo, hi = (v * 1000.0 for v in GUST_WAVELENGTH_KM)
+        plo, phi_ = GUST_PERIOD_S
         for i in range(m):
             mag = ws[i] / total * gust * w.max * share
             aa, ka = u() * 2 * math.pi, u() * 2 * math.pi

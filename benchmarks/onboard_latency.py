@@ -12,7 +12,7 @@ actor alone, in the same run. Last line, JSON: {"ms_per_cluster_decision": {"act
 "switch_eager": .., "switch_compiled": .., ["separation": ..,] ["conflict_map_compiled": ..,] "stack_compiled": ..,
 "stack_eager": .., ["onboard_step": ..]}, "ms_per_aircraft_decision": {the same / N, and "onboard_step_one_row":
 one aircraft alone},
-"stack_over_actor": .., ["onboard_bytes": ..]}. With --onboard, the exported onboard step (rl.onboard) is timed on the
+"stack_over_actor": .., ["onboard_bytes": ..]}. With --onboard, the exported onboard step (deploy.step) is timed on the
 same states as the stacks, in the same process.
 """
 
@@ -34,8 +34,8 @@ from glider_torchrl.env import GliderClusterEnv
 from glider_torchrl.env.decoded import Decode
 from glider_torchrl.eval.evaluate import load_actors
 from glider_torchrl.keys import DATALINK, LATCH, MAP, NEIGHBOR_INDEX, OBS
-from glider_torchrl.safety import Geofence, OnboardConfig, PlannerSwitch, flight_stack
-from glider_torchrl.safety.stack import conflict_map, same_gains, separation_layer
+from glider_torchrl.onboard import Geofence, OnboardConfig, PlannerSwitch, flight_stack
+from glider_torchrl.onboard.stack import conflict_map, same_gains, separation_layer
 
 
 def main() -> None:
@@ -75,7 +75,7 @@ def main() -> None:
     def stack(compile: bool):
         """The whole stack (the map where the actors read one, the actor, the switch, the separation layer, the
         geofence); the switch takes the planner's choice from the map the actors read where its radius is the
-        map's (safety.stack.flight_stack). Eager: what the onboard step (rl.onboard) computes, layer by layer.
+        map's (onboard.stack.flight_stack). Eager: what the onboard step (deploy.step) computes, layer by layer.
         Returns it and its map."""
         cmap = conflict_map(base, replace(onboard, compile=compile, conflict_map=True))[0] if reads_map else None
         switch = PlannerSwitch(
@@ -104,7 +104,7 @@ def main() -> None:
     }
     extra = {}
     if args.onboard:
-        from glider_torchrl.rl.onboard import load_step
+        from glider_torchrl.deploy.step import load_step
 
         run, meta = load_step(args.onboard)
         flat = lambda td, k: td.get(k).flatten(0, 1).contiguous()  # noqa: E731

@@ -29,7 +29,7 @@ import torch
 from glider_torchrl.env import GliderClusterEnv
 from glider_torchrl.guidance import ClassicalPolicy, PlannerGains
 from glider_torchrl.guidance.gains import OFF
-from glider_torchrl.safety import OnboardConfig, PlannerSwitch
+from glider_torchrl.onboard import OnboardConfig, PlannerSwitch
 
 ACTION, LATCH = ("agents", "action"), ("agents", "switched")
 

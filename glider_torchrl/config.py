@@ -19,9 +19,9 @@ from .checks import ConfigError, check, from_mapping
 from .env.parts import loss_event
 from .env.reward import RewardConfig
 from .guidance.gains import BASELINE_NAMES
+from .onboard.stack import OnboardConfig
 from .removed import REMOVED, RENAMED
 from .rl.config import AlgoConfig, CheckpointConfig, EvalConfig, LoggerConfig, TeacherConfig
-from .safety.stack import OnboardConfig
 from .sim.config import PAPER_AGENTS, ScenarioConfig, WindConfig
 
 CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
@@ -148,8 +148,7 @@ class EvaluateConfig:
     seed: int = 2024  # scenarios of the test, distinct from the training and in-training evaluation seeds
     policy: str = "learned"  # learned | baseline | both
     # the classical baseline: "planner", the strongest (shared intent on the datalink, the pass sense, 1 km);
-    # "broadcast", the planner planning again on its neighbours' broadcast plans; "law", the range-excess law on
-    # the observation alone (no intent)
+    # "dense", the planner for dense clusters; "law", the range-excess law on the observation alone (no intent)
     baseline: str = "planner"
     checkpoint: Optional[str] = (
         None  # run dir or actors.pt; None: the shipped actors of the default recipe (models/default)

@@ -29,16 +29,16 @@ INFO_KEYS = (
     "lost",
 )
 
-# written by the onboard transforms (env.decoded, guidance, safety, mission)
+# written by the onboard transforms (env.decoded, guidance, onboard, mission)
 OWN = (AGENTS, "own")  # env.Decode: the aircraft's own state, decoded once per step
 LINK = (AGENTS, "link")  # env.Decode: its neighbours as the datalink gives them
 SEEN = (AGENTS, "seen")  # env.Decode: its neighbours as its observation's slots give them
 MAP = (AGENTS, "conflict_map")  # guidance.ConflictMap: the planner's regret of each plan
-SWITCH_ACTIVE = (AGENTS, "switch_active")  # safety.PlannerSwitch flew this decision
-LATCH = (AGENTS, "switched")  # safety.PlannerSwitch has flown this aircraft since its cluster's reset
-FENCE = (AGENTS, "geofence_override")  # safety.Geofence changed this aircraft's action
-SEPARATED = (AGENTS, "separation_override")  # safety.Separation changed this aircraft's action
-R_OVERRIDE = INFO + ("r_override",)  # safety.OverrideCost's penalty term
+SWITCH_ACTIVE = (AGENTS, "switch_active")  # onboard.PlannerSwitch flew this decision
+LATCH = (AGENTS, "switched")  # onboard.PlannerSwitch has flown this aircraft since its cluster's reset
+FENCE = (AGENTS, "geofence_override")  # onboard.Geofence changed this aircraft's action
+SEPARATED = (AGENTS, "separation_override")  # onboard.Separation changed this aircraft's action
+R_OVERRIDE = INFO + ("r_override",)  # onboard.OverrideCost's penalty term
 RETARGETED = (AGENTS, "retargeted")  # mission.TargetAllocation changed this aircraft's target
 
 # written by training (rl/)

@@ -62,6 +62,10 @@ REMOVED = {
     "teacher.lr_decay": Removed("no recipe set it: the cloning rate falls by 0.6 per round", 0.6, "9eae0fd"),
     "teacher.bc_weight": Removed("the bounded residual keeps the clone; no recipe set a cloning term", 0.0, "9eae0fd"),
     "teacher.q_filter": Removed("with teacher.bc_weight", None, "9eae0fd"),
+    "wind.gust_fraction": Removed("no recipe set the gust field: sim.wind holds it", 0.4, "9eae0fd"),
+    "wind.modes": Removed("with wind.gust_fraction", 6, "9eae0fd"),
+    "wind.wavelength_km": Removed("with wind.gust_fraction", [5.0, 50.0], "9eae0fd"),
+    "wind.period_s": Removed("with wind.gust_fraction", [20.0, 200.0], "9eae0fd"),
 }
 # old key -> new key: the onboard layers' options left the env group for their own node (`onboard`), under one
 # name; evaluate.py's exported step is `onboard_step`

@@ -19,7 +19,7 @@ from glider_torchrl.guidance.policy import baseline_policy
 from glider_torchrl.keys import MISSION, RETARGETED
 from glider_torchrl.mission import TargetAllocation
 from glider_torchrl.mission.allocation import allocate, solve, total_cost, unary_costs
-from glider_torchrl.safety.stack import OnboardConfig, allocation
+from glider_torchrl.onboard.stack import OnboardConfig, allocation
 from glider_torchrl.sim import scenario
 from glider_torchrl.sim.config import ScenarioConfig, WindConfig
 

@@ -17,8 +17,9 @@ LAYERS = [
     "env",
     "mission",
     "guidance",
-    "safety",
+    "onboard",
     "rl",
+    "deploy",
     "eval",
     "config",
     "sweep",
@@ -59,7 +60,7 @@ def _graph():
 def test_the_graph_is_read():
     g = _graph()
     assert "glider_torchrl.env.observation" in g["glider_torchrl.env.cluster"]
-    assert "glider_torchrl.guidance.planner" in g["glider_torchrl.safety.switch"]
+    assert "glider_torchrl.guidance.planner" in g["glider_torchrl.onboard.switch"]
 
 
 def test_no_import_cycle():

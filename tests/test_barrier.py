@@ -1,4 +1,4 @@
-"""The barrier filter (safety.barrier): its barrier against a fine simulation of the joint backup, its one-step
+"""The barrier filter (onboard.barrier): its barrier against a fine simulation of the joint backup, its one-step
 invariance when every aircraft runs it, a head-on pair kept apart in the env, and no change where no pair is near."""
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from glider_torchrl.env import GliderClusterEnv
 from glider_torchrl.env.decoded import decode
 from glider_torchrl.env.observation import datalink_layout, observation_layout
 from glider_torchrl.keys import ACTION, DATALINK, LINK, OBS, OWN
-from glider_torchrl.safety.barrier import Barrier
+from glider_torchrl.onboard.barrier import Barrier
 from glider_torchrl.sim.config import ScenarioConfig
 from glider_torchrl.sim.dynamics import step
 
@@ -164,7 +164,7 @@ def test_the_filter_changes_nothing_where_no_pair_is_near():
 
 
 def test_bad_barrier_settings_name_the_field():
-    from glider_torchrl.safety import OnboardConfig
+    from glider_torchrl.onboard import OnboardConfig
 
     for field, bad in (
         ("barrier_alpha", 0.0),
@@ -194,7 +194,7 @@ def test_the_launch_floor_counts_only_pairs_no_control_keeps_apart():
 
 def test_checking_the_pairs_nearest_to_failing_decides_as_checking_every_pair():
     """At 48 aircraft in the launch box, the filter checks option by option only the 16 pairs whose lower bound
-    (module docstring of safety.barrier) is least: it decides exactly as checking all 47, and its bound proves
+    (module docstring of onboard.barrier) is least: it decides exactly as checking all 47, and its bound proves
     every pair left out safe."""
     from glider_torchrl.guidance.policy import baseline_policy
 

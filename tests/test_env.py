@@ -23,7 +23,7 @@ from glider_torchrl.checks import ConfigError
 from glider_torchrl.config import EnvConfig
 from glider_torchrl.env import GliderClusterEnv, datalink_layout, observation_layout, reward
 from glider_torchrl.env.reward import RewardConfig
-from glider_torchrl.safety import OnboardConfig
+from glider_torchrl.onboard import OnboardConfig
 from glider_torchrl.sim import dynamics
 from glider_torchrl.sim.config import ScenarioConfig
 from glider_torchrl.sim.scenario import path_window, straight_track_clearance

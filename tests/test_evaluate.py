@@ -26,6 +26,7 @@ from glider_torchrl.eval.evaluate import check_compatible, fly, load_actors
 from glider_torchrl.eval.report import PAPER, REPORT_ROWS
 from glider_torchrl.guidance import ClassicalPolicy, PlannerGains, ReflexGains
 from glider_torchrl.keys import ACTION, OBS
+from glider_torchrl.onboard import OnboardConfig, flight_stack
 from glider_torchrl.removed import ADDED
 from glider_torchrl.rl.checkpoint import (
     ACTORS_FORMAT,
@@ -39,7 +40,6 @@ from glider_torchrl.rl.checkpoint import (
 )
 from glider_torchrl.rl.models import AnySize
 from glider_torchrl.rl.trainer import Trainer
-from glider_torchrl.safety import OnboardConfig, flight_stack
 from glider_torchrl.sim.config import ScenarioConfig
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -13,8 +13,8 @@ from pathlib import Path
 import pytest
 import torch
 
+from glider_torchrl.deploy.export import OnboardActor, export_actor, load_exported, read_metadata, recorded_inputs
 from glider_torchrl.rl.checkpoint import atomic_save, load_actors
-from glider_torchrl.rl.export import OnboardActor, export_actor, load_exported, read_metadata, recorded_inputs
 from glider_torchrl.rl.models import make_actor
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -222,7 +222,6 @@ def test_named_baselines_and_their_inputs():
     assert set(BASELINES) == set(BASELINE_NAMES)  # the names the configs accept are the baselines there are
     planner, law = baseline_policy(env, "planner"), baseline_policy(env, "law")
     assert ("agents", "datalink") in planner.in_keys and law.in_keys == [OBS]
-    assert ("agents", "datalink") in baseline_policy(env, "broadcast").in_keys
     # "dense": the planner's plans with faded conflicts and a softer pass sense, the separation layer at 0.6 km as
     # its only reflex
     dense = baseline_policy(env, "dense")
@@ -230,8 +229,6 @@ def test_named_baselines_and_their_inputs():
     assert ("agents", "datalink") in dense.in_keys
     assert (dense.reflexes.g.escape_m, dense.reflexes.g.sep_m) == (0.0, 600.0)
     assert (planner.reflexes.g.escape_m, planner.reflexes.g.sep_m) == (600.0, 800.0)
-    with pytest.raises(ValueError, match="exchanges=2 is invalid: allowed range is 1 without intent"):
-        PlannerGains(exchanges=2).validate()  # the plans ride the datalink
     assert BASELINES["planner"].intent and BASELINES["planner"].sense and BASELINES["planner"].avoid_m == 1000.0
     with pytest.raises(ValueError, match="baseline='nope' is invalid: allowed range is one of"):
         baseline_policy(env, "nope")
@@ -292,90 +289,6 @@ def test_conflict_map_sees_a_crossing_on_the_straight_plan_and_a_way_out():
     out = env.rollout(2, lambda td: td.set(ACTION, torch.zeros(2, 3, 1)))
     assert out["agents", "conflict_map"].shape == (2, 2, 3, 70)
     assert out["next", "agents", "conflict_map"].shape == (2, 2, 3, 70)
-
-
-def _two_abreast(gap_m=5000.0, ahead_m=2000.0):
-    """Two aircraft flying east on parallel tracks gap_m apart, the northern one ahead_m ahead, each to a
-    target straight ahead: on the law they never meet."""
-    env = GliderClusterEnv({"agents": 2, "clusters": 1, "neighbors": 1}, {"mode": "none"}, seed=0, datalink=True)
-    scn = env.sample_scenario()
-    t = lambda v: torch.tensor([v])  # noqa: E731
-    scn.update(
-        x0=t([22800.0, 22800.0 + ahead_m]),
-        y0=t([40000.0, 40000.0 + gap_m]),
-        phi0=t([0.0, 0.0]),
-        xf=t([90800.0, 90800.0 + ahead_m]),
-        yf=t([40000.0, 40000.0 + gap_m]),
-    )
-    td = env.load_scenario(scn)
-    dec = decode(env.layout, env.datalink, td[OBS], td[DATALINK])
-    return env, dec[OWN], dec[LINK]
-
-
-def test_a_broadcast_plan_reaches_the_slot_of_its_sender():
-    """Each datalink slot (ordered by distance) receives the heading its own aircraft broadcast (callsign
-    order): every slot a different other aircraft, at the position of that slot's track."""
-    from glider_torchrl.guidance.policy import broadcast_heading
-
-    env = GliderClusterEnv({"agents": 7, "clusters": 3, "neighbors": 3}, {}, seed=4, datalink=True)
-    td = env.reset()
-    dec = decode(env.layout, env.datalink, td[OBS], td[DATALINK])
-    st, nb = dec[OWN], dec[LINK]
-    got = broadcast_heading(st, nb, torch.arange(7.0).expand(3, 7))  # each aircraft broadcasts its callsign
-    for b in range(3):
-        for i in range(7):
-            senders = got[b, i].long().tolist()
-            assert sorted(senders) == [j for j in range(7) if j != i]
-            for slot, j in enumerate(senders):  # the track in that slot is at the sender's position
-                c, s = torch.cos(st["phi"][b, i]), torch.sin(st["phi"][b, i])
-                rx, ry = nb["rel"][b, i, slot]
-                x, y = st["x"][b, i] + c * rx - s * ry, st["y"][b, i] + s * rx + c * ry
-                assert abs(float(x - st["x"][b, j])) < 5.0 and abs(float(y - st["y"][b, j])) < 5.0
-
-
-def test_the_planner_predicts_a_neighbour_on_its_broadcast_turn_on():
-    """On parallel tracks 5 km apart the law keeps the pair apart; when the northern aircraft, 2 km ahead,
-    broadcasts a turn-on of 60 deg south, across the other's path, the southern aircraft's straight plan comes
-    within the check radius of it, and only then."""
-    import math
-
-    from glider_torchrl.guidance import Planner
-
-    env, st, nb = _two_abreast()
-    planner = Planner(env.cfg, PlannerGains(avoid_m=1000.0, avoid_horizon_s=100.0, intent=True))
-    straight = planner.straight
-    d = planner.turn_ons(st["x"]).expand(*st["x"].shape, -1)
-    close_law = planner.evaluate(st, nb, d)[3]
-    plan = torch.full_like(nb["yaw_rate"], float("nan"))
-    plan[0, 0, 0] = -math.radians(60.0)  # what aircraft 0 hears from aircraft 1
-    close_plan = planner.evaluate(st, {**nb, "plan": plan}, d)[3]
-    assert float(close_law[0, 0, straight]) == 0.0
-    assert float(close_plan[0, 0, straight]) > 0.2
-    assert torch.equal(close_plan[0, 1], close_law[0, 1])  # aircraft 1 heard nothing new
-    # a broadcast straight ahead (no turn-on) predicts what the law predicts
-    plan[0, 0, 0] = st["phi"][0, 1]
-    assert torch.allclose(planner.evaluate(st, {**nb, "plan": plan}, d)[3], close_law)
-
-
-def test_the_first_callsign_hears_no_plan_and_keeps_the_planners_choice():
-    """baseline=broadcast plans again on the turn-ons broadcast by the neighbours whose callsign comes first:
-    aircraft 0 hears none, so at every decision it flies what the planner flies; the others give way, and some of
-    their decisions change."""
-    from glider_torchrl.env.decoded import view
-    from glider_torchrl.guidance.policy import BASELINES
-
-    env = GliderClusterEnv({"agents": 12, "clusters": 2, "neighbors": 3}, {}, seed=3, datalink=True)
-    planner = ClassicalPolicy(env.layout, BASELINES["planner"], datalink=env.datalink)
-    broadcast = ClassicalPolicy(env.layout, BASELINES["broadcast"], datalink=env.datalink)
-    td, changed = env.reset(), 0
-    with torch.no_grad():
-        for _ in range(6):
-            dec = view(td, env.layout, env.datalink)
-            a, b = planner.decide(dec), broadcast.decide(dec)
-            assert torch.equal(a[:, 0], b[:, 0])
-            changed += int((a[:, 1:] != b[:, 1:]).sum())
-            td = env.step_and_maybe_reset(broadcast(td))[1]
-    assert changed > 0
 
 
 def test_a_fading_conflict_counts_as_a_pass_wider_by_the_fade_times_its_time_ahead():

@@ -1,4 +1,4 @@
-"""The whole onboard step (rl.onboard) flies the flight stack's decisions: eager, traced (the planner's time loop
+"""The whole onboard step (deploy.step) flies the flight stack's decisions: eager, traced (the planner's time loop
 as a torch while_loop) and exported by torch.export, each flown inside the env in place of the stack, on the
 same scenarios. The AOTInductor package (a C++ build of minutes) is checked in the slow tests."""
 
@@ -10,11 +10,11 @@ from pathlib import Path
 import pytest
 import torch
 
+from glider_torchrl.deploy.step import eager_onboard, example_step_inputs, export_program, onboard_step, redecide
 from glider_torchrl.env import GliderClusterEnv
 from glider_torchrl.keys import ACTION, OBS
+from glider_torchrl.onboard.stack import flight_stack
 from glider_torchrl.rl.checkpoint import load_actors
-from glider_torchrl.rl.onboard import eager_onboard, example_step_inputs, export_program, onboard_step, redecide
-from glider_torchrl.safety.stack import flight_stack
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ROOT / "models" / "default"  # reads the conflict map; residual actor
@@ -73,7 +73,7 @@ def test_rows_are_independent_aircraft():
 
 @pytest.mark.slow
 def test_the_aotinductor_package_flies_the_flight_stack(tmp_path):
-    from glider_torchrl.rl.onboard import export_onboard, load_step
+    from glider_torchrl.deploy.step import export_onboard, load_step
 
     path = export_onboard(SHIPPED, tmp_path / "onboard.pt2")
     run, meta = load_step(path)
@@ -87,8 +87,8 @@ def test_the_harness_flies_a_step_in_place_of_the_stack_with_the_stacks_report()
     from tensordict.nn import TensorDictModule
     from torchrl.envs import TransformedEnv
 
+    from glider_torchrl.deploy.step import ExportedStep
     from glider_torchrl.eval.evaluate import fly
-    from glider_torchrl.rl.onboard import ExportedStep
 
     step, payload, base = onboard_step(SHIPPED)
     actor, _ = load_actors(SHIPPED)

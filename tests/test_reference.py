@@ -34,7 +34,7 @@ def report():
     from glider_torchrl.config import EnvConfig
     from glider_torchrl.env import GliderClusterEnv
     from glider_torchrl.eval.evaluate import check_compatible, fly, load_actors
-    from glider_torchrl.safety import OnboardConfig, flight_stack
+    from glider_torchrl.onboard import OnboardConfig, flight_stack
 
     actor, payload = load_actors(SHIPPED_REFERENCE)
     env_cfg = EnvConfig(**payload["env"])

@@ -9,15 +9,15 @@ import torch
 from torchrl.envs import Compose, TransformedEnv
 
 from glider_torchrl.config import compose, to_object
+from glider_torchrl.deploy.export import OnboardActor
 from glider_torchrl.env.cluster import GliderClusterEnv
 from glider_torchrl.eval.evaluate import fly, load_actors
 from glider_torchrl.guidance.conflict_map import choice_action
 from glider_torchrl.guidance.policy import baseline_policy
 from glider_torchrl.keys import ACTION, MAP, OBS
-from glider_torchrl.rl.export import OnboardActor
+from glider_torchrl.onboard.stack import OnboardConfig, flight_stack
 from glider_torchrl.rl.models import PlannerResidual, actor_spec_dict, make_actor
 from glider_torchrl.rl.trainer import Trainer
-from glider_torchrl.safety.stack import OnboardConfig, flight_stack
 
 TINY = ["experiment=tiny", "logger=none", "progress=false", "device=cpu"]
 

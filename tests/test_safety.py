@@ -1,4 +1,4 @@
-"""The onboard layers (glider_torchrl.safety) as TorchRL transforms around the env."""
+"""The onboard layers (glider_torchrl.onboard) as TorchRL transforms around the env."""
 
 import math
 
@@ -12,7 +12,7 @@ from glider_torchrl.env.decoded import Decode
 from glider_torchrl.guidance import ClassicalPolicy, PlannerGains
 from glider_torchrl.guidance.gains import OFF
 from glider_torchrl.keys import ACTION, OBS, SEPARATED
-from glider_torchrl.safety import (
+from glider_torchrl.onboard import (
     Barrier,
     Geofence,
     OnboardConfig,

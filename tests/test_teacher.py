@@ -16,10 +16,10 @@ from glider_torchrl.guidance.conflict_map import ConflictMap
 from glider_torchrl.guidance.gains import PlannerGains
 from glider_torchrl.guidance.policy import BASELINES
 from glider_torchrl.keys import ACTION, MAP, OBS, TEACHER
+from glider_torchrl.onboard.stack import flight_stack
+from glider_torchrl.onboard.switch import PlannerSwitch
 from glider_torchrl.rl.checkpoint import CheckpointError, flown_onboard
 from glider_torchrl.rl.trainer import Trainer
-from glider_torchrl.safety.stack import flight_stack
-from glider_torchrl.safety.switch import PlannerSwitch
 
 TINY = ["experiment=[two_stage,tiny]", "logger=none", "progress=false", "device=cpu"]
 
@@ -186,7 +186,7 @@ def test_a_teacher_run_flies_its_map_in_evaluation(tmp_path):
 @pytest.mark.parametrize("teacher", ["planner", "dense"])
 def test_conflict_map_gains_are_the_teachers(teacher):
     cfg = tiny_config(f"teacher.baseline={teacher}")
-    from glider_torchrl.safety.stack import training_stack
+    from glider_torchrl.onboard.stack import training_stack
 
     assert cfg.onboard.map_baseline == teacher
     env = training_stack(GliderClusterEnv(cfg.env.scenario(), seed=0, datalink=True), cfg.onboard)

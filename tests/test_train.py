@@ -20,10 +20,10 @@ from glider_torchrl.config import compose, to_object
 from glider_torchrl.env.decoded import Decode
 from glider_torchrl.eval.evaluate import load_actors
 from glider_torchrl.keys import ACTION, OBS, Q_VALUE
+from glider_torchrl.onboard import Geofence, OverrideCost, PlannerSwitch, Separation
 from glider_torchrl.rl.checkpoint import safe_load
 from glider_torchrl.rl.models import make_critic
 from glider_torchrl.rl.trainer import NonFiniteLossError, Trainer
-from glider_torchrl.safety import Geofence, OverrideCost, PlannerSwitch, Separation
 
 ROOT = Path(__file__).resolve().parents[1]
 # MADDPG itself, from scratch (experiment=scratch); the teacher is tested in test_teacher.py
@@ -97,7 +97,7 @@ def test_progress_and_final_carry_the_actors_alone_and_the_switch_share(tiny_run
     from glider_torchrl.config import EnvConfig
     from glider_torchrl.env import GliderClusterEnv
     from glider_torchrl.eval.evaluate import fly
-    from glider_torchrl.safety import OnboardConfig, flight_stack
+    from glider_torchrl.onboard import OnboardConfig, flight_stack
 
     with open(tiny_run / "progress.csv", newline="") as f:
         rows = [r for r in csv.DictReader(f) if r["eval/mean_miss_km"]]

@@ -30,10 +30,10 @@ from glider_torchrl.env.cluster import GliderClusterEnv
 from glider_torchrl.env.metrics import rollout_metrics
 from glider_torchrl.env.reward import RewardConfig
 from glider_torchrl.keys import ACTION, REWARD
+from glider_torchrl.onboard.layer import ActionLayer
+from glider_torchrl.onboard.stack import OnboardConfig, flight_stack, training_stack
 from glider_torchrl.rl.checkpoint import load_actors
 from glider_torchrl.rl.models import ResidualActor, make_actor, residual_on
-from glider_torchrl.safety.layer import ActionLayer
-from glider_torchrl.safety.stack import OnboardConfig, flight_stack, training_stack
 from glider_torchrl.sim.config import WindConfig
 
 STATE = ("x", "y", "phi", "r", "z", "min_sep", "d_prev", "a_prev")  # the env's differentiable state
@@ -86,7 +86,7 @@ def main() -> None:
     onboard, rc, wind = (
         from_mapping(OnboardConfig, payload["onboard"]),
         from_mapping(RewardConfig, payload["reward"], ignore_unknown=True),
-        WindConfig(**payload["wind"]),
+        from_mapping(WindConfig, payload["wind"], ignore_unknown=True),
     )
     env = training_stack(GliderClusterEnv(scn, wind, rc, seed=a.seed + 1, datalink=True), onboard)
     world = env.base_env

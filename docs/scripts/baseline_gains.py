@@ -10,11 +10,10 @@ x 12 aircraft, gusty wind <= 30 m/s) under several evaluation seeds, one JSON li
 import json
 import sys
 
-import torch
 from torchrl.envs import TransformedEnv
 
 from glider_torchrl.env import GliderClusterEnv
-from glider_torchrl.env.metrics import rollout_metrics
+from glider_torchrl.env.metrics import fly_rounds, rollout_metrics
 from glider_torchrl.guidance import ClassicalPolicy, PlannerGains, ReflexGains
 from glider_torchrl.guidance.gains import OFF
 
@@ -44,10 +43,8 @@ if __name__ == "__main__":
         for name, (planner, reflexes) in GAINS.items():
             if only not in name:
                 continue
-            env.set_seed(seed)
             policy = ClassicalPolicy(env.base_env.layout, planner, reflexes, datalink=env.base_env.datalink)
-            with torch.no_grad():
-                td = env.rollout(env.base_env.max_steps, policy, break_when_any_done=False)
+            td = fly_rounds(env, policy, seed)
             m = rollout_metrics(td)
             print(
                 json.dumps(

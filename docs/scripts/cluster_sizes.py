@@ -24,7 +24,7 @@ import torch
 
 from glider_torchrl.config import EnvConfig, compose, to_object
 from glider_torchrl.eval.evaluate import evaluate, load_actors
-from glider_torchrl.safety import OnboardConfig
+from glider_torchrl.onboard import OnboardConfig
 
 KEYS = (
     "mean_miss_km",

@@ -23,7 +23,7 @@ from glider_torchrl.env.reward import RewardConfig
 from glider_torchrl.eval.evaluate import fly
 from glider_torchrl.guidance.conflict_map import choice_action
 from glider_torchrl.keys import ACTION, MAP
-from glider_torchrl.safety.stack import OnboardConfig, flight_stack
+from glider_torchrl.onboard.stack import OnboardConfig, flight_stack
 from glider_torchrl.sim.config import WindConfig
 
 

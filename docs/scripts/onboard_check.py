@@ -21,11 +21,11 @@ from pathlib import Path
 import torch
 
 from glider_torchrl.config import EnvConfig
+from glider_torchrl.deploy.step import load_step, redecide
 from glider_torchrl.env.reward import RewardConfig
 from glider_torchrl.eval.evaluate import evaluate
+from glider_torchrl.onboard import OnboardConfig
 from glider_torchrl.rl.checkpoint import load_actors
-from glider_torchrl.rl.onboard import load_step, redecide
-from glider_torchrl.safety import OnboardConfig
 from glider_torchrl.sim.config import WindConfig
 
 KEYS = (

@@ -17,7 +17,7 @@ import torch
 import glider_torchrl.env.observation as observation
 from glider_torchrl.config import EnvConfig, compose, to_object
 from glider_torchrl.eval.evaluate import evaluate, load_actors
-from glider_torchrl.safety import OnboardConfig
+from glider_torchrl.onboard import OnboardConfig
 
 RUN = "models/reference"
 ABSENT = (

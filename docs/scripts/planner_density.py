@@ -1,7 +1,7 @@
 """The classical baselines at any cluster size, eager, one JSON line per run: what `python evaluate.py
 policy=baseline baseline=NAME agents=N seed=S` flies (the same scenarios), without its figures and latency.
 
-    python docs/scripts/planner_density.py --agents 48 --baseline broadcast [--rounds 100] [--seed 2024]
+    python docs/scripts/planner_density.py --agents 48 --baseline dense [--rounds 100] [--seed 2024]
     python docs/scripts/planner_density.py --agents 48 --gains '{"avoid_horizon_s": 60}'   (gains over NAME's)
     python docs/scripts/planner_density.py --agents 24 --reflexes '{"escape_m": 0, "sep_m": 0}'   (reflexes over NAME's)
 
@@ -18,7 +18,7 @@ import torch
 from torchrl.envs import TransformedEnv
 
 from glider_torchrl.env import GliderClusterEnv
-from glider_torchrl.env.metrics import rollout_metrics
+from glider_torchrl.env.metrics import fly_rounds, rollout_metrics
 from glider_torchrl.guidance import ClassicalPolicy, ReflexGains
 from glider_torchrl.guidance.gains import BASELINE_REFLEXES
 from glider_torchrl.guidance.policy import BASELINES
@@ -60,10 +60,8 @@ def main() -> None:
     gains = replace(BASELINES[a.baseline], **json.loads(a.gains))
     reflexes = replace(BASELINE_REFLEXES.get(a.baseline, ReflexGains()), **json.loads(a.reflexes))
     policy = ClassicalPolicy(env.base_env.layout, gains, reflexes, datalink=env.base_env.datalink)
-    env.set_seed(a.seed)
     t0 = time.perf_counter()
-    with torch.no_grad():
-        td = env.rollout(env.base_env.max_steps, policy, break_when_any_done=False)
+    td = fly_rounds(env, policy, a.seed)  # what evaluate.py and the trainer fly
     m = rollout_metrics(td)
     print(
         json.dumps(

@@ -18,10 +18,11 @@ import torch
 from glider_torchrl.checks import from_mapping
 from glider_torchrl.config import EnvConfig
 from glider_torchrl.env.cluster import GliderClusterEnv
+from glider_torchrl.env.metrics import fly_rounds
 from glider_torchrl.env.reward import RewardConfig
 from glider_torchrl.eval.evaluate import fly, load_actors
 from glider_torchrl.keys import ACTION
-from glider_torchrl.safety.stack import OnboardConfig, flight_stack
+from glider_torchrl.onboard.stack import OnboardConfig, flight_stack
 from glider_torchrl.sim.config import WindConfig
 
 _spec = importlib.util.spec_from_file_location("tt", Path(__file__).with_name("teacher_tests.py"))
@@ -46,10 +47,9 @@ def main() -> None:
         _, traj = fly(env, actor, a.seed)
         misses[name] = traj["miss_km"]
         if name == "final":  # the residual each aircraft flew: the final action minus the clone's on the same states
-            env.set_seed(a.seed)
+            td = fly_rounds(env, actor, a.seed)
+            clone_actor, _ = load_actors(clone_path)
             with torch.no_grad():
-                td = env.rollout(env.base_env.max_steps, actor, break_when_any_done=False)
-                clone_actor, _ = load_actors(clone_path)
                 residual = (td.get(ACTION) - clone_actor(td.clone()).get(ACTION)).squeeze(-1)  # [R, T, N]
     f, c = misses["final"], misses["clone"]
     new_tail = (f > 1.0) & (c <= 1.0)

@@ -22,7 +22,7 @@ from pathlib import Path
 from glider_torchrl.checks import from_mapping
 from glider_torchrl.config import EnvConfig, compose, to_object
 from glider_torchrl.eval.evaluate import evaluate, load_actors
-from glider_torchrl.safety import OnboardConfig
+from glider_torchrl.onboard import OnboardConfig
 
 KEYS = (
     "mean_miss_km",

@@ -13,7 +13,7 @@ Keys (B = clusters, N = aircraft):
     "done"/"terminated"        [B, 1]
 
 The env is the world: physics, reward and what each aircraft senses. The onboard layers that rewrite an
-action before it is flown (geofence, planner switch) are TorchRL transforms around it (`glider_torchrl.safety`),
+action before it is flown (geofence, planner switch) are TorchRL transforms around it (`glider_torchrl.onboard`),
 as is the onboard target allocation (`glider_torchrl.mission`), which sets each aircraft's target through
 `retarget`. With `lose=(k, t_s)` the world removes k aircraft of each cluster at t_s: from then on they are out
 of every pair (no separation, no collision), parked out of range in every neighbour's observation and datalink,

@@ -1,7 +1,7 @@
 """The decoded view of what each aircraft has: its own state, its neighbours as the datalink gives them, and as
 its observation's neighbour slots give them, in SI units. One decode per step: the `Decode` transform writes it
-after every reset and step, and the onboard layers (guidance.ConflictMap, safety.PlannerSwitch,
-safety.Geofence) and the classical planner read it instead of decoding the observation again.
+after every reset and step, and the onboard layers (guidance.ConflictMap, onboard.PlannerSwitch,
+onboard.Geofence) and the classical planner read it instead of decoding the observation again.
 
     ("agents", "own")   [B, N]  x, y, xf, yf (m), phi (rad), r (rad/s), t_go (s), wx, wy (m/s), gv [B, N, 2] (m/s)
     ("agents", "link")  [B, N]  the datalink's tracks (Layout.tracks) [B, N, k, ...], with gv (env with datalink)

@@ -1,4 +1,5 @@
-"""Episode metrics of the paper's test (Sec. 5) from a rollout of full episodes.
+"""Episode metrics of the paper's test (Sec. 5) from a rollout of full episodes, and the one flight that every
+evaluation flies (`fly_rounds`: the trainer's, evaluate.py's and the scripts').
 
 A rollout TensorDict has shape [B, T] (B clusters, T = t_f/dt decisions). The terminal miss
 D_f (Eq. 9, km) of each aircraft is its distance to target at the last step.
@@ -10,8 +11,19 @@ import numpy as np
 import torch
 from scipy.stats import bootstrap
 from tensordict import TensorDictBase
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from ..keys import DONE, INFO
+
+
+@torch.no_grad()
+def fly_rounds(env, policy, seed: int) -> TensorDictBase:
+    """One round per cluster of `env` (a GliderClusterEnv or a TransformedEnv around one), from the scenarios its
+    generator draws under `seed`, flown to t_f by the deterministic `policy`: the rollout [B, T]."""
+    env.set_seed(seed)
+    base = getattr(env, "base_env", env)
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        return env.rollout(base.max_steps, policy, break_when_any_done=False)
 
 
 def terminal_info(rollout: TensorDictBase) -> dict:

@@ -32,7 +32,7 @@ class RewardConfig:
     # Eq. 6 pays the bonus instead of the progress term inside the window; true pays d_gain (d' - d) there
     # too, so that (d = D_f at t_f) the progress terms sum to d_gain (d_0 - D_f): a dense signal for the miss
     shaping_inside_window: bool = True
-    # per step the onboard geofence overrides an aircraft's action (safety.OverrideCost, in training):
+    # per step the onboard geofence overrides an aircraft's action (onboard.OverrideCost, in training):
     # the actor learns to keep clear of the edge itself
     w_override: float = 2.0
 

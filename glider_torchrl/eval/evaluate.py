@@ -16,16 +16,15 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 from torchrl.envs import Compose, TransformedEnv
-from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from ..env.cluster import GliderClusterEnv
 from ..env.decoded import Decode
-from ..env.metrics import action_effort, mission_summary, round_ci95, summarize, terminal_info
+from ..env.metrics import action_effort, fly_rounds, mission_summary, round_ci95, summarize, terminal_info
 from ..guidance.conflict_map import ConflictMap
 from ..guidance.policy import BASELINES, baseline_policy
 from ..keys import DATALINK, FENCE, LATCH, MAP, OBS, RETARGETED, SEPARATED, SWITCH_ACTIVE
+from ..onboard.stack import OnboardConfig, allocation, flight_stack
 from ..rl.checkpoint import CheckpointError, flown_onboard, load_actors, resolve_checkpoint
-from ..safety.stack import OnboardConfig, allocation, flight_stack
 from ..sim.config import ScenarioConfig, WindConfig
 from .report import markdown_table, save_trajectories
 
@@ -97,9 +96,7 @@ def decision_latency_ms(policy, env: TransformedEnv, repeats: int = 200) -> floa
 @torch.no_grad()
 def fly(env: TransformedEnv, policy, seed: int) -> tuple[dict, dict]:
     """One round per cluster from the scenarios drawn under `seed`; returns the metrics and trajectories."""
-    env.set_seed(seed)
-    with set_exploration_type(ExplorationType.DETERMINISTIC):
-        td = env.rollout(env.base_env.max_steps, policy, break_when_any_done=False)
+    td = fly_rounds(env, policy, seed)
     terminal = terminal_info(td)
     traj = env.base_env.trajectory()
     miss = terminal["miss_km"].cpu()
@@ -140,12 +137,12 @@ def fly(env: TransformedEnv, policy, seed: int) -> tuple[dict, dict]:
 
 
 def exported_flight(path: Path, scn: ScenarioConfig, wind_cfg, reward_cfg, seed: int, lose) -> tuple:
-    """(env, policy, info) that fly an exported onboard step (rl.onboard) on the CPU: the artefact decides every
+    """(env, policy, info) that fly an exported onboard step (deploy.step) on the CPU: the artefact decides every
     aircraft's action, switch and geofence on its own inputs; the policy only fills the action key."""
     from tensordict.nn import TensorDictModule
 
+    from ..deploy.step import ExportedStep, load_step
     from ..keys import ACTION
-    from ..rl.onboard import ExportedStep, load_step
 
     run, meta = load_step(path)
     if scn.assignment != "preassigned":
@@ -185,7 +182,6 @@ def exported_flight(path: Path, scn: ScenarioConfig, wind_cfg, reward_cfg, seed:
 
 BASELINE_LABELS = {
     "planner": "classical planner: range-excess law, shared intent to t_f, pass sense, 1 km",
-    "broadcast": "classical planner, planning again on the broadcast plans of the neighbours before it",
     "law": "range-excess law on the observation (3 nearest neighbours), no intent",
     "dense": "classical planner, with the 0.6 km separation layer as its only reflex",
 }
@@ -222,7 +218,7 @@ def evaluate(
     """env_cfg: a glider_torchrl.config.EnvConfig (the scenario); onboard_cfg: the onboard layers (default: the
     checkpoint's, those its actors were trained to fly with; OnboardConfig() without one); baseline: the name of
     the classical baseline (guidance.gains.BASELINES); lose: (k, t_s), k aircraft of each cluster lost at t_s
-    (the same aircraft for every policy); onboard_step: an exported onboard step (rl.onboard), flown as the
+    (the same aircraft for every policy); onboard_step: an exported onboard step (deploy.step), flown as the
     learned policy in place of the checkpoint's actors and flight stack; latency_repeats: cluster decisions timed
     for `decision_latency_ms` (0: not timed, no latency in the report)."""
     out_dir = Path(out_dir)

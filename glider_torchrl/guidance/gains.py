@@ -45,10 +45,6 @@ class PlannerGains:
     # widen the gap on the same side
     sense: bool = False
     sense_penalty: float = 2.0  # avoid_m: a pass on the other side counts this much nearer than it is
-    # rounds of planning per decision (ClassicalPolicy): from the second on, each aircraft predicts its neighbours
-    # on the turn-ons they chose in the round before (broadcast on the datalink; needs intent)
-    exchanges: int = 1
-    give_way: bool = False  # in those rounds, only the plans of neighbours whose callsign comes first
     avoid_fade_mps: float = 0.0  # m/s: a predicted pass t s ahead counts as t * this wider (0: every time alike)
     w_turn: float = 0.3  # plan cost (km) per rad of turn-on
     curv_soft: float = 0.6  # plans whose arcs need more than this fraction of the yaw-rate bound ...
@@ -75,13 +71,6 @@ class PlannerGains:
             "sense_penalty",
         ):
             check(getattr(self, n) >= 0, n, getattr(self, n), ">= 0")
-        check(self.exchanges >= 1, "exchanges", self.exchanges, ">= 1 (rounds of planning per decision)")
-        check(
-            self.exchanges == 1 or self.intent,
-            "exchanges",
-            self.exchanges,
-            "1 without intent (the plans are broadcast on the datalink)",
-        )
         check(self.avoid_horizon_s > 0, "avoid_horizon_s", self.avoid_horizon_s, "> 0 s")
         return self
 
@@ -92,14 +81,11 @@ PLANNER = PlannerGains(avoid_m=1000.0, avoid_horizon_s=100.0, intent=True, sense
 # the named classical baselines of `python evaluate.py policy=baseline baseline=<name>`, the default first
 BASELINES = {
     "planner": PLANNER,
-    # the planner, planning twice per decision: the second time on the turn-ons broadcast by the neighbours whose
-    # callsign comes first (they keep their plan, the later aircraft gives way)
-    "broadcast": replace(PLANNER, exchanges=2, give_way=True),
     # the range-excess law on the observation alone: its 3 nearest neighbours on their yaw rates, 20 s ahead
     "law": PlannerGains(),
     # the planner for dense clusters: a pass t s ahead counts 10 t m wider, and one on the other side 1 km nearer
     # (not 2 km: in a launch box of 48 the sense of many passes binds, and every turn flips one); the separation
-    # layer alone as its reflexes (BASELINE_REFLEXES). At 48 aircraft 5 colliding pairs against 21 (docs/results.md)
+    # layer alone as its reflexes (BASELINE_REFLEXES): the fewest colliding pairs at 48 (docs/results.md)
     "dense": replace(PLANNER, avoid_fade_mps=10.0, sense_penalty=1.0),
 }
 BASELINE_NAMES = tuple(BASELINES)

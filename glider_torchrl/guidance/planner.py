@@ -26,7 +26,7 @@ import torch
 
 from ..sim.config import ScenarioConfig
 from .gains import LawGains, PlannerGains
-from .law import Law, swept_closest, wrap
+from .law import Law, swept_closest
 
 _COMPILED: dict = {}  # (scenario, gains, law) -> one compiled Planner, shared by every layer of a process
 
@@ -55,7 +55,7 @@ class Planner:
         self.fine = [i * math.radians(fs) for i in range(-nf, nf + 1) if i != 0]
         self.compiled = False
         # traced: the prediction's time loop as a torch while_loop (a graph of one step, for torch.export:
-        # rl.onboard), not a Python loop
+        # deploy.step), not a Python loop
         self.traced = False
 
     def turn_ons(self, like: torch.Tensor) -> torch.Tensor:
@@ -224,8 +224,6 @@ class Planner:
             tgt = nb["target"].nan_to_num(0.0)
             const.update(nxf=tgt[..., 0], nyf=tgt[..., 1], no_turn=torch.zeros_like(nx, dtype=torch.bool))
             s["n_tgo"] = st["t_go"].unsqueeze(-1).expand_as(nx)
-            if "plan" in nb:  # each neighbour's broadcast turn-on heading (rad, world frame; NaN: none)
-                s.update(broadcast_plan(nb["plan"], ok, s["n_psi"], math.radians(self.g.reach_deg)))
         return s, const, intent
 
     def _predict(self, s: dict, const: dict, first, t_go: torch.Tensor, watch: bool, intent: bool, like: torch.Tensor):
@@ -256,7 +254,7 @@ class Planner:
         const = {n: v.clone(memory_format=torch.contiguous_format) for n, v in const.items()}
         s = {n: v.clone(memory_format=torch.contiguous_format) for n, v in s.items()}
         horizon = torch.tensor(g.avoid_horizon_s, dtype=like.dtype, device=like.device)
-        watched = ("close", "dmin_k", "sense", "t_ahead", "nx", "ny", "n_psi", "n_r", "n_tgo", "n_head", "n_turning")
+        watched = ("close", "dmin_k", "sense", "t_ahead", "nx", "ny", "n_psi", "n_r", "n_tgo")
 
         def body(k, *vals):
             old = dict(zip(keys, vals))
@@ -341,20 +339,9 @@ def sensed_depth(dmin_k, sense, ok, nominal_plan: int, R: float, penalty: float)
     return ((R - d_eff) / R).clamp_min(0.0)
 
 
-def broadcast_plan(plan: torch.Tensor, ok: torch.Tensor, psi: torch.Tensor, reach: float) -> dict:
-    """The neighbours' prediction state for their broadcast turn-ons `plan` [..., k] (rad, world frame; NaN:
-    none heard, the law's own heading psi): the heading each turns to, and whether it is still turning."""
-    known = torch.isfinite(plan) & ok
-    head = torch.where(known, plan, psi)
-    return {"n_head": head, "n_turning": known & (wrap(head - psi).abs() > reach)}
-
-
 def neighbour_action(law: Law, s: dict, const: dict, reach: float) -> torch.Tensor:
-    """The neighbours' action [..., k] flying the law to their own targets; where a neighbour's broadcast turn-on
-    was heard (s["n_head"]), turning to it first (its `n_turning` updated in s)."""
-    planned = "n_head" in s
-    head, turning = (s["n_head"], s["n_turning"]) if planned else (s["n_psi"], const["no_turn"])
-    na, err, _ = law.command(
+    """The neighbours' action [..., k] flying the law to their own targets."""
+    na, _, _ = law.command(
         s["nx"],
         s["ny"],
         s["n_psi"],
@@ -364,11 +351,9 @@ def neighbour_action(law: Law, s: dict, const: dict, reach: float) -> torch.Tens
         const["nyf"],
         const["wxk"],
         const["wyk"],
-        head,
-        turning,
+        s["n_psi"],
+        const["no_turn"],
     )
-    if planned:
-        s["n_turning"] = turning & (err.abs() > reach)
     return na
 
 

@@ -16,7 +16,7 @@ from ..env.decoded import decode, view
 from ..env.observation import Layout
 from ..keys import ACTION, DATALINK, LINK, OBS, OWN, SEEN
 from .gains import BASELINE_REFLEXES, BASELINES, LawGains, PlannerGains, ReflexGains
-from .planner import Planner, track_positions
+from .planner import Planner
 from .reflexes import Reflexes
 
 
@@ -51,13 +51,7 @@ class ClassicalPolicy(TensorDictModuleBase):
         """The decoded view (env.decoded) -> normalised action [..., N]."""
         st, seen = dec[OWN], dec.get(SEEN)
         planned = dec[LINK] if self.datalink is not None else seen
-        a, turn = self.planner.plan(st, planned)
-        g = self.planner.g
-        for _ in range(1, g.exchanges):  # each aircraft broadcasts its chosen turn-on and plans again
-            plan = broadcast_heading(st, planned, st["phi"] + turn)
-            if g.give_way:  # only the plans of the neighbours whose callsign comes first: the later one gives way
-                plan = torch.where(planned["precedes"] > 0.5, plan, torch.full_like(plan, float("nan")))
-            a, turn = self.planner.plan(st, {**planned, "plan": plan})
+        a, _ = self.planner.plan(st, planned)
         return self.reflexes(st, seen, a)
 
     @torch.no_grad()
@@ -67,22 +61,9 @@ class ClassicalPolicy(TensorDictModuleBase):
         return td
 
 
-def broadcast_heading(st: dict, nb: dict, heading: torch.Tensor) -> torch.Tensor:
-    """[..., N, k]: the heading each aircraft broadcast ([..., N], callsign order), at the datalink slot that
-    carries its track: a receiver pairs a message with the track at the sender's position (the datalink's slots
-    are ordered by distance, not by callsign)."""
-    nx, ny = track_positions(st, nb["rel"])  # [..., N, k]
-    gap = torch.hypot(
-        nx.unsqueeze(-1) - st["x"].unsqueeze(-2).unsqueeze(-2), ny.unsqueeze(-1) - st["y"].unsqueeze(-2).unsqueeze(-2)
-    )  # [..., N, k, N]
-    sender = gap.nan_to_num(float("inf")).argmin(-1)  # [..., N, k]
-    got = torch.gather(heading.unsqueeze(-2).expand(*sender.shape[:-1], heading.shape[-1]), -1, sender)
-    return torch.where(torch.isfinite(nx), got, torch.full_like(got, float("nan")))
-
-
 def baseline_policy(env, name: str = "law") -> ClassicalPolicy:
     """A named classical baseline (BASELINES) for `env` (a GliderClusterEnv or a TransformedEnv around one;
-    "planner", "broadcast" and "dense" need the env built with datalink=True). All fly the law's reflex layers, with
+    "planner" and "dense" need the env built with datalink=True). All fly the law's reflex layers, with
     the gains BASELINE_REFLEXES gives them."""
     if name not in BASELINES:
         raise ValueError(f"baseline={name!r} is invalid: allowed range is one of {sorted(BASELINES)}")

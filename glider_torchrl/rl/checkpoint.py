@@ -19,8 +19,8 @@ from tensordict.nn import TensorDictModule
 
 from ..checks import from_mapping
 from ..guidance.gains import PlannerGains
+from ..onboard.stack import OnboardConfig
 from ..removed import removed_field, renamed
-from ..safety.stack import OnboardConfig
 from .models import make_actor
 
 ACTORS_FORMAT = "glider-torchrl/actors/v3"  # actors.pt: actor weights and how to rebuild them, no critic
@@ -68,7 +68,7 @@ def safe_load(path, map_location="cpu"):
 DATALINK_V1 = ("neighbor_target_xy", "neighbor_precedes")  # v1 kept the intent at the observation's end
 
 
-def _drop_removed(out: dict, source: str, parts=("env", "reward", "onboard")) -> None:
+def _drop_removed(out: dict, source: str, parts=("env", "wind", "reward", "onboard")) -> None:
     """The fields of removed options (glider_torchrl/removed.py) leave the payload's `parts`, where they hold
     the value the current code flies; otherwise the file is refused."""
     for part in parts:
@@ -122,13 +122,26 @@ def migrate_actors(payload: dict, source: str) -> dict:
     return migrate_actors(out, source)
 
 
+# PlannerGains fields removed with the broadcast baseline, at the value every map flew (one round of planning)
+MAP_GAINS_REMOVED = {"exchanges": 1, "give_way": False}
+
+
+def map_gains(saved: dict) -> dict:
+    """An actors.pt's map gains without the fields removed since, where they hold the value the map flew."""
+    out = dict(saved)
+    for name, flown in MAP_GAINS_REMOVED.items():
+        if name in out and out.pop(name) != flown:
+            raise CheckpointError(f"its conflict map was read with {name}={saved[name]!r}, removed at 9eae0fd")
+    return out
+
+
 def flown_onboard(payload: dict, base: OnboardConfig | None = None, **changes) -> OnboardConfig:
     """The onboard layers an actors.pt's actors fly with: `base` (default: the ones saved with them), with the
     conflict map where the actors read one, in the planner's terms they were trained on (`map_baseline`; before
     it was saved, "planner"), whatever base says, and `changes`."""
     saved = from_mapping(OnboardConfig, payload["onboard"])
     if int(payload["actor"].get("map_plans", 0)) and payload.get("map_gains") is not None:
-        then, now = from_mapping(PlannerGains, payload["map_gains"]), saved.map_gains
+        then, now = from_mapping(PlannerGains, map_gains(payload["map_gains"])), saved.map_gains
         if then != now:
             diff = {k: (v, getattr(now, k)) for k, v in vars(then).items() if getattr(now, k) != v}
             raise CheckpointError(

@@ -23,7 +23,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from ..env.cluster import GliderClusterEnv
 from ..guidance.policy import baseline_policy
 from ..keys import ACTION, AGENTS, DATALINK, LINK, MAP, NEIGHBOR_INDEX, OBS, OWN, SEEN, TEACHER
-from ..safety.stack import training_stack
+from ..onboard.stack import training_stack
 from .config import TeacherConfig
 from .models import AnySize
 

@@ -20,13 +20,12 @@ from pathlib import Path
 
 import torch
 from tensordict import TensorDict
-from torchrl.envs.utils import ExplorationType, set_exploration_type
 from tqdm import tqdm
 
 from ..env.cluster import GliderClusterEnv
-from ..env.metrics import rollout_metrics
+from ..env.metrics import fly_rounds, rollout_metrics
 from ..keys import LATCH, MAP, OBS
-from ..safety.stack import flight_stack, training_stack
+from ..onboard.stack import flight_stack, training_stack
 from .best import BestActors, selection_score
 from .checkpoint import ACTORS_FORMAT, atomic_save, safe_load
 from .config import resolve_device
@@ -79,7 +78,7 @@ def make_envs(cfg, device):
 
 
 @torch.no_grad()
-def evaluate_actors(actor, eval_env, alone_env, steps: int, seed: int, hit_km: float) -> dict:
+def evaluate_actors(actor, eval_env, alone_env, seed: int, hit_km: float) -> dict:
     """The deterministic actors on the fixed evaluation scenarios of `seed`, in the default flight; where the
     planner switch flies, also the share of aircraft it flew and the actors' own figures with the geofence alone
     (alone_env)."""
@@ -87,9 +86,7 @@ def evaluate_actors(actor, eval_env, alone_env, steps: int, seed: int, hit_km: f
     for suffix, env in (("", eval_env), ("_no_switch", alone_env)):
         if env is None:
             continue
-        env.set_seed(seed)  # the same fixed scenarios every time
-        with set_exploration_type(ExplorationType.DETERMINISTIC):
-            td = env.rollout(steps, actor, break_when_any_done=False)
+        td = fly_rounds(env, actor, seed)  # the same fixed scenarios every time
         m = rollout_metrics(td, hit_km)
         if not suffix:
             out.update(m)
@@ -241,9 +238,7 @@ class Trainer:
         return self.cfg.teacher.active and rl_episodes <= self.cfg.teacher.critic_warmup_episodes
 
     def evaluate(self) -> dict:
-        return evaluate_actors(
-            self.actor, self.eval_env, self.alone_env, self.steps, self.cfg.eval.seed, self.cfg.reward.hit_km
-        )
+        return evaluate_actors(self.actor, self.eval_env, self.alone_env, self.cfg.eval.seed, self.cfg.reward.hit_km)
 
     # ------------------------------------------------------------------ the loop
     def train(self) -> dict:

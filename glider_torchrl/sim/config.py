@@ -183,10 +183,6 @@ class ScenarioConfig:
 class WindConfig:
     mode: str = "gusty"  # the paper's Figs. 6-8(c) show wind speed varying in time: gusts on a mean wind
     max: float = 30.0  # m/s, maximum wind speed (paper Sec. 5)
-    gust_fraction: float = 0.4  # share of `max` that may be gusts; the mean wind takes the rest
-    modes: int = 6  # random Fourier modes of the gust field
-    wavelength_km: list = field(default_factory=lambda: [5.0, 50.0])  # spatial scales of the gusts
-    period_s: list = field(default_factory=lambda: [20.0, 200.0])  # temporal scales of the gusts
 
     MODES = ("none", "constant", "gusty")
 
@@ -194,8 +190,4 @@ class WindConfig:
         p = "wind."
         check(self.mode in self.MODES, p + "mode", self.mode, f"one of {list(self.MODES)}")
         check(self.max >= 0, p + "max", self.max, ">= 0 m/s")
-        check(0.0 <= self.gust_fraction <= 1.0, p + "gust_fraction", self.gust_fraction, "[0, 1]")
-        check(int(self.modes) >= 1, p + "modes", self.modes, "integer >= 1")
-        check_interval(p + "wavelength_km", self.wavelength_km, 1e-3)
-        check_interval(p + "period_s", self.period_s, 1e-3)
         return self

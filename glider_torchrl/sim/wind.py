@@ -17,12 +17,19 @@ import torch
 
 from .config import WindConfig
 
+# the gust field (wind.mode=gusty), the same in every recipe: its share of wind.max, its random Fourier modes, and
+# the log-uniform ranges of their wavelengths (km) and periods (s), from the gusts of a front to those of a cell
+GUST_FRACTION = 0.4  # the mean wind takes the rest
+GUST_MODES = 6
+GUST_WAVELENGTH_KM = (5.0, 50.0)
+GUST_PERIOD_S = (20.0, 200.0)
+
 
 class WindField:
     def __init__(self, cfg: WindConfig, batch: int, device, dtype=torch.float32):
         self.cfg = cfg
         self.batch = batch
-        m = int(cfg.modes)
+        m = GUST_MODES
         z = lambda *s: torch.zeros(*s, device=device, dtype=dtype)  # noqa: E731
         # Storage is mode-first ([component, mode, cluster]) so that a field evaluation is a few
         # broadcast elementwise ops and a sum over the leading axis, which on CPU is far cheaper than
@@ -76,11 +83,11 @@ class WindField:
             self.mean[mask] = 0.0
             self.amp[mask] = 0.0
             return
-        gust = cfg.gust_fraction if cfg.mode == "gusty" else 0.0
+        gust = GUST_FRACTION if cfg.mode == "gusty" else 0.0
         speed = rand(b) * cfg.max * (1.0 - gust)
         ang = rand(b) * 2 * math.pi
         self.mean[mask] = torch.stack([speed * torch.cos(ang), speed * torch.sin(ang)], -1)
-        m = int(cfg.modes)
+        m = GUST_MODES
         if gust == 0.0:
             self.amp[mask] = 0.0
             return
@@ -89,12 +96,12 @@ class WindField:
         mag = w / w.sum(-1, keepdim=True) * (gust * cfg.max) * rand(b, 1)
         a_ang = rand(b, m) * 2 * math.pi
         self.amp[mask] = torch.stack([mag * torch.cos(a_ang), mag * torch.sin(a_ang)], -1)
-        lo, hi = (float(v) * 1000.0 for v in cfg.wavelength_km)
+        lo, hi = (v * 1000.0 for v in GUST_WAVELENGTH_KM)
         lam = lo * (hi / lo) ** rand(b, m)  # m, log-uniform wavelength
         k_ang = rand(b, m) * 2 * math.pi
         kk = 2 * math.pi / lam
         self.k[mask] = torch.stack([kk * torch.cos(k_ang), kk * torch.sin(k_ang)], -1)
-        plo, phi_ = (float(v) for v in cfg.period_s)
+        plo, phi_ = GUST_PERIOD_S
         period = plo * (phi_ / plo) ** rand(b, m)
         self.omega[mask] = 2 * math.pi / period
         self.psi[mask] = rand(b, m) * 2 * math.pi

@@ -24,10 +24,10 @@ from ..env.cluster import GliderClusterEnv
 from ..env.reward import RewardConfig
 from ..guidance.conflict_map import choice_action
 from ..keys import MAP, OBS
-from ..safety.stack import flight_stack
+from ..onboard.stack import flight_stack
+from ..rl.checkpoint import CheckpointError, flown_onboard, load_actors, resolve_checkpoint
+from ..rl.models import Actor, PlannerResidual, ResidualActor
 from ..sim.config import ScenarioConfig, WindConfig
-from .checkpoint import CheckpointError, flown_onboard, load_actors, resolve_checkpoint
-from .models import Actor, PlannerResidual, ResidualActor
 
 FORMATS = {"onnx": ".onnx", "pt2": ".pt2"}
 METADATA_FORMAT = "glider-torchrl/onboard-actor/v1"
@@ -217,7 +217,9 @@ def load_exported(path):
             return torch.from_numpy(out)
 
         return run
-    loader = torch._inductor.aoti_load_package(str(path)).loader  # its run() skips the pytree wrapping: 1.6x faster
+    loader = torch._inductor.aoti_load_package(
+        str(path)
+    ).loader  # its run() skips the pytree wrapping, a large share of a call
     return lambda *xs: loader.run(list(xs))[0]
 
 

@@ -271,7 +271,7 @@ class Barrier(ActionLayer):
 
     def decide(self, st: dict, nb: dict, a: torch.Tensor):
         """The action flown [...] and whether the filter changed it [...] bool. The one decision of the
-        transform and of the exported onboard step (rl.onboard)."""
+        transform and of the exported onboard step (deploy.step)."""
         slack, opts = self.slack(st, nb, a)
         meets = slack >= 0  # [..., O]
         dist = (opts[..., 1:] - a.unsqueeze(-1)).abs()

@@ -28,7 +28,7 @@ from .separation import Separation
 from .switch import PlannerSwitch
 
 # the planners the map and the switch can be in the terms of: one round of planning, neighbours on their intent
-MAP_BASELINES = tuple(n for n, g in BASELINES.items() if g.intent and g.exchanges == 1)
+MAP_BASELINES = tuple(n for n, g in BASELINES.items() if g.intent)
 
 
 @dataclass
@@ -40,12 +40,12 @@ class OnboardConfig:
     layers: bool = True
     fence_m: float = 500.0  # m, geofence margin: the recovery after the held action is checked up to t_f
     fence_s: float = 60.0  # s, geofence look-ahead: long enough for a 150 deg turn to see a corner coming
-    # m, planner switch (0 = off), flight only: with the separation layer, 0.6 km keeps 0 pairs at 12 (three test seeds)
-    # and 24 aircraft with the switch on 0.4-0.9% of 12 (1 km: 2.3-3.5%, and then it reads its choice from the map)
+    # m, planner switch (0 = off), flight only: with the separation layer, the nearest that keeps 12 and 24 aircraft
+    # apart, so it flies the fewest aircraft (docs/results.md, "What was tried")
     switch_m: float = 600.0
     switch_s: float = 100.0  # s, the switch's look-ahead: to t_f
     # the separation layer, flown with the switch: "barrier", the barrier filter over every aircraft the datalink
-    # shows within range (safety.barrier); "reflex", the baseline's short-range layer on the observation's 3 nearest
+    # shows within range (onboard.barrier); "reflex", the baseline's short-range layer on the observation's 3 nearest
     # slots; "auto", the reflex layer up to dense_per_1000km2 and the barrier above (each is the better there)
     separation: str = "auto"
     dense_per_1000km2: float = 4.5  # aircraft per 1000 km^2 of task space: between the densities of 24 and 48

@@ -38,7 +38,7 @@ class Geofence(ActionLayer):
 
     def decide(self, st: dict, a: torch.Tensor):
         """The action flown [...] and whether the geofence changed it [...] bool (the transform's and the
-        exported onboard step's, rl.onboard)."""
+        exported onboard step's, deploy.step)."""
         new = self.fence(st, a)
         return new, (new - a).abs() > 1e-6
 

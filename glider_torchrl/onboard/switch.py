@@ -89,7 +89,7 @@ class PlannerSwitch(SwitchLatch):
     def decide(self, st: dict, nb: dict, a: torch.Tensor, latch: torch.Tensor, cmap: torch.Tensor | None = None):
         """The action flown [...] and whether the planner flew it [...] bool, from the decoded own state and
         datalink tracks (env.decoded), the policy's action, the latch, and with `read_map` the conflict map. The
-        one decision of the transform and of the exported onboard step (rl.onboard)."""
+        one decision of the transform and of the exported onboard step (deploy.step)."""
         fly = latch
         if self.datalink.k > 0:
             # two stages: the recoveries from the policy's action for every aircraft, then the whole predictor
@@ -99,7 +99,7 @@ class PlannerSwitch(SwitchLatch):
                 depth, regret = depths_regrets(cmap, self.planner.deltas.numel())
                 chosen = torch.gather(depth, -1, regret.argmin(-1, keepdim=True)).squeeze(-1)
             fly = fly | self.planner.conflict(st, nb, a, chosen)
-        if self.planner.traced:  # a graph (rl.onboard): the recovery predicted for every row, flown where needed;
+        if self.planner.traced:  # a graph (deploy.step): the recovery predicted for every row, flown where needed;
             # where no row flies, predicted to t_go = 0 (its time loop runs no step, and its result is not flown)
             idle = dict(st, t_go=torch.where(fly.any(), st["t_go"], torch.zeros_like(st["t_go"])))
             return torch.where(fly, self.planner.with_first(idle, nb, a), a), fly

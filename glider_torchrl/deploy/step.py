@@ -9,7 +9,7 @@ neighbours), the datalink it receives, and its latch; the target it flies to is 
 step is the flight stack's own code in the flight stack's order, not a copy: env.decoded.decode, then
 ConflictMap.conflict_map (where the actors read it), the actor, PlannerSwitch.decide, Barrier.decide (or
 Separation.decide) and Geofence.decide, each
-from the layers `safety.stack.flight_stack` builds for the checkpoint. Traced (`Planner.traced`), the planner's
+from the layers `onboard.stack.flight_stack` builds for the checkpoint. Traced (`Planner.traced`), the planner's
 time loops are torch while_loops, so that torch.export sees one step of the prediction once, and AOTInductor
 compiles it to C++ (`export_onboard`). `ExportedStep` flies such an artefact inside the env in place of the eager
 stack (`python evaluate.py onboard_step=<artefact>`); `redecide` makes an eager flight's decisions again with a step.
@@ -31,13 +31,13 @@ from ..env.cluster import GliderClusterEnv
 from ..env.decoded import decode
 from ..guidance.conflict_map import ConflictMap
 from ..keys import ACTION, DATALINK, FENCE, LATCH, LINK, OBS, OWN, SEEN, SWITCH_ACTIVE
-from ..safety.barrier import Barrier
-from ..safety.geofence import Geofence
-from ..safety.separation import Separation
-from ..safety.stack import OnboardConfig, flight_stack
-from ..safety.switch import PlannerSwitch, SwitchLatch
+from ..onboard.barrier import Barrier
+from ..onboard.geofence import Geofence
+from ..onboard.separation import Separation
+from ..onboard.stack import OnboardConfig, flight_stack
+from ..onboard.switch import PlannerSwitch, SwitchLatch
+from ..rl.checkpoint import CheckpointError, flown_onboard, load_actors, resolve_checkpoint
 from ..sim.config import ScenarioConfig
-from .checkpoint import CheckpointError, flown_onboard, load_actors, resolve_checkpoint
 from .export import OnboardActor, metadata
 
 STEP_FORMAT = "glider-torchrl/onboard-step/v1"
