@@ -172,7 +172,7 @@ def test_targets_start_at_the_live_networks_and_follow_each_update_by_tau(tmp_pa
     each gradient step of Trainer.update move tau = algo.tau of the way to the updated live networks."""
     cfg = tiny_config("algo.tau=0.25")
     tr = Trainer(cfg, tmp_path)
-    loss, m = tr.loss, tr.maddpg
+    loss, m = tr.maddpg.loss, tr.maddpg
 
     def params(td):
         return {k: v.detach().clone() for k, v in td.flatten_keys().items()}
@@ -226,15 +226,15 @@ def test_critic_centralisation_and_actor_decentralisation(centralized, tmp_path)
     tr = Trainer(cfg, tmp_path)
     n, d = tr.env.base_env.n_agents, tr.env.base_env.obs_dim
     td = _batch(n, d, b=8)
-    q0 = tr.critic(td.clone())[Q_VALUE]
+    q0 = tr.maddpg.critic(td.clone())[Q_VALUE]
     a0 = tr.actor(td.clone())[ACTION]
     other = td.clone()
     other[OBS][:, 1] += 1.0  # perturb aircraft 1's observation only
-    q1 = tr.critic(other.clone())[Q_VALUE]
+    q1 = tr.maddpg.critic(other.clone())[Q_VALUE]
     a1 = tr.actor(other.clone())[ACTION]
     other2 = td.clone()
     other2[ACTION][:, 1] = -other2[ACTION][:, 1]  # and, separately, its action
-    q2 = tr.critic(other2.clone())[Q_VALUE]
+    q2 = tr.maddpg.critic(other2.clone())[Q_VALUE]
     # aircraft 0's critic sees aircraft 1 only when centralised
     assert (not torch.allclose(q0[:, 0], q1[:, 0])) == centralized
     assert (not torch.allclose(q0[:, 0], q2[:, 0])) == centralized
@@ -426,7 +426,7 @@ def test_non_finite_loss_stops_and_keeps_the_last_checkpoint(tmp_path):
     tr.train()
     before = (tmp_path / "train_state.pt").read_bytes()
     with torch.no_grad():
-        for p in tr.loss.value_network_params.values(True, True):
+        for p in tr.maddpg.loss.value_network_params.values(True, True):
             p.fill_(float("nan"))
     with pytest.raises(NonFiniteLossError, match="non-finite loss"):
         tr.update()
@@ -467,11 +467,11 @@ def test_neighbor_scope_critic_sees_its_neighbours_actions_only(tmp_path):
     n, d = tr.env.base_env.n_agents, tr.env.base_env.obs_dim
     td = _batch(n, d, b=8)
     td.set(NEIGHBOR_INDEX, torch.tensor([[1], [0], [1]]).expand(8, n, 1).clone())  # 0 <-> 1, 2 -> 1
-    q0 = tr.critic(td.clone())[Q_VALUE]
+    q0 = tr.maddpg.critic(td.clone())[Q_VALUE]
     flip1, flip2 = td.clone(), td.clone()
     flip1[ACTION][:, 1] = -flip1[ACTION][:, 1]
     flip2[ACTION][:, 2] = -flip2[ACTION][:, 2]
-    q1, q2 = tr.critic(flip1)[Q_VALUE], tr.critic(flip2)[Q_VALUE]
+    q1, q2 = tr.maddpg.critic(flip1)[Q_VALUE], tr.maddpg.critic(flip2)[Q_VALUE]
     assert not torch.allclose(q0[:, 0], q1[:, 0])  # aircraft 1 is aircraft 0's neighbour
     assert torch.equal(q0[:, 0], q2[:, 0])  # aircraft 2 is not
     tr.maddpg.collector.shutdown()
@@ -494,11 +494,11 @@ def test_cluster_local_critic_starts_local_and_conditions_on_the_whole_cluster(t
     flip2[ACTION][:, 2] = -flip2[ACTION][:, 2]
 
     def q(x):
-        return tr.critic(x.clone())[Q_VALUE]
+        return tr.maddpg.critic(x.clone())[Q_VALUE]
 
     assert not torch.allclose(q(td)[:, 0], q(flip1)[:, 0])  # the neighbour, through the local stream
     assert torch.equal(q(td)[:, 0], q(flip2)[:, 0])  # aircraft 2: the joint stream reads it, at zero weight
-    two = tr.critic.module[-1].module
+    two = tr.maddpg.critic.module[-1].module
     with torch.no_grad():
         for p in two.joint.params.values(True, True):
             p.add_(0.1 * torch.randn_like(p))
@@ -522,14 +522,16 @@ def test_the_tiny_run_trains_with_each_critic_scope(tmp_path, scope):
     from glider_torchrl.keys import NEIGHBOR_INDEX
 
     tr = Trainer(tiny_config(*scope), tmp_path)
-    before = {k: v.detach().clone() for k, v in tr.critic.state_dict().items()}
+    before = {k: v.detach().clone() for k, v in tr.maddpg.critic.state_dict().items()}
     tr.train()
     assert json.loads((tmp_path / "final.json").read_text())["episodes"] == 16 and tr.counters["updates"] > 0
     assert {NEIGHBOR_INDEX, ("next",) + NEIGHBOR_INDEX} <= set(tr.maddpg.buffer.sample().keys(True))
-    moved = {k for k, v in tr.critic.state_dict().items() if v.is_floating_point() and not torch.equal(v, before[k])}
+    moved = {
+        k for k, v in tr.maddpg.critic.state_dict().items() if v.is_floating_point() and not torch.equal(v, before[k])
+    }
     assert moved and all(k in moved for k in before if "weight" in k), sorted(set(before) - moved)
     if "algo.critic_scope=cluster_local" in scope:
-        joint = tr.critic.module[-1].module.joint
+        joint = tr.maddpg.critic.module[-1].module.joint
         last = max({k[0] for k in joint.params.keys(True, True)}, key=int)
         assert float(joint.params[last, "weight"].abs().sum()) > 0  # its output layer left zero: it learnt
 
@@ -546,7 +548,7 @@ def test_training_and_flight_get_their_stacks_by_composition(tmp_path):
     env, onboard = payload["env"], payload["onboard"]
     assert onboard["switch_m"] == 800.0 and env["clusters"] == 4 and env["agents"] == 3 and "switch_m" not in env
     assert tr.actor.in_keys == [OBS]
-    assert ("agents", "datalink") not in tr.critic.in_keys
+    assert ("agents", "datalink") not in tr.maddpg.critic.in_keys
     bare = Trainer(tiny_config("onboard.layers=false"), tmp_path / "b")
     assert len(bare.env.transform) == 0 and len(bare.eval_env.transform) == 0
 
@@ -558,14 +560,13 @@ def test_the_learning_rate_schedule_by_hand(tmp_path):
     tr = Trainer(cfg, tmp_path / "a")
     tr.maddpg.collector.shutdown()
     assert tr.rl_iterations == 5
-    for k, frac in zip(range(1, 6), (1.0, 0.8125, 0.625, 0.4375, 0.25)):
-        tr.maddpg.set_learning_rates(k)
-        assert tr.opt_actor.param_groups[0]["lr"] == pytest.approx(cfg.algo.lr_actor * frac)
-        assert tr.opt_critic.param_groups[0]["lr"] == pytest.approx(cfg.algo.lr_critic * frac)
+    for frac in (1.0, 0.8125, 0.625, 0.4375, 0.25):  # the rates of iterations 1..5, one schedule step after each
+        assert tr.maddpg.opt_actor.param_groups[0]["lr"] == pytest.approx(cfg.algo.lr_actor * frac)
+        assert tr.maddpg.opt_critic.param_groups[0]["lr"] == pytest.approx(cfg.algo.lr_critic * frac)
+        tr.maddpg.step_schedules()
     one = Trainer(tiny_config("algo.lr_end_frac=0.25", "episodes=4", "eval.interval=0"), tmp_path / "b")
     one.maddpg.collector.shutdown()
-    one.maddpg.set_learning_rates(1)
-    assert one.opt_actor.param_groups[0]["lr"] == pytest.approx(cfg.algo.lr_actor)
+    assert one.maddpg.opt_actor.param_groups[0]["lr"] == pytest.approx(cfg.algo.lr_actor)
 
 
 @pytest.mark.slow
@@ -575,11 +576,11 @@ def test_learning_rates_fall_linearly_to_lr_end_frac(tmp_path):
     cfg = tiny_config("algo.lr_end_frac=0.25", "episodes=20", "eval.interval=0")
     tr = Trainer(cfg, tmp_path / "a")
     tr.train()
-    assert tr.opt_actor.param_groups[0]["lr"] == pytest.approx(cfg.algo.lr_actor * 0.25)
-    assert tr.opt_critic.param_groups[0]["lr"] == pytest.approx(cfg.algo.lr_critic * 0.25)
+    assert tr.maddpg.opt_actor.param_groups[0]["lr"] == pytest.approx(cfg.algo.lr_actor * 0.25)
+    assert tr.maddpg.opt_critic.param_groups[0]["lr"] == pytest.approx(cfg.algo.lr_critic * 0.25)
     one = Trainer(tiny_config("algo.lr_end_frac=0.25", "episodes=4", "eval.interval=0"), tmp_path / "b")
     one.train()
-    assert one.opt_actor.param_groups[0]["lr"] == pytest.approx(cfg.algo.lr_actor)
+    assert one.maddpg.opt_actor.param_groups[0]["lr"] == pytest.approx(cfg.algo.lr_actor)
 
 
 @pytest.mark.parametrize("mode,scope", [("own", "cluster"), ("team", "cluster"), ("own", "cluster_local")])
@@ -599,13 +600,13 @@ def test_actor_gradient_own_comes_from_its_own_critic_only(tmp_path, mode, scope
     td.set(NEIGHBOR_INDEX, torch.tensor([[1, 2], [0, 2], [1, 0]]).expand(32, n, 2).clone())
 
     def actor0_grad():
-        loss = tr.loss.loss_actor(td.clone() if mode == "own" else td.exclude(REPLAYED_ACTION))[0]
+        loss = tr.maddpg.loss.loss_actor(td.clone() if mode == "own" else td.exclude(REPLAYED_ACTION))[0]
         grads = torch.autograd.grad(loss, tr.actor_params)
         return torch.cat([g[0].flatten() for g in grads])  # the unshared parameters of actor 0
 
     before = actor0_grad()
     with torch.no_grad():  # critic 1 only: its stacked parameters' row 1
-        for p in tr.loss.value_network_params.values(True, True):
+        for p in tr.maddpg.loss.value_network_params.values(True, True):
             p[1].add_(torch.randn_like(p[1]))
     after = actor0_grad()
     assert before.abs().sum() > 0
@@ -624,11 +625,18 @@ def test_open_choices_of_the_paper_preset_act_as_stated(tmp_path):
     default = Trainer(tiny_config("experiment=[paper,tiny]", "algo.actor_last_init=0"), tmp_path / "d")
     # 16 normalised ReLU features of order one through weights and a bias below 0.003 (PyTorch's: 1/sqrt(16))
     assert 0 < tr.actor(td.clone()).get(ACTION).abs().max() < 0.05 < default.actor(td.clone()).get(ACTION).abs().max()
-    names = {type(m).__name__ for m in list(tr.actor.modules()) + list(tr.critic.modules())}
+    names = {type(m).__name__ for m in list(tr.actor.modules()) + list(tr.maddpg.critic.modules())}
     assert "LayerNorm" in names
     td.set(("next", "agents", "reward"), torch.ones(64, n, 1))
-    out = as_learned(td.clone(), tr.cfg.algo)
-    torch.testing.assert_close(out.get(("next", "agents", "reward")), torch.full((64, n, 1), 0.1))
-    torch.testing.assert_close(out.get(REPLAYED_ACTION), td.get(ACTION))
-    plain = as_learned(td.clone(), tiny_config().algo)  # the recipe: neither
-    assert REPLAYED_ACTION not in plain.keys(True) and plain.get(("next", "agents", "reward")).eq(1).all()
+    tr.maddpg.buffer.extend(td.clone())  # what the critics learn from: the batches the buffer samples
+    sampled = tr.maddpg.buffer.sample()
+    torch.testing.assert_close(
+        sampled.get(("next", "agents", "reward")), torch.full_like(sampled["next", "agents", "reward"], 0.1)
+    )
+    torch.testing.assert_close(as_learned(td.clone(), tr.cfg.algo).get(REPLAYED_ACTION), td.get(ACTION))
+    plain = Trainer(tiny_config("experiment=[scratch,tiny]", "algo.actor_gradient=team"), tmp_path / "s")
+    plain.maddpg.buffer.extend(td.clone())  # reward_scale 1 and the team gradient: neither
+    assert plain.maddpg.buffer.sample().get(("next", "agents", "reward")).eq(1).all()
+    assert REPLAYED_ACTION not in as_learned(td.clone(), plain.cfg.algo).keys(True)
+    for t in (tr, default, plain):
+        t.maddpg.collector.shutdown()

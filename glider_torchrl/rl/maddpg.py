@@ -16,6 +16,7 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
+from torchrl.envs import RewardScaling
 from torchrl.modules import AdditiveGaussianModule
 from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 from torchrl.objectives.value import TD0Estimator
@@ -69,14 +70,19 @@ class CalibratedTD0(TD0Estimator):
         return target if bound is None else torch.maximum(target, bound.to(target.dtype))
 
 
+def reward_scaling(algo) -> RewardScaling | None:
+    """The replay buffer's transform on every sampled batch: the reward (and the Monte-Carlo return that bounds
+    the critic's target) times `algo.reward_scale`, so the critics learn reward_scale x Q, which has the same
+    greedy actions; None at 1."""
+    if algo.reward_scale == 1.0:
+        return None
+    keys = [("next",) + REWARD] + ([MC_RETURN] if algo.q_lower_bound else [])
+    return RewardScaling(loc=0.0, scale=algo.reward_scale, in_keys=keys, out_keys=keys)
+
+
 def as_learned(batch: TensorDict, algo) -> TensorDict:
-    """A sampled batch as the loss reads it: the reward times `algo.reward_scale` (the critics learn
-    reward_scale x Q, which has the same greedy actions), and, for `algo.actor_gradient=own` (Eq. 18), the
-    replayed joint action beside the one the actors will write, so that each critic sees the others' as replayed."""
-    if algo.reward_scale != 1.0:
-        batch.set(("next",) + REWARD, batch.get(("next",) + REWARD) * algo.reward_scale)
-        if MC_RETURN in batch.keys(True):
-            batch.set(MC_RETURN, batch.get(MC_RETURN) * algo.reward_scale)
+    """A sampled batch as the loss reads it: for `algo.actor_gradient=own` (Eq. 18), the replayed joint action
+    beside the one the actors will write, so that each critic sees the others' as replayed."""
     if algo.actor_gradient == "own":
         batch.set(REPLAYED_ACTION, batch.get(ACTION))
     return batch
@@ -135,13 +141,12 @@ class Maddpg:
             actor_network=actor, value_network=self.critic, delay_actor=True, delay_value=True, loss_function="l2"
         )
         self.loss.set_keys(state_action_value=Q_VALUE, reward=REWARD, done=DONE, terminated=TERMINATED)
-        self.loss.make_value_estimator(ValueEstimators.TD0, gamma=a.gamma)
-        if a.q_lower_bound:
+        if a.q_lower_bound:  # TorchRL's value-estimator API takes an estimator of our own
             est = CalibratedTD0(gamma=a.gamma, value_network=self.loss.actor_critic)
             est.set_keys(value=Q_VALUE, reward=REWARD, done=DONE, terminated=TERMINATED)
-            # DDPGLoss builds only TorchRL's own estimators; its property setter is shadowed by nn.Module's
-            # submodule registration, so the estimator goes where make_value_estimator puts its own
-            self.loss._value_estimator = est
+            self.loss.make_value_estimator(est)
+        else:
+            self.loss.make_value_estimator(ValueEstimators.TD0, gamma=a.gamma)
         self.target_updater = SoftUpdate(self.loss, tau=a.tau)
         hard_update(self.target_updater)  # the target actors start from the actors flown (the clone, or the init)
         # a residual actor's frozen clone gets no gradient: only what trains is optimised
@@ -149,10 +154,20 @@ class Maddpg:
         self.critic_params = list(self.loss.value_network_params.flatten_keys().values())
         self.opt_actor = torch.optim.Adam(self.actor_params, lr=a.lr_actor)
         self.opt_critic = torch.optim.Adam(self.critic_params, lr=a.lr_critic)
+        # both rates fall linearly from lr to lr_end_frac x lr over the stage's iterations, one step per iteration
+        # (LambdaLR's closed form: a resumed or repeated run meets the same rates to the bit)
+        span = max(rl_iterations - 1, 1)
+        self.schedules = [
+            torch.optim.lr_scheduler.LambdaLR(opt, lambda i: 1.0 - (1.0 - a.lr_end_frac) * min(i, span) / span)
+            for opt in (self.opt_actor, self.opt_critic)
+        ]
         self.rl_iterations = rl_iterations
         self.keys = keys
         self.buffer = TensorDictReplayBuffer(
-            storage=LazyTensorStorage(a.buffer_size, device=device), sampler=RandomSampler(), batch_size=a.batch_size
+            storage=LazyTensorStorage(a.buffer_size, device=device),
+            sampler=RandomSampler(),
+            batch_size=a.batch_size,
+            transform=reward_scaling(a),
         )
         self.env, self.explore, self.device, self.frames_per_batch = (
             env,
@@ -208,20 +223,17 @@ class Maddpg:
             "q_mean": float(losses["pred_value"].detach().mean()),
         }
 
-    def set_learning_rates(self, k: int) -> None:
-        """Linear decay from lr to lr_end_frac * lr over the stage's iterations, at its iteration k (from 1);
-        computed from the iteration counter alone, so a resumed run continues on the same schedule."""
-        a = self.algo
-        frac = 1.0 - (1.0 - a.lr_end_frac) * (k - 1) / max(self.rl_iterations - 1, 1)
-        for opt, lr in ((self.opt_actor, a.lr_actor), (self.opt_critic, a.lr_critic)):
-            for group in opt.param_groups:
-                group["lr"] = lr * frac
+    def step_schedules(self) -> None:
+        """After an iteration: the next iteration's learning rates."""
+        for schedule in self.schedules:
+            schedule.step()
 
     def state_dict(self, save_buffer: bool) -> dict:
         state = {
             "loss": self.loss.state_dict(),
             "opt_actor": self.opt_actor.state_dict(),
             "opt_critic": self.opt_critic.state_dict(),
+            "schedules": [s.state_dict() for s in self.schedules],
             "noise": self.noise.state_dict(),
         }
         if save_buffer and len(self.buffer):
@@ -232,6 +244,8 @@ class Maddpg:
         self.loss.load_state_dict(state["loss"])
         self.opt_actor.load_state_dict(state["opt_actor"])
         self.opt_critic.load_state_dict(state["opt_critic"])
+        for schedule, saved in zip(self.schedules, state["schedules"]):
+            schedule.load_state_dict(saved)
         self.noise.load_state_dict(state["noise"])
         if "buffer" in state:
             self.buffer.extend(

@@ -28,6 +28,9 @@ from .config import TeacherConfig
 from .models import AnySize
 
 LR_DECAY = 0.6  # the cloning rate's factor per round: the aggregate grows, the fit settles
+# the DAgger rounds' seeds start here past the run's seed (a prime): their scenarios, flight noise and size order
+# stay apart from the training's (seed) and the evaluation's (eval.seed)
+TEACHER_SEED_OFFSET = 7919
 
 
 class Perturbed(torch.nn.Module):
@@ -78,7 +81,12 @@ class Teacher:
             # its own scenarios: a seed apart from the MADDPG episodes' and the evaluations'
             env = training_stack(
                 GliderClusterEnv(
-                    scn, tc.wind, tc.reward, device=self.device, seed=tc.seed + 7919 + n - self.n_train, datalink=True
+                    scn,
+                    tc.wind,
+                    tc.reward,
+                    device=self.device,
+                    seed=tc.seed + TEACHER_SEED_OFFSET + n - self.n_train,
+                    datalink=True,
                 ),
                 tc.onboard,
             )
@@ -94,7 +102,9 @@ class Teacher:
     def size(self, k: int) -> int:
         """The cluster size of round k: the sizes in a seeded random order, every size once per len(sizes) rounds."""
         m = len(self.sizes)
-        order = torch.randperm(m, generator=torch.Generator().manual_seed(self.train_cfg.seed + 7919 + k // m))
+        order = torch.randperm(
+            m, generator=torch.Generator().manual_seed(self.train_cfg.seed + TEACHER_SEED_OFFSET + k // m)
+        )
         return self.sizes[int(order[k % m])]
 
     @torch.no_grad()
@@ -122,7 +132,7 @@ class Teacher:
         )
         noisy = self.cfg.noise > 0
         if noisy:
-            pilot = Perturbed(pilot, self.cfg.noise, seed=self.train_cfg.seed + 7919 + k)
+            pilot = Perturbed(pilot, self.cfg.noise, seed=self.train_cfg.seed + TEACHER_SEED_OFFSET + k)
         t0 = time.perf_counter()
         with set_exploration_type(ExplorationType.DETERMINISTIC):
             td = env.rollout(env.base_env.max_steps, pilot, callback=lambda *_: self.tick(1), break_when_any_done=False)

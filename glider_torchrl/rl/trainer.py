@@ -43,7 +43,7 @@ from .models import (
 from .progress import ProgressFile
 from .teacher import Teacher
 
-STATE_FORMAT = "glider-torchrl/train_state/v2"
+STATE_FORMAT = "glider-torchrl/train_state/v3"  # v3: the learning-rate schedules
 
 
 def make_envs(cfg, device):
@@ -201,15 +201,6 @@ class Trainer:
         m = self.maddpg = Maddpg(self.cfg, self.env, self.actor, self.device, self.rl_iterations, self.buffer_keys)
         if state is not None and "maddpg" in state:
             m.load_state_dict(state["maddpg"])
-        self.loss, self.critic, self.target_updater, self.noise, self.buffer, self.opt_actor, self.opt_critic = (
-            m.loss,
-            m.critic,
-            m.target_updater,
-            m.noise,
-            m.buffer,
-            m.opt_actor,
-            m.opt_critic,
-        )
         m.start_collector()
         if state is not None and "maddpg" in state:  # after the collector's first reset: the next iteration
             self.env.base_env.rng.set_state(state["rng_env"].cpu())  # draws what it would have
@@ -321,8 +312,8 @@ class Trainer:
                 t1 = time.perf_counter()
                 losses = []
                 if len(m.buffer) >= cfg.algo.batch_size:
-                    m.set_learning_rates(k)
                     losses = [self.update() for _ in range(cfg.algo.updates_per_iter)]
+                m.step_schedules()
                 m.collector.update_policy_weights_()
                 t_update = time.perf_counter() - t1
                 c["wall_time"] += time.perf_counter() - t0
