@@ -98,6 +98,12 @@ class TrainConfig:
                 self.algo.residual_authority,
                 "(0, 1] with teacher=planner (the correction's bound)",
             )
+        check(
+            self.algo.name != "mappo" or self.teacher.corrects,
+            "algo",
+            self.algo.name,
+            "mappo with teacher=planner only (it trains the correction of the planner)",
+        )
         for part in (
             self.env,
             self.onboard,

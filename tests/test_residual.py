@@ -108,7 +108,7 @@ def test_the_exported_actor_computes_the_eager_one():
 
 def test_a_checkpoint_flies_back_with_the_planners_choice_in_its_map(tmp_path):
     tr = Trainer(tiny_config("episodes=4", "eval.interval=0"), tmp_path)
-    assert isinstance(tr.actor.module, PlannerResidual) and tr.teacher is None and tr.teacher_iters == 0
+    assert isinstance(tr.actor.module, PlannerResidual) and tr.teacher is None and tr.teacher_rounds == 0
     final = tr.train()
     assert final["planner"]["mean_miss_km"] is not None  # the curve's first point: the planner's line
     actor, payload = load_actors(tmp_path / "actors.pt")

@@ -165,7 +165,7 @@ def test_a_clone_file_starts_the_maddpg_stage_on_a_fresh_residual(tmp_path):
     )
     atomic_save(payload, tmp_path / "clone.pt")
     tr = Trainer(tiny_config(f"teacher.clone={tmp_path / 'clone.pt'}"), tmp_path / "run")
-    assert tr.teacher is None and tr.teacher_iters == 0 and tr.maddpg is not None and tr.iterations == 4
+    assert tr.teacher is None and tr.teacher_rounds == 0 and tr.maddpg is not None and tr.rl_iterations == 4
     base = tr.actor.module.base.state_dict()
     assert all(torch.equal(base[k.removeprefix("module.")], v) for k, v in payload["state_dict"].items())
     assert not any(p.requires_grad for p in tr.actor.module.base.parameters())
@@ -191,7 +191,7 @@ def test_a_clone_from_a_file_skips_the_teacher_stage(two_weights, tmp_path, sour
         spec = {k: v for k, v in payload["actor"].items() if k != "residual"}
         torch.save({**payload, "actor": spec, "state_dict": sd}, path)
     tr = Trainer(tiny_config(f"teacher.clone={path}"), tmp_path / "run")
-    assert tr.teacher is None and tr.teacher_iters == 0 and tr.maddpg is not None
+    assert tr.teacher is None and tr.teacher_rounds == 0 and tr.maddpg is not None
     base = tr.actor.module.base.state_dict()
     assert all(torch.equal(base[k.removeprefix("module.")], v) for k, v in sd.items())
     spec = tr.actor_spec
@@ -215,8 +215,8 @@ def test_the_trainers_critic_target_is_bounded_by_the_flown_return(tmp_path):
 
 @pytest.mark.slow
 def test_resume_in_the_maddpg_stage_continues_where_it_stopped(tmp_path, monkeypatch):
-    """A two-stage run stopped after its first MADDPG iteration (iteration 3: the teacher's round, one DAgger
-    round, then MADDPG) and resumed gives the actors of the run never stopped: the residual, the critics, the
+    """A two-stage run stopped after its first MADDPG iteration (after the teacher's round and one DAgger
+    round) and resumed gives the actors of the run never stopped: the residual, the critics, the
     optimisers, the exploration, the replay buffer and the scenarios continue."""
     a_dir, b_dir = tmp_path / "a", tmp_path / "b"
     b_dir.mkdir()
@@ -224,7 +224,7 @@ def test_resume_in_the_maddpg_stage_continues_where_it_stopped(tmp_path, monkeyp
 
     def save_and_keep(self):
         save(self)
-        if self.counters["iteration"] == 3:
+        if self.counters["iteration"] == 1:
             for name in ("train_state.pt", "progress.csv"):
                 (b_dir / name).write_bytes((self.run_dir / name).read_bytes())
 
@@ -233,7 +233,8 @@ def test_resume_in_the_maddpg_stage_continues_where_it_stopped(tmp_path, monkeyp
     uninterrupted.train()
     monkeypatch.setattr(Trainer, "save", save)
     resumed = Trainer(tiny_config("checkpoint.save_buffer=true", f"resume={b_dir}"), b_dir)
-    assert resumed.counters["iteration"] == 3 and resumed.maddpg is not None and resumed.teacher_iters == 2
+    assert resumed.counters["iteration"] == 1 and resumed.counters["round"] == resumed.teacher_rounds == 2
+    assert resumed.maddpg is not None
     assert resumed.actor_spec["residual"] == uninterrupted.actor_spec["residual"]
     resumed.train()
     assert resumed.counters == uninterrupted.counters | {"wall_time": resumed.counters["wall_time"]}

@@ -37,7 +37,7 @@ def trainer(tmp_path_factory):
 
 def test_teacher_none_is_maddpg_from_scratch_on_the_observation(tmp_path):
     tr = Trainer(tiny_config("experiment=[scratch,tiny]"), tmp_path)
-    assert tr.teacher is None and tr.teacher_iters == 0
+    assert tr.teacher is None and tr.teacher_rounds == 0
     assert tr.actor.in_keys == [OBS] and tr.actor_spec["map_plans"] == 0 and not tr.actor_spec["input_norm"]
     assert MAP not in tr.env.observation_spec.keys(True) and tr.env.base_env.datalink is None
 
@@ -247,9 +247,9 @@ def test_resume_mid_dagger_continues_where_it_stopped(tmp_path, monkeypatch, ext
     b_dir.mkdir()
     save = Trainer.save
 
-    def save_and_keep(self):  # keep the checkpoint written after iteration 1 (the teacher's round)
+    def save_and_keep(self):  # keep the checkpoint written after round 1 (the teacher's round)
         save(self)
-        if self.counters["iteration"] == 1:
+        if self.counters["round"] == 1:
             (b_dir / "train_state.pt").write_bytes((self.run_dir / "train_state.pt").read_bytes())
 
     monkeypatch.setattr(Trainer, "save", save_and_keep)
@@ -257,7 +257,7 @@ def test_resume_mid_dagger_continues_where_it_stopped(tmp_path, monkeypatch, ext
     uninterrupted.train()
     monkeypatch.setattr(Trainer, "save", save)
     resumed = Trainer(tiny_config(*extra, f"resume={b_dir}"), b_dir)
-    assert resumed.counters["iteration"] == 1 and len(resumed.teacher.demos) == len(uninterrupted.teacher.demos) // 2
+    assert resumed.counters["round"] == 1 and len(resumed.teacher.demos) == len(uninterrupted.teacher.demos) // 2
     resumed.train()
     assert resumed.counters == uninterrupted.counters | {"wall_time": resumed.counters["wall_time"]}
     for k, v in uninterrupted.actor.state_dict().items():
@@ -336,7 +336,7 @@ def test_cli_trains_the_clone_and_evaluate_flies_it(tmp_path):
         [
             sys.executable,
             "train.py",
-            "experiment=tiny",
+            "experiment=[two_stage,tiny]",
             "episodes=0",
             "progress=false",
             "logger=none",

@@ -97,6 +97,15 @@ def preact_penalty(actor, batch: TensorDict) -> torch.Tensor:
     return pre.pow(2).mean()
 
 
+def step_schedules(schedules: list) -> None:
+    """After an iteration: the next iteration's learning rates. Within the critic burn-in the actor's optimizer
+    has not stepped yet, which torch warns of: its rate follows the iteration all the same."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="Detected call of `lr_scheduler.step", category=UserWarning)
+        for schedule in schedules:
+            schedule.step()
+
+
 def hard_update(updater: SoftUpdate) -> None:
     """Copy the live parameters into the targets (TorchRL warns "already initialized": the copy is the point)."""
     with warnings.catch_warnings():
@@ -190,8 +199,15 @@ class Maddpg:
             auto_register_policy_transforms=False,
         )
 
+    @property
+    def sigma(self) -> float:
+        """The exploration's std now (Eq. 13), in the action's units."""
+        return float(self.noise.sigma)
+
     def store(self, data: TensorDict) -> None:
-        """One iteration's episodes [B, T] into the buffer, with their Monte-Carlo returns where they bound Q."""
+        """One iteration's episodes [B, T] into the buffer, with their Monte-Carlo returns where they bound Q; the
+        exploration's std anneals by their frames."""
+        self.noise.step(data.numel())
         if self.algo.q_lower_bound:
             data.set(MC_RETURN, monte_carlo_return(data, self.algo.gamma))
         self.buffer.extend(data.select(*self.keys).reshape(-1))
@@ -224,9 +240,7 @@ class Maddpg:
         }
 
     def step_schedules(self) -> None:
-        """After an iteration: the next iteration's learning rates."""
-        for schedule in self.schedules:
-            schedule.step()
+        step_schedules(self.schedules)
 
     def state_dict(self, save_buffer: bool) -> dict:
         state = {
@@ -237,7 +251,7 @@ class Maddpg:
             "noise": self.noise.state_dict(),
         }
         if save_buffer and len(self.buffer):
-            state["buffer"] = self.buffer[:].to("cpu").to_dict()
+            state["buffer"] = self.buffer.storage[: len(self.buffer)].to("cpu").to_dict()  # as stored, unscaled
         return state
 
     def load_state_dict(self, state: dict) -> None:

@@ -31,6 +31,7 @@ from .checkpoint import ACTORS_FORMAT, atomic_save, safe_load
 from .config import resolve_device
 from .logging import log_scalars, make_logger, train_scalars
 from .maddpg import Maddpg, NonFiniteLossError, buffer_keys
+from .mappo import Mappo
 from .models import (
     ACTIVATION,
     RESIDUAL_DEPTH,
@@ -151,10 +152,10 @@ class Trainer:
         world = self.env.base_env
         self.steps, self.clusters = world.max_steps, world.batch_size[0]
         # stage 1: the teacher's round and its DAgger rounds (none where the clone is read from teacher.clone);
-        # stage 2: one MADDPG iteration per `clusters` episodes
-        self.teacher_iters = t.rounds + 1 if t.imitates and not t.clone else 0
+        # stage 2: one MADDPG iteration per `clusters` episodes. Each stage counts its own: counters "round" and
+        # "iteration"
+        self.teacher_rounds = t.rounds + 1 if t.imitates and not t.clone else 0
         self.rl_iterations = Maddpg.iterations(cfg.episodes, self.clusters)
-        self.iterations = self.teacher_iters + self.rl_iterations
         self.map_keys = [MAP, ("next",) + MAP] if MAP in self.env.observation_spec.keys(True) else []
         plans = int(self.env.observation_spec[MAP].shape[-1]) if self.map_keys else 0
         # actors mu_i(o_i), with the conflict map where the aircraft compute it
@@ -177,14 +178,14 @@ class Trainer:
             self.actor, self.actor_spec = read_clone(t.clone, self.actor_spec, self.device)
         self.buffer_keys = buffer_keys(a, self.map_keys)
         self.maddpg: Maddpg | None = None
-        self.teacher = Teacher(t, cfg, self.device, a.batch_size) if self.teacher_iters else None
-        self.counters = {"iteration": 0, "frames": 0, "episodes": 0, "updates": 0, "wall_time": 0.0}
+        self.teacher = Teacher(t, cfg, self.device, a.batch_size) if self.teacher_rounds else None
+        self.counters = {"round": 0, "iteration": 0, "frames": 0, "episodes": 0, "updates": 0, "wall_time": 0.0}
         self.last_eval: dict | None = None
         self.planner_eval: dict | None = None  # teacher=planner: the evaluation before any update
         self.best = BestActors(self.run_dir / "best_actors.pt", cfg.checkpoint.best_safety_km)
         self.progress = ProgressFile(self.run_dir / "progress.csv")
         state = self._load_state(self.run_dir / "train_state.pt") if cfg.resume else None
-        if self.teacher_iters == 0 or (state is not None and self.counters["iteration"] >= self.teacher_iters):
+        if self.counters["round"] >= self.teacher_rounds:
             self.start_maddpg(state)
         self.logger = make_logger(cfg.logger, self.run_dir)
 
@@ -198,7 +199,8 @@ class Trainer:
                 residual={"hidden": RESIDUAL_HIDDEN, "depth": RESIDUAL_DEPTH, "authority": a.residual_authority},
             )
             self.actor, self.actor_spec = residual_on(self.actor, spec, self.device)
-        m = self.maddpg = Maddpg(self.cfg, self.env, self.actor, self.device, self.rl_iterations, self.buffer_keys)
+        stage = Mappo if a.name == "mappo" else Maddpg  # algo=mappo: the same loop on TorchRL's PPO parts
+        m = self.maddpg = stage(self.cfg, self.env, self.actor, self.device, self.rl_iterations, self.buffer_keys)
         if state is not None and "maddpg" in state:
             m.load_state_dict(state["maddpg"])
         m.start_collector()
@@ -225,7 +227,7 @@ class Trainer:
 
     def _critic_only(self) -> bool:
         """Within the critic burn-in after a teacher: the MADDPG episodes so far fit the critics only."""
-        rl_episodes = (self.counters["iteration"] - self.teacher_iters) * self.clusters
+        rl_episodes = self.counters["iteration"] * self.clusters
         return self.cfg.teacher.active and rl_episodes <= self.cfg.teacher.critic_warmup_episodes
 
     def evaluate(self) -> dict:
@@ -235,9 +237,9 @@ class Trainer:
     def train(self) -> dict:
         c = self.counters
         try:
-            if c["iteration"] < self.teacher_iters:
+            if c["round"] < self.teacher_rounds:
                 self.teacher_stage()
-            if c["iteration"] < self.iterations:
+            if c["iteration"] < self.rl_iterations:
                 if self.maddpg is None:
                     self.start_maddpg()
                 self.maddpg_stage()
@@ -264,8 +266,8 @@ class Trainer:
         """Stage 1: the DAgger rounds. The bar counts the decision steps flown, the steps labelled and the fitting
         passes, so that it moves within seconds."""
         t = self.cfg.teacher
-        work = [self.steps * (1 if k == 0 else 2) + t.epochs for k in range(self.teacher_iters)]
-        done = sum(work[: self.counters["iteration"]])
+        work = [self.steps * (1 if k == 0 else 2) + t.epochs for k in range(self.teacher_rounds)]
+        done = sum(work[: self.counters["round"]])
         bar = tqdm(
             total=sum(work),
             initial=done,
@@ -276,8 +278,8 @@ class Trainer:
         )
         self.teacher.tick = bar.update
         try:
-            while self.counters["iteration"] < self.teacher_iters:
-                bar.set_postfix_str(f"round {self.counters['iteration']}/{t.rounds}")
+            while self.counters["round"] < self.teacher_rounds:
+                bar.set_postfix_str(f"round {self.counters['round']}/{t.rounds}")
                 self.dagger_round(bar)
         finally:
             bar.close()
@@ -285,8 +287,9 @@ class Trainer:
     def maddpg_stage(self) -> None:
         """Stage 2: MADDPG iterations; the bar counts the episodes flown."""
         cfg, c, m = self.cfg, self.counters, self.maddpg
-        rl_done = (c["iteration"] - self.teacher_iters) * self.clusters
-        stage = "stage 2/2: MADDPG" if self.cfg.teacher.active else "MADDPG"
+        rl_done = c["iteration"] * self.clusters
+        name = "MAPPO" if cfg.algo.name == "mappo" else "MADDPG"
+        stage = f"stage 2/2: {name}" if self.teacher_rounds else name
         bar = tqdm(
             total=self.rl_iterations * self.clusters,
             initial=rl_done,
@@ -299,16 +302,15 @@ class Trainer:
             self.last_eval = self.planner_eval = planner_line(self.evaluate(), self.logger, self.progress)
         data_iter = iter(m.collector)
         try:
-            while c["iteration"] < self.iterations:
+            while c["iteration"] < self.rl_iterations:
                 t0 = time.perf_counter()
                 data = next(data_iter)  # [clusters, steps]: one full episode per cluster
                 t_collect = time.perf_counter() - t0
-                m.noise.step(data.numel())
                 m.store(data)
                 c["frames"] += data.numel()
                 c["episodes"] += self.clusters
                 c["iteration"] += 1
-                k = c["iteration"] - self.teacher_iters  # the MADDPG iteration, from 1
+                k = c["iteration"]  # the MADDPG iteration, from 1
                 t1 = time.perf_counter()
                 losses = []
                 if len(m.buffer) >= cfg.algo.batch_size:
@@ -317,7 +319,7 @@ class Trainer:
                 m.collector.update_policy_weights_()
                 t_update = time.perf_counter() - t1
                 c["wall_time"] += time.perf_counter() - t0
-                scalars = train_scalars(data, losses, t_collect, t_update, cfg.reward.hit_km, float(m.noise.sigma), c)
+                scalars = train_scalars(data, losses, t_collect, t_update, cfg.reward.hit_km, m.sigma, c)
                 scalars["train/critic_only"] = float(self._critic_only())
                 if cfg.eval.interval and k % cfg.eval.interval == 0:
                     self.last_eval = self.evaluate()
@@ -332,10 +334,10 @@ class Trainer:
     def dagger_round(self, bar) -> None:
         """One DAgger round (rl.teacher): the teacher (round 0) or the actors fly, the teacher labels, the actors
         are fitted to the aggregate; then the periodic evaluation, every round."""
-        c, t0, k = self.counters, time.perf_counter(), self.counters["iteration"]
+        c, t0, k = self.counters, time.perf_counter(), self.counters["round"]
         data, mse, t_collect = self.teacher.round(k, self.actor, self.actor_params)
         c["episodes"] += data.shape[0]
-        c["iteration"] += 1
+        c["round"] += 1
         c["wall_time"] += time.perf_counter() - t0
         scalars = train_scalars(
             data,
@@ -358,10 +360,10 @@ class Trainer:
         log_scalars(self.logger, scalars, c["episodes"])
         self.progress.append(
             {
-                "iteration": c["iteration"],
+                "iteration": c["round"] + c["iteration"],  # the row: the stages one after the other
                 "episodes": c["episodes"],
                 "wall_time_s": c["wall_time"],
-                "stage": "teacher" if c["iteration"] <= self.teacher_iters and self.teacher_iters else "maddpg",
+                "stage": "maddpg" if c["iteration"] else "teacher",
                 **scalars,
             }
         )
@@ -371,7 +373,8 @@ class Trainer:
             eval_miss=f"{self.last_eval['mean_miss_km']:.3f}" if self.last_eval else "-",
         )
         bar.update(steps)
-        if save or c["iteration"] % self.cfg.checkpoint.interval == 0 or c["iteration"] == self.iterations:
+        row = c["round"] + c["iteration"]
+        if save or row % self.cfg.checkpoint.interval == 0 or c["iteration"] == self.rl_iterations:
             self.save()
 
     # ------------------------------------------------------------------ checkpoints
@@ -435,5 +438,5 @@ class Trainer:
             if "demos" in state:
                 d = state["demos"]
                 self.teacher.demos.extend(TensorDict(d, batch_size=[d[OBS[0]][OBS[1]].shape[0]]).to(self.device))
-        self.progress.truncate(self.counters["iteration"])  # drop rows logged after the checkpoint
+        self.progress.truncate(self.counters["round"] + self.counters["iteration"])  # rows logged after the checkpoint
         return state
