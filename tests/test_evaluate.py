@@ -151,7 +151,8 @@ def test_tiny_checkpoint_evaluates_and_writes_everything(tiny_ckpt, tmp_path):
     learned, baseline = report["policies"]["learned"], report["policies"]["baseline"]
     # the checkpoint carries the recipe's onboard layers: the actors fly with them, the law without
     assert learned["onboard_layers"] is True and baseline["onboard_layers"] is False
-    assert learned["scenario"]["onboard"]["switch_m"] == 1000.0 and "switch_m" not in learned["scenario"]["env"]
+    assert learned["scenario"]["onboard"]["switch_m"] == OnboardConfig().switch_m
+    assert "switch_m" not in learned["scenario"]["env"]
     assert "geofence_override_share" in learned and "geofence_override_share" not in baseline
     assert all(k not in baseline for k in SWITCH_KEYS)
     switched = z["learned/switched"]

@@ -44,6 +44,7 @@ def test_the_eager_onboard_step_flies_the_flight_stack():
     _same_decisions(*_decisions(step, rounds=2, seed=2024))
 
 
+@pytest.mark.slow  # a minute and more: the eager step's test above keeps the step's decisions in the default suite
 def test_the_exported_program_flies_the_flight_stack():
     """torch.export of the traced step (one while_loop per prediction), run as its graph module."""
     step, _, base = onboard_step(SHIPPED)

@@ -97,6 +97,16 @@ def preact_penalty(actor, batch: TensorDict) -> torch.Tensor:
     return pre.pow(2).mean()
 
 
+def linear_schedules(optimizers, iterations: int, end_frac: float) -> list:
+    """Both rates fall linearly from lr at the first iteration to end_frac x lr at the last, one step per
+    iteration, and stay there (LambdaLR's closed form: a resumed or repeated run meets the same rates to the bit)."""
+    last, span = max(iterations - 1, 0), max(iterations - 1, 1)
+    return [
+        torch.optim.lr_scheduler.LambdaLR(opt, lambda i: 1.0 - (1.0 - end_frac) * min(i, last) / span)
+        for opt in optimizers
+    ]
+
+
 def step_schedules(schedules: list) -> None:
     """After an iteration: the next iteration's learning rates. Within the critic burn-in the actor's optimizer
     has not stepped yet, which torch warns of: its rate follows the iteration all the same."""
@@ -163,13 +173,7 @@ class Maddpg:
         self.critic_params = list(self.loss.value_network_params.flatten_keys().values())
         self.opt_actor = torch.optim.Adam(self.actor_params, lr=a.lr_actor)
         self.opt_critic = torch.optim.Adam(self.critic_params, lr=a.lr_critic)
-        # both rates fall linearly from lr to lr_end_frac x lr over the stage's iterations, one step per iteration
-        # (LambdaLR's closed form: a resumed or repeated run meets the same rates to the bit)
-        span = max(rl_iterations - 1, 1)
-        self.schedules = [
-            torch.optim.lr_scheduler.LambdaLR(opt, lambda i: 1.0 - (1.0 - a.lr_end_frac) * min(i, span) / span)
-            for opt in (self.opt_actor, self.opt_critic)
-        ]
+        self.schedules = linear_schedules((self.opt_actor, self.opt_critic), rl_iterations, a.lr_end_frac)
         self.rl_iterations = rl_iterations
         self.keys = keys
         self.buffer = TensorDictReplayBuffer(

@@ -28,7 +28,7 @@ from torchrl.objectives import ClipPPOLoss, ValueEstimators
 
 from ..guidance.conflict_map import choice_action
 from ..keys import ACTION, AGENTS, DONE, MAP, OBS, REWARD, TERMINATED
-from .maddpg import NonFiniteLossError, preact_penalty, step_schedules
+from .maddpg import NonFiniteLossError, linear_schedules, preact_penalty, step_schedules
 from .models import ACTIVATION, ACTIVATIONS, hidden_norm
 
 CORRECTION = (AGENTS, "correction")  # u_i, the pre-tanh correction drawn
@@ -133,11 +133,7 @@ class Mappo:
         self.critic_params = list(self.loss.critic_network_params.flatten_keys().values())
         self.opt_actor = torch.optim.Adam(self.actor_params, lr=a.lr_actor)
         self.opt_critic = torch.optim.Adam(self.critic_params, lr=a.lr_critic)
-        span = max(rl_iterations - 1, 1)
-        self.schedules = [
-            torch.optim.lr_scheduler.LambdaLR(opt, lambda i: 1.0 - (1.0 - a.lr_end_frac) * min(i, span) / span)
-            for opt in (self.opt_actor, self.opt_critic)
-        ]
+        self.schedules = linear_schedules((self.opt_actor, self.opt_critic), rl_iterations, a.lr_end_frac)
         self.scale = RewardScaling(loc=0.0, scale=a.reward_scale, in_keys=[("next",) + REWARD])
         self.frames_per_batch = world.batch_size[0] * world.max_steps
         self.buffer = TensorDictReplayBuffer(
