@@ -123,7 +123,57 @@ def hard_update(updater: SoftUpdate) -> None:
         updater.init_()
 
 
-class Maddpg:
+class Stage:
+    """What the MADDPG and MAPPO stages share: the collector of one episode per cluster, the optimizers' step, the
+    learning-rate schedules and their saved state. A stage sets env, explore, device, frames_per_batch, loss,
+    actor_params, critic_params, opt_actor, opt_critic, schedules and algo."""
+
+    collector = None
+
+    def start_collector(self) -> None:
+        """reset_at_each_iter: each batch is exactly one episode per cluster, drawn from the env's generator at the
+        start of the iteration, so a resumed run draws the same scenarios."""
+        self.collector = Collector(
+            self.env,
+            self.explore,
+            frames_per_batch=self.frames_per_batch,
+            total_frames=-1,
+            device=self.device,
+            reset_at_each_iter=True,
+            auto_register_policy_transforms=False,
+        )
+
+    def optimise(self, actor_step: bool) -> None:
+        """After the backward pass: clip both gradients, step the critic and (actor_step) the actor, clear both."""
+        if self.algo.grad_clip > 0:
+            torch.nn.utils.clip_grad_norm_(self.actor_params, self.algo.grad_clip)
+            torch.nn.utils.clip_grad_norm_(self.critic_params, self.algo.grad_clip)
+        if actor_step:
+            self.opt_actor.step()
+        self.opt_critic.step()
+        self.opt_actor.zero_grad(set_to_none=True)
+        self.opt_critic.zero_grad(set_to_none=True)
+
+    def step_schedules(self) -> None:
+        step_schedules(self.schedules)
+
+    def state_dict(self, save_buffer: bool) -> dict:
+        return {
+            "loss": self.loss.state_dict(),
+            "opt_actor": self.opt_actor.state_dict(),
+            "opt_critic": self.opt_critic.state_dict(),
+            "schedules": [s.state_dict() for s in self.schedules],
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.loss.load_state_dict(state["loss"])
+        self.opt_actor.load_state_dict(state["opt_actor"])
+        self.opt_critic.load_state_dict(state["opt_critic"])
+        for schedule, saved in zip(self.schedules, state["schedules"]):
+            schedule.load_state_dict(saved)
+
+
+class Maddpg(Stage):
     """The critics, the loss, the target updater, both optimizers, the exploration, the buffer and the collector
     of the MADDPG stage, for the actors `actor` flying `env` (the training stack)."""
 
@@ -188,20 +238,6 @@ class Maddpg:
             device,
             frames_per_batch,
         )
-        self.collector = None
-
-    def start_collector(self) -> None:
-        """reset_at_each_iter: each batch is exactly one episode per cluster, drawn from the env's generator at the
-        start of the iteration, so a resumed run draws the same scenarios."""
-        self.collector = Collector(
-            self.env,
-            self.explore,
-            frames_per_batch=self.frames_per_batch,
-            total_frames=-1,
-            device=self.device,
-            reset_at_each_iter=True,
-            auto_register_policy_transforms=False,
-        )
 
     @property
     def sigma(self) -> float:
@@ -228,14 +264,7 @@ class Maddpg:
         # DDPGLoss detaches the critic in the actor loss and the actors in the critic target,
         # so one backward pass fills the two disjoint parameter sets
         (actor_loss + critic_loss).backward()
-        if self.algo.grad_clip > 0:
-            torch.nn.utils.clip_grad_norm_(self.actor_params, self.algo.grad_clip)
-            torch.nn.utils.clip_grad_norm_(self.critic_params, self.algo.grad_clip)
-        if actor_step:
-            self.opt_actor.step()
-        self.opt_critic.step()
-        self.opt_actor.zero_grad(set_to_none=True)
-        self.opt_critic.zero_grad(set_to_none=True)
+        self.optimise(actor_step)
         self.target_updater.step()
         return {
             "loss_actor": float(actor_loss.detach()),
@@ -243,27 +272,14 @@ class Maddpg:
             "q_mean": float(losses["pred_value"].detach().mean()),
         }
 
-    def step_schedules(self) -> None:
-        step_schedules(self.schedules)
-
     def state_dict(self, save_buffer: bool) -> dict:
-        state = {
-            "loss": self.loss.state_dict(),
-            "opt_actor": self.opt_actor.state_dict(),
-            "opt_critic": self.opt_critic.state_dict(),
-            "schedules": [s.state_dict() for s in self.schedules],
-            "noise": self.noise.state_dict(),
-        }
+        state = super().state_dict(save_buffer) | {"noise": self.noise.state_dict()}
         if save_buffer and len(self.buffer):
             state["buffer"] = self.buffer.storage[: len(self.buffer)].to("cpu").to_dict()  # as stored, unscaled
         return state
 
     def load_state_dict(self, state: dict) -> None:
-        self.loss.load_state_dict(state["loss"])
-        self.opt_actor.load_state_dict(state["opt_actor"])
-        self.opt_critic.load_state_dict(state["opt_critic"])
-        for schedule, saved in zip(self.schedules, state["schedules"]):
-            schedule.load_state_dict(saved)
+        super().load_state_dict(state)
         self.noise.load_state_dict(state["noise"])
         if "buffer" in state:
             self.buffer.extend(

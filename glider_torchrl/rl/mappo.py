@@ -19,7 +19,6 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 from torch.distributions import Normal
-from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
 from torchrl.envs import RewardScaling
@@ -28,7 +27,7 @@ from torchrl.objectives import ClipPPOLoss, ValueEstimators
 
 from ..guidance.conflict_map import choice_action
 from ..keys import ACTION, AGENTS, DONE, MAP, OBS, REWARD, TERMINATED
-from .maddpg import NonFiniteLossError, linear_schedules, preact_penalty, step_schedules
+from .maddpg import NonFiniteLossError, Stage, linear_schedules, preact_penalty
 from .models import ACTIVATION, ACTIVATIONS, hidden_norm
 
 CORRECTION = (AGENTS, "correction")  # u_i, the pre-tanh correction drawn
@@ -75,7 +74,7 @@ class CentralValue(nn.Module):
         return self.mlp(torch.cat([obs, conflict_map], -1))
 
 
-class Mappo:
+class Mappo(Stage):
     """The policy, centralised critic, `ClipPPOLoss`, its optimizers and schedules, the on-policy buffer and the
     collector, for the correction `actor` (a PlannerResidual actor) flying `env` (the training stack)."""
 
@@ -142,25 +141,13 @@ class Mappo:
             batch_size=a.batch_size,
         )
         self.keys = [OBS, MAP, CORRECTION, LOG_PROB, "advantage", "value_target"]
-        self.env, self.device, self.collector = env, device, None
+        self.env, self.device = env, device
 
     @property
     def sigma(self) -> float:
         """The exploration's std, in the action's units near the planner's action."""
         scale = self.policy.module[0].module
         return float(scale.log_std.detach().exp()) * scale.residual.authority
-
-    def start_collector(self) -> None:
-        """reset_at_each_iter: each batch is exactly one episode per cluster (rl.maddpg's)."""
-        self.collector = Collector(
-            self.env,
-            self.explore,
-            frames_per_batch=self.frames_per_batch,
-            total_frames=-1,
-            device=self.device,
-            reset_at_each_iter=True,
-            auto_register_policy_transforms=False,
-        )
 
     @torch.no_grad()
     def store(self, data: TensorDict) -> None:
@@ -184,35 +171,9 @@ class Mappo:
         if not (torch.isfinite(actor_loss) and torch.isfinite(critic_loss)):
             raise NonFiniteLossError(f"non-finite loss (actor {float(actor_loss)}, critic {float(critic_loss)})")
         ((actor_loss if actor_step else 0.0) + critic_loss).backward()
-        if self.algo.grad_clip > 0:
-            torch.nn.utils.clip_grad_norm_(self.actor_params, self.algo.grad_clip)
-            torch.nn.utils.clip_grad_norm_(self.critic_params, self.algo.grad_clip)
-        if actor_step:
-            self.opt_actor.step()
-        self.opt_critic.step()
-        self.opt_actor.zero_grad(set_to_none=True)
-        self.opt_critic.zero_grad(set_to_none=True)
+        self.optimise(actor_step)
         return {
             "loss_actor": float(actor_loss.detach()),
             "loss_critic": float(critic_loss.detach()),
             "q_mean": float(batch.get("value_target").mean()),
         }
-
-    def step_schedules(self) -> None:
-        step_schedules(self.schedules)
-
-    def state_dict(self, save_buffer: bool) -> dict:
-        """The loss (policy, std, critic), optimizers and schedules; the buffer is refilled each iteration."""
-        return {
-            "loss": self.loss.state_dict(),
-            "opt_actor": self.opt_actor.state_dict(),
-            "opt_critic": self.opt_critic.state_dict(),
-            "schedules": [s.state_dict() for s in self.schedules],
-        }
-
-    def load_state_dict(self, state: dict) -> None:
-        self.loss.load_state_dict(state["loss"])
-        self.opt_actor.load_state_dict(state["opt_actor"])
-        self.opt_critic.load_state_dict(state["opt_critic"])
-        for schedule, saved in zip(self.schedules, state["schedules"]):
-            schedule.load_state_dict(saved)
