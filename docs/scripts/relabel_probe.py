@@ -15,9 +15,8 @@ from pathlib import Path
 import torch
 
 from glider_torchrl.config import compose, to_object
-from glider_torchrl.rl.checkpoint import atomic_save, load_actors, resolve_checkpoint, safe_load
+from glider_torchrl.rl.checkpoint import atomic_save, load_actors, read_clone, resolve_checkpoint, safe_load
 from glider_torchrl.rl.teacher import Teacher
-from glider_torchrl.rl.trainer import read_clone
 
 p = argparse.ArgumentParser()
 p.add_argument("run")

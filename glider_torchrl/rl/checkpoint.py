@@ -186,3 +186,19 @@ def load_actors(path, device="cpu", agents: int | None = None) -> tuple[TensorDi
     except (KeyError, RuntimeError) as e:
         raise CheckpointError(f"corrupt actors in {file}: {e}") from e
     return actor.eval(), payload
+
+
+def read_clone(path, spec: dict, device) -> tuple:
+    """The teacher stage's actors read from a checkpoint (teacher.clone) instead of trained: a clone, or the frozen
+    clone under a two-stage run's residual; checked against the run's actor spec. Returns (actor, its spec)."""
+    actor, payload = load_actors(path, device)
+    clone_spec = {k: v for k, v in payload["actor"].items() if k != "residual"}
+    keys = ("obs_dim", "n_agents", "map_plans")
+    if not clone_spec.get("input_norm") or {k: clone_spec[k] for k in keys} != {k: spec[k] for k in keys}:
+        raise CheckpointError(
+            f"teacher.clone={path}: its actors ({clone_spec}) are not a clone for this run's "
+            f"aircraft, observation and conflict map ({spec})"
+        )
+    clone = make_actor(clone_spec, device)
+    clone.module.load_state_dict((actor.module.base if payload["actor"].get("residual") else actor.module).state_dict())
+    return clone, clone_spec

@@ -15,20 +15,18 @@ from __future__ import annotations
 import json
 import math
 import time
-from dataclasses import asdict, replace
+from dataclasses import asdict
 from pathlib import Path
 
 import torch
 from tensordict import TensorDict
 from tqdm import tqdm
 
-from ..env.cluster import GliderClusterEnv
-from ..env.metrics import fly_rounds, rollout_metrics
-from ..keys import LATCH, MAP, OBS
-from ..onboard.stack import flight_stack, training_stack
+from ..keys import MAP, OBS
 from .best import BestActors, selection_score
-from .checkpoint import ACTORS_FORMAT, atomic_save, safe_load
+from .checkpoint import ACTORS_FORMAT, atomic_save, read_clone, safe_load
 from .config import resolve_device
+from .envs import evaluate_actors, make_envs
 from .logging import log_scalars, make_logger, train_scalars
 from .maddpg import Maddpg, NonFiniteLossError, buffer_keys
 from .mappo import Mappo
@@ -45,88 +43,6 @@ from .progress import ProgressFile
 from .teacher import Teacher
 
 STATE_FORMAT = "glider-torchrl/train_state/v3"  # v3: the learning-rate schedules
-
-
-def make_envs(cfg, device):
-    """The training env (the geofence and its override cost around the world), the evaluation env (the flight
-    stack: planner switch, separation layer, then geofence) on fixed scenarios of their own seed, and, where the
-    switch flies, the same scenarios with the actors alone behind the geofence (what the actors keep apart
-    themselves)."""
-    scn = cfg.env.scenario()
-    onboard = cfg.onboard
-    train_scn = replace(
-        scn, clusters=max(1, min(scn.clusters, cfg.episodes))
-    )  # no more clusters than episodes asked for
-    train = training_stack(
-        GliderClusterEnv(train_scn, cfg.wind, cfg.reward, device=device, seed=cfg.seed, datalink=onboard.conflict_map),
-        onboard,
-    )
-
-    def fixed_scenarios(datalink: bool) -> GliderClusterEnv:
-        return GliderClusterEnv(
-            replace(scn, clusters=cfg.eval.rounds),
-            cfg.wind,
-            cfg.reward,
-            device=device,
-            seed=cfg.eval.seed,
-            datalink=datalink,
-        )
-
-    evaluation = flight_stack(fixed_scenarios(onboard.datalink), onboard)
-    alone_onboard = replace(onboard, switch_m=0.0)
-    alone = flight_stack(fixed_scenarios(alone_onboard.datalink), alone_onboard) if onboard.switch else None
-    return train, evaluation, alone
-
-
-@torch.no_grad()
-def evaluate_actors(actor, eval_env, alone_env, seed: int, hit_km: float) -> dict:
-    """The deterministic actors on the fixed evaluation scenarios of `seed`, in the default flight; where the
-    planner switch flies, also the share of aircraft it flew and the actors' own figures with the geofence alone
-    (alone_env)."""
-    out = {}
-    for suffix, env in (("", eval_env), ("_no_switch", alone_env)):
-        if env is None:
-            continue
-        td = fly_rounds(env, actor, seed)  # the same fixed scenarios every time
-        m = rollout_metrics(td, hit_km)
-        if not suffix:
-            out.update(m)
-            if ("next",) + LATCH in td.keys(True):
-                out["switch_share"] = float(td.get(("next",) + LATCH)[:, -1].float().mean())
-        else:
-            out.update(
-                {
-                    f"{k}{suffix}": m[k]
-                    for k in (
-                        "mean_miss_km",
-                        "hit_rate",
-                        "collisions",
-                        "out_of_area",
-                        "tail_share",
-                        "tail_add_km",
-                        "body_mean_km",
-                    )
-                }
-            )
-    return out
-
-
-def read_clone(path, spec: dict, device) -> tuple:
-    """The teacher stage's actors read from a checkpoint (teacher.clone) instead of trained: a clone, or the frozen
-    clone under a two-stage run's residual; checked against the run's actor spec. Returns (actor, its spec)."""
-    from .checkpoint import CheckpointError, load_actors
-
-    actor, payload = load_actors(path, device)
-    clone_spec = {k: v for k, v in payload["actor"].items() if k != "residual"}
-    keys = ("obs_dim", "n_agents", "map_plans")
-    if not clone_spec.get("input_norm") or {k: clone_spec[k] for k in keys} != {k: spec[k] for k in keys}:
-        raise CheckpointError(
-            f"teacher.clone={path}: its actors ({clone_spec}) are not a clone for this run's "
-            f"aircraft, observation and conflict map ({spec})"
-        )
-    clone = make_actor(clone_spec, device)
-    clone.module.load_state_dict((actor.module.base if payload["actor"].get("residual") else actor.module).state_dict())
-    return clone, clone_spec
 
 
 def planner_line(first: dict, logger, progress: ProgressFile) -> dict:
